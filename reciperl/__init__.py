@@ -1,0 +1,9 @@
+"""reciperl: on-policy policy-gradient RL where every algorithm is a recipe of named ingredients."""
+
+from __future__ import annotations
+
+__version__ = "0.1.0"
+
+from reciperl.api import evaluate, load_recipe, train  # noqa: E402
+
+__all__ = ["train", "evaluate", "load_recipe", "__version__"]

@@ -1,0 +1,95 @@
+"""The short Python API: ``reciperl.train("ppo", env="CartPole-v1", steps=100_000)``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from reciperl.io.rundir import create_run_dir, default_name
+from reciperl.learn.runner import Trainer
+from reciperl.recipe.config import Recipe
+from reciperl.recipe.overrides import apply_overrides, save_yaml
+from reciperl.recipe.registry import load_recipe
+
+
+@dataclass
+class RunResult:
+    """What a finished training run hands back."""
+
+    trainer: Trainer
+    run_dir: Path | None
+    eval: dict[str, Any]
+    steps: int
+    wall_time: float
+
+    @property
+    def sps(self) -> float:
+        return self.steps / self.wall_time if self.wall_time > 0 else float("nan")
+
+    @property
+    def model(self):  # noqa: ANN201 - the ActorCritic
+        return self.trainer.model
+
+
+def train(
+    recipe: str | Recipe = "ppo",
+    env: str | Callable[..., Any] = "CartPole-v1",
+    steps: int | None = None,
+    seed: int = 0,
+    name: str | None = None,
+    overrides: dict[str, Any] | list[str] | None = None,
+    runs_dir: str | Path | None = "runs",
+    progress: bool = False,
+    eval_episodes: int | None = None,
+) -> RunResult:
+    """Train ``recipe`` on ``env`` and evaluate deterministically; ``runs_dir=None`` writes nothing."""
+    r = load_recipe(recipe, overrides)
+    if steps is not None:
+        r = apply_overrides(r, {"train.total_steps": steps})
+    env_id = env if isinstance(env, str) else getattr(env, "__name__", "custom")
+    run_dir = None
+    if runs_dir is not None:
+        run_dir = create_run_dir(name or default_name(r.name, env_id, seed), runs_dir)
+        save_yaml(r, run_dir / "recipe.yaml")
+    trainer = Trainer(r, env, seed=seed, run_dir=run_dir, progress=progress, env_id=env_id)
+    return finish(trainer, eval_episodes)
+
+
+def finish(trainer: Trainer, eval_episodes: int | None = None, steps: int | None = None) -> RunResult:
+    """Run (or continue) training to its budget, evaluate, write eval.json and curve.png."""
+    out = trainer.learn(steps)
+    ev = trainer.evaluate(eval_episodes)
+    if trainer.logger is not None:
+        trainer.logger.log(trainer.global_step, {"eval/mean_return": ev["mean_return"], "eval/std_return": ev["std_return"]})
+        trainer.logger.close()
+        trainer.logger = None
+    if trainer.run_dir is not None:
+        write_eval(trainer.run_dir, ev)
+        from reciperl.evaluate.plots import plot_curve
+
+        plot_curve(trainer.run_dir / "metrics.csv", trainer.run_dir / "curve.png", title=f"{trainer.recipe.name} on {trainer.env_id}")
+    trainer.env.close()
+    return RunResult(trainer, trainer.run_dir, ev, out["global_step"], out["wall_time"])
+
+
+def write_eval(run_dir: Path, ev: dict[str, Any]) -> Path:
+    path = Path(run_dir) / "eval.json"
+    path.write_text(json.dumps(ev, indent=2))
+    return path
+
+
+def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None) -> dict[str, Any]:
+    """Deterministic evaluation of a run's last checkpoint; writes ``eval.json``."""
+    from reciperl.io.rundir import checkpoint_path, resolve_run
+
+    run_dir = resolve_run(run)
+    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir))
+    ev = trainer.evaluate(episodes, seed)
+    write_eval(run_dir, ev)
+    trainer.env.close()
+    return ev
+
+
+__all__ = ["train", "evaluate", "load_recipe", "RunResult", "finish"]

@@ -1,0 +1,213 @@
+"""Any Gymnasium environment (id or instance factory) as N copies behind the torch VecEnv protocol.
+
+Python environments step one at a time, so this adapter loops over copies, writing into preallocated
+numpy buffers and handing torch tensors to the learner (one conversion per step, not per env). Box
+actions are clipped to the space at this boundary; the learner stores the unclipped sample, so
+log-probabilities stay those of the distribution that produced it.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+
+class EnvError(ValueError):
+    """An environment cannot be made or used; the message says why and what to do."""
+
+
+def make_gym_env(env: str | Callable[[], gym.Env], render_mode: str | None = None) -> gym.Env:
+    if callable(env) and not isinstance(env, str):
+        return env()
+    try:
+        return gym.make(env, render_mode=render_mode) if render_mode else gym.make(env)
+    except gym.error.NameNotFound as e:
+        raise EnvError(f"unknown environment '{env}': {e}") from None
+    except gym.error.Error as e:
+        raise EnvError(f"cannot make environment '{env}': {e}") from None
+    except ImportError as e:
+        raise EnvError(
+            f"environment '{env}' needs an optional dependency ({e}); install it, e.g. "
+            "`pip install -e '.[mujoco]'` for MuJoCo or `.[box2d]` for Box2D"
+        ) from None
+
+
+class GymVecEnv:
+    """N copies of a Gymnasium env with same-step auto-reset and episode statistics."""
+
+    def __init__(
+        self,
+        env: str | Callable[[], gym.Env],
+        num_envs: int,
+        device: str | torch.device = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.env_id = env if isinstance(env, str) else getattr(env, "__name__", "custom")
+        self.envs = [make_gym_env(env) for _ in range(num_envs)]
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        obs_space, act_space = self.single_observation_space, self.single_action_space
+        if not isinstance(obs_space, gym.spaces.Box):
+            raise EnvError(
+                f"{self.env_id}: observation space {obs_space} is not a Box; wrap it (e.g. "
+                "gymnasium.wrappers.FlattenObservation) before training"
+            )
+        if not isinstance(act_space, (gym.spaces.Discrete, gym.spaces.Box)):
+            raise EnvError(f"{self.env_id}: action space {act_space} is neither Discrete nor Box")
+        self.obs_shape = obs_space.shape
+        self._obs = np.zeros((num_envs, *obs_space.shape), dtype=np.float32)
+        self._final = np.zeros_like(self._obs)
+        self._rew = np.zeros(num_envs, dtype=np.float64)
+        self._term = np.zeros(num_envs, dtype=bool)
+        self._trunc = np.zeros(num_envs, dtype=bool)
+        self._ep_ret = np.zeros(num_envs, dtype=np.float64)
+        self._ep_len = np.zeros(num_envs, dtype=np.int64)
+        self._discrete = isinstance(act_space, gym.spaces.Discrete)
+        if not self._discrete:
+            self._low, self._high = act_space.low, act_space.high
+
+    def reset(self, seed: int | None = None) -> Tensor:
+        for i, e in enumerate(self.envs):
+            o, _ = e.reset(seed=None if seed is None else seed + i)
+            # seed the action space too, so anything sampling from it is reproducible
+            e.action_space.seed(None if seed is None else seed + i)
+            self._obs[i] = o
+        self._ep_ret[:] = 0
+        self._ep_len[:] = 0
+        return self._to_torch(self._obs)
+
+    def _to_torch(self, a: np.ndarray) -> Tensor:
+        return torch.as_tensor(a.copy(), device=self.device, dtype=self.dtype)
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+        acts = actions.detach().cpu().numpy()
+        if not self._discrete:
+            acts = np.clip(acts, self._low, self._high)
+        for i, e in enumerate(self.envs):
+            a = int(acts[i]) if self._discrete else acts[i]
+            o, r, te, tr, _ = e.step(a)
+            self._rew[i] = r
+            self._term[i] = te
+            self._trunc[i] = tr
+            if te or tr:
+                self._final[i] = o
+                o, _ = e.reset()
+            self._obs[i] = o
+        self._ep_ret += self._rew
+        self._ep_len += 1
+        done = self._term | self._trunc
+        info: dict[str, Any] = {
+            "final_obs": self._to_torch(self._final),
+            "done": torch.as_tensor(done.copy(), device=self.device),
+            "episode_return": torch.as_tensor(self._ep_ret.copy(), device=self.device),
+            "episode_length": torch.as_tensor(self._ep_len.copy(), device=self.device),
+        }
+        self._ep_ret[done] = 0
+        self._ep_len[done] = 0
+        return (
+            self._to_torch(self._obs),
+            torch.as_tensor(self._rew.copy(), device=self.device, dtype=self.dtype),
+            torch.as_tensor(self._term.copy(), device=self.device),
+            torch.as_tensor(self._trunc.copy(), device=self.device),
+            info,
+        )
+
+    # -- exact resume: the state of each copy where the env exposes it --
+    def state_dict(self) -> dict[str, Any]:
+        """Per-copy simulator state, RNG state and time-limit counter (classic control and MuJoCo)."""
+        copies = []
+        for e in self.envs:
+            u = e.unwrapped
+            c: dict[str, Any] = {"rng": _rng_state(u.np_random), "elapsed": _elapsed(e)}
+            if hasattr(u, "data") and hasattr(u, "set_state"):  # MuJoCo
+                c["qpos"] = torch.as_tensor(np.array(u.data.qpos))
+                c["qvel"] = torch.as_tensor(np.array(u.data.qvel))
+                c["time"] = float(u.data.time)
+            elif isinstance(getattr(u, "state", None), (np.ndarray, tuple, list)):
+                c["state"] = torch.as_tensor(np.asarray(u.state, dtype=np.float64))
+                if hasattr(u, "steps_beyond_terminated"):
+                    c["steps_beyond_terminated"] = u.steps_beyond_terminated
+            else:
+                return {"supported": False}
+            copies.append(c)
+        return {
+            "supported": True,
+            "copies": copies,
+            "obs": torch.as_tensor(self._obs.copy()),
+            "ep_ret": torch.as_tensor(self._ep_ret.copy()),
+            "ep_len": torch.as_tensor(self._ep_len.copy()),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> bool:
+        """Restore what :meth:`state_dict` saved; returns False (and warns) when it cannot."""
+        if not state.get("supported") or len(state["copies"]) != self.num_envs:
+            warnings.warn(
+                f"{self.env_id}: environment state cannot be restored exactly; environments are reset, "
+                "so the resumed run is valid but not bit-identical to an uninterrupted one",
+                stacklevel=2,
+            )
+            return False
+        for e, c in zip(self.envs, state["copies"]):
+            u = e.unwrapped
+            u.np_random.bit_generator.state = _rng_from(c["rng"])
+            _set_elapsed(e, c["elapsed"])
+            if "qpos" in c:
+                u.set_state(c["qpos"].numpy(), c["qvel"].numpy())
+                u.data.time = c["time"]
+            else:
+                s = c["state"].numpy()
+                u.state = s if isinstance(u.state, np.ndarray) else tuple(s)
+                if "steps_beyond_terminated" in c:
+                    u.steps_beyond_terminated = c["steps_beyond_terminated"]
+        self._obs[:] = state["obs"].numpy()
+        self._ep_ret[:] = state["ep_ret"].numpy()
+        self._ep_len[:] = state["ep_len"].numpy()
+        return True
+
+    def current_obs(self) -> Tensor:
+        return self._to_torch(self._obs)
+
+    def render(self, index: int = 0) -> np.ndarray | None:
+        return self.envs[index].render()
+
+    def close(self) -> None:
+        for e in self.envs:
+            e.close()
+
+
+def _rng_state(rng: np.random.Generator) -> dict[str, Any]:
+    s = rng.bit_generator.state
+    # PCG64 state holds ints beyond 64 bits: store them as strings, allowed by weights_only loading
+    return {"bit_generator": s["bit_generator"], "state": {k: str(v) for k, v in s["state"].items()},
+            "has_uint32": s["has_uint32"], "uinteger": s["uinteger"]}
+
+
+def _rng_from(d: dict[str, Any]) -> dict[str, Any]:
+    return {"bit_generator": d["bit_generator"], "state": {k: int(v) for k, v in d["state"].items()},
+            "has_uint32": d["has_uint32"], "uinteger": d["uinteger"]}
+
+
+def _elapsed(env: gym.Env) -> int | None:
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, gym.wrappers.TimeLimit):
+            return int(e._elapsed_steps) if e._elapsed_steps is not None else None
+        e = e.env
+    return None
+
+
+def _set_elapsed(env: gym.Env, n: int | None) -> None:
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if isinstance(e, gym.wrappers.TimeLimit):
+            e._elapsed_steps = n
+            return
+        e = e.env

@@ -1,0 +1,62 @@
+"""Deterministic evaluation: Gaussian mean / categorical argmax, frozen normaliser, fresh env copies."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import torch
+
+from reciperl.envs.vector import VecEnv
+from reciperl.nn.actor_critic import ActorCritic
+
+
+@torch.no_grad()
+def evaluate_policy(model: ActorCritic, env: VecEnv, episodes: int, seed: int, deterministic: bool = True,
+                    max_steps: int = 1_000_000) -> dict[str, Any]:
+    """Run exactly ``episodes`` episodes spread over the env copies; returns ``eval.json`` fields.
+
+    Each copy runs a fixed quota of episodes (as SB3's ``evaluate_policy`` does), so short episodes
+    do not crowd out long ones and the estimate is unbiased.
+    """
+    n = env.num_envs
+    quota = np.array([episodes // n + (1 if i < episodes % n else 0) for i in range(n)])
+    counts = np.zeros(n, dtype=int)
+    returns: list[float] = []
+    lengths: list[int] = []
+    was_training = model.training
+    model.eval()
+    obs = env.reset(seed=seed)
+    steps = 0
+    # the global RNG is used for stochastic evaluation only; keep training's stream untouched
+    rng_state = torch.get_rng_state()
+    try:
+        while (counts < quota).any():
+            if deterministic:
+                a = model.act_deterministic(obs)
+            else:
+                a = model.dist.sample(model.dist_params(obs))
+            obs, _, _, _, info = env.step(a)
+            d = info["done"].cpu().numpy()
+            if d.any():
+                er = info["episode_return"].cpu().numpy()
+                el = info["episode_length"].cpu().numpy()
+                for i in np.flatnonzero(d):
+                    if counts[i] < quota[i]:
+                        returns.append(float(er[i]))
+                        lengths.append(int(el[i]))
+                        counts[i] += 1
+            steps += 1
+            if steps > max_steps:
+                raise RuntimeError(f"evaluation did not finish {episodes} episodes within {max_steps} steps")
+    finally:
+        torch.set_rng_state(rng_state)
+        model.train(was_training)
+    return {
+        "mean_return": float(np.mean(returns)),
+        "std_return": float(np.std(returns)),
+        "mean_length": float(np.mean(lengths)),
+        "episodes": len(returns),
+        "deterministic": deterministic,
+        "returns": returns,
+    }

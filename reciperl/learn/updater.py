@@ -1,0 +1,258 @@
+"""One policy iteration's update: every objective x trust region x code-level ingredient, one loop.
+
+The loop is CleanRL-shaped (epochs over shuffled minibatches) with the recipe's ingredients as
+hooks: the objective picks the surrogate, the trust region either checks KL after steps
+(early stopping) or replaces the gradient step by a natural-gradient / TRPO step, and the
+code-level ingredients (advantage standardisation, entropy bonus, gradient clipping, KL-adaptive
+learning rate) slot in where they act. The value function is trained in the joint loss or by its
+own optimiser afterwards (sipga's separate value net).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from reciperl.learn.storage import Batch
+from reciperl.nn.actor_critic import ActorCritic
+from reciperl.objectives.policy import (
+    AdaptiveKLBeta,
+    clipped_surrogate_loss,
+    iwpg_loss,
+    kl_penalty_loss,
+    vanilla_pg_loss,
+)
+from reciperl.objectives.value import value_loss
+from reciperl.optim.grad_clip import clip_gradients
+from reciperl.optim.schedules import KLAdaptiveLR, get_lr, set_lr
+from reciperl.recipe.config import Recipe
+from reciperl.trust_region.early_stop import KLEarlyStop
+from reciperl.trust_region.kl import k3_kl
+from reciperl.trust_region.natural import natural_gradient_step
+
+
+class DivergenceError(RuntimeError):
+    """A loss or parameter became NaN/inf; training stops and the last good checkpoint is kept."""
+
+
+@dataclass
+class UpdateState:
+    """Mutable learner state that persists across iterations (and lives in checkpoints)."""
+
+    optimizer: torch.optim.Optimizer | None
+    value_optimizer: torch.optim.Optimizer | None
+    kl_beta: AdaptiveKLBeta | None = None
+    kl_lr: KLAdaptiveLR | None = None
+    early_stop: KLEarlyStop | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def standardize(x: Tensor, with_mean: bool, eps: float = 1e-8) -> Tensor:
+    """Advantage standardisation (seed 001 section 3.3); optionally divide by std only."""
+    if x.numel() < 2:
+        return x - x.mean() if with_mean else x
+    std = x.std()
+    return ((x - x.mean()) if with_mean else x) / (std + eps)
+
+
+def _minibatch_indices(n: int, r: Recipe, gen_perm: Tensor | None) -> list[Tensor]:
+    u = r.update
+    size = math.ceil(n / u.minibatches) if u.minibatches > 0 else u.minibatch_size
+    perm = gen_perm if gen_perm is not None else torch.randperm(n)
+    return [perm[i : i + size] for i in range(0, n, size)]
+
+
+def _check_finite(name: str, x: Tensor) -> None:
+    if not torch.isfinite(x).all():
+        raise DivergenceError(
+            f"{name} became NaN/inf; training stopped (the last good checkpoint is kept). "
+            "Lower the learning rate, enable code_level.grad_clip, or standardise observations/advantages."
+        )
+
+
+def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> dict[str, float]:
+    """Optimise policy (and value) on one batch; returns the iteration's loss / KL statistics."""
+    dist = model.dist
+    code, obj, tr = r.code_level, r.objective, r.trust_region
+    adv = batch.advantages
+    if code.adv_norm == "batch":
+        adv = standardize(adv, code.adv_norm_mean)
+    joint = r.value.optimizer == "joint"
+    stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
+
+    if tr.kind in ("natural", "trpo"):
+        stats.update(_natural_step(model, batch, adv, r))
+    else:
+        stopped = False
+        n = len(batch)
+        perm_once = torch.randperm(n) if r.update.shuffle == "once" else None
+        for _epoch in range(r.update.epochs):
+            epoch_kls: list[Tensor] = []
+            for idx in _minibatch_indices(n, r, perm_once):
+                mb = batch.index(idx)
+                a = adv[idx]
+                if code.adv_norm == "minibatch":
+                    a = standardize(a, code.adv_norm_mean)
+                if joint:
+                    params, v = model(mb.obs)
+                else:
+                    params, v = model.dist_params(mb.obs), None
+                logp = dist.log_prob(params, mb.actions)
+                entropy = dist.entropy(params).mean()
+                clipfrac = None
+                if obj.kind == "vanilla":
+                    pg = vanilla_pg_loss(logp, a)
+                elif obj.kind == "iwpg":
+                    pg = iwpg_loss(logp, mb.logp, a)
+                elif obj.kind == "clip":
+                    pg, clipfrac = clipped_surrogate_loss(logp, mb.logp, a, obj.clip_eps)
+                else:  # kl_penalty
+                    kl_mb = dist.kl(mb.dist_params, params).mean()
+                    pg = kl_penalty_loss(logp, mb.logp, a, kl_mb, st.kl_beta.beta)
+                loss = pg - code.entropy_coef * entropy
+                if joint:
+                    vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
+                    loss = loss + r.value.coef * vl
+                    stats["value"].append(float(vl.detach()))
+                _check_finite("the loss", loss)
+                st.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                gn = clip_gradients(
+                    code.grad_clip_scope, code.grad_clip, model.policy_parameters(),
+                    model.value_parameters() if joint else None,
+                    (model.policy_modules() + (model.value_modules() if joint else [])),
+                )
+                st.optimizer.step()
+                with torch.no_grad():
+                    log_ratio = logp.detach() - mb.logp
+                    approx_kl = k3_kl(mb.logp, logp.detach()).mean()
+                    epoch_kls.append(approx_kl)
+                    stats["policy"].append(float(pg.detach()))
+                    stats["entropy"].append(float(entropy.detach()))
+                    stats["grad_norm"].append(gn)
+                    stats["clipfrac"].append(
+                        float(clipfrac) if clipfrac is not None else float(((log_ratio.exp() - 1).abs() > obj.clip_eps).float().mean())
+                    )
+                    # per-minibatch KL hooks: rsl_rl's adaptive LR (analytic KL) and SB3's early stop (k3)
+                    if st.kl_lr is not None and st.kl_lr.scope == "minibatch":
+                        kl_now = float(dist.kl(mb.dist_params, params.detach()).mean())
+                        set_lr(st.optimizer, st.kl_lr.step(kl_now, get_lr(st.optimizer)))
+                    if st.early_stop is not None:
+                        if st.early_stop.should_stop(_kl_for_stop(model, mb, params.detach(), logp.detach(), tr), "minibatch"):
+                            stopped = True
+                        elif st.early_stop.scope == "step" and st.early_stop.should_stop(_full_kl(model, batch, tr), "step"):
+                            stopped = True
+                stats["approx_kl"].append(float(approx_kl))
+                if stopped:
+                    break
+            if epoch_kls and not stopped:
+                epoch_kl = float(torch.stack(epoch_kls).mean())
+                if st.kl_lr is not None and st.kl_lr.scope == "epoch":
+                    set_lr(st.optimizer, st.kl_lr.step(epoch_kl, get_lr(st.optimizer)))
+                if st.early_stop is not None and st.early_stop.should_stop(float(epoch_kls[-1]), "epoch"):
+                    stopped = True
+            if stopped:
+                break
+        stats["early_stopped"] = [1.0 if stopped else 0.0]  # type: ignore[list-item]
+        stats["epochs_done"] = [float(_epoch + 1)]  # type: ignore[list-item]
+
+    if not joint:
+        stats["value"] = _value_update(model, batch, r, st)
+
+    with torch.no_grad():
+        params_new = model.dist_params(batch.obs)
+        full_kl = float(dist.kl(batch.dist_params, params_new).mean())
+    if obj.kind == "kl_penalty" and st.kl_beta is not None:
+        st.kl_beta.update(full_kl)
+        stats["kl_beta"] = [st.kl_beta.beta]  # type: ignore[list-item]
+    for p in model.parameters():
+        _check_finite("a model parameter", p.data)
+
+    out = {f"losses/{k}": (sum(v) / len(v)) for k, v in stats.items() if v and k in ("policy", "value", "entropy", "approx_kl", "clipfrac")}
+    out["losses/kl"] = full_kl
+    out["losses/grad_norm"] = sum(stats["grad_norm"]) / len(stats["grad_norm"]) if stats["grad_norm"] else float("nan")
+    var_y = batch.returns.var()
+    out["losses/explained_variance"] = float(1 - (batch.returns - batch.values).var() / var_y) if var_y > 0 else float("nan")
+    for k in ("early_stopped", "epochs_done", "kl_beta"):
+        if k in stats:
+            out[f"trust_region/{k}"] = float(stats[k][0])  # type: ignore[arg-type]
+    for k in ("cg_residual", "step_size", "accepted", "backtracks", "surrogate_improvement"):
+        if k in stats:
+            out[f"trust_region/{k}"] = float(stats[k])  # type: ignore[arg-type]
+    return out
+
+
+def _kl_for_stop(model: ActorCritic, mb: Batch, params: Tensor, logp: Tensor, tr: Any) -> float:
+    if tr.kl_estimator == "k3":
+        return float(k3_kl(mb.logp, logp).mean())
+    return float(model.dist.kl(mb.dist_params, params).mean())
+
+
+def _full_kl(model: ActorCritic, batch: Batch, tr: Any) -> float:
+    """KL(pi_old || pi_new) over the whole batch, after a policy step (sipga's ESC check)."""
+    params = model.dist_params(batch.obs)
+    if tr.kl_estimator == "k3":
+        return float(k3_kl(batch.logp, model.dist.log_prob(params, batch.actions)).mean())
+    return float(model.dist.kl(batch.dist_params, params).mean())
+
+
+def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe) -> dict[str, Any]:
+    """NPG / TRPO on the full batch (Kakade 2001; Schulman et al. 2015)."""
+    dist, tr = model.dist, r.trust_region
+    ent = r.code_level.entropy_coef
+    sub = slice(None, None, tr.fvp_subsample)
+
+    def surrogate() -> Tensor:
+        params = model.dist_params(batch.obs)
+        logp = dist.log_prob(params, batch.actions)
+        s = (torch.exp(logp - batch.logp) * adv).mean()
+        return s + ent * dist.entropy(params).mean() if ent > 0 else s
+
+    def kl() -> Tensor:
+        return dist.kl(batch.dist_params, model.dist_params(batch.obs)).mean()
+
+    def kl_fvp() -> Tensor:
+        return dist.kl(batch.dist_params[sub], model.dist_params(batch.obs[sub])).mean()
+
+    res = natural_gradient_step(
+        [p for p in model.policy_parameters() if p.requires_grad], surrogate, kl, tr.delta,
+        cg_iters=tr.cg_iters, cg_tol=tr.cg_tol, damping=tr.damping, fvp_kl_fn=kl_fvp,
+        line_search=tr.kind == "trpo", max_backtracks=tr.max_backtracks,
+        backtrack_ratio=tr.backtrack_ratio, accept_kl_ratio=tr.accept_kl_ratio,
+    )
+    with torch.no_grad():
+        params = model.dist_params(batch.obs)
+        logp = dist.log_prob(params, batch.actions)
+        pg = -float((torch.exp(logp - batch.logp) * adv).mean())
+        entropy = float(dist.entropy(params).mean())
+    out: dict[str, Any] = {"policy": [pg], "entropy": [entropy], "approx_kl": [res.get("kl", float("nan"))],
+                           "grad_norm": [res.get("grad_norm", float("nan"))]}
+    out.update({k: res[k] for k in ("cg_residual", "step_size", "accepted", "backtracks", "surrogate_improvement") if k in res})
+    return out
+
+
+def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> list[float]:
+    """The separate value optimiser: epochs x minibatches of the value loss (sipga: Adam, 5 x 16)."""
+    vc = r.value
+    n = len(batch)
+    size = math.ceil(n / vc.minibatches)
+    losses: list[float] = []
+    for _ in range(vc.epochs):
+        perm = torch.randperm(n)
+        for i in range(0, n, size):
+            idx = perm[i : i + size]
+            v = model.value(batch.obs[idx])
+            loss = value_loss(vc.loss, v, batch.values[idx], batch.returns[idx], vc.clip_eps, vc.huber_delta, vc.half)
+            _check_finite("the value loss", loss)
+            st.value_optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            if r.code_level.grad_clip > 0 and r.code_level.grad_clip_scope == "per_module":
+                for m in model.value_modules():
+                    torch.nn.utils.clip_grad_norm_(m.parameters(), r.code_level.grad_clip)
+            st.value_optimizer.step()
+            losses.append(float(loss.detach()))
+    return losses

@@ -1,0 +1,118 @@
+"""The actor-critic module: observation normaliser, actor, critic and the action distribution.
+
+The normaliser is a submodule, so its statistics travel with ``state_dict`` (checkpoints) and with
+the exported graph; it is updated only by explicit :meth:`ActorCritic.update_normalizer` calls during
+collection, so evaluation and optimisation see frozen statistics.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from reciperl.nn.distributions import Categorical, DiagGaussian
+from reciperl.nn.init import init_linear
+from reciperl.nn.mlp import mlp
+from reciperl.nn.normalizers import RunningMeanStd
+from reciperl.recipe.config import CodeLevelConfig, NetworkConfig, NoiseConfig
+
+
+class ActorCritic(nn.Module):
+    """Separate (or shared-trunk) MLP actor and critic over a flat observation vector."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        dist: Categorical | DiagGaussian,
+        net: NetworkConfig,
+        noise: NoiseConfig,
+        code: CodeLevelConfig,
+    ) -> None:
+        super().__init__()
+        self.obs_dim = obs_dim
+        self.dist = dist
+        self.shared = net.shared
+        self.obs_norm = RunningMeanStd((obs_dim,), eps=code.obs_norm_eps, clip=code.obs_norm_clip) if code.obs_norm else None
+        out = dist.dim if isinstance(dist, DiagGaussian) else dist.n
+        self.actor_trunk, d = mlp(obs_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
+        self.actor_head = init_linear(nn.Linear(d, out), net.init, net.policy_head_gain, net.zero_bias)
+        if self.shared:
+            self.critic_trunk = None
+        else:
+            self.critic_trunk, d = mlp(obs_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
+        self.critic_head = init_linear(nn.Linear(d, 1), net.init, net.value_head_gain, net.zero_bias)
+        self.std_mode = noise.std_mode
+        self.log_std_min, self.log_std_max = noise.log_std_min, noise.log_std_max
+        if isinstance(dist, DiagGaussian):
+            log_std = torch.full((dist.dim,), math.log(noise.std_init))
+            if noise.std_mode == "learned":
+                self.log_std = nn.Parameter(log_std)
+            else:
+                # fixed / annealed: a buffer the runner sets; it gets no gradient by construction
+                self.register_buffer("log_std", log_std)
+
+    # -- parameter groups (separate optimisers and gradient-clip scopes need them) --
+    def policy_parameters(self) -> list[nn.Parameter]:
+        ps = list(self.actor_trunk.parameters()) + list(self.actor_head.parameters())
+        if isinstance(getattr(self, "log_std", None), nn.Parameter):
+            ps.append(self.log_std)
+        return ps
+
+    def value_parameters(self) -> list[nn.Parameter]:
+        trunk = [] if self.critic_trunk is None else list(self.critic_trunk.parameters())
+        return trunk + list(self.critic_head.parameters())
+
+    def policy_modules(self) -> list[nn.Module]:
+        return [self.actor_trunk, self.actor_head]
+
+    def value_modules(self) -> list[nn.Module]:
+        return ([] if self.critic_trunk is None else [self.critic_trunk]) + [self.critic_head]
+
+    # -- forward pieces --
+    def normalize(self, obs: Tensor) -> Tensor:
+        return obs if self.obs_norm is None else self.obs_norm(obs)
+
+    @torch.no_grad()
+    def update_normalizer(self, obs: Tensor) -> None:
+        if self.obs_norm is not None:
+            self.obs_norm.update(obs)
+
+    def _dist_params(self, h_actor: Tensor) -> Tensor:
+        out = self.actor_head(h_actor)
+        if isinstance(self.dist, DiagGaussian):
+            log_std = self.log_std.clamp(self.log_std_min, self.log_std_max)
+            out = torch.cat([out, log_std.expand_as(out)], -1)
+        return out
+
+    def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
+        """``(distribution parameters, value)`` for a batch of raw observations."""
+        x = self.normalize(obs)
+        h = self.actor_trunk(x)
+        params = self._dist_params(h)
+        hv = h if self.critic_trunk is None else self.critic_trunk(x)
+        return params, self.critic_head(hv).squeeze(-1)
+
+    def dist_params(self, obs: Tensor) -> Tensor:
+        return self._dist_params(self.actor_trunk(self.normalize(obs)))
+
+    def value(self, obs: Tensor) -> Tensor:
+        x = self.normalize(obs)
+        hv = self.actor_trunk(x) if self.critic_trunk is None else self.critic_trunk(x)
+        return self.critic_head(hv).squeeze(-1)
+
+    def act_deterministic(self, obs: Tensor) -> Tensor:
+        """Gaussian mean or categorical argmax: the evaluation and export policy."""
+        return self.dist.mode(self.dist_params(obs))
+
+
+class DeterministicPolicy(nn.Module):
+    """Normaliser + actor + deterministic head as one graph, for export (ONNX / TorchScript)."""
+
+    def __init__(self, model: ActorCritic) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return self.model.act_deterministic(obs)

@@ -1,0 +1,33 @@
+"""Weight initialisation schemes (seed 001 section 3.4: Kaiming-uniform, Glorot, orthogonal)."""
+
+from __future__ import annotations
+
+import math
+
+from torch import nn
+
+INITS = ("kaiming_uniform", "glorot", "orthogonal")
+
+
+def init_linear(layer: nn.Linear, scheme: str, gain: float, zero_bias: bool = True) -> nn.Linear:
+    """Initialise one layer in place.
+
+    - ``kaiming_uniform``: PyTorch's own ``nn.Linear`` default (Kaiming-uniform with a = sqrt(5));
+      ``gain`` is ignored, as in the paper code.
+    - ``glorot``: Xavier-uniform (Glorot & Bengio 2010) scaled by ``gain``.
+    - ``orthogonal``: Saxe et al. 2014, as in CleanRL/SB3 (sqrt 2 hidden, 0.01 policy head, 1 value head).
+    """
+    if scheme == "kaiming_uniform":
+        nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5))
+        if not zero_bias:
+            bound = 1 / math.sqrt(layer.in_features)
+            nn.init.uniform_(layer.bias, -bound, bound)
+    elif scheme == "glorot":
+        nn.init.xavier_uniform_(layer.weight, gain=gain)
+    elif scheme == "orthogonal":
+        nn.init.orthogonal_(layer.weight, gain=gain)
+    else:
+        raise ValueError(f"unknown init '{scheme}'; choose one of {', '.join(INITS)}")
+    if zero_bias:
+        nn.init.zeros_(layer.bias)
+    return layer

@@ -1,0 +1,79 @@
+"""Running-moment normalisers that live inside the model (buffers in ``state_dict``).
+
+Keeping the observation normaliser inside the policy module (as rsl_rl does) means it is saved with
+every checkpoint, frozen for evaluation (updates are explicit calls, never a side effect of forward)
+and exported with the ONNX / TorchScript graph.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+
+class RunningMeanStd(nn.Module):
+    """Streaming mean / variance over the leading batch dimension (Chan et al. 1979 parallel merge)."""
+
+    def __init__(self, shape: tuple[int, ...], eps: float = 1e-8, clip: float = 0.0) -> None:
+        super().__init__()
+        self.eps = eps
+        self.clip = clip
+        # float64 moments: millions of merged samples in float32 drift visibly.
+        self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
+        self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
+        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+
+    @torch.no_grad()
+    def update(self, x: Tensor) -> None:
+        x = x.reshape(-1, *self.mean.shape).to(torch.float64)
+        n = x.shape[0]
+        if n == 0:
+            return
+        b_mean = x.mean(0)
+        b_var = x.var(0, unbiased=False)
+        self.merge(b_mean, b_var, float(n))
+
+    @torch.no_grad()
+    def merge(self, b_mean: Tensor, b_var: Tensor, n: float) -> None:
+        """Merge moments of another batch: the combined mean and population variance, exactly."""
+        tot = self.count + n
+        delta = b_mean - self.mean
+        new_mean = self.mean + delta * (n / tot)
+        m2 = self.var * self.count + b_var * n + delta.pow(2) * self.count * n / tot
+        self.mean.copy_(new_mean)
+        self.var.copy_(m2 / tot)
+        self.count.copy_(tot)
+
+    def forward(self, x: Tensor) -> Tensor:
+        mean = self.mean.to(x.dtype)
+        std = torch.sqrt(self.var + self.eps).to(x.dtype)
+        y = (x - mean) / std
+        if self.clip > 0:
+            y = y.clamp(-self.clip, self.clip)
+        return y
+
+
+class RewardScaler(nn.Module):
+    """Divide rewards by the running std of the discounted return (Engstrom et al. 2020, Alg. 1).
+
+    No mean subtraction (it would change the sign of rewards, hence the optimal policy's incentives);
+    the running return is reset at episode ends, as in SB3's VecNormalize and CleanRL.
+    """
+
+    def __init__(self, num_envs: int, gamma: float, clip: float = 10.0, eps: float = 1e-8) -> None:
+        super().__init__()
+        self.gamma = gamma
+        self.clip = clip
+        self.eps = eps
+        self.rms = RunningMeanStd(())
+        self.register_buffer("ret", torch.zeros(num_envs, dtype=torch.float64))
+
+    @torch.no_grad()
+    def forward(self, reward: Tensor, done: Tensor) -> Tensor:
+        self.ret.mul_(self.gamma).add_(reward.to(torch.float64))
+        self.rms.update(self.ret)
+        scaled = reward / torch.sqrt(self.rms.var + self.eps).to(reward.dtype)
+        self.ret.masked_fill_(done, 0.0)
+        if self.clip > 0:
+            scaled = scaled.clamp(-self.clip, self.clip)
+        return scaled

@@ -1,0 +1,210 @@
+"""The recipe: a frozen, typed dataclass tree with one field per ingredient axis.
+
+Every leaf is addressable by a dotted key (``advantage.lam``), which is the one language spoken by
+CLI overrides, YAML files and sweeps. Each field carries a one-line ``doc`` in its metadata; that
+text is what ``reciperl recipe show`` prints. Validation of values (choices, ranges and impossible
+combinations) lives in :func:`validate` so that every way of building a recipe goes through it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields, is_dataclass
+from typing import Any
+
+
+def _f(default: Any, doc: str, choices: tuple[str, ...] | None = None, **kw: Any) -> Any:
+    """A dataclass field with its one-line doc and, for string enums, its valid choices."""
+    meta = {"doc": doc}
+    if choices is not None:
+        meta["choices"] = choices
+    if isinstance(default, (list, tuple)):
+        return field(default_factory=lambda d=tuple(default): d, metadata=meta, **kw)
+    return field(default=default, metadata=meta, **kw)
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """How experience is collected each iteration."""
+
+    num_envs: int = _f(8, "parallel environment copies")
+    steps_per_env: int = _f(256, "steps collected per environment per iteration (batch = num_envs x steps_per_env)")
+    gamma: float = _f(0.99, "discount factor")
+
+
+@dataclass(frozen=True)
+class ObjectiveConfig:
+    """The policy loss."""
+
+    kind: str = _f("clip", "policy objective", choices=("vanilla", "iwpg", "clip", "kl_penalty"))
+    clip_eps: float = _f(0.2, "PPO clipping range epsilon (kind=clip)")
+    kl_beta: float = _f(1.0, "initial KL penalty coefficient beta (kind=kl_penalty)")
+    kl_target: float = _f(0.01, "KL target for the adaptive beta (kind=kl_penalty)")
+    kl_beta_factor: float = _f(2.0, "multiplier applied to beta when KL leaves [target/1.5, 1.5 target]")
+
+
+@dataclass(frozen=True)
+class TrustRegionConfig:
+    """How the size of a policy step is controlled."""
+
+    kind: str = _f("none", "trust-region mechanism", choices=("none", "early_stop", "natural", "trpo"))
+    target_kl: float = _f(0.01, "KL target for early stopping (kind=early_stop)")
+    scope: str = _f("step", "where early stopping checks KL", choices=("step", "minibatch", "epoch"))
+    kl_estimator: str = _f("analytic", "KL used by early stopping", choices=("analytic", "k3"))
+    threshold: float = _f(1.0, "stop when KL > threshold x target_kl (SB3 uses 1.5)")
+    delta: float = _f(0.01, "KL radius delta of the natural-gradient / TRPO step")
+    cg_iters: int = _f(10, "conjugate-gradient iterations")
+    cg_tol: float = _f(1e-10, "conjugate-gradient residual tolerance")
+    damping: float = _f(0.1, "Fisher damping added as damping * v")
+    fvp_subsample: int = _f(4, "use every k-th observation in the Fisher-vector product (1 = all)")
+    max_backtracks: int = _f(15, "TRPO line-search trials")
+    backtrack_ratio: float = _f(0.8, "TRPO step fraction per trial")
+    accept_kl_ratio: float = _f(1.5, "TRPO accepts a step when mean KL <= ratio x delta")
+
+
+@dataclass(frozen=True)
+class AdvantageConfig:
+    """The advantage estimator and its parameters."""
+
+    kind: str = _f("gae", "advantage estimator", choices=("mc", "td", "gae", "vtrace"))
+    lam: float = _f(0.95, "GAE lambda (kind=gae)")
+    rho_bar: float = _f(1.0, "V-trace importance-weight clip rho-bar")
+    c_bar: float = _f(1.0, "V-trace trace-cutting clip c-bar")
+    baseline: bool = _f(True, "subtract V(s) from the Monte-Carlo return (kind=mc)")
+    truncation: str = _f(
+        "final_obs",
+        "time-limit handling: bootstrap V(final obs) (correct); 'terminal' and 'current_value' are anchor variants",
+        choices=("final_obs", "terminal", "current_value"),
+    )
+
+
+@dataclass(frozen=True)
+class ValueConfig:
+    """The value function's loss and how it is optimised."""
+
+    loss: str = _f("mse", "value loss", choices=("mse", "clipped", "huber"))
+    coef: float = _f(0.5, "value-loss coefficient in the joint loss")
+    half: bool = _f(False, "multiply the squared error by 1/2 inside the loss (CleanRL)")
+    clip_eps: float = _f(0.2, "value clipping range (loss=clipped)")
+    huber_delta: float = _f(1.0, "Huber delta (loss=huber)")
+    optimizer: str = _f("joint", "joint loss with the policy or a separate optimiser", choices=("joint", "separate"))
+    lr: float = _f(1e-3, "learning rate of the separate value optimiser")
+    epochs: int = _f(5, "epochs of the separate value optimiser")
+    minibatches: int = _f(16, "minibatches per epoch of the separate value optimiser")
+
+
+@dataclass(frozen=True)
+class UpdateConfig:
+    """The policy optimisation loop of one iteration."""
+
+    epochs: int = _f(10, "passes over the batch (IWPG's M when minibatches=1)")
+    minibatches: int = _f(4, "minibatches per epoch (0 = use minibatch_size)")
+    minibatch_size: int = _f(0, "samples per minibatch when minibatches=0")
+    shuffle: str = _f("each_epoch", "minibatch permutation", choices=("each_epoch", "once"))
+
+
+@dataclass(frozen=True)
+class CodeLevelConfig:
+    """The code-level ingredients of seed 001 (section 3.3)."""
+
+    obs_norm: bool = _f(False, "observation standardisation with running moments inside the model")
+    obs_norm_clip: float = _f(0.0, "clip standardised observations to +-value (0 = no clip)")
+    obs_norm_eps: float = _f(1e-8, "epsilon added to the variance of the observation normaliser")
+    adv_norm: str = _f("none", "advantage standardisation scope", choices=("none", "batch", "minibatch"))
+    adv_norm_mean: bool = _f(True, "subtract the mean when standardising advantages (false = divide by std only)")
+    reward_scale: bool = _f(False, "divide rewards by the running std of the discounted return")
+    reward_clip: float = _f(10.0, "clip scaled rewards to +-value (0 = no clip)")
+    grad_clip: float = _f(0.0, "max gradient norm (0 = off)")
+    grad_clip_scope: str = _f("global", "parameters the gradient clip covers", choices=("global", "policy", "per_module"))
+    entropy_coef: float = _f(0.0, "entropy bonus coefficient (no effect on a fixed Gaussian std)")
+
+
+@dataclass(frozen=True)
+class NoiseConfig:
+    """Exploration noise of Gaussian policies."""
+
+    std_mode: str = _f("learned", "std parameterisation", choices=("fixed", "annealed", "learned"))
+    std_init: float = _f(1.0, "initial std (fixed value, or annealing start)")
+    std_final: float = _f(0.2, "std at the end of training (std_mode=annealed)")
+    log_std_min: float = _f(-20.0, "clamp of learned log std, lower bound")
+    log_std_max: float = _f(2.0, "clamp of learned log std, upper bound")
+
+
+@dataclass(frozen=True)
+class LRConfig:
+    """Learning rate of the policy (and joint) optimiser."""
+
+    lr: float = _f(3e-4, "initial learning rate")
+    schedule: str = _f("constant", "learning-rate schedule", choices=("constant", "linear", "kl_adaptive"))
+    final: float = _f(0.0, "learning rate at the end of training (schedule=linear)")
+    kl_variant: str = _f("rsl_rl", "KL-adaptive parameterisation", choices=("rsl_rl", "skrl"))
+    kl_target: float = _f(0.01, "KL target of the adaptive schedule")
+    anneal_value: bool = _f(False, "also anneal the separate value optimiser's learning rate")
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    """The optimiser of the policy (and of the joint loss)."""
+
+    kind: str = _f("adam", "optimiser", choices=("adam", "sgd", "rmsprop"))
+    eps: float = _f(1e-8, "Adam / RMSprop epsilon")
+    momentum: float = _f(0.0, "SGD / RMSprop momentum")
+    alpha: float = _f(0.99, "RMSprop smoothing constant")
+
+
+@dataclass(frozen=True)
+class NetworkConfig:
+    """Structural ingredients of the actor-critic."""
+
+    hidden: tuple[int, ...] = _f((64, 64), "hidden layer sizes (actor and critic alike)")
+    activation: str = _f("tanh", "hidden activation", choices=("tanh", "relu", "elu", "leaky_relu", "silu"))
+    init: str = _f("orthogonal", "weight init", choices=("kaiming_uniform", "glorot", "orthogonal"))
+    hidden_gain: float = _f(1.4142135623730951, "orthogonal / Glorot gain of hidden layers")
+    policy_head_gain: float = _f(0.01, "gain of the policy output layer")
+    value_head_gain: float = _f(1.0, "gain of the value output layer")
+    zero_bias: bool = _f(True, "initialise biases to zero")
+    shared: bool = _f(False, "one trunk with two heads instead of separate actor and critic")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Budget, evaluation, checkpoints and runtime."""
+
+    total_steps: int = _f(100_000, "environment steps to train for")
+    eval_every: int = _f(0, "evaluate every this many iterations (0 = only at the end)")
+    eval_episodes: int = _f(10, "episodes per deterministic evaluation")
+    checkpoint_every: int = _f(0, "write a checkpoint every this many iterations (0 = only at the end)")
+    torch_threads: int = _f(1, "torch intra-op threads (1 is fastest for small nets on 2 cores)")
+    device: str = _f("cpu", "torch device")
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """An algorithm as a composition of ingredients."""
+
+    name: str = _f("custom", "preset name this recipe came from")
+    description: str = _f("", "one-line description")
+    rollout: RolloutConfig = _f(RolloutConfig(), "experience collection")
+    objective: ObjectiveConfig = _f(ObjectiveConfig(), "policy objective")
+    trust_region: TrustRegionConfig = _f(TrustRegionConfig(), "trust region")
+    advantage: AdvantageConfig = _f(AdvantageConfig(), "advantage estimator")
+    value: ValueConfig = _f(ValueConfig(), "value function")
+    update: UpdateConfig = _f(UpdateConfig(), "policy update loop")
+    code_level: CodeLevelConfig = _f(CodeLevelConfig(), "code-level ingredients")
+    noise: NoiseConfig = _f(NoiseConfig(), "exploration noise")
+    lr: LRConfig = _f(LRConfig(), "learning rate")
+    optimizer: OptimizerConfig = _f(OptimizerConfig(), "optimiser")
+    network: NetworkConfig = _f(NetworkConfig(), "network")
+    train: TrainConfig = _f(TrainConfig(), "training budget and runtime")
+
+
+def leaves(obj: Any, prefix: str = "") -> dict[str, tuple[Any, Any]]:
+    """All dotted leaf keys of a recipe as ``{key: (value, dataclass Field)}``."""
+    out: dict[str, tuple[Any, Any]] = {}
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        key = f"{prefix}{f.name}"
+        if is_dataclass(v):
+            out.update(leaves(v, key + "."))
+        else:
+            out[key] = (v, f)
+    return out

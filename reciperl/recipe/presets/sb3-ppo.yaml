@@ -1,0 +1,12 @@
+description: "Stable-Baselines3 PPO defaults (parity): 1 x 2048, 10 epochs of 64-sample minibatches, 0.5 MSE, no value clip, bootstrap V(final obs)"
+objective: {kind: clip, clip_eps: 0.2}
+advantage: {kind: gae, lam: 0.95, truncation: final_obs}
+value: {loss: mse, coef: 0.5, half: false, optimizer: joint}
+update: {epochs: 10, minibatches: 0, minibatch_size: 64}
+code_level: {obs_norm: false, adv_norm: minibatch, grad_clip: 0.5, grad_clip_scope: global, entropy_coef: 0.0}
+noise: {std_mode: learned, std_init: 1.0}
+lr: {lr: 3.0e-4, schedule: constant}
+optimizer: {kind: adam, eps: 1.0e-5}
+network: {hidden: [64, 64], activation: tanh, init: orthogonal, policy_head_gain: 0.01, value_head_gain: 1.0}
+rollout: {num_envs: 1, steps_per_env: 2048, gamma: 0.99}
+train: {total_steps: 1000000}

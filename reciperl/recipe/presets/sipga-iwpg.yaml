@@ -1,0 +1,3 @@
+extends: sipga-ppo
+description: "IWPG as in the sipga paper code: M full-batch importance-weighted steps, separate value net"
+objective: {kind: iwpg}

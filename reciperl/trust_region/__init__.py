@@ -1,0 +1,32 @@
+"""Trust-region ingredients: KL measures, KL early stopping (ESC), NPG and TRPO."""
+
+from .conjugate_gradient import conjugate_gradient
+from .early_stop import EARLY_STOP_SCOPES, KLEarlyStop
+from .kl import categorical_kl, gaussian_kl, k1_kl, k3_kl
+from .natural import (
+    fisher_vector_product,
+    flat_grad,
+    flat_params,
+    make_fvp,
+    natural_gradient_step,
+    set_flat_params,
+)
+from .trpo import backtracking_line_search, trpo_step
+
+__all__ = [
+    "categorical_kl",
+    "gaussian_kl",
+    "k1_kl",
+    "k3_kl",
+    "KLEarlyStop",
+    "EARLY_STOP_SCOPES",
+    "conjugate_gradient",
+    "flat_params",
+    "set_flat_params",
+    "flat_grad",
+    "make_fvp",
+    "fisher_vector_product",
+    "natural_gradient_step",
+    "backtracking_line_search",
+    "trpo_step",
+]
