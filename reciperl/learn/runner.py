@@ -104,6 +104,10 @@ class Trainer:
             kl_lr=KLAdaptiveLR(r.lr.kl_variant, r.lr.kl_target) if r.lr.schedule == "kl_adaptive" else None,
             early_stop=KLEarlyStop(r.trust_region.target_kl, r.trust_region.scope, r.trust_region.threshold) if r.trust_region.kind == "early_stop" else None,
         )
+        # each trainer owns its sampling/shuffling RNG, so trainers in one process never interfere
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(seed)
+        self.state.generator = self.generator
         self.reward_scaler = RewardScaler(r.rollout.num_envs, r.rollout.gamma, r.code_level.reward_clip).to(self.device) if r.code_level.reward_scale else None
         T, N = r.rollout.steps_per_env, r.rollout.num_envs
         self.storage = Rollout.allocate(T, N, self.obs_shape, self.dist.action_shape, self.dist.param_dim, self.dist.discrete, self.device)
@@ -158,7 +162,7 @@ class Trainer:
             if obs_norm:
                 m.update_normalizer(obs)
             params, v = m(obs)
-            a = dist.sample(params)
+            a = dist.sample(params, self.generator)
             s.obs[t] = obs
             s.actions[t] = a
             s.logp[t] = dist.log_prob(params, a)
@@ -237,7 +241,7 @@ class Trainer:
             stats["charts/episodic_length"] = float(np.mean(self.recent_lengths))
         if self.recipe.noise.std_mode != "learned" or not self.dist.discrete:
             if not self.dist.discrete:
-                stats["charts/action_std"] = float(self.model.log_std.exp().mean())
+                stats["charts/action_std"] = float(self.model.log_std.detach().exp().mean())
         return stats
 
     # ------------------------------------------------------------------ evaluation
@@ -311,7 +315,7 @@ class Trainer:
             "value_optimizer": st.value_optimizer.state_dict() if st.value_optimizer is not None else None,
             "kl_beta": st.kl_beta.state_dict() if st.kl_beta is not None else None,
             "reward_scaler": self.reward_scaler.state_dict() if self.reward_scaler is not None else None,
-            "rng": {"torch": torch.get_rng_state(), "numpy": _np_state(), "python": _py_state()},
+            "rng": {"generator": self.generator.get_state(), "torch": torch.get_rng_state(), "numpy": _np_state(), "python": _py_state()},
             "env": self.env.state_dict(),
             "obs": self.obs.cpu(),
             "counters": {"global_step": self.global_step, "iteration": self.iteration, "episodes": self.episodes,
@@ -340,6 +344,7 @@ class Trainer:
             self.obs = sd["obs"].to(self.device)
         else:
             self.obs = self.env.reset(seed=self.seed + self.iteration)
+        self.generator.set_state(sd["rng"]["generator"])
         torch.set_rng_state(sd["rng"]["torch"])
         _np_restore(sd["rng"]["numpy"])
         _py_restore(sd["rng"]["python"])

@@ -48,6 +48,7 @@ class UpdateState:
     kl_beta: AdaptiveKLBeta | None = None
     kl_lr: KLAdaptiveLR | None = None
     early_stop: KLEarlyStop | None = None
+    generator: torch.Generator | None = None  # minibatch shuffling; owned by the trainer, saved in checkpoints
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -59,10 +60,9 @@ def standardize(x: Tensor, with_mean: bool, eps: float = 1e-8) -> Tensor:
     return ((x - x.mean()) if with_mean else x) / (std + eps)
 
 
-def _minibatch_indices(n: int, r: Recipe, gen_perm: Tensor | None) -> list[Tensor]:
+def _minibatch_indices(n: int, r: Recipe, perm: Tensor) -> list[Tensor]:
     u = r.update
     size = math.ceil(n / u.minibatches) if u.minibatches > 0 else u.minibatch_size
-    perm = gen_perm if gen_perm is not None else torch.randperm(n)
     return [perm[i : i + size] for i in range(0, n, size)]
 
 
@@ -89,10 +89,11 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> dict
     else:
         stopped = False
         n = len(batch)
-        perm_once = torch.randperm(n) if r.update.shuffle == "once" else None
+        perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
         for _epoch in range(r.update.epochs):
             epoch_kls: list[Tensor] = []
-            for idx in _minibatch_indices(n, r, perm_once):
+            perm = perm_once if perm_once is not None else torch.randperm(n, generator=st.generator)
+            for idx in _minibatch_indices(n, r, perm):
                 mb = batch.index(idx)
                 a = adv[idx]
                 if code.adv_norm == "minibatch":
@@ -242,7 +243,7 @@ def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) 
     size = math.ceil(n / vc.minibatches)
     losses: list[float] = []
     for _ in range(vc.epochs):
-        perm = torch.randperm(n)
+        perm = torch.randperm(n, generator=st.generator)
         for i in range(0, n, size):
             idx = perm[i : i + size]
             v = model.value(batch.obs[idx])

@@ -36,8 +36,8 @@ class Categorical:
         logp = torch.log_softmax(logits, -1)
         return -(logp.exp() * logp).sum(-1)
 
-    def sample(self, logits: Tensor) -> Tensor:
-        return torch.multinomial(torch.softmax(logits, -1), 1).squeeze(-1)
+    def sample(self, logits: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        return torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
 
     def mode(self, logits: Tensor) -> Tensor:
         return logits.argmax(-1)
@@ -68,9 +68,10 @@ class DiagGaussian:
         _, log_std = self.split(params)
         return (log_std + 0.5 + _LOG_SQRT_2PI).sum(-1)
 
-    def sample(self, params: Tensor) -> Tensor:
+    def sample(self, params: Tensor, generator: torch.Generator | None = None) -> Tensor:
         mean, log_std = self.split(params)
-        return mean + torch.exp(log_std) * torch.randn_like(mean)
+        noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        return mean + torch.exp(log_std) * noise
 
     def mode(self, params: Tensor) -> Tensor:
         return self.split(params)[0]

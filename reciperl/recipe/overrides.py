@@ -23,11 +23,11 @@ class RecipeError(ValueError):
 
 
 def _nearest(key: str, candidates: list[str]) -> str:
-    near = difflib.get_close_matches(key, candidates, n=3, cutoff=0.5)
-    if not near:
-        # fall back to keys sharing the last component, e.g. 'lam' -> 'advantage.lam'
-        tail = key.rsplit(".", 1)[-1]
-        near = [c for c in candidates if c.rsplit(".", 1)[-1] == tail][:3]
+    # keys sharing the last component first (e.g. 'lam' -> 'advantage.lam'), then spelling neighbours
+    tail = key.rsplit(".", 1)[-1]
+    near = [c for c in candidates if c.rsplit(".", 1)[-1] == tail]
+    near += [c for c in difflib.get_close_matches(key, candidates, n=3, cutoff=0.5) if c not in near]
+    near = near[:3]
     return f" Did you mean: {', '.join(near)}?" if near else ""
 
 
@@ -155,9 +155,15 @@ def parse_overrides(items: list[str] | None) -> dict[str, Any]:
             raise RecipeError(f"override '{item}' must look like key=value, e.g. advantage.lam=0.9")
         k, v = item.split("=", 1)
         try:
-            out[k.strip()] = yaml.safe_load(v) if v.strip() else ""
+            val = yaml.safe_load(v) if v.strip() else ""
         except yaml.YAMLError:
-            out[k.strip()] = v
+            val = v
+        if isinstance(val, str):  # YAML 1.1 reads '1e-3' as a string
+            try:
+                val = float(val)
+            except ValueError:
+                pass
+        out[k.strip()] = val
     return out
 
 

@@ -1,0 +1,206 @@
+"""``reciperl`` command line: train | eval | resume | play | export | recipe.
+
+Every anticipated failure (bad recipe keys or values, missing runs, corrupt checkpoints, unknown
+environments, divergence) is reported as one ``error: ...`` line naming the fix, exit status 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+SUMMARY_KEYS = ("steps", "wall time", "SPS", "eval return")
+
+
+def _summary(title: str, rows: list[tuple[str, str]]) -> str:
+    w = max(len(k) for k, _ in rows)
+    v = max(len(x) for _, x in rows)
+    line = "+" + "-" * (w + 2) + "+" + "-" * (v + 2) + "+"
+    out = [title, line] + [f"| {k:<{w}} | {x:>{v}} |" for k, x in rows] + [line]
+    return "\n".join(out)
+
+
+def _print_result(res: Any, what: str) -> None:
+    ev = res.eval
+    rows = [
+        ("run", str(res.run_dir) if res.run_dir else "-"),
+        ("recipe", res.trainer.recipe.name),
+        ("env", res.trainer.env_id),
+        ("steps", f"{res.steps:,}"),
+        ("wall time", f"{res.wall_time:.1f} s"),
+        ("SPS", f"{res.sps:,.0f}"),
+        ("eval return", f"{ev['mean_return']:.1f} ± {ev['std_return']:.1f} ({ev['episodes']} det. episodes)"),
+    ]
+    if res.run_dir:
+        rows.append(("curve", str(Path(res.run_dir) / "curve.png")))
+    print(_summary(what, rows))
+
+
+def cmd_train(a: argparse.Namespace) -> int:
+    from reciperl.api import train
+
+    res = train(a.recipe, env=a.env, steps=a.steps, seed=a.seed, name=a.name, overrides=a.set,
+                runs_dir=a.runs_dir, progress=not a.no_progress, eval_episodes=a.eval_episodes)
+    _print_result(res, "training finished")
+    return 0
+
+
+def cmd_resume(a: argparse.Namespace) -> int:
+    from reciperl.api import finish
+    from reciperl.io.rundir import checkpoint_path, resolve_run
+    from reciperl.learn.runner import Trainer
+
+    run_dir = resolve_run(a.run, a.runs_dir)
+    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=not a.no_progress)
+    if a.steps is not None and a.steps < trainer.global_step:
+        raise ValueError(f"--steps {a.steps} is below the {trainer.global_step} steps already done")
+    res = finish(trainer, a.eval_episodes, steps=a.steps)
+    _print_result(res, "resumed run finished")
+    return 0
+
+
+def cmd_eval(a: argparse.Namespace) -> int:
+    from reciperl.api import evaluate
+
+    ev = evaluate(a.run, episodes=a.episodes, seed=a.seed)
+    print(json.dumps({k: v for k, v in ev.items() if k != "returns"}, indent=2))
+    return 0
+
+
+def cmd_play(a: argparse.Namespace) -> int:
+    from reciperl.evaluate.play import play_run
+    from reciperl.io.rundir import resolve_run
+
+    out = play_run(resolve_run(a.run, a.runs_dir), a.gif, episodes=a.episodes, seed=a.seed)
+    print(f"wrote {out['path']} ({out['frames']} frames, returns {out['returns']})")
+    return 0
+
+
+def cmd_export(a: argparse.Namespace) -> int:
+    from reciperl.io.export import export_run
+    from reciperl.io.rundir import resolve_run
+
+    if not (a.onnx or a.torchscript):
+        raise ValueError("choose --onnx and/or --torchscript")
+    for rep in export_run(resolve_run(a.run, a.runs_dir), onnx=a.onnx, torchscript=a.torchscript, out_dir=a.out):
+        print(json.dumps(rep))
+    return 0
+
+
+def cmd_recipe(a: argparse.Namespace) -> int:
+    from reciperl.recipe import diff, load_recipe, preset, preset_names, to_yaml
+    from reciperl.recipe.config import leaves
+
+    if a.action == "list":
+        for n in preset_names():
+            print(f"{n:<24} {preset(n).description}")
+    elif a.action == "show":
+        if not a.names:
+            raise ValueError("usage: reciperl recipe show NAME [--set k=v ...] [--yaml]")
+        r = load_recipe(a.names[0], a.set)
+        if a.yaml:
+            print(to_yaml(r), end="")
+        else:
+            print(f"{r.name}: {r.description}")
+            for k, (v, f) in leaves(r).items():
+                if k in ("name", "description"):
+                    continue
+                choices = f.metadata.get("choices")
+                extra = f"  [{'|'.join(choices)}]" if choices else ""
+                vs = ",".join(map(str, v)) if isinstance(v, tuple) else str(v)
+                print(f"  {k:<30} {vs:<14} {f.metadata.get('doc', '')}{extra}")
+    elif a.action == "diff":
+        if len(a.names) != 2:
+            raise ValueError("usage: reciperl recipe diff A B")
+        ra, rb = load_recipe(a.names[0]), load_recipe(a.names[1])
+        d = diff(ra, rb)
+        if not d:
+            print(f"{a.names[0]} and {a.names[1]} are identical")
+        w = max([len(k) for k, _, _ in d] + [3])
+        for k, va, vb in d:
+            print(f"  {k:<{w}}  {va!s:>16}  ->  {vb!s}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="reciperl", description="On-policy policy-gradient RL as recipes of ingredients.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train a recipe on an environment")
+    t.add_argument("recipe", help="preset name (reciperl recipe list) or a YAML file")
+    t.add_argument("--env", required=True, help="Gymnasium id, e.g. CartPole-v1, Hopper-v5")
+    t.add_argument("--steps", type=int, default=None, help="environment steps (default: the recipe's train.total_steps)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--name", default=None, help="run name under --runs-dir (a suffix is added if taken)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe key, e.g. advantage.lam=0.9")
+    t.add_argument("--eval-episodes", type=int, default=None)
+    t.add_argument("--runs-dir", default="runs")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    r = sub.add_parser("resume", help="continue a run from its last checkpoint")
+    r.add_argument("run")
+    r.add_argument("--steps", type=int, default=None, help="new total step budget (extends the schedules' horizon)")
+    r.add_argument("--eval-episodes", type=int, default=None)
+    r.add_argument("--runs-dir", default="runs")
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=cmd_resume)
+
+    e = sub.add_parser("eval", help="deterministic evaluation of a run; writes eval.json")
+    e.add_argument("run")
+    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--seed", type=int, default=None)
+    e.set_defaults(func=cmd_eval)
+
+    pl = sub.add_parser("play", help="record the deterministic policy as a GIF")
+    pl.add_argument("run")
+    pl.add_argument("--gif", required=True)
+    pl.add_argument("--episodes", type=int, default=1)
+    pl.add_argument("--seed", type=int, default=0)
+    pl.add_argument("--runs-dir", default="runs")
+    pl.set_defaults(func=cmd_play)
+
+    x = sub.add_parser("export", help="export the deterministic policy (normaliser inside) with a parity check")
+    x.add_argument("run")
+    x.add_argument("--onnx", action="store_true")
+    x.add_argument("--torchscript", action="store_true")
+    x.add_argument("--out", default=None, help="output directory (default: the run directory)")
+    x.add_argument("--runs-dir", default="runs")
+    x.set_defaults(func=cmd_export)
+
+    rc = sub.add_parser("recipe", help="list | show NAME | diff A B")
+    rc.add_argument("action", choices=("list", "show", "diff"))
+    rc.add_argument("names", nargs="*")
+    rc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    rc.add_argument("--yaml", action="store_true", help="show as YAML")
+    rc.set_defaults(func=cmd_recipe)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from reciperl.envs.gym_adapter import EnvError
+    from reciperl.io.checkpoint import CheckpointError
+    from reciperl.learn.updater import DivergenceError
+    from reciperl.recipe.overrides import RecipeError
+
+    try:
+        return args.func(args)
+    except (RecipeError, CheckpointError, EnvError, DivergenceError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except ImportError as e:
+        print(f"error: a dependency is missing ({e}); install the matching extra, e.g. pip install -e '.[export]'", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into `head` and closed
+        return 0
+    except KeyboardInterrupt:
+        print("\ninterrupted: a resumable checkpoint was written; continue with `reciperl resume RUN`", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,259 @@
+"""Export the deterministic policy (normaliser + actor + Gaussian mean / categorical argmax).
+
+Both formats take one ``float32`` input ``obs`` of shape ``[batch, obs_dim]`` (dynamic batch) and
+return ``action``: ``float32 [batch, act_dim]`` for Box action spaces, ``int64 [batch]`` for Discrete
+ones. The observation normaliser is part of the graph (its float64 statistics are cast to float32
+inside it), so the exported file consumes raw environment observations.
+
+Every export is checked after writing: 256 observations around the normaliser's statistics go
+through the eager policy and the written artefact, and a mismatch raises :class:`ExportError`.
+
+ONNX uses PyTorch's TorchScript-based exporter (``dynamo=False``): it needs only ``onnx`` for
+checking and ``onnxruntime`` for the parity run. Should that exporter be unavailable (it is
+deprecated upstream), the ``torch.export``-based one is used when ``onnxscript`` is installed.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import warnings
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch import Tensor
+
+from reciperl.nn.actor_critic import ActorCritic, DeterministicPolicy
+
+PARITY_SAMPLES = 256
+CONTINUOUS_TOL = 1e-4
+DISCRETE_AGREEMENT = 0.99
+_INSTALL_HINT = "pip install 'reciperl[export]'"
+
+
+class ExportError(RuntimeError):
+    """A policy cannot be exported, or the exported file does not reproduce the eager policy."""
+
+
+# ---------------------------------------------------------------------------- helpers
+def _cpu_policy(model: ActorCritic) -> DeterministicPolicy:
+    """A frozen CPU copy: exporting neither moves nor switches the mode of the caller's model."""
+    if not isinstance(model, ActorCritic):
+        raise TypeError(f"export needs an ActorCritic, got {type(model).__name__}")
+    m = copy.deepcopy(model).cpu().eval()
+    for p in m.parameters():
+        p.requires_grad_(False)
+    return DeterministicPolicy(m).eval()
+
+
+def _discrete(model: ActorCritic) -> bool:
+    return bool(getattr(model.dist, "discrete", False))
+
+
+def parity_observations(model: ActorCritic, n: int = PARITY_SAMPLES, seed: int = 0) -> Tensor:
+    """``n`` float32 observations spread over twice the normaliser's std around its mean.
+
+    Without a normaliser (or before it has seen data) standard normal samples scaled by 2 are used.
+    """
+    g = torch.Generator().manual_seed(seed)
+    z = torch.randn(n, model.obs_dim, generator=g, dtype=torch.float64)
+    norm = model.obs_norm
+    if norm is not None and float(norm.count) > 0:
+        mean = norm.mean.detach().cpu().to(torch.float64)
+        std = torch.sqrt(norm.var.detach().cpu().to(torch.float64) + norm.eps)
+        x = mean + 2.0 * std * z
+    else:
+        x = 2.0 * z
+    return x.to(torch.float32)
+
+
+def _compare(expected: Tensor, got: Tensor, discrete: bool, path: Path, fmt: str) -> dict[str, Any]:
+    report: dict[str, Any] = {"path": str(path), "format": fmt, "samples": int(expected.shape[0]), "discrete": discrete}
+    if tuple(got.shape) != tuple(expected.shape):
+        raise ExportError(f"{fmt} export {path}: output shape {tuple(got.shape)} != eager {tuple(expected.shape)}")
+    if discrete:
+        agree = float((got.to(torch.int64) == expected.to(torch.int64)).to(torch.float64).mean())
+        report["action_agreement"] = agree
+        if agree < DISCRETE_AGREEMENT:
+            raise ExportError(
+                f"{fmt} export {path} picks the eager policy's action on only {agree:.1%} of "
+                f"{expected.shape[0]} test observations (need >= {DISCRETE_AGREEMENT:.0%})"
+            )
+    else:
+        diff = float((got.to(torch.float64) - expected.to(torch.float64)).abs().max())
+        report["max_abs_diff"] = diff
+        if not diff <= CONTINUOUS_TOL:  # also catches NaN
+            raise ExportError(
+                f"{fmt} export {path} differs from the eager policy by up to {diff:.3g} "
+                f"(tolerance {CONTINUOUS_TOL:g}) on {expected.shape[0]} test observations"
+            )
+    return report
+
+
+def _checked(path: Path, check: Any) -> dict[str, Any]:
+    """Run ``check()``; an artefact that fails its check is deleted so it cannot be deployed by mistake."""
+    try:
+        return check()
+    except ExportError as e:
+        path.unlink(missing_ok=True)
+        raise ExportError(f"{e} (the file was removed)") from None
+
+
+def _prepare_path(path: str | Path) -> Path:
+    path = Path(path)
+    if path.is_dir():
+        raise ExportError(f"{path} is a directory; pass a file path for the exported policy")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+# ---------------------------------------------------------------------------- ONNX
+def _require_onnx() -> tuple[Any, Any]:
+    try:
+        import onnx
+        import onnxruntime
+    except ImportError as e:
+        raise ExportError(f"ONNX export needs onnx and onnxruntime ({e.name or e} is missing): {_INSTALL_HINT}") from None
+    return onnx, onnxruntime
+
+
+def _torch_onnx_export(policy: DeterministicPolicy, dummy: Tensor, path: Path, opset: int) -> str:
+    """Write ``policy`` to ``path``; returns the exporter used ("torchscript" or "dynamo")."""
+    common = dict(input_names=["obs"], output_names=["action"], opset_version=opset)
+    axes = {"obs": {0: "batch"}, "action": {0: "batch"}}
+    has_dynamo_flag = "dynamo" in inspect.signature(torch.onnx.export).parameters
+    errors: list[str] = []
+    # 1. the TorchScript-based exporter: no extra dependency, handles this small graph exactly
+    try:
+        with warnings.catch_warnings():
+            # "legacy exporter" deprecation notices are not actionable for the user here
+            warnings.simplefilter("ignore", DeprecationWarning)
+            warnings.simplefilter("ignore", FutureWarning)
+            warnings.filterwarnings("ignore", message=".*legacy TorchScript-based ONNX export.*")
+            kw: dict[str, Any] = dict(common, dynamic_axes=axes, do_constant_folding=True)
+            if has_dynamo_flag:
+                kw["dynamo"] = False
+            torch.onnx.export(policy, (dummy,), str(path), **kw)
+        return "torchscript"
+    except Exception as e:  # noqa: BLE001 - try the other exporter, report both on failure
+        errors.append(f"TorchScript-based exporter: {type(e).__name__}: {e}")
+    # 2. the torch.export-based exporter (needs onnxscript)
+    if has_dynamo_flag:
+        try:
+            import onnxscript  # noqa: F401
+        except ImportError:
+            errors.append("torch.export-based exporter: needs `pip install onnxscript`")
+        else:
+            try:
+                batch = torch.export.Dim("batch", min=1)
+                prog = torch.onnx.export(
+                    policy, (dummy,), dynamo=True, dynamic_shapes=({0: batch},), external_data=False, **common
+                )
+                prog.save(str(path))
+                return "dynamo"
+            except Exception as e:  # noqa: BLE001
+                errors.append(f"torch.export-based exporter: {type(e).__name__}: {e}")
+    raise ExportError("ONNX export failed with every available exporter:\n  " + "\n  ".join(errors))
+
+
+def export_onnx(model: ActorCritic, path: str | Path, opset: int = 17) -> dict[str, Any]:
+    """Write the deterministic policy as ONNX (input ``obs`` float32 [batch, obs_dim], output ``action``).
+
+    Returns the parity report ``{"path", "format": "onnx", "samples", "max_abs_diff" | "action_agreement", ...}``.
+    """
+    onnx, ort = _require_onnx()
+    path = _prepare_path(path)
+    policy = _cpu_policy(model)
+    discrete = _discrete(policy.model)
+    dummy = parity_observations(policy.model, n=2, seed=1)
+    with torch.no_grad():
+        exporter = _torch_onnx_export(policy, dummy, path, opset)
+    obs = parity_observations(policy.model)
+    with torch.no_grad():
+        expected = policy(obs)
+
+    def check() -> dict[str, Any]:
+        try:
+            onnx.checker.check_model(onnx.load(str(path)))
+        except Exception as e:  # noqa: BLE001
+            raise ExportError(f"the exported ONNX file {path} does not pass onnx.checker: {e}") from None
+        try:
+            sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+            (out,) = sess.run(["action"], {"obs": obs.numpy()})
+        except Exception as e:  # noqa: BLE001
+            raise ExportError(f"onnxruntime cannot run the exported policy {path}: {e}") from None
+        return _compare(expected, torch.from_numpy(out), discrete, path, "onnx")
+
+    report = _checked(path, check)
+    report.update(opset=opset, exporter=exporter)
+    return report
+
+
+# ---------------------------------------------------------------------------- TorchScript
+def export_torchscript(model: ActorCritic, path: str | Path) -> dict[str, Any]:
+    """Write the deterministic policy as a traced TorchScript module (``torch.jit.load`` reads it)."""
+    path = _prepare_path(path)
+    policy = _cpu_policy(model)
+    discrete = _discrete(policy.model)
+    dummy = parity_observations(policy.model, n=2, seed=1)
+    try:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            warnings.simplefilter("ignore", FutureWarning)
+            traced = torch.jit.trace(policy, (dummy,), check_trace=False)
+            traced.save(str(path))
+    except Exception as e:  # noqa: BLE001
+        raise ExportError(f"TorchScript export to {path} failed: {type(e).__name__}: {e}") from None
+
+    obs = parity_observations(policy.model)
+
+    def check() -> dict[str, Any]:
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)
+            warnings.simplefilter("ignore", FutureWarning)
+            expected = policy(obs)
+            try:
+                got = torch.jit.load(str(path), map_location="cpu")(obs)
+            except Exception as e:  # noqa: BLE001
+                raise ExportError(f"the exported TorchScript file {path} cannot be loaded and run: {e}") from None
+        return _compare(expected, got, discrete, path, "torchscript")
+
+    return _checked(path, check)
+
+
+# ---------------------------------------------------------------------------- run directories
+def export_run(
+    run_dir: str | Path,
+    onnx: bool = True,
+    torchscript: bool = True,
+    out_dir: str | Path | None = None,
+    opset: int = 17,
+    env: Any = None,
+) -> list[dict[str, Any]]:
+    """Export ``run_dir/checkpoints/last.pt`` to ``policy.onnx`` / ``policy.pt`` (in ``out_dir`` or the run dir).
+
+    ``env`` is only needed for runs trained on a custom (non-registered) environment factory.
+    Returns one parity report per written file.
+    """
+    from reciperl.io.rundir import checkpoint_path
+    from reciperl.learn.runner import Trainer
+
+    if not (onnx or torchscript):
+        raise ValueError("nothing to export: enable onnx and/or torchscript")
+    run_dir = Path(run_dir)
+    if onnx:
+        _require_onnx()  # fail before the (slower) checkpoint load
+    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), env=env)
+    try:
+        dest = Path(out_dir) if out_dir is not None else run_dir
+        reports: list[dict[str, Any]] = []
+        if onnx:
+            reports.append(export_onnx(trainer.model, dest / "policy.onnx", opset=opset))
+        if torchscript:
+            reports.append(export_torchscript(trainer.model, dest / "policy.pt"))
+    finally:
+        close = getattr(trainer.env, "close", None)
+        if close is not None:
+            close()
+    return reports

@@ -1,0 +1,178 @@
+"""ONNX / TorchScript export: parity, dtypes, dynamic batch, normaliser inside the graph, errors."""
+
+from __future__ import annotations
+
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from reciperl.io.checkpoint import CheckpointError
+from reciperl.io.export import ExportError, export_onnx, export_run, export_torchscript, parity_observations
+from reciperl.learn.runner import Trainer
+from reciperl.nn.actor_critic import DeterministicPolicy
+from reciperl.recipe import load_recipe
+
+ort = pytest.importorskip("onnxruntime")
+onnx = pytest.importorskip("onnx")
+
+pytestmark = pytest.mark.filterwarnings("ignore:`torch.jit.load` is deprecated:DeprecationWarning")
+
+SMALL = {"train.total_steps": 256, "rollout.num_envs": 2, "rollout.steps_per_env": 64, "code_level.obs_norm": True}
+
+
+def _train(env_id: str, run_dir=None) -> Trainer:
+    t = Trainer(load_recipe("ppo", dict(SMALL)), env_id, run_dir=run_dir)
+    t.learn()
+    return t
+
+
+@pytest.fixture(scope="module")
+def cartpole() -> Trainer:
+    return _train("CartPole-v1")
+
+
+@pytest.fixture(scope="module")
+def pendulum() -> Trainer:
+    return _train("Pendulum-v1")
+
+
+def _eager(model, obs: torch.Tensor) -> torch.Tensor:
+    with torch.no_grad():
+        return DeterministicPolicy(model).eval()(obs)
+
+
+def _onnx_run(path, obs: torch.Tensor) -> np.ndarray:
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    return sess.run(["action"], {"obs": obs.numpy()})[0]
+
+
+@pytest.mark.parametrize("which", ["cartpole", "pendulum"])
+def test_onnx_parity_dtypes_and_dynamic_batch(which, request, tmp_path):
+    t = request.getfixturevalue(which)
+    model = t.model
+    assert model.obs_norm is not None and float(model.obs_norm.count) > 0
+    discrete = which == "cartpole"
+    rep = export_onnx(model, tmp_path / "sub" / "p.onnx")
+    assert rep["format"] == "onnx" and rep["samples"] == 256 and rep["path"] == str(tmp_path / "sub" / "p.onnx")
+    if discrete:
+        assert rep["action_agreement"] >= 0.99
+    else:
+        assert rep["max_abs_diff"] <= 1e-4
+    m = onnx.load(rep["path"])
+    onnx.checker.check_model(m)
+    sess = ort.InferenceSession(rep["path"], providers=["CPUExecutionProvider"])
+    (inp,), (out,) = sess.get_inputs(), sess.get_outputs()
+    assert (inp.name, inp.type) == ("obs", "tensor(float)")
+    assert inp.shape[1] == model.obs_dim and not isinstance(inp.shape[0], int)  # symbolic batch axis
+    assert out.name == "action"
+    assert out.type == ("tensor(int64)" if discrete else "tensor(float)")
+    for n in (1, 7):
+        obs = parity_observations(model, n=n, seed=5)
+        got = _onnx_run(rep["path"], obs)
+        want = _eager(model, obs).numpy()
+        assert got.shape == want.shape == ((n,) if discrete else (n, 1))
+        if discrete:
+            np.testing.assert_array_equal(got, want)
+        else:
+            np.testing.assert_allclose(got, want, atol=1e-5, rtol=0)
+
+
+@pytest.mark.parametrize("which", ["cartpole", "pendulum"])
+def test_torchscript_parity(which, request, tmp_path):
+    t = request.getfixturevalue(which)
+    rep = export_torchscript(t.model, tmp_path / "p.pt")
+    assert rep["format"] == "torchscript" and rep["samples"] == 256
+    key = "action_agreement" if which == "cartpole" else "max_abs_diff"
+    assert key in rep
+    loaded = torch.jit.load(rep["path"])
+    obs = parity_observations(t.model, n=3, seed=9)
+    got = loaded(obs)
+    want = _eager(t.model, obs)
+    assert got.dtype == want.dtype and got.shape == want.shape
+    torch.testing.assert_close(got, want, atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize("which", ["cartpole", "pendulum"])
+def test_normaliser_is_inside_the_exported_graph(which, request, tmp_path):
+    t = request.getfixturevalue(which)
+    model = t.model
+    onnx_rep = export_onnx(model, tmp_path / "p.onnx")
+    ts_rep = export_torchscript(model, tmp_path / "p.pt")
+    obs = parity_observations(model, n=256, seed=3)
+    before = _eager(model, obs)
+    saved = {k: v.clone() for k, v in model.obs_norm.state_dict().items()}
+    try:
+        std = model.obs_norm.var.sqrt()
+        model.obs_norm.mean.add_(3.0 * std)
+        model.obs_norm.var.mul_(9.0)
+        after = _eager(model, obs)
+        if which == "cartpole":
+            assert (after != before).any()
+        else:
+            assert (after - before).abs().max() > 1e-3
+        onnx_out = torch.from_numpy(_onnx_run(onnx_rep["path"], obs))
+        ts_out = torch.jit.load(ts_rep["path"])(obs)
+        for out in (onnx_out, ts_out):
+            torch.testing.assert_close(out, before, atol=1e-5, rtol=0)
+    finally:
+        model.obs_norm.load_state_dict(saved)
+
+
+def test_export_leaves_model_untouched(cartpole, tmp_path):
+    model = cartpole.model
+    model.train()
+    sd = {k: v.clone() for k, v in model.state_dict().items()}
+    export_onnx(model, tmp_path / "p.onnx")
+    export_torchscript(model, tmp_path / "p.pt")
+    assert model.training
+    for k, v in model.state_dict().items():
+        assert torch.equal(v, sd[k]) and v.dtype == sd[k].dtype
+
+
+def test_export_run_writes_files(tmp_path):
+    run = tmp_path / "run"
+    _train("CartPole-v1", run_dir=run)
+    reps = export_run(run, onnx=True, torchscript=True)
+    assert [r["format"] for r in reps] == ["onnx", "torchscript"]
+    assert (run / "policy.onnx").is_file() and (run / "policy.pt").is_file()
+    out = tmp_path / "out"
+    reps = export_run(run, onnx=False, torchscript=True, out_dir=out)
+    assert len(reps) == 1 and (out / "policy.pt").is_file() and not (out / "policy.onnx").exists()
+    with pytest.raises(ValueError):
+        export_run(run, onnx=False, torchscript=False)
+
+
+def test_export_run_missing_checkpoint(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist"):
+        export_run(tmp_path / "no_such_run", onnx=False, torchscript=True)
+    (tmp_path / "empty_run" / "checkpoints").mkdir(parents=True)
+    with pytest.raises(CheckpointError, match="last.pt"):
+        export_run(tmp_path / "empty_run", onnx=True, torchscript=False)
+
+
+def test_missing_onnxruntime_is_an_export_error(cartpole, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "onnxruntime", None)  # makes `import onnxruntime` raise ImportError
+    with pytest.raises(ExportError, match=r"reciperl\[export\]"):
+        export_onnx(cartpole.model, tmp_path / "p.onnx")
+    assert not (tmp_path / "p.onnx").exists()
+
+
+@pytest.mark.parametrize("which", ["cartpole", "pendulum"])
+def test_parity_failure_raises_and_removes_the_file(which, request, tmp_path, monkeypatch):
+    import importlib
+
+    mod = importlib.import_module("reciperl.io.export")
+    monkeypatch.setattr(mod, "CONTINUOUS_TOL", -1.0)  # no difference is small enough
+    monkeypatch.setattr(mod, "DISCRETE_AGREEMENT", 1.01)  # no agreement is high enough
+    model = request.getfixturevalue(which).model
+    for fn, name in ((export_onnx, "p.onnx"), (export_torchscript, "p.pt")):
+        with pytest.raises(ExportError, match="removed"):
+            fn(model, tmp_path / name)
+        assert not (tmp_path / name).exists()
+
+
+def test_directory_path_is_refused(cartpole, tmp_path):
+    with pytest.raises(ExportError, match="directory"):
+        export_torchscript(cartpole.model, tmp_path)
