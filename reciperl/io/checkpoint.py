@@ -43,6 +43,9 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{path} is a directory; pass a checkpoint file (or a run directory to `reciperl resume`)")
     if path.stat().st_size == 0:
         raise CheckpointError(f"checkpoint {path} is empty (the write was interrupted?); use an earlier checkpoint")
+    if not zipfile.is_zipfile(path):
+        # torch.save writes a zip archive; anything else is damaged or some other format
+        raise CheckpointError(f"checkpoint {path} is corrupt or truncated, or not a torch checkpoint at all; use an earlier checkpoint")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:

@@ -14,14 +14,15 @@ from torch import Tensor, nn
 class RunningMeanStd(nn.Module):
     """Streaming mean / variance over the leading batch dimension (Chan et al. 1979 parallel merge)."""
 
-    def __init__(self, shape: tuple[int, ...], eps: float = 1e-8, clip: float = 0.0) -> None:
+    def __init__(self, shape: tuple[int, ...], eps: float = 1e-8, clip: float = 0.0, prior_count: float = 1e-4) -> None:
         super().__init__()
         self.eps = eps
         self.clip = clip
         # float64 moments: millions of merged samples in float32 drift visibly.
         self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
         self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
-        self.register_buffer("count", torch.zeros((), dtype=torch.float64))
+        # a tiny prior of (mean 0, var 1) as in SB3: the first one-sample batch does not give var 0
+        self.register_buffer("count", torch.full((), prior_count, dtype=torch.float64))
 
     @torch.no_grad()
     def update(self, x: Tensor) -> None:

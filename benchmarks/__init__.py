@@ -1,0 +1,1 @@
+"""Benchmarks of reciperl against Stable-Baselines3 (not part of the installed package)."""

@@ -1,0 +1,63 @@
+"""The Gymnasium adapter: same-step auto-reset, final observations, episode statistics, state."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from reciperl.envs.gym_adapter import EnvError, GymVecEnv
+
+
+def test_matches_independent_gym_envs_with_final_obs():
+    v = GymVecEnv("CartPole-v1", 3)
+    obs = v.reset(seed=10)
+    refs = [gym.make("CartPole-v1") for _ in range(3)]
+    ref_obs = [e.reset(seed=10 + i)[0] for i, e in enumerate(refs)]
+    assert np.allclose(obs.numpy(), np.stack(ref_obs))
+    rets = np.zeros(3)
+    for t in range(300):
+        a = torch.tensor([t % 2, (t // 3) % 2, 1 if t % 5 else 0])
+        obs, rew, term, trunc, info = v.step(a)
+        for i, e in enumerate(refs):
+            o, r, te, tr, _ = e.step(int(a[i]))
+            rets[i] += r
+            assert rew[i] == r and term[i] == te and trunc[i] == tr
+            if te or tr:
+                assert np.allclose(info["final_obs"][i].numpy(), o)
+                assert info["done"][i] and info["episode_return"][i] == rets[i]
+                rets[i] = 0
+                o, _ = e.reset()
+            assert np.allclose(obs[i].numpy(), o)
+
+
+def test_box_actions_are_clipped_at_the_boundary():
+    v = GymVecEnv("Pendulum-v1", 1)
+    v.reset(seed=0)
+    e = gym.make("Pendulum-v1")
+    e.reset(seed=0)
+    _, r, *_ = v.step(torch.tensor([[50.0]]))
+    _, r_ref, *_ = e.step(np.array([2.0], dtype=np.float32))
+    assert np.isclose(r.item(), r_ref)
+
+
+def test_state_round_trip_classic_control():
+    v = GymVecEnv("CartPole-v1", 2)
+    v.reset(seed=0)
+    for _ in range(5):
+        v.step(torch.tensor([0, 1]))
+    sd = v.state_dict()
+    w = GymVecEnv("CartPole-v1", 2)
+    w.reset(seed=99)
+    assert w.load_state_dict(sd)
+    for t in range(60):
+        a = torch.tensor([t % 2, 1])
+        o1, r1, te1, tr1, _ = v.step(a)
+        o2, r2, te2, tr2, _ = w.step(a)
+        assert torch.equal(o1, o2) and torch.equal(te1, te2)
+
+
+def test_unknown_env_and_unsupported_spaces():
+    with pytest.raises(EnvError, match="unknown environment"):
+        GymVecEnv("NoSuchEnv-v0", 1)
+    with pytest.raises(EnvError, match="not a Box"):
+        GymVecEnv("Blackjack-v1", 1)

@@ -1,0 +1,67 @@
+"""The command line: train -> eval -> resume -> export -> play, recipe commands, clear errors."""
+
+import json
+
+import pytest
+
+from reciperl.cli import main
+
+FAST = ["--set", "rollout.num_envs=2", "--set", "rollout.steps_per_env=64", "--set", "update.epochs=2"]
+
+
+def test_train_eval_resume_export_play(tmp_path, capsys):
+    runs = str(tmp_path / "runs")
+    assert main(["train", "ppo", "--env", "CartPole-v1", "--steps", "256", "--name", "r", "--runs-dir", runs,
+                 "--no-progress", "--eval-episodes", "2"] + FAST) == 0
+    out = capsys.readouterr().out
+    assert "SPS" in out and "eval return" in out and "curve.png" in out
+    run = tmp_path / "runs" / "r"
+    for f in ("recipe.yaml", "metrics.csv", "eval.json", "curve.png", "checkpoints/last.pt"):
+        assert (run / f).exists(), f
+    assert main(["eval", str(run), "--episodes", "3"]) == 0
+    ev = json.loads((run / "eval.json").read_text())
+    assert ev["episodes"] == 3 and {"mean_return", "std_return"} <= set(ev)
+    assert main(["resume", str(run), "--steps", "512", "--no-progress", "--eval-episodes", "2"]) == 0
+    assert "512" in capsys.readouterr().out
+    assert main(["export", str(run), "--onnx", "--torchscript"]) == 0
+    assert (run / "policy.onnx").exists() and (run / "policy.pt").exists()
+    assert main(["play", str(run), "--gif", str(tmp_path / "p.gif")]) == 0
+    assert (tmp_path / "p.gif").stat().st_size > 0
+    # the same name again never overwrites
+    assert main(["train", "ppo", "--env", "CartPole-v1", "--steps", "128", "--name", "r", "--runs-dir", runs,
+                 "--no-progress", "--eval-episodes", "1"] + FAST) == 0
+    assert (tmp_path / "runs" / "r-1").is_dir()
+
+
+def test_recipe_commands(capsys):
+    assert main(["recipe", "list"]) == 0
+    out = capsys.readouterr().out
+    assert "trpo" in out and "sipga-ppo" in out
+    assert main(["recipe", "show", "trpo"]) == 0
+    assert "trust_region.delta" in capsys.readouterr().out
+    assert main(["recipe", "diff", "npg", "trpo"]) == 0
+    assert "trust_region.kind" in capsys.readouterr().out
+    assert main(["recipe", "show", "ppo", "--yaml", "--set", "advantage.lam=0.5"]) == 0
+    assert "lam: 0.5" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("argv, msg", [
+    (["train", "ppo", "--env", "CartPole-v1", "--set", "advantage.lamda=1"], "Did you mean: advantage.lam"),
+    (["train", "nope", "--env", "CartPole-v1"], "unknown recipe 'nope'"),
+    (["train", "ppo", "--env", "NoSuchEnv-v0", "--steps", "10"], "unknown environment"),
+    (["eval", "/nonexistent/run"], "does not exist"),
+    (["resume", "/nonexistent/run"], "does not exist"),
+    (["recipe", "diff", "ppo"], "usage"),
+])
+def test_bad_input_is_one_clear_line(argv, msg, capsys, tmp_path):
+    assert main(argv + (["--runs-dir", str(tmp_path)] if argv[0] == "train" else [])) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and msg in err and "Traceback" not in err
+
+
+def test_corrupt_checkpoint_via_cli(tmp_path, capsys):
+    run = tmp_path / "bad"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.pt").write_bytes(b"junk")
+    assert main(["eval", str(run)]) == 2
+    assert "corrupt or truncated" in capsys.readouterr().err
