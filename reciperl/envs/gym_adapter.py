@@ -71,12 +71,18 @@ class GymVecEnv:
         self._ep_ret = np.zeros(num_envs, dtype=np.float64)
         self._ep_len = np.zeros(num_envs, dtype=np.int64)
         self._discrete = isinstance(act_space, gym.spaces.Discrete)
+        # Step the base env directly when gym.make added only its standard wrappers: the time
+        # limit is then kept here (same rule as TimeLimit: truncate once elapsed >= max steps),
+        # which removes three Python wrapper calls per env step. Reset still goes through them.
+        self._fast = [_peel_standard_wrappers(e) for e in self.envs]
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
         if not self._discrete:
             self._low, self._high = act_space.low, act_space.high
 
     def reset(self, seed: int | None = None) -> Tensor:
         for i, e in enumerate(self.envs):
             o, _ = e.reset(seed=None if seed is None else seed + i)
+            self._elapsed[i] = 0
             # seed the action space too, so anything sampling from it is reproducible
             e.action_space.seed(None if seed is None else seed + i)
             self._obs[i] = o
@@ -91,27 +97,36 @@ class GymVecEnv:
         acts = actions.detach().cpu().numpy()
         if not self._discrete:
             acts = np.clip(acts, self._low, self._high)
+        self._elapsed += 1
         for i, e in enumerate(self.envs):
             a = int(acts[i]) if self._discrete else acts[i]
-            o, r, te, tr, _ = e.step(a)
+            fast = self._fast[i]
+            if fast is None:
+                o, r, te, tr, _ = e.step(a)
+            else:
+                o, r, te, tr, _ = fast[0].step(a)
+                tr = tr or (fast[1] is not None and self._elapsed[i] >= fast[1])
             self._rew[i] = r
             self._term[i] = te
             self._trunc[i] = tr
             if te or tr:
                 self._final[i] = o
                 o, _ = e.reset()
+                self._elapsed[i] = 0
             self._obs[i] = o
         self._ep_ret += self._rew
         self._ep_len += 1
         done = self._term | self._trunc
-        info: dict[str, Any] = {
-            "final_obs": self._to_torch(self._final),
-            "done": torch.as_tensor(done.copy(), device=self.device),
-            "episode_return": torch.as_tensor(self._ep_ret.copy(), device=self.device),
-            "episode_length": torch.as_tensor(self._ep_len.copy(), device=self.device),
-        }
-        self._ep_ret[done] = 0
-        self._ep_len[done] = 0
+        info: dict[str, Any] = {}
+        if done.any():  # the episode keys are present only on steps where some episode ended
+            info = {
+                "final_obs": self._to_torch(self._final),
+                "done": torch.as_tensor(done.copy(), device=self.device),
+                "episode_return": torch.as_tensor(self._ep_ret.copy(), device=self.device),
+                "episode_length": torch.as_tensor(self._ep_len.copy(), device=self.device),
+            }
+            self._ep_ret[done] = 0
+            self._ep_len[done] = 0
         return (
             self._to_torch(self._obs),
             torch.as_tensor(self._rew.copy(), device=self.device, dtype=self.dtype),
@@ -124,9 +139,10 @@ class GymVecEnv:
     def state_dict(self) -> dict[str, Any]:
         """Per-copy simulator state, RNG state and time-limit counter (classic control and MuJoCo)."""
         copies = []
-        for e in self.envs:
+        for i, e in enumerate(self.envs):
             u = e.unwrapped
-            c: dict[str, Any] = {"rng": _rng_state(u.np_random), "elapsed": _elapsed(e)}
+            elapsed = int(self._elapsed[i]) if self._fast[i] is not None else _elapsed(e)
+            c: dict[str, Any] = {"rng": _rng_state(u.np_random), "elapsed": elapsed}
             if hasattr(u, "data") and hasattr(u, "set_state"):  # MuJoCo
                 c["qpos"] = torch.as_tensor(np.array(u.data.qpos))
                 c["qvel"] = torch.as_tensor(np.array(u.data.qvel))
@@ -155,10 +171,11 @@ class GymVecEnv:
                 stacklevel=2,
             )
             return False
-        for e, c in zip(self.envs, state["copies"]):
+        for i, (e, c) in enumerate(zip(self.envs, state["copies"])):
             u = e.unwrapped
             u.np_random.bit_generator.state = _rng_from(c["rng"])
             _set_elapsed(e, c["elapsed"])
+            self._elapsed[i] = c["elapsed"] or 0
             if "qpos" in c:
                 u.set_state(c["qpos"].numpy(), c["qvel"].numpy())
                 u.data.time = c["time"]
@@ -181,6 +198,26 @@ class GymVecEnv:
     def close(self) -> None:
         for e in self.envs:
             e.close()
+
+
+_STANDARD_WRAPPERS = (gym.wrappers.TimeLimit, gym.wrappers.OrderEnforcing, gym.wrappers.PassiveEnvChecker)
+
+
+def _peel_standard_wrappers(env: gym.Env) -> tuple[gym.Env, int | None] | None:
+    """``(base env, max episode steps)`` if ``env`` is only gym.make's standard wrappers, else None.
+
+    The env checker and order enforcement act on the first calls only (reset still goes through
+    them); any other wrapper (user or registry supplied) keeps the full wrapped step.
+    """
+    max_steps = None
+    e = env
+    while isinstance(e, gym.Wrapper):
+        if not isinstance(e, _STANDARD_WRAPPERS) or type(e) not in _STANDARD_WRAPPERS:
+            return None
+        if isinstance(e, gym.wrappers.TimeLimit):
+            max_steps = e._max_episode_steps
+        e = e.env
+    return e, max_steps
 
 
 def _rng_state(rng: np.random.Generator) -> dict[str, Any]:

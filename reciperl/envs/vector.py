@@ -5,7 +5,8 @@
 first observation of the next episode where ``terminated | truncated``, and ``info["final_obs"]``
 holds the last observation of the finished episode (needed to bootstrap truncations correctly).
 ``info["episode_return"]`` / ``info["episode_length"]`` carry the finished episodes' statistics at
-the done indices (``info["done"]`` is the mask).
+the done indices (``info["done"]`` is the mask). These four keys are present only on steps where at
+least one episode ended, so the common step allocates nothing for them.
 """
 
 from __future__ import annotations

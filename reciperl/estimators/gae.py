@@ -8,6 +8,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from reciperl.estimators.scan import reverse_scan
+
 # Input helpers shared by all estimators (td, mc, vtrace import them from here).
 
 
@@ -78,11 +80,6 @@ def gae(rewards: Tensor, values: Tensor, next_values: Tensor, terminated: Tensor
     not_term = not_mask(terminated, rewards)
     not_done = not_mask(episode_boundaries(terminated, dones), rewards)
     deltas = rewards + gamma * not_term * next_values - values
-    advantages = torch.empty_like(deltas)
     # A_T = 0: beyond the rollout the bootstrap already sits inside delta_{T-1} via next_values.
-    running = torch.zeros_like(deltas[0])
-    # A reverse loop over time only; all environments are updated at once.
-    for t in range(deltas.shape[0] - 1, -1, -1):
-        running = deltas[t] + (gamma * lam) * not_done[t] * running
-        advantages[t] = running
+    advantages = reverse_scan(deltas, (gamma * lam) * not_done)
     return advantages, advantages + values

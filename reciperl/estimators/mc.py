@@ -5,6 +5,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
+from reciperl.estimators.scan import reverse_scan
+
 from reciperl.estimators.gae import check_inputs, episode_boundaries, not_mask
 
 
@@ -36,12 +38,12 @@ def monte_carlo(rewards: Tensor, values: Tensor, next_values: Tensor, terminated
     not_done = not_mask(boundary, rewards)
     # (done and not term): the truncation steps, which bootstrap from V(final obs).
     trunc = (boundary & ~terminated.to(device=boundary.device, dtype=torch.bool)).to(rewards.dtype)
-    T = rewards.shape[0]
-    returns = torch.empty_like(rewards)
-    # G_T: value of obs_T past the rollout cut (or nothing at all for pure REINFORCE).
-    running = next_values[T - 1].clone() if bootstrap else torch.zeros_like(rewards[0])
-    for t in range(T - 1, -1, -1):
-        running = rewards[t] + gamma * (not_done[t] * running + trunc[t] * next_values[t])
-        returns[t] = running
+    # G_t = [r_t + γ·trunc_t·V(final obs)] + γ(1 − done_t)·G_{t+1}, a reverse scan; the rollout cut
+    # contributes γ(1 − done_{T−1})·G_T with G_T = V(obs_T) (or nothing for pure REINFORCE).
+    x = rewards + gamma * trunc * next_values
+    if bootstrap:
+        x = x.clone()
+        x[-1] += gamma * not_done[-1] * next_values[-1]
+    returns = reverse_scan(x, gamma * not_done)
     advantages = returns - values if baseline else returns.clone()
     return advantages, returns

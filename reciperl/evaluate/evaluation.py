@@ -37,8 +37,8 @@ def evaluate_policy(model: ActorCritic, env: VecEnv, episodes: int, seed: int, d
             else:
                 a = model.dist.sample(model.dist_params(obs))
             obs, _, _, _, info = env.step(a)
-            d = info["done"].cpu().numpy()
-            if d.any():
+            if "done" in info:
+                d = info["done"].cpu().numpy()
                 er = info["episode_return"].cpu().numpy()
                 el = info["episode_length"].cpu().numpy()
                 for i in np.flatnonzero(d):

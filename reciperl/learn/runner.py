@@ -152,49 +152,50 @@ class Trainer:
     # ------------------------------------------------------------------ collection
     @torch.no_grad()
     def collect(self) -> Rollout:
+        """Step the envs for one rollout; only the actor runs per step.
+
+        Behaviour log-probs, distribution parameters and values are computed afterwards in one
+        batched forward: the policy does not change during collection, so this is the same
+        quantity, and with observation standardisation it is sipga's re-normalisation with
+        end-of-rollout statistics (importance ratios then start at exactly 1).
+        """
         s, m, dist = self.storage, self.model, self.dist
         obs_norm = m.obs_norm is not None
         final_idx: list[tuple[int, Tensor]] = []
         obs = self.obs
-        for t in range(self.recipe.rollout.steps_per_env):
-            if not torch.isfinite(obs).all():
-                raise DivergenceError(f"{self.env_id} returned a NaN/inf observation at step {self.global_step}; check the environment")
+        T, N = self.recipe.rollout.steps_per_env, self.recipe.rollout.num_envs
+        for t in range(T):
             if obs_norm:
                 m.update_normalizer(obs)
-            params, v = m(obs)
-            a = dist.sample(params, self.generator)
+            a = dist.sample(m.dist_params(obs), self.generator)
             s.obs[t] = obs
             s.actions[t] = a
-            s.logp[t] = dist.log_prob(params, a)
-            s.dist_params[t] = params
-            s.values[t] = v
             obs, rew, term, trunc, info = self.env.step(a)
-            done = term | trunc
             if self.reward_scaler is not None:
-                rew = self.reward_scaler(rew, done)
+                rew = self.reward_scaler(rew, term | trunc)
             s.rewards[t] = rew
             s.terminated[t] = term
             s.truncated[t] = trunc
-            if done.any():
+            if "final_obs" in info:  # some episode ended at this step
                 s.final_obs[t] = info["final_obs"]
                 if trunc.any():
                     final_idx.append((t, trunc.nonzero().squeeze(-1)))
                 d = info["done"].cpu()
                 rets = info["episode_return"].cpu()[d].tolist()
-                lens = info["episode_length"].cpu()[d].tolist()
                 self.recent_returns.extend(rets)
-                self.recent_lengths.extend(lens)
+                self.recent_lengths.extend(info["episode_length"].cpu()[d].tolist())
                 self.episodes += len(rets)
         self.obs = obs
-        T = self.recipe.rollout.steps_per_env
-        if obs_norm:
-            # sipga: re-normalise the batch with end-of-rollout statistics, so the behaviour
-            # log-probs, values and the update all see one normaliser (importance ratios start at 1)
-            flat = s.obs.reshape(T * s.obs.shape[1], -1)
-            params, v = m(flat)
-            s.dist_params.copy_(params.reshape(s.dist_params.shape))
-            s.logp.copy_(dist.log_prob(params, s.actions.reshape(T * s.obs.shape[1], *dist.action_shape)).reshape(s.logp.shape))
-            s.values.copy_(v.reshape(s.values.shape))
+        # one finiteness check per rollout (not per step): nothing from a bad rollout is learned
+        if not (torch.isfinite(s.obs).all() and torch.isfinite(obs).all()):
+            raise DivergenceError(f"{self.env_id} returned a NaN/inf observation before step {self.global_step + T * N}; check the environment")
+        if not torch.isfinite(s.rewards).all():
+            raise DivergenceError(f"{self.env_id} returned a NaN/inf reward before step {self.global_step + T * N}; check the environment")
+        flat = s.obs.reshape(T * N, *self.obs_shape)
+        params, v = m(flat)
+        s.dist_params.copy_(params.reshape(s.dist_params.shape))
+        s.logp.copy_(dist.log_prob(params, s.actions.reshape(T * N, *dist.action_shape)).reshape(T, N))
+        s.values.copy_(v.reshape(T, N))
         s.next_values[:-1] = s.values[1:]
         s.next_values[-1] = m.value(obs)
         for t, idx in final_idx:

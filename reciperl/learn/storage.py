@@ -60,5 +60,10 @@ class Batch:
     def __len__(self) -> int:
         return self.obs.shape[0]
 
+    _FIELDS = ("obs", "actions", "logp", "dist_params", "values", "advantages", "returns")
+
     def index(self, idx: Tensor) -> "Batch":
-        return Batch(*(getattr(self, k)[idx] for k in ("obs", "actions", "logp", "dist_params", "values", "advantages", "returns")))
+        return Batch(*(getattr(self, k)[idx] for k in self._FIELDS))
+
+    def slice(self, start: int, stop: int) -> "Batch":
+        return Batch(*(getattr(self, k)[start:stop] for k in self._FIELDS))

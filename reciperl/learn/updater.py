@@ -10,6 +10,7 @@ own optimiser afterwards (sipga's separate value net).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -60,12 +61,6 @@ def standardize(x: Tensor, with_mean: bool, eps: float = 1e-8) -> Tensor:
     return ((x - x.mean()) if with_mean else x) / (std + eps)
 
 
-def _minibatch_indices(n: int, r: Recipe, perm: Tensor) -> list[Tensor]:
-    u = r.update
-    size = math.ceil(n / u.minibatches) if u.minibatches > 0 else u.minibatch_size
-    return [perm[i : i + size] for i in range(0, n, size)]
-
-
 def _check_finite(name: str, x: Tensor) -> None:
     if not torch.isfinite(x).all():
         raise DivergenceError(
@@ -81,85 +76,14 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> dict
     adv = batch.advantages
     if code.adv_norm == "batch":
         adv = standardize(adv, code.adv_norm_mean)
+        batch = dataclasses.replace(batch, advantages=adv)
     joint = r.value.optimizer == "joint"
     stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
 
     if tr.kind in ("natural", "trpo"):
         stats.update(_natural_step(model, batch, adv, r))
     else:
-        stopped = False
-        n = len(batch)
-        perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
-        for _epoch in range(r.update.epochs):
-            epoch_kls: list[Tensor] = []
-            perm = perm_once if perm_once is not None else torch.randperm(n, generator=st.generator)
-            for idx in _minibatch_indices(n, r, perm):
-                mb = batch.index(idx)
-                a = adv[idx]
-                if code.adv_norm == "minibatch":
-                    a = standardize(a, code.adv_norm_mean)
-                if joint:
-                    params, v = model(mb.obs)
-                else:
-                    params, v = model.dist_params(mb.obs), None
-                logp = dist.log_prob(params, mb.actions)
-                entropy = dist.entropy(params).mean()
-                clipfrac = None
-                if obj.kind == "vanilla":
-                    pg = vanilla_pg_loss(logp, a)
-                elif obj.kind == "iwpg":
-                    pg = iwpg_loss(logp, mb.logp, a)
-                elif obj.kind == "clip":
-                    pg, clipfrac = clipped_surrogate_loss(logp, mb.logp, a, obj.clip_eps)
-                else:  # kl_penalty
-                    kl_mb = dist.kl(mb.dist_params, params).mean()
-                    pg = kl_penalty_loss(logp, mb.logp, a, kl_mb, st.kl_beta.beta)
-                loss = pg - code.entropy_coef * entropy
-                if joint:
-                    vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
-                    loss = loss + r.value.coef * vl
-                    stats["value"].append(float(vl.detach()))
-                _check_finite("the loss", loss)
-                st.optimizer.zero_grad(set_to_none=True)
-                loss.backward()
-                gn = clip_gradients(
-                    code.grad_clip_scope, code.grad_clip, model.policy_parameters(),
-                    model.value_parameters() if joint else None,
-                    (model.policy_modules() + (model.value_modules() if joint else [])),
-                )
-                st.optimizer.step()
-                with torch.no_grad():
-                    log_ratio = logp.detach() - mb.logp
-                    approx_kl = k3_kl(mb.logp, logp.detach()).mean()
-                    epoch_kls.append(approx_kl)
-                    stats["policy"].append(float(pg.detach()))
-                    stats["entropy"].append(float(entropy.detach()))
-                    stats["grad_norm"].append(gn)
-                    stats["clipfrac"].append(
-                        float(clipfrac) if clipfrac is not None else float(((log_ratio.exp() - 1).abs() > obj.clip_eps).float().mean())
-                    )
-                    # per-minibatch KL hooks: rsl_rl's adaptive LR (analytic KL) and SB3's early stop (k3)
-                    if st.kl_lr is not None and st.kl_lr.scope == "minibatch":
-                        kl_now = float(dist.kl(mb.dist_params, params.detach()).mean())
-                        set_lr(st.optimizer, st.kl_lr.step(kl_now, get_lr(st.optimizer)))
-                    if st.early_stop is not None:
-                        if st.early_stop.should_stop(_kl_for_stop(model, mb, params.detach(), logp.detach(), tr), "minibatch"):
-                            stopped = True
-                        elif st.early_stop.scope == "step" and st.early_stop.should_stop(_full_kl(model, batch, tr), "step"):
-                            stopped = True
-                stats["approx_kl"].append(float(approx_kl))
-                if stopped:
-                    break
-            if epoch_kls and not stopped:
-                epoch_kl = float(torch.stack(epoch_kls).mean())
-                if st.kl_lr is not None and st.kl_lr.scope == "epoch":
-                    set_lr(st.optimizer, st.kl_lr.step(epoch_kl, get_lr(st.optimizer)))
-                if st.early_stop is not None and st.early_stop.should_stop(float(epoch_kls[-1]), "epoch"):
-                    stopped = True
-            if stopped:
-                break
-        stats["early_stopped"] = [1.0 if stopped else 0.0]  # type: ignore[list-item]
-        stats["epochs_done"] = [float(_epoch + 1)]  # type: ignore[list-item]
+        stats.update(_gradient_epochs(model, batch, adv, r, st))
 
     if not joint:
         stats["value"] = _value_update(model, batch, r, st)
@@ -185,6 +109,96 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> dict
         if k in stats:
             out[f"trust_region/{k}"] = float(stats[k])  # type: ignore[arg-type]
     return out
+
+
+def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, st: UpdateState) -> dict[str, Any]:
+    """Epochs over shuffled minibatches of the first-order objectives (REINFORCE, IWPG, PPO, KL-penalty).
+
+    Per-minibatch statistics stay tensors until the end of the iteration: converting each to a
+    Python float costs more than the arithmetic on networks this small.
+    """
+    dist, code, obj, tr = model.dist, r.code_level, r.objective, r.trust_region
+    joint = r.value.optimizer == "joint"
+    n = len(batch)
+    size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
+    clip_policy = model.policy_parameters()
+    clip_value = model.value_parameters() if joint else None
+    clip_modules = model.policy_modules() + (model.value_modules() if joint else [])
+    pols, vals, ents, kls, clips, gns = [], [], [], [], [], []
+    stopped = False
+    perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
+    epochs_done = 0
+    for _epoch in range(r.update.epochs):
+        perm = perm_once if perm_once is not None else torch.randperm(n, generator=st.generator)
+        epoch_kls: list[Tensor] = []
+        shuffled = batch.index(perm)  # one gather per epoch; minibatches are then contiguous views
+        for start in range(0, n, size):
+            mb = shuffled.slice(start, start + size)
+            a = standardize(mb.advantages, code.adv_norm_mean) if code.adv_norm == "minibatch" else mb.advantages
+            if joint:
+                params, v = model(mb.obs)
+            else:
+                params, v = model.dist_params(mb.obs), None
+            if code.entropy_coef > 0:
+                logp, entropy = dist.log_prob_entropy(params, mb.actions)
+                entropy = entropy.mean()
+            else:  # no bonus: keep the entropy (a logged statistic) out of the backward graph
+                logp = dist.log_prob(params, mb.actions)
+                with torch.no_grad():
+                    entropy = dist.entropy(params.detach()).mean()
+            if obj.kind == "vanilla":
+                pg = vanilla_pg_loss(logp, a)
+            elif obj.kind == "iwpg":
+                pg = iwpg_loss(logp, mb.logp, a)
+            elif obj.kind == "clip":
+                pg, clipfrac = clipped_surrogate_loss(logp, mb.logp, a, obj.clip_eps)
+                clips.append(clipfrac)
+            else:  # kl_penalty
+                pg = kl_penalty_loss(logp, mb.logp, a, dist.kl(mb.dist_params, params).mean(), st.kl_beta.beta)
+            loss = pg - code.entropy_coef * entropy if code.entropy_coef > 0 else pg
+            if joint:
+                vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
+                loss = loss + r.value.coef * vl
+                vals.append(vl.detach())
+            st.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            gns.append(clip_gradients(code.grad_clip_scope, code.grad_clip, clip_policy, clip_value, clip_modules))
+            st.optimizer.step()
+            with torch.no_grad():
+                logp_d = logp.detach()
+                approx_kl = k3_kl(mb.logp, logp_d).mean()  # SB3/CleanRL's approx_kl, for logs
+                epoch_kls.append(approx_kl)
+                pols.append(pg.detach())
+                ents.append(entropy.detach())
+                # per-minibatch KL hooks: rsl_rl's adaptive LR (analytic KL) and SB3's early stop
+                if st.kl_lr is not None and st.kl_lr.scope == "minibatch":
+                    kl_now = float(dist.kl(mb.dist_params, params.detach()).mean())
+                    set_lr(st.optimizer, st.kl_lr.step(kl_now, get_lr(st.optimizer)))
+                if st.early_stop is not None:
+                    if st.early_stop.scope == "minibatch":
+                        stopped = st.early_stop.should_stop(_kl_for_stop(model, mb, params.detach(), logp_d, tr), "minibatch")
+                    elif st.early_stop.scope == "step":
+                        stopped = st.early_stop.should_stop(_full_kl(model, batch, tr), "step")
+            if stopped:
+                break
+        kls.extend(epoch_kls)
+        epochs_done += 1
+        if epoch_kls and not stopped:
+            if st.kl_lr is not None and st.kl_lr.scope == "epoch":
+                set_lr(st.optimizer, st.kl_lr.step(float(torch.stack(epoch_kls).mean()), get_lr(st.optimizer)))
+            if st.early_stop is not None and st.early_stop.should_stop(float(epoch_kls[-1]), "epoch"):
+                stopped = True
+        if stopped:
+            break
+    # losses are checked once per iteration (a per-minibatch check costs a sync each time); a
+    # NaN anywhere poisons the parameters, which update() checks before anything is saved
+    for name, xs in (("the policy loss", pols), ("the value loss", vals)):
+        if xs:
+            _check_finite(name, torch.stack(xs))
+    mean = lambda xs: [float(torch.stack(xs).mean())] if xs else []  # noqa: E731
+    return {"policy": mean(pols), "value": mean(vals), "entropy": mean(ents), "approx_kl": mean(kls),
+            "clipfrac": mean(clips), "grad_norm": [sum(gns) / len(gns)] if gns else [],
+            "early_stopped": [1.0 if stopped else 0.0], "epochs_done": [float(epochs_done)]}
 
 
 def _kl_for_stop(model: ActorCritic, mb: Batch, params: Tensor, logp: Tensor, tr: Any) -> float:

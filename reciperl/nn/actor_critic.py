@@ -10,11 +10,12 @@ from __future__ import annotations
 import math
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from reciperl.nn.distributions import Categorical, DiagGaussian
 from reciperl.nn.init import init_linear
-from reciperl.nn.mlp import mlp
+from reciperl.nn.mlp import functional_forward, mlp
 from reciperl.nn.normalizers import RunningMeanStd
 from reciperl.recipe.config import CodeLevelConfig, NetworkConfig, NoiseConfig
 
@@ -80,7 +81,7 @@ class ActorCritic(nn.Module):
             self.obs_norm.update(obs)
 
     def _dist_params(self, h_actor: Tensor) -> Tensor:
-        out = self.actor_head(h_actor)
+        out = F.linear(h_actor, self.actor_head.weight, self.actor_head.bias)
         if isinstance(self.dist, DiagGaussian):
             log_std = self.log_std.clamp(self.log_std_min, self.log_std_max)
             out = torch.cat([out, log_std.expand_as(out)], -1)
@@ -89,18 +90,21 @@ class ActorCritic(nn.Module):
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """``(distribution parameters, value)`` for a batch of raw observations."""
         x = self.normalize(obs)
-        h = self.actor_trunk(x)
+        h = functional_forward(self.actor_trunk, x)
         params = self._dist_params(h)
-        hv = h if self.critic_trunk is None else self.critic_trunk(x)
-        return params, self.critic_head(hv).squeeze(-1)
+        hv = h if self.critic_trunk is None else functional_forward(self.critic_trunk, x)
+        return params, self._value_head(hv)
+
+    def _value_head(self, hv: Tensor) -> Tensor:
+        return F.linear(hv, self.critic_head.weight, self.critic_head.bias).squeeze(-1)
 
     def dist_params(self, obs: Tensor) -> Tensor:
-        return self._dist_params(self.actor_trunk(self.normalize(obs)))
+        return self._dist_params(functional_forward(self.actor_trunk, self.normalize(obs)))
 
     def value(self, obs: Tensor) -> Tensor:
         x = self.normalize(obs)
-        hv = self.actor_trunk(x) if self.critic_trunk is None else self.critic_trunk(x)
-        return self.critic_head(hv).squeeze(-1)
+        trunk = self.actor_trunk if self.critic_trunk is None else self.critic_trunk
+        return self._value_head(functional_forward(trunk, x))
 
     def act_deterministic(self, obs: Tensor) -> Tensor:
         """Gaussian mean or categorical argmax: the evaluation and export policy."""

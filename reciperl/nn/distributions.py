@@ -36,8 +36,16 @@ class Categorical:
         logp = torch.log_softmax(logits, -1)
         return -(logp.exp() * logp).sum(-1)
 
+    def log_prob_entropy(self, logits: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
+        """Both from one log-softmax (the update needs both every minibatch)."""
+        logp = torch.log_softmax(logits, -1)
+        return logp.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1), -(logp.exp() * logp).sum(-1)
+
     def sample(self, logits: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        return torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)
+        # inverse-CDF sampling: exact, and much cheaper than torch.multinomial on small batches
+        u = torch.rand(logits.shape[:-1] + (1,), generator=generator, device=logits.device, dtype=logits.dtype)
+        cdf = torch.softmax(logits, -1).cumsum(-1)
+        return (cdf < u).sum(-1).clamp_(max=self.n - 1)
 
     def mode(self, logits: Tensor) -> Tensor:
         return logits.argmax(-1)
@@ -67,6 +75,9 @@ class DiagGaussian:
     def entropy(self, params: Tensor) -> Tensor:
         _, log_std = self.split(params)
         return (log_std + 0.5 + _LOG_SQRT_2PI).sum(-1)
+
+    def log_prob_entropy(self, params: Tensor, actions: Tensor) -> tuple[Tensor, Tensor]:
+        return self.log_prob(params, actions), self.entropy(params)
 
     def sample(self, params: Tensor, generator: torch.Generator | None = None) -> Tensor:
         mean, log_std = self.split(params)

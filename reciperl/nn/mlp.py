@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
-from torch import nn
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
 
 from reciperl.nn.init import init_linear
 
@@ -32,3 +34,22 @@ def mlp(
         layers += [init_linear(nn.Linear(d, h), init, hidden_gain, zero_bias), ACTIVATIONS[activation]()]
         d = h
     return nn.Sequential(*layers), d
+
+
+_FUNCTIONAL = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu, nn.ELU: F.elu, nn.LeakyReLU: F.leaky_relu, nn.SiLU: F.silu}
+
+
+def functional_forward(seq: nn.Sequential, x: Tensor) -> Tensor:
+    """``seq(x)`` without the per-module call overhead (hooks are not run).
+
+    On small networks the ``nn.Module.__call__`` machinery costs as much as the arithmetic; the
+    rollout calls the actor once per environment step and the update once per minibatch, so both
+    go through this path. The result is identical to ``seq(x)``.
+    """
+    for m in seq:
+        if type(m) is nn.Linear:
+            x = F.linear(x, m.weight, m.bias)
+        else:
+            f = _FUNCTIONAL.get(type(m))
+            x = f(x) if f is not None else m(x)
+    return x

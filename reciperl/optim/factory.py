@@ -33,7 +33,9 @@ def make_optimizer(
     """
     name = kind.lower() if isinstance(kind, str) else kind
     if name == "adam":
-        return torch.optim.Adam(params, lr=lr, eps=eps)
+        # the fused kernel updates all tensors in one call: several times faster than the
+        # per-tensor loop for the many small tensors of RL networks (same update rule)
+        return torch.optim.Adam(params, lr=lr, eps=eps, fused=True)
     if name == "sgd":
         return torch.optim.SGD(params, lr=lr, momentum=momentum)
     if name == "rmsprop":

@@ -42,10 +42,13 @@ def grad_norm(params: Iterable[Tensor]) -> float:
 
 
 def _clip(params: list[Tensor], max_norm: float) -> float:
-    norm = grad_norm(params)
-    if max_norm > 0 and params:
-        torch.nn.utils.clip_grad_norm_(params, max_norm)
-    return norm
+    params = [p for p in params if p.grad is not None]
+    if not params:
+        return 0.0
+    if max_norm <= 0:
+        return grad_norm(params)
+    # one fused pass: clip_grad_norm_ returns the pre-clip total norm it computed
+    return float(torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True))
 
 
 def clip_gradients(

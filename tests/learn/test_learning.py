@@ -15,7 +15,7 @@ CARTPOLE = [
     ("npg", 100_000, []),
     ("trpo", 100_000, []),
     ("ppo", 100_000, ["lr.lr=1e-3"]),
-    ("ppo-kl", 150_000, ["lr.lr=1e-3"]),
+    ("ppo-kl", 150_000, ["lr.lr=1e-3", "objective.kl_target=0.02"]),
 ]
 
 
