@@ -91,7 +91,8 @@ class GymVecEnv:
         return self._to_torch(self._obs)
 
     def _to_torch(self, a: np.ndarray) -> Tensor:
-        return torch.as_tensor(a.copy(), device=self.device, dtype=self.dtype)
+        t = torch.from_numpy(a.copy())  # from_numpy on a fresh copy: the cheapest safe conversion
+        return t if t.dtype == self.dtype and self.device.type == "cpu" else t.to(self.device, self.dtype)
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
         acts = actions.detach().cpu().numpy()
@@ -129,9 +130,9 @@ class GymVecEnv:
             self._ep_len[done] = 0
         return (
             self._to_torch(self._obs),
-            torch.as_tensor(self._rew.copy(), device=self.device, dtype=self.dtype),
-            torch.as_tensor(self._term.copy(), device=self.device),
-            torch.as_tensor(self._trunc.copy(), device=self.device),
+            self._to_torch(self._rew.astype(np.float32)),
+            torch.from_numpy(self._term.copy()).to(self.device),
+            torch.from_numpy(self._trunc.copy()).to(self.device),
             info,
         )
 

@@ -32,6 +32,7 @@ from reciperl.learn.storage import Batch, Rollout
 from reciperl.learn.updater import DivergenceError, UpdateState, update
 from reciperl.nn.actor_critic import ActorCritic
 from reciperl.nn.distributions import Categorical, DiagGaussian
+from reciperl.nn.flat import FlatParameters
 from reciperl.nn.normalizers import RewardScaler
 from reciperl.objectives.policy import AdaptiveKLBeta
 from reciperl.optim.factory import make_optimizer
@@ -96,10 +97,14 @@ class Trainer:
         self.model = ActorCritic(obs_space.shape[0], self.dist, r.network, r.noise, r.code_level).to(self.device)
         joint = r.value.optimizer == "joint"
         natural = r.trust_region.kind in ("natural", "trpo")
-        pol_params = list(self.model.parameters()) if joint else self.model.policy_parameters()
+        policy_flat = FlatParameters(self.model.policy_parameters())
+        value_flat = FlatParameters(self.model.value_parameters())
+        pol_params = [policy_flat.param, value_flat.param] if joint else [policy_flat.param]
         self.state = UpdateState(
             optimizer=None if natural else make_optimizer(r.optimizer.kind, pol_params, r.lr.lr, r.optimizer.eps, r.optimizer.momentum, r.optimizer.alpha),
-            value_optimizer=None if joint else make_optimizer("adam", self.model.value_parameters(), r.value.lr, 1e-8),
+            value_optimizer=None if joint else make_optimizer("adam", [value_flat.param], r.value.lr, 1e-8),
+            policy_flat=policy_flat,
+            value_flat=value_flat,
             kl_beta=AdaptiveKLBeta(r.objective.kl_beta, r.objective.kl_target, r.objective.kl_beta_factor) if r.objective.kind == "kl_penalty" else None,
             kl_lr=KLAdaptiveLR(r.lr.kl_variant, r.lr.kl_target) if r.lr.schedule == "kl_adaptive" else None,
             early_stop=KLEarlyStop(r.trust_region.target_kl, r.trust_region.scope, r.trust_region.threshold) if r.trust_region.kind == "early_stop" else None,
@@ -164,18 +169,21 @@ class Trainer:
         final_idx: list[tuple[int, Tensor]] = []
         obs = self.obs
         T, N = self.recipe.rollout.steps_per_env, self.recipe.rollout.num_envs
+        # per-step tensors are gathered in lists and stacked once into storage (one copy per field
+        # per rollout instead of an indexed write per field per step)
+        obs_l, act_l, rew_l, term_l, trunc_l = [], [], [], [], []
         for t in range(T):
             if obs_norm:
                 m.update_normalizer(obs)
             a = dist.sample(m.dist_params(obs), self.generator)
-            s.obs[t] = obs
-            s.actions[t] = a
+            obs_l.append(obs)
+            act_l.append(a)
             obs, rew, term, trunc, info = self.env.step(a)
             if self.reward_scaler is not None:
                 rew = self.reward_scaler(rew, term | trunc)
-            s.rewards[t] = rew
-            s.terminated[t] = term
-            s.truncated[t] = trunc
+            rew_l.append(rew)
+            term_l.append(term)
+            trunc_l.append(trunc)
             if "final_obs" in info:  # some episode ended at this step
                 s.final_obs[t] = info["final_obs"]
                 if trunc.any():
@@ -186,6 +194,8 @@ class Trainer:
                 self.recent_lengths.extend(info["episode_length"].cpu()[d].tolist())
                 self.episodes += len(rets)
         self.obs = obs
+        for buf, xs in ((s.obs, obs_l), (s.actions, act_l), (s.rewards, rew_l), (s.terminated, term_l), (s.truncated, trunc_l)):
+            torch.stack(xs, out=buf)
         # one finiteness check per rollout (not per step): nothing from a bad rollout is learned
         if not (torch.isfinite(s.obs).all() and torch.isfinite(obs).all()):
             raise DivergenceError(f"{self.env_id} returned a NaN/inf observation before step {self.global_step + T * N}; check the environment")

@@ -20,6 +20,7 @@ from torch import Tensor
 
 from reciperl.learn.storage import Batch
 from reciperl.nn.actor_critic import ActorCritic
+from reciperl.nn.flat import FlatParameters
 from reciperl.objectives.policy import (
     AdaptiveKLBeta,
     clipped_surrogate_loss,
@@ -50,6 +51,13 @@ class UpdateState:
     kl_lr: KLAdaptiveLR | None = None
     early_stop: KLEarlyStop | None = None
     generator: torch.Generator | None = None  # minibatch shuffling; owned by the trainer, saved in checkpoints
+    policy_flat: FlatParameters | None = None  # contiguous policy parameters / gradients
+    value_flat: FlatParameters | None = None  # contiguous value parameters / gradients
+
+    def zero_grad(self, which: str = "joint") -> None:
+        for f in ((self.policy_flat, self.value_flat) if which == "joint" else (self.value_flat,)):
+            if f is not None:
+                f.zero_grad()
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -121,8 +129,11 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
     joint = r.value.optimizer == "joint"
     n = len(batch)
     size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
-    clip_policy = model.policy_parameters()
-    clip_value = model.value_parameters() if joint else None
+    # the flat buffers when present: one tensor each instead of one per layer
+    clip_policy = [st.policy_flat.param] if st.policy_flat is not None else model.policy_parameters()
+    clip_value = None
+    if joint:
+        clip_value = [st.value_flat.param] if st.value_flat is not None else model.value_parameters()
     clip_modules = model.policy_modules() + (model.value_modules() if joint else [])
     pols, vals, ents, kls, clips, gns = [], [], [], [], [], []
     stopped = False
@@ -160,7 +171,7 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
                 vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
                 loss = loss + r.value.coef * vl
                 vals.append(vl.detach())
-            st.optimizer.zero_grad(set_to_none=True)
+            st.zero_grad("joint")
             loss.backward()
             gns.append(clip_gradients(code.grad_clip_scope, code.grad_clip, clip_policy, clip_value, clip_modules))
             st.optimizer.step()
@@ -263,7 +274,7 @@ def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) 
             v = model.value(batch.obs[idx])
             loss = value_loss(vc.loss, v, batch.values[idx], batch.returns[idx], vc.clip_eps, vc.huber_delta, vc.half)
             _check_finite("the value loss", loss)
-            st.value_optimizer.zero_grad(set_to_none=True)
+            st.zero_grad("value")
             loss.backward()
             if r.code_level.grad_clip > 0 and r.code_level.grad_clip_scope == "per_module":
                 for m in model.value_modules():

@@ -42,10 +42,10 @@ class Categorical:
         return logp.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1), -(logp.exp() * logp).sum(-1)
 
     def sample(self, logits: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        # inverse-CDF sampling: exact, and much cheaper than torch.multinomial on small batches
-        u = torch.rand(logits.shape[:-1] + (1,), generator=generator, device=logits.device, dtype=logits.dtype)
-        cdf = torch.softmax(logits, -1).cumsum(-1)
-        return (cdf < u).sum(-1).clamp_(max=self.n - 1)
+        # Gumbel-max: argmax(logits + G) with G = -log(E), E ~ Exp(1), is an exact sample of
+        # softmax(logits); four elementwise ops, much cheaper than torch.multinomial per env step
+        e = torch.empty_like(logits).exponential_(generator=generator)
+        return (logits - e.log()).argmax(-1)
 
     def mode(self, logits: Tensor) -> Tensor:
         return logits.argmax(-1)
