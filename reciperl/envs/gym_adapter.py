@@ -21,7 +21,13 @@ class EnvError(ValueError):
     """An environment cannot be made or used; the message says why and what to do."""
 
 
-def make_gym_env(env: str | Callable[[], gym.Env], render_mode: str | None = None) -> gym.Env:
+def make_gym_env(env: str | gym.Env | Callable[[], gym.Env], render_mode: str | None = None) -> gym.Env:
+    if isinstance(env, gym.Env):
+        # an instance: more copies are made from its registration spec (the instance's own
+        # wrappers, if any, are part of that spec only when gym.make added them)
+        if env.spec is None:
+            raise EnvError(f"{env} has no registration spec, so no copies can be made; pass a factory (lambda: MyEnv()) instead")
+        return gym.make(env.spec, render_mode=render_mode) if render_mode else gym.make(env.spec)
     if callable(env) and not isinstance(env, str):
         return env()
     try:
@@ -42,13 +48,17 @@ class GymVecEnv:
 
     def __init__(
         self,
-        env: str | Callable[[], gym.Env],
+        env: str | gym.Env | Callable[[], gym.Env],
         num_envs: int,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
     ) -> None:
-        self.env_id = env if isinstance(env, str) else getattr(env, "__name__", "custom")
-        self.envs = [make_gym_env(env) for _ in range(num_envs)]
+        if isinstance(env, gym.Env):
+            self.env_id = env.spec.id if env.spec is not None else type(env).__name__
+            self.envs = [env] + [make_gym_env(env) for _ in range(num_envs - 1)]
+        else:
+            self.env_id = env if isinstance(env, str) else getattr(env, "__name__", "custom")
+            self.envs = [make_gym_env(env) for _ in range(num_envs)]
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.dtype = dtype

@@ -50,6 +50,17 @@ def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cp
         from reciperl.envs.registry import make_vec_env
 
         return lambda n: make_vec_env(env, n, device=device)
+    if isinstance(env, gym.Env):
+        if env.spec is None:
+            raise ValueError(f"{env} has no registration spec; pass a factory (lambda: MyEnv()) so copies can be made")
+        spec = env.spec
+        first = [env]  # the instance itself becomes copy 0 of the training envs
+
+        def from_instance(n: int) -> VecEnv:
+            inst = first.pop() if first else gym.make(spec)
+            return GymVecEnv(inst, n, device=device)
+
+        return from_instance
     if callable(env):
         probe = getattr(env, "__reciperl_vec__", False)
         if probe:
@@ -80,7 +91,7 @@ class Trainer:
     ) -> None:
         self.recipe = recipe
         self.seed = seed
-        self.env_id = env_id or (env if isinstance(env, str) else getattr(env, "__name__", "custom"))
+        self.env_id = env_id or _env_name(env)
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.progress = progress
         r = recipe
@@ -172,10 +183,11 @@ class Trainer:
         # per-step tensors are gathered in lists and stacked once into storage (one copy per field
         # per rollout instead of an indexed write per field per step)
         obs_l, act_l, rew_l, term_l, trunc_l = [], [], [], [], []
+        sample = m.rollout_sampler(self.generator)
         for t in range(T):
             if obs_norm:
                 m.update_normalizer(obs)
-            a = dist.sample(m.dist_params(obs), self.generator)
+            a = sample(obs)
             obs_l.append(obs)
             act_l.append(a)
             obs, rew, term, trunc, info = self.env.step(a)
@@ -380,6 +392,14 @@ class Trainer:
 
             raise CheckpointError(f"checkpoint {path} does not match this reciperl's training state ({e})") from None
         return trainer
+
+
+def _env_name(env: Any) -> str:
+    if isinstance(env, str):
+        return env
+    if isinstance(env, gym.Env) and env.spec is not None:
+        return env.spec.id
+    return getattr(env, "__name__", "custom")
 
 
 def _seed_everything(seed: int) -> None:

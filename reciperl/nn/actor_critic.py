@@ -106,6 +106,29 @@ class ActorCritic(nn.Module):
         trunk = self.actor_trunk if self.critic_trunk is None else self.critic_trunk
         return self._value_head(functional_forward(trunk, x))
 
+    def rollout_sampler(self, generator: torch.Generator | None = None):  # noqa: ANN201 - a closure
+        """A per-step action sampler for collection, with everything constant over a rollout hoisted.
+
+        The policy is fixed during collection, so the Gaussian std is computed once here instead of
+        per step; the per-step work is the actor trunk, its head and the noise. Samples are exactly
+        those of :meth:`dist.sample` applied to :meth:`dist_params`.
+        """
+        trunk, head = self.actor_trunk, self.actor_head
+        if isinstance(self.dist, DiagGaussian):
+            std = self.log_std.detach().clamp(self.log_std_min, self.log_std_max).exp()
+
+            def sample(obs: Tensor) -> Tensor:
+                mean = F.linear(functional_forward(trunk, self.normalize(obs)), head.weight, head.bias)
+                return mean + std * torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+
+            return sample
+        dist = self.dist
+
+        def sample_discrete(obs: Tensor) -> Tensor:
+            return dist.sample(F.linear(functional_forward(trunk, self.normalize(obs)), head.weight, head.bias), generator)
+
+        return sample_discrete
+
     def act_deterministic(self, obs: Tensor) -> Tensor:
         """Gaussian mean or categorical argmax: the evaluation and export policy."""
         return self.dist.mode(self.dist_params(obs))

@@ -61,3 +61,18 @@ def test_unknown_env_and_unsupported_spaces():
         GymVecEnv("NoSuchEnv-v0", 1)
     with pytest.raises(EnvError, match="not a Box"):
         GymVecEnv("Blackjack-v1", 1)
+
+
+def test_gym_instance_is_accepted_and_copied():
+    inst = gym.make("CartPole-v1")
+    v = GymVecEnv(inst, 3)
+    assert v.envs[0] is inst and v.env_id == "CartPole-v1" and len(v.envs) == 3
+    v.reset(seed=0)
+    v.step(torch.tensor([0, 1, 0]))
+
+
+def test_instance_without_spec_is_a_clear_error():
+    from gymnasium.envs.classic_control import CartPoleEnv
+
+    with pytest.raises(EnvError, match="no registration spec"):
+        GymVecEnv(CartPoleEnv(), 2)

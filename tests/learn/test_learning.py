@@ -27,10 +27,11 @@ def test_reaches_475_on_cartpole(name, steps, overrides):
 
 @pytest.mark.slow
 def test_ppo_learns_pendulum():
+    # Pendulum's usual settings (RL Zoo): gamma 0.9, 4 x 1024 rollouts, lr 1e-3 (measured: -171 at seed 0)
     res = reciperl.train("ppo", env="Pendulum-v1", steps=150_000, seed=0, runs_dir=None, eval_episodes=10,
-                         overrides=["rollout.num_envs=8", "rollout.steps_per_env=512", "lr.lr=1e-3", "code_level.reward_scale=true",
-                                    "update.minibatches=16"])
-    assert res.eval["mean_return"] >= -400, res.eval
+                         overrides=["rollout.gamma=0.9", "lr.lr=1e-3", "rollout.num_envs=4", "rollout.steps_per_env=1024",
+                                    "update.minibatches=64"])
+    assert res.eval["mean_return"] >= -300, res.eval  # a random policy scores about -1200
 
 
 @pytest.mark.slow
