@@ -22,7 +22,7 @@ $(STAMP): $(BIN)/python pyproject.toml
 venv: $(STAMP)
 
 demo: venv
-	$(BIN)/reciperl train ppo --env CartPole-v1 --steps 100000 --name demo --set lr.lr=1e-3
+	$(BIN)/reciperl train ppo --env CartPole-v1 --steps 100000 --name demo --set lr.lr=1e-3 --set train.eval_every=7
 
 test: venv
 	$(BIN)/python -m pytest

@@ -39,11 +39,16 @@ def _print_result(res: Any, what: str) -> None:
     print(_summary(what, rows))
 
 
+def _progress(a: argparse.Namespace) -> bool:
+    """A live progress bar on a terminal; none in logs and CI (a redrawn bar there is noise)."""
+    return not a.no_progress and sys.stderr.isatty()
+
+
 def cmd_train(a: argparse.Namespace) -> int:
     from reciperl.api import train
 
     res = train(a.recipe, env=a.env, steps=a.steps, seed=a.seed, name=a.name, overrides=a.set,
-                runs_dir=a.runs_dir, progress=not a.no_progress, eval_episodes=a.eval_episodes)
+                runs_dir=a.runs_dir, progress=_progress(a), eval_episodes=a.eval_episodes)
     _print_result(res, "training finished")
     return 0
 
@@ -54,7 +59,7 @@ def cmd_resume(a: argparse.Namespace) -> int:
     from reciperl.learn.runner import Trainer
 
     run_dir = resolve_run(a.run, a.runs_dir)
-    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=not a.no_progress)
+    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=_progress(a))
     if a.steps is not None and a.steps < trainer.global_step:
         raise ValueError(f"--steps {a.steps} is below the {trainer.global_step} steps already done")
     res = finish(trainer, a.eval_episodes, steps=a.steps)

@@ -5,20 +5,9 @@ from __future__ import annotations
 import torch
 
 from reciperl.estimators import gae, monte_carlo
+from reciperl_test_data import estimator_trajectory as trajectory
 
 F64 = torch.float64
-
-
-def trajectory() -> dict[str, torch.Tensor]:
-    """Same T=5, N=2 rollout as test_gae: env 0 terminates at t=1, truncates at t=3 (V(final)=10),
-    is cut at t=4 (V(obs_T)=2); env 1 truncates at t=2 (V(final)=6), terminates at t=4."""
-    rewards = torch.tensor([[1., 0.], [2., 1.], [3., -1.], [4., 2.], [5., 3.]], dtype=F64)
-    values = torch.tensor([[2., 2.], [4., 2.], [2., 4.], [6., 2.], [4., 2.]], dtype=F64)
-    next_values = torch.tensor([[4., 2.], [8., 4.], [6., 6.], [10., 2.], [2., 100.]], dtype=F64)
-    terminated = torch.tensor([[0, 0], [1, 0], [0, 0], [0, 0], [0, 1]], dtype=torch.bool)
-    truncated = torch.tensor([[0, 0], [0, 0], [0, 1], [1, 0], [0, 0]], dtype=torch.bool)
-    return dict(rewards=rewards, values=values, next_values=next_values, terminated=terminated,
-                dones=terminated | truncated)
 
 
 def test_mc_hand_computed_bootstrap() -> None:

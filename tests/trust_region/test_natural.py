@@ -15,17 +15,6 @@ from reciperl.trust_region import (
 )
 
 
-
-@pytest.fixture(autouse=True)
-def _float64():
-    old = torch.get_default_dtype()
-    torch.set_default_dtype(torch.float64)
-    yield
-    torch.set_default_dtype(old)
-
-
-
-
 def _unflatten(module, flat):
     out, off = {}, 0
     for name, p in module.named_parameters():

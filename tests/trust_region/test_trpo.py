@@ -12,14 +12,6 @@ from reciperl.trust_region import (
 )
 
 
-@pytest.fixture(autouse=True)
-def _float64():
-    old = torch.get_default_dtype()
-    torch.set_default_dtype(torch.float64)
-    yield
-    torch.set_default_dtype(old)
-
-
 def _problem(seed=0, n=256, zero_adv=False):
     """Tiny categorical policy, a batch from it, random advantages; IWPG surrogate."""
     torch.manual_seed(seed)

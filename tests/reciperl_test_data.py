@@ -1,0 +1,23 @@
+"""Shared hand-made rollouts for the tests (importable: pyproject puts tests/ on pythonpath)."""
+
+import torch
+
+F64 = torch.float64
+
+
+def estimator_trajectory() -> dict[str, torch.Tensor]:
+    """T=5, N=2 with a termination, two truncations, a terminal on the last row and a rollout cut.
+
+    env 0: t=1 terminated, t=3 truncated (V(final obs)=10 differs from V(reset obs)=v[4]=4), t=4 cut
+           (next_values[4] = V(obs_T) = 2).
+    env 1: t=2 truncated (V(final obs)=6), t=4 terminated (next_values[4]=100 must be ignored).
+    Inside episodes next_values[t] == values[t+1], as the runner guarantees.
+    """
+    # columns: env 0, env 1
+    rewards = torch.tensor([[1., 0.], [2., 1.], [3., -1.], [4., 2.], [5., 3.]], dtype=F64)
+    values = torch.tensor([[2., 2.], [4., 2.], [2., 4.], [6., 2.], [4., 2.]], dtype=F64)
+    next_values = torch.tensor([[4., 2.], [8., 4.], [6., 6.], [10., 2.], [2., 100.]], dtype=F64)
+    terminated = torch.tensor([[0, 0], [1, 0], [0, 0], [0, 0], [0, 1]], dtype=torch.bool)
+    truncated = torch.tensor([[0, 0], [0, 0], [0, 1], [1, 0], [0, 0]], dtype=torch.bool)
+    return dict(rewards=rewards, values=values, next_values=next_values, terminated=terminated,
+                dones=terminated | truncated)
