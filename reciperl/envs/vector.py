@@ -6,7 +6,11 @@ first observation of the next episode where ``terminated | truncated``, and ``in
 holds the last observation of the finished episode (needed to bootstrap truncations correctly).
 ``info["episode_return"]`` / ``info["episode_length"]`` carry the finished episodes' statistics at
 the done indices (``info["done"]`` is the mask). These four keys are present only on steps where at
-least one episode ended, so the common step allocates nothing for them.
+least one episode ended, so the common step allocates nothing for them. An env may add
+``info["episode_metrics"]``: ``{name: [N] tensor}`` valid at the done indices (per-term reward sums
+``reward_terms/*``, success flags, final distances); the runner logs the mean over recent episodes. An env with training-only randomisation (e.g. random
+initial episode counters) exposes a boolean attribute ``evaluation``; evaluation sets it to True
+before resetting, so every evaluated episode is a whole one.
 """
 
 from __future__ import annotations

@@ -26,6 +26,8 @@ def evaluate_policy(model: ActorCritic, env: VecEnv, episodes: int, seed: int, d
     lengths: list[int] = []
     was_training = model.training
     model.eval()
+    if hasattr(env, "evaluation"):
+        env.evaluation = True  # whole episodes only: no training-time random episode starts
     obs = env.reset(seed=seed)
     steps = 0
     # the global RNG is used for stochastic evaluation only; keep training's stream untouched

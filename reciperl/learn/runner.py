@@ -133,6 +133,7 @@ class Trainer:
         self.episodes = 0
         self.recent_returns: deque[float] = deque(maxlen=100)
         self.recent_lengths: deque[float] = deque(maxlen=100)
+        self.recent_metrics: dict[str, deque[float]] = {}  # env-reported per-episode metrics
         self.total_steps = r.train.total_steps
         self.wall_time = 0.0
         self.last_eval: dict[str, Any] | None = None
@@ -205,6 +206,8 @@ class Trainer:
                 self.recent_returns.extend(rets)
                 self.recent_lengths.extend(info["episode_length"].cpu()[d].tolist())
                 self.episodes += len(rets)
+                for k, v in info.get("episode_metrics", {}).items():
+                    self.recent_metrics.setdefault(k, deque(maxlen=100)).extend(v.cpu()[d].tolist())
         self.obs = obs
         for buf, xs in ((s.obs, obs_l), (s.actions, act_l), (s.rewards, rew_l), (s.terminated, term_l), (s.truncated, trunc_l)):
             torch.stack(xs, out=buf)
@@ -262,6 +265,9 @@ class Trainer:
         if self.recent_returns:
             stats["charts/episodic_return"] = float(np.mean(self.recent_returns))
             stats["charts/episodic_length"] = float(np.mean(self.recent_lengths))
+        for k, v in self.recent_metrics.items():
+            if v:
+                stats[k] = float(np.mean(v))
         if self.recipe.noise.std_mode != "learned" or not self.dist.discrete:
             if not self.dist.discrete:
                 stats["charts/action_std"] = float(self.model.log_std.detach().exp().mean())
@@ -343,7 +349,8 @@ class Trainer:
             "obs": self.obs.cpu(),
             "counters": {"global_step": self.global_step, "iteration": self.iteration, "episodes": self.episodes,
                          "total_steps": self.total_steps, "wall_time": self.wall_time},
-            "recent": {"returns": list(self.recent_returns), "lengths": list(self.recent_lengths)},
+            "recent": {"returns": list(self.recent_returns), "lengths": list(self.recent_lengths),
+                       "metrics": {k: list(v) for k, v in self.recent_metrics.items()}},
             "version": _version(),
         }
 
@@ -363,6 +370,7 @@ class Trainer:
         self.total_steps, self.wall_time = c["total_steps"], c["wall_time"]
         self.recent_returns.clear(); self.recent_returns.extend(sd["recent"]["returns"])  # noqa: E702
         self.recent_lengths.clear(); self.recent_lengths.extend(sd["recent"]["lengths"])  # noqa: E702
+        self.recent_metrics = {k: deque(v, maxlen=100) for k, v in sd["recent"].get("metrics", {}).items()}
         if self.env.load_state_dict(sd["env"]):
             self.obs = sd["obs"].to(self.device)
         else:

@@ -8,11 +8,27 @@ numpy VectorEnv), and ``reciperl train ppo --env reciperl/CartPole-v1`` (the tor
 from __future__ import annotations
 
 import gymnasium as gym
+import torch
 
 from reciperl.envs.native.cartpole import BatchedCartPole, CartPoleParams
 from reciperl.envs.registry import register_native
 
 _ID = "reciperl/CartPole-v1"
+HOVER_ID = "reciperl/QuadcopterHover-v0"
+
+
+def _hover(n: int, device: torch.device):  # noqa: ANN202
+    from reciperl.envs.drones.hover import BatchedHover
+
+    return BatchedHover(n, device=device)
+
+
+def make_hover_view(render_mode: str | None = None) -> gym.Env:
+    """Single-env view of the hover task (no random episode start: that is for batched training)."""
+    from reciperl.envs.drones.hover import BatchedHover, HoverConfig
+    from reciperl.envs.native.gym_view import SingleEnvView
+
+    return SingleEnvView(lambda n: BatchedHover(n, config=HoverConfig(randomize_episode_start=False)), render_mode)
 
 
 def register_all() -> None:
@@ -23,7 +39,10 @@ def register_all() -> None:
             vector_entry_point="reciperl.envs.native.cartpole:CartPoleTwinVectorEnv",
             max_episode_steps=500,
         )
+    if HOVER_ID not in gym.registry:
+        gym.register(id=HOVER_ID, entry_point="reciperl.envs.native:make_hover_view")
     register_native(_ID, lambda n, device: BatchedCartPole(n, device=device))
+    register_native(HOVER_ID, _hover)
 
 
 register_all()
