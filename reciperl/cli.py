@@ -130,6 +130,30 @@ def cmd_recipe(a: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_sweep(a: argparse.Namespace) -> int:
+    from reciperl.experiments import sweep
+
+    if a.action == "plan":
+        spec, runs = sweep.plan(a.file, a.scale)
+        print(sweep.format_plan(spec, runs))
+        return 0
+    if a.action == "status":
+        print(sweep.format_status(sweep.status(a.file, root=a.sweeps_dir), show_all=a.all))
+        return 0
+    try:
+        if a.action == "run":
+            res = sweep.run(a.file, backend=a.backend, workers=a.workers, scale=a.scale, address=a.address,
+                            root=a.sweeps_dir, max_retries=a.max_retries)
+        else:
+            res = sweep.resume(a.file, backend=a.backend, workers=a.workers, address=a.address, root=a.sweeps_dir,
+                               max_retries=a.max_retries)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted: finished runs are recorded and running ones checkpointed; continue with "
+              f"`reciperl sweep resume {a.file}`", file=sys.stderr)
+        return 130
+    return 0 if res["done"] == res["total"] else 1
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="reciperl", description="On-policy policy-gradient RL as recipes of ingredients.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -182,6 +206,26 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     rc.add_argument("--yaml", action="store_true", help="show as YAML")
     rc.set_defaults(func=cmd_recipe)
+
+    sw = sub.add_parser("sweep", help="plan | run | status | resume a sweep file (grids, seeds, random toggles)")
+    swsub = sw.add_subparsers(dest="action", required=True)
+    for action, text in (("plan", "print the expanded runs and their count; runs nothing"),
+                         ("run", "execute every run that is not done (results in sweeps/<name>/results.sqlite)"),
+                         ("status", "progress and scores of a sweep"),
+                         ("resume", "continue after a crash: skip done runs, resume interrupted ones, retry failed ones")):
+        q = swsub.add_parser(action, help=text)
+        q.add_argument("file", help="sweep YAML file")
+        if action in ("plan", "run"):
+            q.add_argument("--scale", type=float, default=1.0, help="in (0, 1]: multiply steps and runs per cell (single-machine versions)")
+        if action in ("run", "resume"):
+            q.add_argument("--backend", choices=("local", "ray"), default="local")
+            q.add_argument("--workers", type=int, default=None, help="parallel runs (default: CPU cores)")
+            q.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
+            q.add_argument("--max-retries", type=int, default=2, help="retries of a run whose worker died")
+        if action == "status":
+            q.add_argument("--all", action="store_true", help="list every run")
+        q.add_argument("--sweeps-dir", default="sweeps", help="where sweeps/<name>/ lives")
+        q.set_defaults(func=cmd_sweep)
     return p
 
 

@@ -1,0 +1,272 @@
+"""Study analyses of seed 001 section 5: ingredient impact (Exp. A), best cells (Exp. B), CDFs (Exp. C).
+
+Every function takes *records*: one dict per finished run with at least ``env`` (str), ``seed``
+(int), ``overrides`` (dotted key -> value, including the random toggles drawn for that run) and
+``score`` (final deterministic mean return). They are plain data, so a sweep's results store, a CSV
+or a test can feed them alike.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+Record = dict[str, Any]
+
+
+def _value(r: Record, key: str) -> Any:
+    return r["overrides"].get(key)
+
+
+# --------------------------------------------------------------------------- J_random
+def random_policy_score(env_id: str, episodes: int = 100, seed: int = 0) -> dict[str, float]:
+    """Mean return of a uniform random policy (seed 001's J_random), ``episodes`` full episodes."""
+    from reciperl.envs.gym_adapter import make_gym_env
+
+    env = make_gym_env(env_id)
+    env.action_space.seed(seed)
+    returns = []
+    for i in range(episodes):
+        env.reset(seed=seed + i)
+        done, ret = False, 0.0
+        while not done:
+            _, r, te, tr, _ = env.step(env.action_space.sample())
+            ret += float(r)
+            done = te or tr
+        returns.append(ret)
+    env.close()
+    return {"env": env_id, "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
+            "episodes": episodes, "seed": seed}
+
+
+def cached_random_score(env_id: str, cache: str | Path, episodes: int = 100, seed: int = 0) -> dict[str, float]:
+    """:func:`random_policy_score`, cached in a JSON file keyed by env, episodes and seed."""
+    cache = Path(cache)
+    data = json.loads(cache.read_text()) if cache.exists() else {}
+    key = f"{env_id}|{episodes}|{seed}"
+    if key not in data:
+        data[key] = random_policy_score(env_id, episodes, seed)
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cache.with_suffix(".tmp")
+        tmp.write_text(json.dumps(data, indent=2))
+        tmp.replace(cache)
+    return data[key]
+
+
+# --------------------------------------------------------------------------- Exp. A
+def ingredient_impact(records: Iterable[Record], toggles: Sequence[str], j_random: dict[str, float]) -> list[dict[str, Any]]:
+    """Impact of each toggled ingredient per environment, in percent.
+
+    ``impact = (J+ - J-) / (J- - J_random) * 100`` where J+ / J- are the mean final scores of the
+    runs with the ingredient on / off (every other ingredient and grid value averaged over, as the
+    random toggling makes them balanced in expectation). Seed 001 writes the ratio
+    ``(J+ - J_random) / (J- - J_random)``, which is this number / 100 + 1; we report the change.
+    The denominator is the improvement over random without the ingredient: when it is <= 0 (runs
+    without the ingredient no better than random) the impact is undefined and reported as NaN.
+    """
+    by_env: dict[str, list[Record]] = defaultdict(list)
+    for r in records:
+        by_env[r["env"]].append(r)
+    rows = []
+    for env, rs in sorted(by_env.items()):
+        jr = j_random[env]
+        for key in toggles:
+            on = [r["score"] for r in rs if bool(_value(r, key))]
+            off = [r["score"] for r in rs if not bool(_value(r, key))]
+            jp = float(np.mean(on)) if on else math.nan
+            jm = float(np.mean(off)) if off else math.nan
+            denom = jm - jr
+            impact = (jp - jm) / denom * 100 if on and off and denom > 0 else math.nan
+            rows.append({"env": env, "ingredient": key, "J_plus": jp, "J_minus": jm, "J_random": jr,
+                         "n_plus": len(on), "n_minus": len(off), "impact_percent": impact})
+    return rows
+
+
+def plot_impact(rows: list[dict[str, Any]], out: str | Path, title: str = "Ingredient impact") -> Path:
+    """Per-environment horizontal bar chart of the impacts (seed 001 Figure 1 layout)."""
+    plt = _plt()
+    envs = sorted({r["env"] for r in rows})
+    fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 0.45 * max(4, len({r['ingredient'] for r in rows})) + 1.2),
+                             squeeze=False, dpi=100)
+    for ax, env in zip(axes[0], envs):
+        rs = [r for r in rows if r["env"] == env]
+        names = [r["ingredient"].split(".")[-1] for r in rs]
+        vals = [0.0 if math.isnan(r["impact_percent"]) else r["impact_percent"] for r in rs]
+        colors = ["#2a9d8f" if v >= 0 else "#e76f51" for v in vals]
+        ax.barh(names, vals, color=colors)
+        ax.axvline(0, color="black", lw=0.8)
+        ax.set_title(env)
+        ax.set_xlabel("impact (%)")
+        ax.invert_yaxis()
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return Path(out)
+
+
+# --------------------------------------------------------------------------- Exp. B
+def best_cells(records: Iterable[Record], row_key: str, col_key: str, cell_keys: Sequence[str]) -> list[dict[str, Any]]:
+    """For each (row, column) pair, the cell of ``cell_keys`` values maximising mean(J) - std(J) over seeds.
+
+    Seed 001 Table 4: rows = trust region, columns = estimator, cells = (lr, M) or (delta) grids,
+    4 seeds each; the table shows the selected cell's mean ± std.
+    """
+    groups: dict[tuple, list[float]] = defaultdict(list)
+    for r in records:
+        k = (r["env"], _value(r, row_key), _value(r, col_key), tuple(_value(r, c) for c in cell_keys))
+        groups[k].append(float(r["score"]))
+    best: dict[tuple, dict[str, Any]] = {}
+    for (env, row, col, cell), scores in groups.items():
+        m, s = float(np.mean(scores)), float(np.std(scores))
+        cand = {"env": env, "row": row, "col": col, "cell": dict(zip(cell_keys, cell)), "mean": m, "std": s,
+                "criterion": m - s, "seeds": len(scores)}
+        key = (env, row, col)
+        if key not in best or cand["criterion"] > best[key]["criterion"]:
+            best[key] = cand
+    return sorted(best.values(), key=lambda d: (d["env"], str(d["row"]), str(d["col"])))
+
+
+def best_cells_markdown(cells: list[dict[str, Any]]) -> str:
+    """One table per environment: rows x columns of ``mean ± std`` of the selected cells."""
+    out = []
+    for env in sorted({c["env"] for c in cells}):
+        cs = [c for c in cells if c["env"] == env]
+        rows = sorted({str(c["row"]) for c in cs})
+        cols = sorted({str(c["col"]) for c in cs})
+        table = {(str(c["row"]), str(c["col"])): c for c in cs}
+        out.append(f"#### {env}\n")
+        out.append("| | " + " | ".join(cols) + " |")
+        out.append("|---|" + "---|" * len(cols))
+        for row in rows:
+            cells_txt = []
+            for col in cols:
+                c = table.get((row, col))
+                cells_txt.append(f"{c['mean']:.1f} ± {c['std']:.1f}" if c else "–")
+            out.append(f"| {row} | " + " | ".join(cells_txt) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- Exp. C
+def score_cdfs(records: Iterable[Record], group_key: str) -> dict[str, np.ndarray]:
+    """Sorted final scores per value of ``group_key`` (the empirical CDF's support)."""
+    groups: dict[str, list[float]] = defaultdict(list)
+    for r in records:
+        groups[str(_value(r, group_key))].append(float(r["score"]))
+    return {k: np.sort(np.asarray(v)) for k, v in sorted(groups.items())}
+
+
+def mean_ranks(records: Iterable[Record], group_key: str, match_keys: Sequence[str]) -> dict[str, float]:
+    """Mean rank of each group (1 = best) over the runs matched on ``match_keys`` (env, seed, grid cell).
+
+    Runs are matched so each comparison is between configurations that differ only in ``group_key``;
+    ties share the average rank.
+    """
+    matched: dict[tuple, dict[str, float]] = defaultdict(dict)
+    for r in records:
+        k = tuple([r["env"], r["seed"]] + [_value(r, m) for m in match_keys])
+        matched[k][str(_value(r, group_key))] = float(r["score"])
+    ranks: dict[str, list[float]] = defaultdict(list)
+    for scores in matched.values():
+        if len(scores) < 2:
+            continue
+        names = list(scores)
+        vals = np.array([scores[n] for n in names])
+        order = (-vals).argsort(kind="stable")
+        rank = np.empty(len(vals))
+        rank[order] = np.arange(1, len(vals) + 1)
+        for v in np.unique(vals):  # average ties
+            rank[vals == v] = rank[vals == v].mean()
+        for n, rk in zip(names, rank):
+            ranks[n].append(float(rk))
+    return {n: float(np.mean(v)) for n, v in sorted(ranks.items())}
+
+
+def plot_cdfs(cdfs: dict[str, np.ndarray], out: str | Path, title: str, ranks: dict[str, float] | None = None) -> Path:
+    """Empirical CDFs of final scores per group (seed 001 Exp. C figures); legend shows mean ranks."""
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=100)
+    for name, xs in cdfs.items():
+        ys = np.arange(1, len(xs) + 1) / len(xs)
+        label = f"{name} (mean rank {ranks[name]:.2f})" if ranks and name in ranks else name
+        ax.step(xs, ys, where="post", label=label)
+    ax.set_xlabel("final score J")
+    ax.set_ylabel("fraction of runs with score ≤ J")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return Path(out)
+
+
+# --------------------------------------------------------------------------- curves
+def curve_bands(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], grid_points: int = 100) -> dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Mean ± std across seeds per group, each seed's (steps, returns) interpolated on a common grid."""
+    out = {}
+    for name, runs in curves.items():
+        runs = [(np.asarray(x, float), np.asarray(y, float)) for x, y in runs if len(x)]
+        if not runs:
+            continue
+        hi = min(x[-1] for x, _ in runs)
+        lo = max(x[0] for x, _ in runs)
+        grid = np.linspace(lo, hi, grid_points)
+        ys = np.stack([np.interp(grid, x, y) for x, y in runs])
+        out[name] = (grid, ys.mean(0), ys.std(0))
+    return out
+
+
+def plot_curve_bands(bands: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]], out: str | Path, title: str) -> Path:
+    plt = _plt()
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=100)
+    for name, (x, m, s) in bands.items():
+        ax.plot(x, m, label=name)
+        ax.fill_between(x, m - s, m + s, alpha=0.2)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("episodic return")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return Path(out)
+
+
+def write_rows_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
+    path = Path(path)
+    cols: list[str] = []
+    for r in rows:
+        cols += [k for k in r if k not in cols]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, cols)
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in r.items()})
+    return path
+
+
+def impact_markdown(rows: list[dict[str, Any]]) -> str:
+    out = ["| env | ingredient | J+ | J− | J_random | n+ / n− | impact % |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        imp = "n/a" if math.isnan(r["impact_percent"]) else f"{r['impact_percent']:+.1f}"
+        out.append(f"| {r['env']} | {r['ingredient']} | {r['J_plus']:.1f} | {r['J_minus']:.1f} | {r['J_random']:.1f} | "
+                   f"{r['n_plus']} / {r['n_minus']} | {imp} |")
+    return "\n".join(out)
+
+
+def _plt():  # noqa: ANN202
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
