@@ -154,6 +154,25 @@ def cmd_sweep(a: argparse.Namespace) -> int:
     return 0 if res["done"] == res["total"] else 1
 
 
+def cmd_analyze(a: argparse.Namespace) -> int:
+    from reciperl.experiments.report import analyze
+
+    res = analyze(a.file, a.exp, out=a.out, root=a.sweeps_dir, row=a.row, col=a.col, cell=a.cell, group=a.group,
+                  match=a.match, random_episodes=a.random_episodes)
+    if "table" in res:
+        print(res.pop("table"))
+    for k, v in res.items():
+        print(f"{k}: {v}")
+    return 0
+
+
+def cmd_random_score(a: argparse.Namespace) -> int:
+    from reciperl.experiments.analysis import cached_random_score
+
+    print(json.dumps(cached_random_score(a.env, Path(a.cache), a.episodes, a.seed)))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="reciperl", description="On-policy policy-gradient RL as recipes of ingredients.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -226,6 +245,25 @@ def build_parser() -> argparse.ArgumentParser:
             q.add_argument("--all", action="store_true", help="list every run")
         q.add_argument("--sweeps-dir", default="sweeps", help="where sweeps/<name>/ lives")
         q.set_defaults(func=cmd_sweep)
+    q = swsub.add_parser("analyze", help="seed-001 tables and figures from a sweep's results (Exp. a, b, c, curves)")
+    q.add_argument("file", help="sweep YAML file")
+    q.add_argument("--exp", choices=("a", "b", "c", "curves"), required=True)
+    q.add_argument("--row", default=None, help="Exp. B row key, e.g. trust_region.kind")
+    q.add_argument("--col", default=None, help="Exp. B column key, e.g. advantage.kind")
+    q.add_argument("--cell", nargs="*", default=[], help="Exp. B grid keys forming a cell, e.g. lr.lr update.epochs")
+    q.add_argument("--group", default=None, help="Exp. C / curves grouping key, e.g. optimizer.kind")
+    q.add_argument("--match", nargs="*", default=[], help="Exp. C: keys a rank comparison holds fixed (grid keys)")
+    q.add_argument("--random-episodes", type=int, default=100, help="episodes for J_random (Exp. A)")
+    q.add_argument("--out", default=None, help="output folder (default sweeps/<name>/analysis)")
+    q.add_argument("--sweeps-dir", default="sweeps")
+    q.set_defaults(func=cmd_analyze)
+
+    rs = sub.add_parser("random-score", help="J_random: mean return of a uniform random policy (cached)")
+    rs.add_argument("env")
+    rs.add_argument("--episodes", type=int, default=100)
+    rs.add_argument("--seed", type=int, default=0)
+    rs.add_argument("--cache", default="sweeps/random_scores.json")
+    rs.set_defaults(func=cmd_random_score)
     return p
 
 
