@@ -248,7 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     q = swsub.add_parser("analyze", help="seed-001 tables and figures from a sweep's results (Exp. a, b, c, curves)")
     q.add_argument("file", help="sweep YAML file")
     q.add_argument("--exp", choices=("a", "b", "c", "curves"), required=True)
-    q.add_argument("--row", default=None, help="Exp. B row key, e.g. trust_region.kind")
+    q.add_argument("--row", default=None, help="Exp. B row key, e.g. trust_region.kind; join keys with + (objective.kind+trust_region.kind)")
     q.add_argument("--col", default=None, help="Exp. B column key, e.g. advantage.kind")
     q.add_argument("--cell", nargs="*", default=[], help="Exp. B grid keys forming a cell, e.g. lr.lr update.epochs")
     q.add_argument("--group", default=None, help="Exp. C / curves grouping key, e.g. optimizer.kind")

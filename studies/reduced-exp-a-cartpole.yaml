@@ -1,17 +1,17 @@
 # Reduced Exp. A on one machine: CartPole-v1, IWPG + plain advantages, six code-level toggles (noise
 # annealing is left out: CartPole's actions are discrete, there is no std to anneal),
-# grid lr x M (2 x 2), 8 draws per cell = 32 runs of 30k steps with 8 x 256 batches.
+# grid lr x M (2 x 2), 16 draws per cell = 64 runs of 100k steps with 8 x 256 batches.
 name: reduced-exp-a-cartpole
 description: "Reduced Exp. A (CartPole-v1): code-level ingredient impact on IWPG + plain advantages"
 base: sipga-iwpg
 envs: [CartPole-v1]
 seeds: 1
-steps: 30000
+steps: 100000
 eval_episodes: 32
 grid:
   lr.lr: [3.0e-4, 1.0e-3]
   update.epochs: [10, 20]
-runs_per_cell: 8
+runs_per_cell: 16
 toggle_seed: 0
 toggles:
   - code_level.obs_norm

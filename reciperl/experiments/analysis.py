@@ -112,15 +112,24 @@ def plot_impact(rows: list[dict[str, Any]], out: str | Path, title: str = "Ingre
 
 
 # --------------------------------------------------------------------------- Exp. B
-def best_cells(records: Iterable[Record], row_key: str, col_key: str, cell_keys: Sequence[str]) -> list[dict[str, Any]]:
+def _label(r: Record, key: str | Sequence[str]) -> Any:
+    """One key's value, or several keys' values joined by '/' (e.g. objective.kind + trust_region.kind)."""
+    if isinstance(key, str):
+        return _value(r, key)
+    return "/".join(str(_value(r, k)) for k in key)
+
+
+def best_cells(records: Iterable[Record], row_key: str | Sequence[str], col_key: str | Sequence[str],
+               cell_keys: Sequence[str]) -> list[dict[str, Any]]:
     """For each (row, column) pair, the cell of ``cell_keys`` values maximising mean(J) - std(J) over seeds.
 
     Seed 001 Table 4: rows = trust region, columns = estimator, cells = (lr, M) or (delta) grids,
-    4 seeds each; the table shows the selected cell's mean ± std.
+    4 seeds each; the table shows the selected cell's mean ± std. A row (or column) may combine
+    several keys, e.g. ``("objective.kind", "trust_region.kind")`` tells IWPG, ESC and PPO apart.
     """
     groups: dict[tuple, list[float]] = defaultdict(list)
     for r in records:
-        k = (r["env"], _value(r, row_key), _value(r, col_key), tuple(_value(r, c) for c in cell_keys))
+        k = (r["env"], _label(r, row_key), _label(r, col_key), tuple(_value(r, c) for c in cell_keys))
         groups[k].append(float(r["score"]))
     best: dict[tuple, dict[str, Any]] = {}
     for (env, row, col, cell), scores in groups.items():

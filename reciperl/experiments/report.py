@@ -55,7 +55,8 @@ def analyze(file: str | Path, exp: str, out: str | Path | None = None, root: str
     elif exp == "b":
         if not (row and col):
             raise SweepError("Exp. B needs --row KEY and --col KEY (e.g. --row trust_region.kind --col advantage.kind) and the --cell keys")
-        cells = A.best_cells(recs, row, col, list(cell))
+        # "a+b" combines keys into one row/column label
+        cells = A.best_cells(recs, row.split("+") if "+" in row else row, col.split("+") if "+" in col else col, list(cell))
         written["csv"] = str(A.write_rows_csv(cells, out / "exp_b_best_cells.csv"))
         md = A.best_cells_markdown(cells)
         (out / "exp_b_best_cells.md").write_text(md + "\n")

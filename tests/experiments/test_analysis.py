@@ -52,6 +52,8 @@ def test_best_cells_maximise_mean_minus_std():
     cells = best_cells(rs, "tr", "est", ["lr"])
     ppo = [c for c in cells if c["row"] == "ppo"][0]
     assert ppo["cell"] == {"lr": 1} and ppo["mean"] == 100 and ppo["std"] == 0 and ppo["seeds"] == 2
+    combined = best_cells(rs, ["tr", "est"], "est", ["lr"])
+    assert {c["row"] for c in combined} == {"ppo/gae", "trpo/gae"}
     md = best_cells_markdown(cells)
     assert "| ppo | 100.0 ± 0.0 |" in md and "| trpo | 50.0 ± 0.0 |" in md
 

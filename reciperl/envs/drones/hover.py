@@ -157,9 +157,9 @@ class BatchedHover:
 
     # ------------------------------------------------------------------ protocol rest
     def state_dict(self) -> dict[str, Any]:
-        return {"supported": True, "state": self.state.as_tensor().cpu(), "goal": self.goal.cpu(),
-                "steps": self.steps.cpu(), "ep_len": self.ep_len.cpu(), "ep_ret": self.ep_ret.cpu(),
-                "term_sums": self.term_sums.cpu(), "generator": self.generator.get_state()}
+        return {"supported": True, "state": self.state.as_tensor().cpu().clone(), "goal": self.goal.cpu().clone(),
+                "steps": self.steps.cpu().clone(), "ep_len": self.ep_len.cpu().clone(), "ep_ret": self.ep_ret.cpu().clone(),
+                "term_sums": self.term_sums.cpu().clone(), "generator": self.generator.get_state()}
 
     def load_state_dict(self, sd: dict[str, Any]) -> bool:
         self.state = QuadrotorState.from_tensor(sd["state"].to(self.device))

@@ -31,6 +31,31 @@ def make_hover_view(render_mode: str | None = None) -> gym.Env:
     return SingleEnvView(lambda n: BatchedHover(n, config=HoverConfig(randomize_episode_start=False)), render_mode)
 
 
+NAV_ID = "reciperl/NavSpikes-v0"
+NAV_LIDAR_ID = "reciperl/NavSpikesLidar-v0"
+
+
+def _nav(obs: str):  # noqa: ANN202
+    def make(n: int, device: torch.device):  # noqa: ANN202
+        from reciperl.envs.drones.nav import BatchedNav
+
+        return BatchedNav(n, obs=obs, device=device)
+
+    return make
+
+
+def make_nav_view(render_mode: str | None = None, obs: str = "state") -> gym.Env:
+    """Single-env view of spike navigation (no random episode start: that is for batched training)."""
+    from reciperl.envs.drones.nav import BatchedNav, NavConfig
+    from reciperl.envs.native.gym_view import SingleEnvView
+
+    return SingleEnvView(lambda n: BatchedNav(n, obs=obs, config=NavConfig(randomize_episode_start=False)), render_mode)
+
+
+def make_nav_lidar_view(render_mode: str | None = None) -> gym.Env:
+    return make_nav_view(render_mode, obs="lidar")
+
+
 def register_all() -> None:
     if _ID not in gym.registry:
         gym.register(
@@ -43,6 +68,12 @@ def register_all() -> None:
         gym.register(id=HOVER_ID, entry_point="reciperl.envs.native:make_hover_view")
     register_native(_ID, lambda n, device: BatchedCartPole(n, device=device))
     register_native(HOVER_ID, _hover)
+    if NAV_ID not in gym.registry:
+        gym.register(id=NAV_ID, entry_point="reciperl.envs.native:make_nav_view")
+    if NAV_LIDAR_ID not in gym.registry:
+        gym.register(id=NAV_LIDAR_ID, entry_point="reciperl.envs.native:make_nav_lidar_view")
+    register_native(NAV_ID, _nav("state"))
+    register_native(NAV_LIDAR_ID, _nav("lidar"))
 
 
 register_all()

@@ -138,7 +138,7 @@ class BatchedCartPole:
         return obs, reward, terminated, truncated, info
 
     def state_dict(self) -> dict[str, Any]:
-        return {"supported": True, "state": self.state.cpu(), "steps": self.steps.cpu(), "ep_ret": self.ep_ret.cpu(),
+        return {"supported": True, "state": self.state.cpu().clone(), "steps": self.steps.cpu().clone(), "ep_ret": self.ep_ret.cpu().clone(),
                 "generator": self.generator.get_state()}
 
     def load_state_dict(self, state: dict[str, Any]) -> bool:

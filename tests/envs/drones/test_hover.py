@@ -102,6 +102,7 @@ def test_state_dict_round_trip():
         a.step(torch.rand(8, 4) * 2 - 1)
     b = BatchedHover(8)
     b.load_state_dict(a.state_dict())
+    assert b.steps.data_ptr() != a.steps.data_ptr()  # a copy: stepping one never advances the other
     act = torch.rand(40, 8, 4) * 2 - 1
     for t in range(40):
         assert torch.equal(a.step(act[t])[0], b.step(act[t])[0])

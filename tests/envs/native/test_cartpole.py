@@ -129,6 +129,7 @@ def test_state_dict_round_trip():
         a.step(torch.tensor([0, 1, 1, 0]))
     b = BatchedCartPole(4)
     b.load_state_dict(a.state_dict())
+    assert b.steps.data_ptr() != a.steps.data_ptr()  # a copy: stepping one never advances the other
     for t in range(50):
         act = torch.tensor([t % 2, 1, 0, 1])
         assert torch.equal(a.step(act)[0], b.step(act)[0])

@@ -1,0 +1,374 @@
+"""Task A: navigation among spikes (seed ``002`` chapter 4; specs/drones.md, Task A), batched on torch.
+
+Arena per env x ∈ [−5, 5], y ∈ [−3.5, 3.5], z ∈ [0, 2] with ``num_spikes`` vertical infinite cylinders,
+centres U(x ∈ [−2.5, 2.5], y ∈ [−3, 3]), radii U(0.05, 0.15), rejection-sampled so that each spike's
+*surface* is ≥ 0.5 m (horizontally) from the start and the goal, **resampled every episode**. Start
+(−4, U(−2, 2), U(0.5, 1.5)), goal (+4, U(−2, 2), U(0.5, 1.5)), random yaw U(−π, π), level, at rest.
+
+Frames and observation layouts (``BatchedNav.obs_layout`` gives the slices):
+
+- *base* (15): body linear velocity (3), body angular velocity (3), projected gravity ``R(q)ᵀ(0,0,−1)``
+  (3), goal in the body frame ``R(q)ᵀ(goal − p)`` (3) — Task 0's 12 — then the world position ``p`` (3)
+  (seed eq. 4.2 gives the policy ``p_d^w`` and ``p_t^w``; ``p`` plus the relative goal carries both and
+  tells it where the ground, ceiling and arena edges are).
+- ``obs="state"`` (privileged): base + the ``obs_spikes`` nearest spikes (by surface distance), each
+  ``(dx, dy, r)`` with ``(dx, dy)`` the spike centre relative to the drone in the *body-yaw* frame
+  (world xy rotated by −yaw; x ahead, y left), nearest first: ``15 + 3·obs_spikes`` values.
+- ``obs="lidar"``: base + LiDAR (144): ``15 + 144`` values, flat (the runner's MLP wants one Box).
+  The LiDAR lives in the body-yaw frame (level, heading with the drone; roll and pitch ignored, like
+  IsaacLab's ``attach_yaw_only`` ray caster), origin at the drone's centre. Ray ``(i, j)``: azimuth
+  ``az_i = 10°·i`` (i = 0..35) counter-clockwise from the heading (i = 9 points left, body +y), elevation
+  ``el_j ∈ (−10°, 0°, 10°, 20°)`` (j = 0..3), positive up. The flat block is **azimuth-major**: element
+  ``4·i + j``; ``BatchedNav.lidar_view(obs)`` returns the structured ``[N, 1, 36, 4]`` (channel,
+  azimuth, elevation). Value ``range − distance`` clipped to [0, range] (0 = nothing within 4 m),
+  hits on the spikes (culled to the ``lidar_cull_k`` nearest), the ground z = 0, the ceiling z = z_max
+  (``lidar_ceiling``) and the target, a sphere of radius ``success_radius`` (``lidar_target``).
+
+Reward per policy step (seed eq. 4.5–4.6: ``r = r_distance − r_lin_vel − r_ang_vel``; the seed leaves
+the scales open — "c_1 depends on the size of the environment", penalties "from −0.01 to −1" — so
+Task 0's scales are reused): ``[15 (1 − tanh(d / c1)) − 0.05 ‖v_b‖² − 0.01 ‖ω_b‖²] · dt`` with
+``d = ‖goal − p‖`` and **c1 = 3.0 m** (Task 0's 0.8 m gives no gradient 8 m from the goal), plus
+``crash_penalty`` (−10 default, 0 for parity) on the step of a crash and ``success_bonus`` (0 default)
+on reaching the goal. Each term's episode sum is in ``info["episode_metrics"]["reward_terms/<term>"]``
+(terms ``lin_vel``, ``ang_vel``, ``distance_to_goal``, ``crash``, ``success``), with ``episode/success``,
+``episode/crash`` (0/1) and ``episode/final_distance_to_goal``.
+
+Terminations: z < 0.1, z > 2.0, spike collision ``‖p_xy − c_xy‖ < r + 0.06``, leaving the arena's xy
+box, a non-finite state (all crashes, ``episode/crash = 1``), and success ``d < success_radius`` (0.3 m)
+— success is checked after the crash conditions, a step that does both is a crash. Truncation (not
+terminated) when the step counter reaches ``max_episode_length − 1`` as in Task 0 / IsaacLab (499 of
+500 policy steps); the first training reset randomises the step counters (``evaluation`` off).
+
+Auto-reset in the same step (``info["final_obs"]`` etc. as in Task 0). The done envs get fresh
+episodes drawn for them alone (``_fresh(#done)`` then ``index_copy``), not a whole-batch draw blended
+with ``torch.where`` as in Task 0: the spike field's rejection sampling (``num_spikes × spike_tries``
+candidates per env) would otherwise dominate the step at 1024 envs. ``bool(done.any())`` has already
+synchronised, so the data-dependent size costs nothing more on CUDA.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState
+from reciperl.envs.drones.quaternion import quat_from_yaw, quat_rotate_inverse, yaw_from_quat
+from reciperl.envs.drones.raycast import cast_scene, lidar_directions, nearest_k_spikes, ray_vertical_cylinders, yaw_rotate
+
+
+@dataclass(frozen=True)
+class NavConfig:
+    """Spike-navigation task settings (specs/drones.md, Task A)."""
+
+    episode_length_s: float = 10.0  # seconds per episode (500 policy steps at 50 Hz)
+    arena_x: tuple[float, float] = (-5.0, 5.0)  # m, leave → crash
+    arena_y: tuple[float, float] = (-3.5, 3.5)
+    z_min: float = 0.1  # m, terminate below
+    z_max: float = 2.0  # m, terminate above (also the ceiling plane the LiDAR sees)
+    num_spikes: int = 20
+    spike_x: tuple[float, float] = (-2.5, 2.5)  # spike centres ~ U(spike_x) × U(spike_y)
+    spike_y: tuple[float, float] = (-3.0, 3.0)
+    spike_radius: tuple[float, float] = (0.05, 0.15)  # ~ U(lo, hi)
+    spike_clearance: float = 0.5  # m, spike surface ≥ this far (xy) from start and goal
+    spike_tries: int = 8  # rejection-sampling candidates per spike; none valid → parked far outside
+    drone_radius: float = 0.06  # m, collision radius
+    start_x: float = -4.0
+    goal_x: float = 4.0
+    start_goal_y: tuple[float, float] = (-2.0, 2.0)  # start and goal y ~ U(lo, hi)
+    start_goal_z: tuple[float, float] = (0.5, 1.5)  # start and goal z ~ U(lo, hi)
+    random_yaw: bool = True  # start heading ~ U(−π, π)
+    success_radius: float = 0.3  # m, ‖goal − p‖ below it → success (terminated)
+    lin_vel_reward_scale: float = -0.05  # per (m/s)² of body linear velocity (Task 0)
+    ang_vel_reward_scale: float = -0.01  # per (rad/s)² of body angular velocity (Task 0)
+    distance_to_goal_reward_scale: float = 15.0  # times 1 − tanh(d / distance_scale) (Task 0)
+    distance_scale: float = 3.0  # m, c1 of seed eq. 4.6 (Task 0 uses 0.8 over a 2 m box)
+    crash_penalty: float = -10.0  # once, on the crash step (0 for parity)
+    success_bonus: float = 0.0  # once, on the success step
+    obs_spikes: int = 8  # obs="state": nearest spikes listed
+    lidar_azimuths: int = 36  # every 360/36 = 10°, counter-clockwise from the heading
+    lidar_elevations: tuple[float, ...] = (-10.0, 0.0, 10.0, 20.0)  # degrees, positive up
+    lidar_range: float = 4.0  # m; value = range − distance
+    lidar_cull_k: int = 12  # cast against the k nearest spikes only (≥ num_spikes: all)
+    lidar_ceiling: bool = True  # the ceiling z = z_max is a LiDAR plane
+    lidar_target: bool = True  # the target is a LiDAR sphere of radius success_radius
+    randomize_episode_start: bool = True  # first reset: random step counters in [0, max length)
+
+
+TERMS = ("lin_vel", "ang_vel", "distance_to_goal", "crash", "success")
+BASE = 15
+
+
+class BatchedNav:
+    """N quadrotors crossing spike fields to their goals, behind the torch VecEnv protocol."""
+
+    def __init__(
+        self,
+        num_envs: int,
+        obs: str = "state",
+        device: str | torch.device = "cpu",
+        params: QuadrotorParams = QuadrotorParams(),
+        config: NavConfig = NavConfig(),
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        if obs not in ("state", "lidar"):
+            raise ValueError(f"obs must be 'state' or 'lidar', not {obs!r}")
+        self.num_envs, self.obs_mode = num_envs, obs
+        self.device = torch.device(device)
+        self.params, self.cfg, self.dtype = params, config, dtype
+        self.dyn = QuadrotorDynamics(params, self.device, dtype)
+        self.step_dt = params.policy_dt
+        self.max_episode_length = int(np.ceil(config.episode_length_s / self.step_dt))
+        self.env_id = "reciperl/NavSpikes-v0" if obs == "state" else "reciperl/NavSpikesLidar-v0"
+        self.evaluation = False
+        c = config
+        self.lidar_shape = (1, c.lidar_azimuths, len(c.lidar_elevations))
+        n_lidar = c.lidar_azimuths * len(c.lidar_elevations)
+        self.obs_layout: dict[str, slice] = {
+            "lin_vel_b": slice(0, 3), "ang_vel_b": slice(3, 6), "projected_gravity": slice(6, 9),
+            "goal_b": slice(9, 12), "pos_w": slice(12, 15), "base": slice(0, BASE),
+        }
+        if obs == "state":
+            self.obs_layout["spikes"] = slice(BASE, BASE + 3 * min(c.obs_spikes, c.num_spikes))
+        else:
+            self.obs_layout["lidar"] = slice(BASE, BASE + n_lidar)
+        dim = self.obs_layout["spikes" if obs == "state" else "lidar"].stop
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+        az = [360.0 * i / c.lidar_azimuths for i in range(c.lidar_azimuths)]
+        self._cos_el = torch.tensor([math.cos(math.radians(e)) for e in c.lidar_elevations], device=self.device, dtype=dtype)
+        self.ray_dirs = lidar_directions(az, c.lidar_elevations, self.device, dtype).reshape(-1, 3)  # [A·E, 3]
+        self._nonfinite_terms = torch.tensor([0.0, 0.0, 0.0, c.crash_penalty, 0.0], device=self.device, dtype=dtype)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(0)
+        self.state = self.dyn.reset_state(num_envs)
+        self.goal = torch.zeros(num_envs, 3, device=self.device, dtype=dtype)
+        self.spike_xy = torch.zeros(num_envs, c.num_spikes, 2, device=self.device, dtype=dtype)
+        self.spike_r = torch.zeros(num_envs, c.num_spikes, device=self.device, dtype=dtype)
+        self.steps = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        self.ep_len = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        self.ep_ret = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
+        self.term_sums = torch.zeros(num_envs, len(TERMS), dtype=torch.float64, device=self.device)
+
+    # ------------------------------------------------------------------ resets
+    def _u(self, *shape: int) -> Tensor:
+        return torch.rand(*shape, generator=self.generator, device=self.device, dtype=self.dtype)
+
+    def _fresh(self, n: int) -> tuple[QuadrotorState, Tensor, Tensor, Tensor]:
+        """``n`` new episodes: drone state, goal, spike centres and radii (no Python loop; fixed-try rejection)."""
+        c = self.cfg
+        u = self._u(n, 5)
+        ylo, yhi = c.start_goal_y
+        zlo, zhi = c.start_goal_z
+        start = torch.stack((torch.full_like(u[:, 0], c.start_x), ylo + (yhi - ylo) * u[:, 0], zlo + (zhi - zlo) * u[:, 1]), -1)
+        goal = torch.stack((torch.full_like(u[:, 0], c.goal_x), ylo + (yhi - ylo) * u[:, 2], zlo + (zhi - zlo) * u[:, 3]), -1)
+        yaw = (2 * u[:, 4] - 1) * math.pi if c.random_yaw else torch.zeros_like(u[:, 4])
+        state = self.dyn.reset_state(n, pos=start, quat=quat_from_yaw(yaw), device=self.device, dtype=self.dtype)
+        # rejection sampling with a fixed number of candidates: first valid candidate per spike
+        m, tries = c.num_spikes, c.spike_tries
+        v = self._u(n, m, tries, 3)
+        cx = c.spike_x[0] + (c.spike_x[1] - c.spike_x[0]) * v[..., 0]
+        cy = c.spike_y[0] + (c.spike_y[1] - c.spike_y[0]) * v[..., 1]
+        r = c.spike_radius[0] + (c.spike_radius[1] - c.spike_radius[0]) * v[..., 2]
+        cand = torch.stack((cx, cy), -1)  # [n, m, tries, 2]
+        ds = torch.linalg.vector_norm(cand - start[:, None, None, :2], dim=-1) - r
+        dg = torch.linalg.vector_norm(cand - goal[:, None, None, :2], dim=-1) - r
+        ok = (ds >= c.spike_clearance) & (dg >= c.spike_clearance)
+        first = torch.argmax(ok.to(torch.int8), dim=-1)  # first True (0 if none)
+        xy = cand.gather(2, first[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+        rr = r.gather(2, first[..., None]).squeeze(2)
+        any_ok = ok.any(-1)
+        far = torch.tensor([1e3, 1e3], device=self.device, dtype=self.dtype)  # parked, out of every ray's reach
+        xy = torch.where(any_ok[..., None], xy, far)
+        return state, goal, xy, rr
+
+    def reset(self, seed: int | None = None) -> Tensor:
+        if seed is not None:
+            self.generator.manual_seed(seed)
+        self.state, self.goal, self.spike_xy, self.spike_r = self._fresh(self.num_envs)
+        if self.cfg.randomize_episode_start and not self.evaluation:
+            self.steps = torch.randint(0, self.max_episode_length, (self.num_envs,), generator=self.generator, device=self.device)
+        else:
+            self.steps.zero_()
+        self.ep_len.zero_()
+        self.ep_ret.zero_()
+        self.term_sums.zero_()
+        return self._obs()
+
+    # ------------------------------------------------------------------ sensing
+    def lidar_distances(self) -> Tensor:
+        """Distance to the first hit of every ray, ``[N, A·E]`` (azimuth-major), clipped to the range."""
+        c, s = self.cfg, self.state
+        yaw = yaw_from_quat(s.quat)
+        dirs = yaw_rotate(self.ray_dirs, yaw)  # [N, R, 3]
+        if c.lidar_cull_k < c.num_spikes:
+            cxy, cr = nearest_k_spikes(s.pos[:, :2], self.spike_xy, self.spike_r, c.lidar_cull_k)
+        else:
+            cxy, cr = self.spike_xy, self.spike_r
+        origin = s.pos[:, None, :]
+        # spikes are vertical: the hit distance depends on the azimuth only, t = t_horizontal / cos(el),
+        # so cast the A horizontal rays and scale them (E times less work than casting all A·E rays)
+        n_el = len(c.lidar_elevations)
+        flat = dirs.reshape(self.num_envs, c.lidar_azimuths, n_el, 3)[:, :, 0, :2]
+        flat = flat / torch.linalg.vector_norm(flat, dim=-1, keepdim=True)
+        t_h = ray_vertical_cylinders(origin, torch.cat((flat, torch.zeros_like(flat[..., :1])), -1), cxy, cr)
+        t = (t_h[:, :, None] / self._cos_el).reshape(self.num_envs, -1)
+        planes = (0.0, c.z_max) if c.lidar_ceiling else (0.0,)
+        sph_c = self.goal[:, None, :] if c.lidar_target else None
+        sph_r = torch.full((self.num_envs, 1), c.success_radius, device=self.device, dtype=self.dtype) if c.lidar_target else None
+        return torch.minimum(t, cast_scene(origin, dirs, c.lidar_range, None, None, planes, sph_c, sph_r)).clamp(max=c.lidar_range)
+
+    def lidar(self) -> Tensor:
+        """The LiDAR observation block ``range − distance``, flat ``[N, A·E]`` (azimuth-major)."""
+        return self.cfg.lidar_range - self.lidar_distances()
+
+    def lidar_view(self, obs: Tensor) -> Tensor:
+        """Structured LiDAR ``[N, 1, A, E]`` (channel, azimuth, elevation) from flat ``obs="lidar"`` observations."""
+        return obs[..., self.obs_layout["lidar"]].reshape(*obs.shape[:-1], *self.lidar_shape)
+
+    def _obs(self) -> Tensor:
+        s = self.state
+        goal_b = quat_rotate_inverse(s.quat, self.goal - s.pos)
+        base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), goal_b, s.pos), -1)
+        if self.obs_mode == "lidar":
+            return torch.cat((base, self.lidar()), -1)
+        k = self.obs_layout["spikes"].stop - BASE
+        k //= 3
+        cxy, cr = nearest_k_spikes(s.pos[:, :2], self.spike_xy, self.spike_r, k)
+        rel = cxy - s.pos[:, None, :2]
+        yaw = yaw_from_quat(s.quat)[:, None]
+        cy, sy = torch.cos(yaw), torch.sin(yaw)
+        bx = cy * rel[..., 0] + sy * rel[..., 1]
+        by = -sy * rel[..., 0] + cy * rel[..., 1]
+        spikes = torch.stack((bx, by, cr), -1).reshape(self.num_envs, -1)
+        return torch.cat((base, spikes), -1)
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+        c = self.cfg
+        self.state = self.dyn.step(self.state, actions.to(self.device, self.dtype).clamp(-1.0, 1.0))
+        s = self.state
+        p = s.pos
+        finite = torch.isfinite(s.as_tensor()).all(-1)
+        dist = torch.linalg.vector_norm(self.goal - p, dim=-1)
+        xy_gap = torch.linalg.vector_norm(p[:, None, :2] - self.spike_xy, dim=-1) - self.spike_r
+        hit_spike = (xy_gap < c.drone_radius).any(-1)
+        z = p[:, 2]
+        out_z = (z < c.z_min) | (z > c.z_max)
+        out_xy = (p[:, 0] < c.arena_x[0]) | (p[:, 0] > c.arena_x[1]) | (p[:, 1] < c.arena_y[0]) | (p[:, 1] > c.arena_y[1])
+        crash = out_z | out_xy | hit_spike | ~finite
+        success = (dist < c.success_radius) & ~crash
+        terminated = crash | success
+        terms = torch.stack((
+            s.lin_vel_body().square().sum(-1) * c.lin_vel_reward_scale * self.step_dt,
+            s.ang_vel.square().sum(-1) * c.ang_vel_reward_scale * self.step_dt,
+            (1 - torch.tanh(dist / c.distance_scale)) * c.distance_to_goal_reward_scale * self.step_dt,
+            crash.to(self.dtype) * c.crash_penalty,
+            success.to(self.dtype) * c.success_bonus,
+        ), -1)
+        terms = torch.where(finite[:, None], terms, self._nonfinite_terms)  # a NaN state: only the crash penalty
+        reward = terms.sum(-1)
+        self.steps += 1
+        self.ep_len += 1
+        truncated = (self.steps >= self.max_episode_length - 1) & ~terminated
+        self.ep_ret += reward.to(torch.float64)
+        self.term_sums += terms.to(torch.float64)
+        obs = self._obs()
+        info: dict[str, Any] = {}
+        done = terminated | truncated
+        if bool(done.any()):
+            info = {
+                "final_obs": obs,
+                "done": done,
+                "episode_return": self.ep_ret.clone(),
+                "episode_length": self.ep_len.clone(),
+                "episode_metrics": {
+                    **{f"reward_terms/{k}": self.term_sums[:, i].clone() for i, k in enumerate(TERMS)},
+                    "episode/success": success.to(torch.float32),
+                    "episode/crash": crash.to(torch.float32),
+                    "episode/final_distance_to_goal": torch.nan_to_num(dist, nan=0.0, posinf=0.0).clone(),
+                },
+            }
+            # fresh episodes drawn for the done envs only (the spike field's rejection sampling is the
+            # costly part of a reset; ``done.any()`` above has synchronised already)
+            idx = done.nonzero().squeeze(-1)
+            fresh, goal, sxy, sr = self._fresh(int(idx.numel()))
+            st = self.state.as_tensor().index_copy(0, idx, fresh.as_tensor())
+            self.state = QuadrotorState.from_tensor(st)
+            self.goal = self.goal.index_copy(0, idx, goal)
+            self.spike_xy = self.spike_xy.index_copy(0, idx, sxy)
+            self.spike_r = self.spike_r.index_copy(0, idx, sr)
+            self.steps = torch.where(done, 0, self.steps)
+            self.ep_len = torch.where(done, 0, self.ep_len)
+            self.ep_ret = torch.where(done, 0.0, self.ep_ret)
+            self.term_sums = torch.where(done[:, None], 0.0, self.term_sums)
+            obs = self._obs()
+        return obs, reward, terminated, truncated, info
+
+    # ------------------------------------------------------------------ protocol rest
+    def state_dict(self) -> dict[str, Any]:
+        # clones: on CPU ``.cpu()`` is the same tensor, and ``steps``/``ep_len`` are updated in place
+        t = {"state": self.state.as_tensor(), "goal": self.goal, "spike_xy": self.spike_xy, "spike_r": self.spike_r,
+             "steps": self.steps, "ep_len": self.ep_len, "ep_ret": self.ep_ret, "term_sums": self.term_sums}
+        return {"supported": True, **{k: v.detach().cpu().clone() for k, v in t.items()},
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, sd: dict[str, Any]) -> bool:
+        self.state = QuadrotorState.from_tensor(sd["state"].to(self.device))
+        for k in ("goal", "spike_xy", "spike_r", "steps", "ep_len", "ep_ret", "term_sums"):
+            setattr(self, k, sd[k].to(self.device).clone())
+        self.generator.set_state(sd["generator"])
+        return True
+
+    def render(self, index: int = 0) -> np.ndarray:
+        d = self.lidar_distances()[index]
+        dirs = yaw_rotate(self.ray_dirs, yaw_from_quat(self.state.quat[index : index + 1]))[0]
+        pos = self.state.pos[index]
+        hits = (pos + d[:, None] * dirs)[d < self.cfg.lidar_range]
+        return render_nav(pos.tolist(), self.state.quat[index].tolist(), self.goal[index].tolist(),
+                          self.spike_xy[index].tolist(), self.spike_r[index].tolist(), hits.tolist(), self.cfg)
+
+    def close(self) -> None:
+        pass
+
+
+def render_nav(pos: list[float], quat: list[float], goal: list[float], spike_xy: list[list[float]],
+               spike_r: list[float], hits: list[list[float]], cfg: NavConfig = NavConfig(),
+               scale: float = 48.0) -> np.ndarray:
+    """Top view (x right, y up) of one env: arena, spikes (grey circles), goal (green ring, success
+    radius), drone (blue dot and heading) and the LiDAR rays' hit points (orange), PIL-drawn."""
+    from PIL import Image, ImageDraw
+
+    (x0, x1), (y0, y1) = cfg.arena_x, cfg.arena_y
+    pad = 10
+    w, h = int((x1 - x0) * scale) + 2 * pad, int((y1 - y0) * scale) + 2 * pad
+    img = Image.new("RGB", (w, h), (245, 245, 245))
+    d = ImageDraw.Draw(img)
+
+    def px(x: float, y: float) -> tuple[float, float]:
+        return (pad + (x - x0) * scale, pad + (y1 - y) * scale)
+
+    d.rectangle([px(x0, y1), px(x1, y0)], outline=(0, 0, 0))
+    for (cx, cy), r in zip(spike_xy, spike_r):
+        a, b = px(cx, cy)
+        rr = max(r * scale, 1.5)
+        d.ellipse([a - rr, b - rr, a + rr, b + rr], fill=(110, 110, 110))
+    gx, gy = px(goal[0], goal[1])
+    gr = cfg.success_radius * scale
+    d.ellipse([gx - gr, gy - gr, gx + gr, gy + gr], outline=(40, 160, 40), width=3)
+    dx, dy = px(pos[0], pos[1])
+    for hx, hy, _ in hits:
+        a, b = px(hx, hy)
+        d.line([(dx, dy), (a, b)], fill=(250, 200, 150))
+        d.ellipse([a - 2, b - 2, a + 2, b + 2], fill=(230, 120, 20))
+    qw, qx, qy, qz = quat
+    heading = (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz))
+    d.ellipse([dx - 5, dy - 5, dx + 5, dy + 5], fill=(30, 60, 200))
+    d.line([(dx, dy), (dx + 14 * heading[0], dy - 14 * heading[1])], fill=(30, 60, 200), width=2)
+    d.text((pad + 4, pad + 2), f"top (x, y)  z={pos[2]:.2f}", fill=(0, 0, 0))
+    return np.asarray(img)

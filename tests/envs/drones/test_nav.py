@@ -1,0 +1,274 @@
+"""Task A (spike navigation): layouts, LiDAR order, spikes, terminations, rewards, API, PPO smoke."""
+
+import math
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import reciperl  # noqa: F401  (registers the ids)
+from reciperl.envs.drones.dynamics import QuadrotorParams
+from reciperl.envs.drones.nav import TERMS, BatchedNav, NavConfig
+from reciperl.envs.drones.quaternion import quat_from_yaw
+
+FIXED = NavConfig(randomize_episode_start=False)
+HOVER = QuadrotorParams().hover_action
+
+
+def _hover(n):
+    a = torch.zeros(n, 4)
+    a[:, 0] = HOVER
+    return a
+
+
+def _place(env, pos, yaw=0.0, vel=(0.0, 0.0, 0.0)):
+    n = env.num_envs
+    env.state = env.dyn.reset_state(n, pos=torch.tensor(pos, dtype=torch.float32).expand(n, 3),
+                                    quat=quat_from_yaw(torch.full((n,), yaw)), lin_vel=torch.tensor(vel).expand(n, 3))
+
+
+def _no_spikes(env):
+    env.spike_xy = torch.full_like(env.spike_xy, 1e3)
+
+
+def test_observation_layouts_and_reset_ranges():
+    s = BatchedNav(256, obs="state", config=FIXED)
+    o = s.reset(seed=0)
+    assert o.shape == (256, 15 + 3 * 8) == (256, s.single_observation_space.shape[0])
+    p, g = s.state.pos, s.goal
+    assert (p[:, 0] == -4).all() and (g[:, 0] == 4).all()
+    assert (p[:, 1].abs() <= 2).all() and (p[:, 2] >= 0.5).all() and (p[:, 2] <= 1.5).all()
+    assert (g[:, 1].abs() <= 2).all() and (g[:, 2] >= 0.5).all() and (g[:, 2] <= 1.5).all()
+    assert (s.spike_r >= 0.05).all() and (s.spike_r <= 0.15).all() and s.spike_xy.shape == (256, 20, 2)
+    assert (s.spike_xy[..., 0].abs() <= 2.5).all() and (s.spike_xy[..., 1].abs() <= 3).all()
+    assert torch.allclose(o[:, 12:15], p) and torch.equal(o[:, :6], torch.zeros(256, 6))
+    assert torch.allclose(o[:, 9:12].norm(dim=-1), (g - p).norm(dim=-1), atol=1e-5)
+    assert s.state.quat[:, 3].abs().std() > 0.1  # random yaw
+    lid = BatchedNav(4, obs="lidar", config=FIXED)
+    o = lid.reset(seed=0)
+    assert o.shape == (4, 15 + 144) and lid.lidar_view(o).shape == (4, 1, 36, 4) == (4, *lid.lidar_shape)
+    assert ((o[:, 15:] >= 0) & (o[:, 15:] <= 4)).all()
+
+
+def test_lidar_order_azimuth_major_ccw_elevation_up():
+    env = BatchedNav(1, obs="lidar", config=FIXED)
+    env.reset(seed=0)
+    _no_spikes(env)
+    env.goal = torch.tensor([[100.0, 100.0, 1.0]])
+    # ground only: at z = 0.3 just the −10° rays (elevation index 0) reach the ground within 4 m
+    _place(env, (0.0, 0.0, 0.3))
+    v = env.lidar_view(env._obs())[0, 0]
+    assert torch.allclose(v[:, 0], torch.full((36,), 4 - 0.3 / math.sin(math.radians(10))), atol=1e-4)
+    assert torch.equal(v[:, 1:], torch.zeros(36, 3))
+    # a spike straight ahead lights azimuth 0 (all elevations: the spike is taller than the ceiling)
+    _place(env, (0.0, 0.0, 1.0))
+    env.spike_xy[0, 0] = torch.tensor([1.0, 0.0])
+    env.spike_r[0, 0] = 0.1
+    v = env.lidar_view(env._obs())[0, 0]
+    assert v[0, 1] == pytest.approx(4 - 0.9, abs=1e-5)
+    assert v[0, 3] == pytest.approx(4 - 0.9 / math.cos(math.radians(20)), abs=1e-5)
+    assert torch.equal(v[1:, 1], torch.zeros(35))
+    # flat layout: element 4·i + j
+    assert env._obs()[0, 15 + 4 * 0 + 1] == v[0, 1]
+    # the same spike with the drone heading −y (yaw −90°) is on its left: azimuth 90° = index 9
+    _place(env, (0.0, 0.0, 1.0), yaw=-math.pi / 2)
+    v = env.lidar_view(env._obs())[0, 0]
+    assert int(v[:, 1].argmax()) == 9 and v[9, 1] == pytest.approx(3.1, abs=1e-5)
+    assert (v[:, 1] > 0).sum() == 1
+
+
+def test_state_obs_spikes_in_body_yaw_frame_nearest_first():
+    env = BatchedNav(1, obs="state", config=FIXED)
+    env.reset(seed=0)
+    _no_spikes(env)
+    env.spike_xy[0, 3] = torch.tensor([0.0, 1.0])
+    env.spike_xy[0, 7] = torch.tensor([0.0, 2.0])
+    env.spike_r[0, 3] = 0.1
+    _place(env, (0.0, 0.0, 1.0), yaw=math.pi / 2)  # facing +y: both spikes straight ahead
+    sp = env._obs()[0, 15:].reshape(8, 3)
+    assert torch.allclose(sp[0], torch.tensor([1.0, 0.0, 0.1]), atol=1e-6)
+    assert torch.allclose(sp[1, :2], torch.tensor([2.0, 0.0]), atol=1e-6)
+
+
+def test_spikes_keep_clear_of_start_and_goal():
+    for cfg in (FIXED, NavConfig(spike_x=(-5.0, 5.0), spike_y=(-3.5, 3.5), randomize_episode_start=False)):
+        env = BatchedNav(512, config=cfg)
+        env.reset(seed=1)
+        parked = env.spike_xy[..., 0] > 100
+        for p in (env.state.pos, env.goal):
+            gap = (env.spike_xy - p[:, None, :2]).norm(dim=-1) - env.spike_r
+            assert (gap[~parked] >= 0.5).all()
+        assert parked.float().mean() < 0.01
+
+
+def test_spikes_resampled_only_where_an_episode_ends():
+    env = BatchedNav(4, config=FIXED)
+    env.reset(seed=0)
+    before = env.spike_xy.clone()
+    env.state.pos[0, 2] = 0.05  # env 0 crashes into the ground on this step
+    _, _, te, _, info = env.step(_hover(4))
+    assert te.tolist() == [True, False, False, False]
+    assert not torch.equal(env.spike_xy[0], before[0])
+    assert torch.equal(env.spike_xy[1:], before[1:])
+    # another reset of the same env draws other spikes again
+    sp = env.spike_xy[0].clone()
+    env.state.pos[0, 2] = 0.05
+    env.step(_hover(4))
+    assert not torch.equal(env.spike_xy[0], sp)
+
+
+def test_spike_collision_terminates_with_the_crash_penalty():
+    env = BatchedNav(2, config=FIXED)
+    env.reset(seed=0)
+    _no_spikes(env)
+    _place(env, (0.0, 0.0, 1.0))
+    env.spike_xy[0, 0] = torch.tensor([0.1 + 0.055, 0.0])  # gap 0.055 < 0.06 for env 0
+    env.spike_r[0, 0] = 0.1
+    _, r, te, tr, info = env.step(_hover(2))
+    assert te.tolist() == [True, False] and not tr.any()
+    m = info["episode_metrics"]
+    assert m["episode/crash"][0] == 1 and m["episode/success"][0] == 0
+    assert m["reward_terms/crash"][0] == -10 and r[0] < -9 and r[1] > 0
+    assert info["done"].tolist() == [True, False]
+
+
+def test_leaving_the_arena_terminates():
+    env = BatchedNav(1, config=FIXED)
+    env.reset(seed=0)
+    _no_spikes(env)
+    _place(env, (4.99, 3.0, 1.0), vel=(1.0, 0.0, 0.0))
+    env.goal = torch.tensor([[0.0, 0.0, 1.0]])
+    _, _, te, _, info = env.step(_hover(1))
+    assert te[0] and info["episode_metrics"]["episode/crash"][0] == 1
+
+
+def test_crash_penalty_zero_for_parity():
+    env = BatchedNav(1, config=NavConfig(crash_penalty=0.0, randomize_episode_start=False))
+    env.reset(seed=0)
+    env.state.pos[0, 2] = 0.05
+    _, r, te, _, info = env.step(_hover(1))
+    assert te[0] and info["episode_metrics"]["reward_terms/crash"][0] == 0 and r[0] > -1
+
+
+def test_time_limit_truncates():
+    env = BatchedNav(1, config=FIXED)
+    env.reset(seed=0)
+    _no_spikes(env)
+    env.steps[0] = env.max_episode_length - 3
+    _, _, te, tr, info = env.step(_hover(1))
+    assert not tr[0] and not info
+    _, _, te, tr, info = env.step(_hover(1))
+    assert tr[0] and not te[0]
+    assert info["episode_metrics"]["episode/crash"][0] == 0 and info["episode_metrics"]["episode/success"][0] == 0
+    assert env.max_episode_length == 500
+
+
+def test_success_terminates_with_success_one():
+    env = BatchedNav(2, config=FIXED)
+    env.reset(seed=0)
+    _no_spikes(env)
+    _place(env, (4.0, 0.0, 1.0))
+    env.goal = torch.tensor([[4.1, 0.0, 1.0], [3.0, 0.0, 1.0]])
+    _, _, te, tr, info = env.step(_hover(2))
+    assert te.tolist() == [True, False] and not tr.any()
+    m = info["episode_metrics"]
+    assert m["episode/success"][0] == 1 and m["episode/crash"][0] == 0
+    assert m["episode/final_distance_to_goal"][0] < 0.3
+
+
+def test_reward_terms_sum_to_the_return_and_hand_computed_step():
+    env = BatchedNav(64, config=FIXED)
+    env.reset(seed=0)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(100):
+        _, _, _, _, info = env.step(torch.rand(64, 4, generator=g) * 2 - 1)
+        if info:
+            d, m = info["done"], info["episode_metrics"]
+            total = sum(m[f"reward_terms/{k}"][d] for k in TERMS)
+            assert torch.allclose(total, info["episode_return"][d])
+            assert ((m["episode/crash"] == 0) | (m["episode/crash"] == 1)).all()
+            break
+    else:
+        pytest.fail("no episode ended")
+    one = BatchedNav(1, config=FIXED)
+    one.reset(seed=0)
+    _no_spikes(one)
+    _place(one, (0.0, 0.0, 1.0))
+    one.goal = torch.tensor([[3.0, 0.0, 1.0]])
+    _, r, _, _, _ = one.step(_hover(1))
+    assert r.item() == pytest.approx(15 * (1 - np.tanh(1.0)) * 0.02, rel=1e-4)
+
+
+def test_non_finite_state_terminates():
+    env = BatchedNav(2, config=FIXED)
+    env.reset(seed=0)
+    env.state.lin_vel[0, 0] = float("nan")
+    obs, r, te, _, info = env.step(_hover(2))
+    assert te[0] and not te[1] and torch.isfinite(obs).all() and torch.isfinite(r).all()
+    assert info["episode_metrics"]["episode/crash"][0] == 1
+
+
+@pytest.mark.parametrize("env_id", ["reciperl/NavSpikes-v0", "reciperl/NavSpikesLidar-v0"])
+def test_single_env_views_pass_check_env_and_render(env_id):
+    from gymnasium.utils.env_checker import check_env
+
+    e = gym.make(env_id, render_mode="rgb_array")
+    check_env(e.unwrapped, skip_render_check=True)
+    e.reset(seed=0)
+    frame = e.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.dtype == np.uint8
+
+
+def test_native_registry_builds_batched_envs():
+    from reciperl.envs.registry import make_vec_env
+
+    assert make_vec_env("reciperl/NavSpikesLidar-v0", 3).single_observation_space.shape == (159,)
+    assert make_vec_env("reciperl/NavSpikes-v0", 3).obs_mode == "state"
+
+
+def test_state_dict_round_trip_and_seed_determinism():
+    a = BatchedNav(8, obs="lidar")
+    a.reset(seed=2)
+    act = torch.rand(60, 8, 4, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    for t in range(5):
+        a.step(act[t])
+    b = BatchedNav(8, obs="lidar")
+    b.load_state_dict(a.state_dict())
+    for t in range(5, 60):
+        oa, ob = a.step(act[t])[0], b.step(act[t])[0]
+        assert torch.equal(oa, ob)
+    assert torch.equal(a.spike_xy, b.spike_xy)
+    c, d = BatchedNav(8), BatchedNav(8)
+    assert torch.equal(c.reset(seed=5), d.reset(seed=5))
+    for t in range(30):
+        assert torch.equal(c.step(act[t])[0], d.step(act[t])[0])
+    assert not torch.equal(BatchedNav(8).reset(seed=6), BatchedNav(8).reset(seed=5))
+
+
+def test_evaluation_runs_whole_episodes():
+    env = BatchedNav(4)
+    env.evaluation = True
+    env.reset(seed=0)
+    assert (env.steps == 0).all()
+
+
+def test_ppo_smoke_on_state_navigation():
+    res = reciperl.train("ppo", env="reciperl/NavSpikes-v0", steps=256 * 16 * 2, runs_dir=None, eval_episodes=2,
+                         overrides=["rollout.num_envs=256", "rollout.steps_per_env=16"])
+    assert math.isfinite(res.eval["mean_return"])
+
+
+def test_lidar_fast_path_equals_the_generic_cast():
+    from reciperl.envs.drones.quaternion import yaw_from_quat
+    from reciperl.envs.drones.raycast import cast_scene, yaw_rotate
+
+    c = NavConfig(lidar_cull_k=20, randomize_episode_start=False)
+    env = BatchedNav(32, obs="lidar", config=c)
+    env.reset(seed=3)
+    env.state.pos[:, 0] = torch.linspace(-2.5, 2.5, 32)  # among the spikes
+    dirs = yaw_rotate(env.ray_dirs, yaw_from_quat(env.state.quat))
+    ref = cast_scene(env.state.pos[:, None], dirs, 4.0, env.spike_xy, env.spike_r, (0.0, 2.0), env.goal[:, None],
+                     torch.full((32, 1), 0.3))
+    assert torch.allclose(env.lidar_distances(), ref, atol=2e-4)
+    assert (ref < 4.0).float().mean() > 0.2
