@@ -51,6 +51,20 @@ class HoverConfig:
 TERMS = ("lin_vel", "ang_vel", "distance_to_goal")
 
 
+def goal_reward_terms(state: QuadrotorState, dist: Tensor, cfg: Any, step_dt: float) -> list[Tensor]:
+    """IsaacLab's three per-step terms ``[lin_vel, ang_vel, distance_to_goal]`` (each ``[N]``), times dt.
+
+    Shared by every drone task that rewards closing in on a goal (Task 0 and Task A); ``cfg`` holds
+    ``lin_vel_reward_scale``, ``ang_vel_reward_scale``, ``distance_to_goal_reward_scale`` and
+    ``distance_scale``.
+    """
+    return [
+        state.lin_vel_body().square().sum(-1) * cfg.lin_vel_reward_scale * step_dt,
+        state.ang_vel.square().sum(-1) * cfg.ang_vel_reward_scale * step_dt,
+        (1 - torch.tanh(dist / cfg.distance_scale)) * cfg.distance_to_goal_reward_scale * step_dt,
+    ]
+
+
 class BatchedHover:
     """N quadrotors flying to their goals, behind the torch VecEnv protocol."""
 
@@ -114,14 +128,8 @@ class BatchedHover:
         c = self.cfg
         self.state = self.dyn.step(self.state, actions.to(self.device, self.dtype).clamp(-1.0, 1.0))
         s = self.state
-        lin_vel = s.lin_vel_body().square().sum(-1)
-        ang_vel = s.ang_vel.square().sum(-1)
         dist = torch.linalg.vector_norm(self.goal - s.pos, dim=-1)
-        terms = torch.stack((
-            lin_vel * c.lin_vel_reward_scale * self.step_dt,
-            ang_vel * c.ang_vel_reward_scale * self.step_dt,
-            (1 - torch.tanh(dist / c.distance_scale)) * c.distance_to_goal_reward_scale * self.step_dt,
-        ), -1)
+        terms = torch.stack(goal_reward_terms(s, dist, c, self.step_dt), -1)
         reward = terms.sum(-1)
         z = s.pos[:, 2]
         finite = torch.isfinite(s.as_tensor()).all(-1)

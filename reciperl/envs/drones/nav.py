@@ -58,6 +58,7 @@ import torch
 from torch import Tensor
 
 from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState
+from reciperl.envs.drones.hover import goal_reward_terms
 from reciperl.envs.drones.quaternion import quat_from_yaw, quat_rotate_inverse, yaw_from_quat
 from reciperl.envs.drones.raycast import cast_scene, lidar_directions, nearest_k_spikes, ray_vertical_cylinders, yaw_rotate
 
@@ -265,9 +266,7 @@ class BatchedNav:
         success = (dist < c.success_radius) & ~crash
         terminated = crash | success
         terms = torch.stack((
-            s.lin_vel_body().square().sum(-1) * c.lin_vel_reward_scale * self.step_dt,
-            s.ang_vel.square().sum(-1) * c.ang_vel_reward_scale * self.step_dt,
-            (1 - torch.tanh(dist / c.distance_scale)) * c.distance_to_goal_reward_scale * self.step_dt,
+            *goal_reward_terms(s, dist, c, self.step_dt),
             crash.to(self.dtype) * c.crash_penalty,
             success.to(self.dtype) * c.success_bonus,
         ), -1)
