@@ -202,51 +202,59 @@ class BatchedNav:
         return self._obs()
 
     # ------------------------------------------------------------------ sensing
-    def lidar_distances(self) -> Tensor:
+    def _subset(self, idx: Tensor | None) -> tuple[QuadrotorState, Tensor, Tensor, Tensor]:
+        """State, goal and spike field of all envs, or of the envs ``idx`` only (after a partial reset)."""
+        if idx is None:
+            return self.state, self.goal, self.spike_xy, self.spike_r
+        return self.state[idx], self.goal[idx], self.spike_xy[idx], self.spike_r[idx]
+
+    def lidar_distances(self, idx: Tensor | None = None) -> Tensor:
         """Distance to the first hit of every ray, ``[N, A·E]`` (azimuth-major), clipped to the range."""
-        c, s = self.cfg, self.state
+        c = self.cfg
+        s, goal, spike_xy, spike_r = self._subset(idx)
+        n = s.num_envs
         yaw = yaw_from_quat(s.quat)
         dirs = yaw_rotate(self.ray_dirs, yaw)  # [N, R, 3]
         if c.lidar_cull_k < c.num_spikes:
-            cxy, cr = nearest_k_spikes(s.pos[:, :2], self.spike_xy, self.spike_r, c.lidar_cull_k)
+            cxy, cr = nearest_k_spikes(s.pos[:, :2], spike_xy, spike_r, c.lidar_cull_k)
         else:
-            cxy, cr = self.spike_xy, self.spike_r
+            cxy, cr = spike_xy, spike_r
         origin = s.pos[:, None, :]
         # spikes are vertical: the hit distance depends on the azimuth only, t = t_horizontal / cos(el),
         # so cast the A horizontal rays and scale them (E times less work than casting all A·E rays)
         n_el = len(c.lidar_elevations)
-        flat = dirs.reshape(self.num_envs, c.lidar_azimuths, n_el, 3)[:, :, 0, :2]
+        flat = dirs.reshape(n, c.lidar_azimuths, n_el, 3)[:, :, 0, :2]
         flat = flat / torch.linalg.vector_norm(flat, dim=-1, keepdim=True)
         t_h = ray_vertical_cylinders(origin, torch.cat((flat, torch.zeros_like(flat[..., :1])), -1), cxy, cr)
-        t = (t_h[:, :, None] / self._cos_el).reshape(self.num_envs, -1)
+        t = (t_h[:, :, None] / self._cos_el).reshape(n, -1)
         planes = (0.0, c.z_max) if c.lidar_ceiling else (0.0,)
-        sph_c = self.goal[:, None, :] if c.lidar_target else None
-        sph_r = torch.full((self.num_envs, 1), c.success_radius, device=self.device, dtype=self.dtype) if c.lidar_target else None
+        sph_c = goal[:, None, :] if c.lidar_target else None
+        sph_r = torch.full((n, 1), c.success_radius, device=self.device, dtype=self.dtype) if c.lidar_target else None
         return torch.minimum(t, cast_scene(origin, dirs, c.lidar_range, None, None, planes, sph_c, sph_r)).clamp(max=c.lidar_range)
 
-    def lidar(self) -> Tensor:
+    def lidar(self, idx: Tensor | None = None) -> Tensor:
         """The LiDAR observation block ``range − distance``, flat ``[N, A·E]`` (azimuth-major)."""
-        return self.cfg.lidar_range - self.lidar_distances()
+        return self.cfg.lidar_range - self.lidar_distances(idx)
 
     def lidar_view(self, obs: Tensor) -> Tensor:
         """Structured LiDAR ``[N, 1, A, E]`` (channel, azimuth, elevation) from flat ``obs="lidar"`` observations."""
         return obs[..., self.obs_layout["lidar"]].reshape(*obs.shape[:-1], *self.lidar_shape)
 
-    def _obs(self) -> Tensor:
-        s = self.state
-        goal_b = quat_rotate_inverse(s.quat, self.goal - s.pos)
+    def _obs(self, idx: Tensor | None = None) -> Tensor:
+        s, goal, spike_xy, spike_r = self._subset(idx)
+        goal_b = quat_rotate_inverse(s.quat, goal - s.pos)
         base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), goal_b, s.pos), -1)
         if self.obs_mode == "lidar":
-            return torch.cat((base, self.lidar()), -1)
+            return torch.cat((base, self.lidar(idx)), -1)
         k = self.obs_layout["spikes"].stop - BASE
         k //= 3
-        cxy, cr = nearest_k_spikes(s.pos[:, :2], self.spike_xy, self.spike_r, k)
+        cxy, cr = nearest_k_spikes(s.pos[:, :2], spike_xy, spike_r, k)
         rel = cxy - s.pos[:, None, :2]
         yaw = yaw_from_quat(s.quat)[:, None]
         cy, sy = torch.cos(yaw), torch.sin(yaw)
         bx = cy * rel[..., 0] + sy * rel[..., 1]
         by = -sy * rel[..., 0] + cy * rel[..., 1]
-        spikes = torch.stack((bx, by, cr), -1).reshape(self.num_envs, -1)
+        spikes = torch.stack((bx, by, cr), -1).reshape(s.num_envs, -1)
         return torch.cat((base, spikes), -1)
 
     # ------------------------------------------------------------------ step
@@ -306,7 +314,8 @@ class BatchedNav:
             self.ep_len = torch.where(done, 0, self.ep_len)
             self.ep_ret = torch.where(done, 0.0, self.ep_ret)
             self.term_sums = torch.where(done[:, None], 0.0, self.term_sums)
-            obs = self._obs()
+            # only the reset envs need a new observation (the LiDAR cast is the costly part of one)
+            obs = obs.index_copy(0, idx, self._obs(idx))
         return obs, reward, terminated, truncated, info
 
     # ------------------------------------------------------------------ protocol rest
