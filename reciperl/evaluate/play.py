@@ -30,7 +30,7 @@ def _make_render_env(env: str | Callable[[], gym.Env]) -> gym.Env:
     if isinstance(env, str):
         from reciperl.envs.registry import NATIVE
 
-        if env in NATIVE:
+        if env in NATIVE and env not in gym.registry:  # native ids registered with Gymnasium render via their view
             raise EnvError(f"'{env}' is a native batched environment without an rgb_array renderer; "
                            "recording a GIF needs a Gymnasium environment")
         modes = _render_modes(env)

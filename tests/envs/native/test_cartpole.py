@@ -144,3 +144,15 @@ def test_ppo_learns_the_batched_twin():
     res = reciperl.train("ppo", env="reciperl/CartPole-v1", steps=100_000, runs_dir=None, eval_episodes=10,
                          overrides=["lr.lr=1e-3"])
     assert res.eval["mean_return"] >= 475, res.eval
+
+
+def test_play_records_a_gif_of_the_native_env(tmp_path):
+    from PIL import Image
+
+    from reciperl.evaluate.play import record_gif
+    from reciperl.learn.runner import Trainer
+    from reciperl.recipe import load_recipe
+
+    t = Trainer(load_recipe("ppo", ["rollout.num_envs=4", "rollout.steps_per_env=16"]), "reciperl/CartPole-v1")
+    out = record_gif(t.model, "reciperl/CartPole-v1", tmp_path / "c.gif", max_frames=20)
+    assert 2 <= out["frames"] <= 20 and Image.open(tmp_path / "c.gif").n_frames > 1
