@@ -31,7 +31,7 @@ from typing import Any, Callable
 import yaml
 
 from reciperl.recipe.config import Recipe
-from reciperl.recipe.overrides import RecipeError, apply_overrides, get, save_yaml
+from reciperl.recipe.overrides import RecipeError, apply_overrides, from_dict, get, save_yaml, to_dict
 from reciperl.recipe.registry import load_recipe
 
 
@@ -200,18 +200,23 @@ def tune(
     pruner: Any = None,
     tunes_dir: str | Path = "tunes",
     verbose: bool = False,
+    workers: int = 1,
 ) -> dict[str, Any]:
     """Run ``trials`` more Optuna trials of ``recipe`` on ``env`` over the space in ``space_file``.
 
     Returns ``{"best_value", "best_params", "best_recipe", "trials_csv", "n_trials", "storage", "study"}``.
-    ``pruner`` (an Optuna pruner) replaces the one the space file names.
+    ``pruner`` (an Optuna pruner) replaces the one the space file names. ``workers > 1`` shares the
+    trials out over that many processes (the local backend of the sweeps: spawned workers, one torch
+    thread each) on the same storage; any number of ``reciperl tune`` calls on other machines can
+    join the same study through a shared storage file as well.
     """
     optuna = _import_optuna()
-    from reciperl.learn.runner import Trainer, _env_name
-    from reciperl.learn.updater import DivergenceError
+    from reciperl.learn.runner import _env_name
 
     if trials < 1:
         raise TuneError(f"--trials must be >= 1 (got {trials})")
+    if workers < 1:
+        raise TuneError(f"--workers must be >= 1 (got {workers})")
     base = load_recipe(recipe, overrides)
     space = load_space(space_file, base)
     base = apply_overrides(base, space["overrides"])
@@ -243,6 +248,60 @@ def tune(
                                 pruner=pruner if pruner is not None else _make_pruner(optuna, space["pruner"]),
                                 direction=space["direction"])
 
+    job = {"study_name": study_name, "storage": storage, "space": space, "run_base": to_dict(run_base), "env": env,
+           "env_id": env_id, "seed": seed, "eval_every": eval_every, "eval_episodes": eval_episodes,
+           "direction": space["direction"], "verbose": verbose}
+    if workers <= 1:
+        _optimize(job, trials, study=study)
+    else:
+        if not isinstance(env, str):
+            raise TuneError("--workers > 1 needs an environment id (a callable cannot be sent to worker processes)")
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        # trials shared out over worker processes on one Optuna storage (SQLite serialises the
+        # writes); each worker has its own sampler seed so they do not propose the same points
+        shares = [trials // workers + (1 if i < trials % workers else 0) for i in range(workers)]
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+            futs = [pool.submit(_optimize, {**job, "sampler_seed": space["sampler_seed"] + done_before + 7919 * (i + 1),
+                                            "pruner_spec": space["pruner"], "custom_pruner": pruner}, n)
+                    for i, n in enumerate(shares) if n > 0]
+            for f in futs:
+                f.result()
+        study = optuna.load_study(study_name=study_name, storage=storage)
+
+    trials_csv = write_trials_csv(study, out / "trials.csv")
+    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    result: dict[str, Any] = {"n_trials": len(study.trials), "storage": storage_path, "study": study,
+                              "trials_csv": trials_csv, "best_value": None, "best_params": None, "best_recipe": None}
+    if not complete:
+        return result
+    best = study.best_trial
+    best_recipe = apply_overrides(base, {**best.params,
+                                         "description": f"{base.name} tuned on {env_id} by `reciperl tune` "
+                                                        f"(study {study_name}, trial {best.number}, value {best.value:.4g})"})
+    path = out / "best_recipe.yaml"
+    save_yaml(best_recipe, path)
+    result.update(best_value=best.value, best_params=dict(best.params), best_recipe=path, best_trial=best.number)
+    return result
+
+
+def _optimize(job: dict[str, Any], n_trials: int, study: Any = None) -> None:
+    """Run ``n_trials`` trials of one study (in this process, or in a worker process of ``tune``)."""
+    optuna = _import_optuna()
+    from reciperl.learn.runner import Trainer
+    from reciperl.learn.updater import DivergenceError
+
+    if not job["verbose"]:
+        optuna.logging.set_verbosity(optuna.logging.WARNING)
+    if study is None:
+        pruner = job["custom_pruner"] if job.get("custom_pruner") is not None else _make_pruner(optuna, job["pruner_spec"])
+        study = optuna.load_study(study_name=job["study_name"], storage=job["storage"],
+                                  sampler=optuna.samplers.TPESampler(seed=job["sampler_seed"]), pruner=pruner)
+    space, env, env_id = job["space"], job["env"], job["env_id"]
+    run_base = from_dict(job["run_base"])
+    eval_every, eval_episodes, seed = job["eval_every"], job["eval_episodes"], job["seed"]
+
     def objective(trial: Any) -> float:
         params = {k: _suggest(trial, k, d) for k, d in space["params"].items()}
         try:
@@ -270,22 +329,7 @@ def tune(
         trial.set_user_attr("steps", trainer.global_step)
         return float(final)
 
-    study.optimize(objective, n_trials=trials, gc_after_trial=False)
-
-    trials_csv = write_trials_csv(study, out / "trials.csv")
-    complete = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
-    result: dict[str, Any] = {"n_trials": len(study.trials), "storage": storage_path, "study": study,
-                              "trials_csv": trials_csv, "best_value": None, "best_params": None, "best_recipe": None}
-    if not complete:
-        return result
-    best = study.best_trial
-    best_recipe = apply_overrides(base, {**best.params,
-                                         "description": f"{base.name} tuned on {env_id} by `reciperl tune` "
-                                                        f"(study {study_name}, trial {best.number}, value {best.value:.4g})"})
-    path = out / "best_recipe.yaml"
-    save_yaml(best_recipe, path)
-    result.update(best_value=best.value, best_params=dict(best.params), best_recipe=path, best_trial=best.number)
-    return result
+    study.optimize(objective, n_trials=n_trials, gc_after_trial=False)
 
 
 def write_trials_csv(study: Any, path: str | Path) -> Path:

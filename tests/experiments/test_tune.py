@@ -134,3 +134,14 @@ def test_cli_tune(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["tune", "ppo", "--env", "CartPole-v1", "--space", str(bad), "--trials", "1",
                  "--tunes-dir", str(tmp_path / "tunes")]) == 2
     assert "greater than high" in capsys.readouterr().err
+
+
+def test_parallel_workers_share_one_study(tmp_path: Path) -> None:
+    space = _write(tmp_path, SPACE)
+    db = tmp_path / "par.sqlite"
+    res = tune("ppo", "CartPole-v1", space, trials=4, storage_path=db, study_name="par", out=tmp_path / "par", workers=2)
+    assert res["n_trials"] == 4 and res["best_recipe"] is not None
+    states = {t.state for t in optuna.load_study(study_name="par", storage=f"sqlite:///{db}").trials}
+    assert states <= {optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED}
+    with pytest.raises(TuneError, match="workers must be >= 1"):
+        tune("ppo", "CartPole-v1", space, trials=1, storage_path=db, study_name="par", workers=0)
