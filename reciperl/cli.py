@@ -177,7 +177,8 @@ def cmd_tune(a: argparse.Namespace) -> int:
     from reciperl.experiments.tune import tune
 
     res = tune(a.recipe, a.env, a.space, a.trials, storage_path=a.storage, study_name=a.study, out=a.out,
-               steps=a.steps, overrides=a.set, tunes_dir=a.tunes_dir, workers=a.workers)
+               steps=a.steps, overrides=a.set, tunes_dir=a.tunes_dir, workers=a.workers, backend=a.backend,
+               address=a.address)
     print(f"study {res['study'].study_name}: {res['n_trials']} trials in {res['storage']}")
     print(f"trials: {res['trials_csv']}")
     if res["best_recipe"] is None:
@@ -293,7 +294,9 @@ def build_parser() -> argparse.ArgumentParser:
     tu.add_argument("--steps", type=int, default=None, help="env steps per trial (default: the space file's steps, else the recipe's)")
     tu.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="fixed recipe override for every trial")
     tu.add_argument("--tunes-dir", default="tunes")
-    tu.add_argument("--workers", type=int, default=1, help="trials in parallel worker processes on the same storage (local backend)")
+    tu.add_argument("--workers", type=int, default=1, help="trials in parallel worker processes / Ray tasks on the same storage")
+    tu.add_argument("--backend", choices=("local", "ray"), default="local")
+    tu.add_argument("--address", default=None, help="Ray cluster address (default: start a local Ray)")
     tu.set_defaults(func=cmd_tune)
     return p
 

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 import re
 from pathlib import Path
 from typing import Any, Callable
@@ -201,13 +202,16 @@ def tune(
     tunes_dir: str | Path = "tunes",
     verbose: bool = False,
     workers: int = 1,
+    backend: str = "local",
+    address: str | None = None,
 ) -> dict[str, Any]:
     """Run ``trials`` more Optuna trials of ``recipe`` on ``env`` over the space in ``space_file``.
 
     Returns ``{"best_value", "best_params", "best_recipe", "trials_csv", "n_trials", "storage", "study"}``.
     ``pruner`` (an Optuna pruner) replaces the one the space file names. ``workers > 1`` shares the
     trials out over that many processes (the local backend of the sweeps: spawned workers, one torch
-    thread each) on the same storage; any number of ``reciperl tune`` calls on other machines can
+    thread each) on the same storage; ``backend="ray"`` runs the shares as Ray tasks (``address``
+    joins a cluster, else a local Ray starts; the storage must then be on a shared file system); any number of ``reciperl tune`` calls on other machines can
     join the same study through a shared storage file as well.
     """
     optuna = _import_optuna()
@@ -251,7 +255,34 @@ def tune(
     job = {"study_name": study_name, "storage": storage, "space": space, "run_base": to_dict(run_base), "env": env,
            "env_id": env_id, "seed": seed, "eval_every": eval_every, "eval_episodes": eval_episodes,
            "direction": space["direction"], "verbose": verbose}
-    if workers <= 1:
+    if backend not in ("local", "ray"):
+        raise TuneError(f"unknown backend '{backend}'; choose local or ray")
+    if backend == "ray":
+        if not isinstance(env, str):
+            raise TuneError("the ray backend needs an environment id (a callable cannot be sent to Ray workers)")
+        from reciperl.experiments.backends import import_ray
+
+        ray = import_ray()
+        # the same storage file is shared by every task: on a cluster it must be on a shared file system
+        n_tasks = max(1, min(workers, trials)) if workers > 1 else min(trials, os.cpu_count() or 1)
+        shares = [trials // n_tasks + (1 if i < trials % n_tasks else 0) for i in range(n_tasks)]
+        started = False
+        if not ray.is_initialized():
+            if address:
+                ray.init(address=address, log_to_driver=False)
+            else:
+                ray.init(num_cpus=n_tasks, include_dashboard=False, log_to_driver=False)
+            started = True
+        try:
+            remote = ray.remote(num_cpus=1)(_optimize)
+            ray.get([remote.remote({**job, "sampler_seed": space["sampler_seed"] + done_before + 7919 * (i + 1),
+                                    "pruner_spec": space["pruner"], "custom_pruner": pruner}, n)
+                     for i, n in enumerate(shares) if n > 0])
+        finally:
+            if started:
+                ray.shutdown()
+        study = optuna.load_study(study_name=study_name, storage=storage)
+    elif workers <= 1:
         _optimize(job, trials, study=study)
     else:
         if not isinstance(env, str):

@@ -145,3 +145,14 @@ def test_parallel_workers_share_one_study(tmp_path: Path) -> None:
     assert states <= {optuna.trial.TrialState.COMPLETE, optuna.trial.TrialState.PRUNED}
     with pytest.raises(TuneError, match="workers must be >= 1"):
         tune("ppo", "CartPole-v1", space, trials=1, storage_path=db, study_name="par", workers=0)
+
+
+def test_ray_backend_runs_the_trials(tmp_path: Path) -> None:
+    pytest.importorskip("ray")
+    space = _write(tmp_path, SPACE)
+    db = tmp_path / "ray.sqlite"
+    res = tune("ppo", "CartPole-v1", space, trials=2, storage_path=db, study_name="r", out=tmp_path / "r",
+               workers=2, backend="ray")
+    assert res["n_trials"] == 2 and (tmp_path / "r" / "trials.csv").exists()
+    with pytest.raises(TuneError, match="unknown backend"):
+        tune("ppo", "CartPole-v1", space, trials=1, storage_path=db, study_name="r", backend="slurm")
