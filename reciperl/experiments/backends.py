@@ -188,6 +188,18 @@ def import_ray() -> Any:
     return ray
 
 
+def start_ray(address: str | None, num_cpus: int) -> bool:
+    """Join ``address`` or start a local Ray with ``num_cpus``; True when this call started it."""
+    ray = import_ray()
+    if ray.is_initialized():
+        return False
+    if address:
+        ray.init(address=address, log_to_driver=False)
+    else:
+        ray.init(num_cpus=num_cpus, include_dashboard=False, log_to_driver=False)
+    return True
+
+
 def run_ray(tasks: list[dict[str, Any]], workers: int | None, on_result: OnResult, address: str | None = None,
             max_retries: int = 2) -> None:
     """Run ``tasks`` as Ray tasks (one CPU each); a task whose worker dies is retried ``max_retries`` times.
@@ -200,13 +212,7 @@ def run_ray(tasks: list[dict[str, Any]], workers: int | None, on_result: OnResul
     ray = import_ray()
     if not tasks:
         return
-    started = False
-    if not ray.is_initialized():
-        if address:
-            ray.init(address=address, log_to_driver=False)
-        else:
-            ray.init(num_cpus=workers or os.cpu_count() or 1, include_dashboard=False, log_to_driver=False)
-        started = True
+    started = start_ray(address, workers or os.cpu_count() or 1)
     try:
         remote = ray.remote(num_cpus=1, max_retries=max_retries)(run_task)
         refs = {remote.remote(t): t for t in tasks}

@@ -29,10 +29,9 @@ import re
 from pathlib import Path
 from typing import Any, Callable
 
-import yaml
 
 from reciperl.recipe.config import Recipe
-from reciperl.recipe.overrides import RecipeError, apply_overrides, from_dict, get, save_yaml, to_dict
+from reciperl.recipe.overrides import RecipeError, apply_overrides, from_dict, get, read_yaml_mapping, save_yaml, to_dict
 from reciperl.recipe.registry import load_recipe
 
 
@@ -120,14 +119,7 @@ def _check_dist(key: str, spec: Any) -> dict[str, Any]:
 def load_space(path: str | Path, recipe: Recipe) -> dict[str, Any]:
     """Read and validate a search-space YAML against ``recipe``; raises TuneError / RecipeError."""
     path = Path(path)
-    if not path.exists():
-        raise TuneError(f"search-space file {path} does not exist")
-    try:
-        data = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
-        raise TuneError(f"search-space file {path} is not valid YAML: {e}") from None
-    if not isinstance(data, dict):
-        raise TuneError(f"search-space file {path} must hold a mapping with a 'params:' section")
+    data = read_yaml_mapping(path, "search-space file", TuneError, "a mapping with a 'params:' section", allow_empty=False)
     unknown = [k for k in data if k not in TOP_KEYS]
     if unknown:
         raise TuneError(f"{path}: unknown top-level key '{unknown[0]}' (allowed: {', '.join(TOP_KEYS)}); "
@@ -260,19 +252,13 @@ def tune(
     if backend == "ray":
         if not isinstance(env, str):
             raise TuneError("the ray backend needs an environment id (a callable cannot be sent to Ray workers)")
-        from reciperl.experiments.backends import import_ray
+        from reciperl.experiments.backends import import_ray, start_ray
 
         ray = import_ray()
         # the same storage file is shared by every task: on a cluster it must be on a shared file system
         n_tasks = max(1, min(workers, trials)) if workers > 1 else min(trials, os.cpu_count() or 1)
         shares = [trials // n_tasks + (1 if i < trials % n_tasks else 0) for i in range(n_tasks)]
-        started = False
-        if not ray.is_initialized():
-            if address:
-                ray.init(address=address, log_to_driver=False)
-            else:
-                ray.init(num_cpus=n_tasks, include_dashboard=False, log_to_driver=False)
-            started = True
+        started = start_ray(address, n_tasks)
         try:
             remote = ray.remote(num_cpus=1)(_optimize)
             ray.get([remote.remote({**job, "sampler_seed": space["sampler_seed"] + done_before + 7919 * (i + 1),

@@ -180,17 +180,25 @@ def get(recipe: Recipe, key: str) -> Any:
     return valid[key][0]
 
 
-def load_yaml(path: str | Path, base: Recipe | None = None) -> Recipe:
+def read_yaml_mapping(path: str | Path, what: str = "recipe file", error: type[Exception] = RecipeError,
+                      expected: str = "a mapping of recipe keys", allow_empty: bool = True) -> dict[str, Any]:
+    """``yaml.safe_load`` a file that must hold a mapping; every failure is one ``error`` naming the file."""
     path = Path(path)
     if not path.exists():
-        raise RecipeError(f"recipe file {path} does not exist")
+        raise error(f"{what} {path} does not exist")
     try:
         data = yaml.safe_load(path.read_text())
     except yaml.YAMLError as e:
-        raise RecipeError(f"recipe file {path} is not valid YAML: {e}") from None
-    if data is not None and not isinstance(data, dict):
-        raise RecipeError(f"recipe file {path} must hold a mapping of recipe keys, not {type(data).__name__}")
-    return from_dict(data or {}, base=base)
+        raise error(f"{what} {path} is not valid YAML: {e}") from None
+    if data is None and allow_empty:
+        return {}
+    if not isinstance(data, dict):
+        raise error(f"{what} {path} must hold {expected}, not {type(data).__name__}")
+    return data
+
+
+def load_yaml(path: str | Path, base: Recipe | None = None) -> Recipe:
+    return from_dict(read_yaml_mapping(path), base=base)
 
 
 def save_yaml(recipe: Recipe, path: str | Path) -> None:

@@ -10,7 +10,7 @@ from typing import Any
 import yaml
 
 from reciperl.recipe.config import Recipe
-from reciperl.recipe.overrides import RecipeError, apply_overrides, from_dict, load_yaml
+from reciperl.recipe.overrides import RecipeError, apply_overrides, from_dict, load_yaml, read_yaml_mapping
 
 PRESET_DIR = Path(__file__).parent / "presets"
 
@@ -46,15 +46,7 @@ def load_recipe(spec: str | Recipe, overrides: dict[str, Any] | list[str] | None
     if isinstance(spec, Recipe):
         recipe = spec
     elif spec.endswith((".yaml", ".yml")) or Path(spec).is_file():
-        path = Path(spec)
-        if not path.exists():
-            raise RecipeError(f"recipe file {spec} does not exist")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise RecipeError(f"recipe file {spec} is not valid YAML: {e}") from None
-        if not isinstance(data, dict):
-            raise RecipeError(f"recipe file {spec} must hold a mapping of recipe keys")
+        data = read_yaml_mapping(spec)
         parent = data.pop("extends", None)
         recipe = from_dict(data, base=preset(parent) if parent else Recipe())
     else:
