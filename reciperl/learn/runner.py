@@ -31,6 +31,7 @@ from reciperl.io.rundir import checkpoint_path
 from reciperl.learn.storage import Batch, Rollout
 from reciperl.learn.updater import DivergenceError, UpdateState, update
 from reciperl.nn.actor_critic import ActorCritic
+from reciperl.nn.encoders import image_block
 from reciperl.nn.distributions import Categorical, DiagGaussian
 from reciperl.nn.flat import FlatParameters
 from reciperl.nn.normalizers import RewardScaler
@@ -105,7 +106,8 @@ class Trainer:
             raise ValueError(f"{self.env_id}: observations of shape {obs_space.shape} need a flat (1-D) Box for the MLP policy")
         self.obs_shape = obs_space.shape
         self.dist = make_distribution(self.env.single_action_space)
-        self.model = ActorCritic(obs_space.shape[0], self.dist, r.network, r.noise, r.code_level).to(self.device)
+        image = image_block(self.env, r.network.cnn_block) if r.network.encoder == "cnn" else None
+        self.model = ActorCritic(obs_space.shape[0], self.dist, r.network, r.noise, r.code_level, image).to(self.device)
         joint = r.value.optimizer == "joint"
         natural = r.trust_region.kind in ("natural", "trpo")
         policy_flat = FlatParameters(self.model.policy_parameters())

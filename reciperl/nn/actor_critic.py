@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from reciperl.nn.distributions import Categorical, DiagGaussian
+from reciperl.nn.encoders import ImageBlock, ImageEncoder
 from reciperl.nn.init import init_linear
 from reciperl.nn.mlp import functional_forward, mlp
 from reciperl.nn.normalizers import RunningMeanStd
@@ -21,7 +22,11 @@ from reciperl.recipe.config import CodeLevelConfig, NetworkConfig, NoiseConfig
 
 
 class ActorCritic(nn.Module):
-    """Separate (or shared-trunk) MLP actor and critic over a flat observation vector."""
+    """Separate (or shared-trunk) MLP actor and critic over a flat observation vector.
+
+    With ``net.encoder == "cnn"`` each trunk (actor, critic; one if shared) starts with its own
+    :class:`~reciperl.nn.encoders.ImageEncoder` over the observation's ``image`` block.
+    """
 
     def __init__(
         self,
@@ -30,19 +35,22 @@ class ActorCritic(nn.Module):
         net: NetworkConfig,
         noise: NoiseConfig,
         code: CodeLevelConfig,
+        image: ImageBlock | None = None,
     ) -> None:
         super().__init__()
+        if net.encoder == "cnn" and image is None:
+            raise ValueError("network.encoder=cnn needs the observation's image block (the env's obs_layout / obs_shapes)")
         self.obs_dim = obs_dim
         self.dist = dist
         self.shared = net.shared
         self.obs_norm = RunningMeanStd((obs_dim,), eps=code.obs_norm_eps, clip=code.obs_norm_clip) if code.obs_norm else None
         out = dist.dim if isinstance(dist, DiagGaussian) else dist.n
-        self.actor_trunk, d = mlp(obs_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
+        self.actor_trunk, d = self._trunk(obs_dim, net, image)
         self.actor_head = init_linear(nn.Linear(d, out), net.init, net.policy_head_gain, net.zero_bias)
         if self.shared:
             self.critic_trunk = None
         else:
-            self.critic_trunk, d = mlp(obs_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
+            self.critic_trunk, d = self._trunk(obs_dim, net, image)
         self.critic_head = init_linear(nn.Linear(d, 1), net.init, net.value_head_gain, net.zero_bias)
         self.std_mode = noise.std_mode
         self.log_std_min, self.log_std_max = noise.log_std_min, noise.log_std_max
@@ -53,6 +61,16 @@ class ActorCritic(nn.Module):
             else:
                 # fixed / annealed: a buffer the runner sets; it gets no gradient by construction
                 self.register_buffer("log_std", log_std)
+
+    @staticmethod
+    def _trunk(obs_dim: int, net: NetworkConfig, image: ImageBlock | None) -> tuple[nn.Sequential, int]:
+        if net.encoder != "cnn":
+            return mlp(obs_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
+        assert image is not None
+        enc = ImageEncoder(obs_dim, image, net.cnn_filters, net.cnn_kernels, net.cnn_strides, net.cnn_activation,
+                           net.init, net.hidden_gain, net.zero_bias)
+        body, d = mlp(enc.out_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
+        return nn.Sequential(enc, *body), d
 
     # -- parameter groups (separate optimisers and gradient-clip scopes need them) --
     def policy_parameters(self) -> list[nn.Parameter]:

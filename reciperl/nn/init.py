@@ -9,8 +9,8 @@ from torch import nn
 INITS = ("kaiming_uniform", "glorot", "orthogonal")
 
 
-def init_linear(layer: nn.Linear, scheme: str, gain: float, zero_bias: bool = True) -> nn.Linear:
-    """Initialise one layer in place.
+def init_linear(layer: nn.Linear | nn.Conv2d, scheme: str, gain: float, zero_bias: bool = True) -> nn.Linear | nn.Conv2d:
+    """Initialise one layer (linear or convolution) in place.
 
     - ``kaiming_uniform``: PyTorch's own ``nn.Linear`` default (Kaiming-uniform with a = sqrt(5));
       ``gain`` is ignored, as in the paper code.
@@ -20,7 +20,8 @@ def init_linear(layer: nn.Linear, scheme: str, gain: float, zero_bias: bool = Tr
     if scheme == "kaiming_uniform":
         nn.init.kaiming_uniform_(layer.weight, a=math.sqrt(5))
         if not zero_bias:
-            bound = 1 / math.sqrt(layer.in_features)
+            fan_in = layer.weight[0].numel()  # in_features, or in_channels x kernel area
+            bound = 1 / math.sqrt(fan_in)
             nn.init.uniform_(layer.bias, -bound, bound)
     elif scheme == "glorot":
         nn.init.xavier_uniform_(layer.weight, gain=gain)

@@ -163,6 +163,12 @@ class NetworkConfig:
     value_head_gain: float = _f(1.0, "gain of the value output layer")
     zero_bias: bool = _f(True, "initialise biases to zero")
     shared: bool = _f(False, "one trunk with two heads instead of separate actor and critic")
+    encoder: str = _f("flat", "observation encoder before the MLP: flat, or a CNN over the env's image block", choices=("flat", "cnn"))
+    cnn_block: str = _f("", "image block the CNN reads (env obs_shapes key; empty = the env's only one)")
+    cnn_filters: tuple[int, ...] = _f((32, 64, 64), "CNN output channels per layer (thesis LiDAR CNN: 32, 64, 64)")
+    cnn_kernels: tuple[int, ...] = _f((4, 3, 3), "CNN square kernel size per layer, zero-padded by kernel // 2")
+    cnn_strides: tuple[int, ...] = _f((2, 2, 2), "CNN stride per layer")
+    cnn_activation: str = _f("relu", "CNN activation", choices=("tanh", "relu", "elu", "leaky_relu", "silu"))
 
 
 @dataclass(frozen=True)

@@ -252,6 +252,10 @@ def validate(r: Recipe) -> Recipe:
     need(r.code_level.grad_clip >= 0, "code_level.grad_clip must be >= 0 (0 = off)")
     need(r.code_level.entropy_coef >= 0, "code_level.entropy_coef must be >= 0")
     need(len(r.network.hidden) >= 1 and all(h > 0 for h in r.network.hidden), "network.hidden must list positive sizes, e.g. 64,64")
+    cnn = (r.network.cnn_filters, r.network.cnn_kernels, r.network.cnn_strides)
+    need(len({len(x) for x in cnn}) == 1 and len(cnn[0]) >= 1,
+         "network.cnn_filters, network.cnn_kernels and network.cnn_strides need the same number (>= 1) of entries, one per layer")
+    need(all(v > 0 for x in cnn for v in x), "network.cnn_filters, cnn_kernels and cnn_strides must be positive")
     need(r.train.total_steps >= 1, "train.total_steps must be >= 1")
     need(r.train.eval_episodes >= 1, "train.eval_episodes must be >= 1")
     need(r.train.torch_threads >= 1, "train.torch_threads must be >= 1")

@@ -23,21 +23,41 @@ Frames and observation layouts (``BatchedNav.obs_layout`` gives the slices):
   azimuth, elevation). Value ``range − distance`` clipped to [0, range] (0 = nothing within 4 m),
   hits on the spikes (culled to the ``lidar_cull_k`` nearest), the ground z = 0, the ceiling z = z_max
   (``lidar_ceiling``) and the target, a sphere of radius ``success_radius`` (``lidar_target``).
+- ``obs="camera"``: base + an RGB image (``reciperl.envs.drones.camera``: pinhole, 90° horizontal FOV,
+  looking along body +x, image up = body +z (row 0 the top), column 0 = the left, body +y side;
+  spikes (culled to the ``camera_cull_k`` nearest), checkerboard ground, target sphere, sky, fog; no
+  ceiling) as **float32 in [0, 1], channel-first ``(3, H, W)`` flattened** (element
+  ``15 + c·H·W + i·W + j``): ``15 + 3·80·80`` values in one flat Box (bounded [0, 1] on the image),
+  the uint8 image being ``round(255·x)``. ``camera_stabilised`` (default) keeps
+  the camera level, turning with the heading only like the LiDAR (the fast path); ``False`` mounts it
+  rigidly (roll and pitch tilt the image). ``camera_view(obs)`` → ``[N, 3, H, W]``, ``camera_rgb(i)``
+  → uint8 ``[H, W, 3]``.
+
+Image-like blocks: ``BatchedNav.obs_shapes[name]`` is the structured shape of ``obs[:, obs_layout[name]]``
+(``{"lidar": (1, 36, 4)}``, ``{"camera": (3, 80, 80)}``, ``{}`` for ``"state"``), so a policy encoder
+takes ``obs[:, obs_layout[name]].reshape(N, *obs_shapes[name])``.
 
 Reward per policy step (seed eq. 4.5–4.6: ``r = r_distance − r_lin_vel − r_ang_vel``; the seed leaves
 the scales open — "c_1 depends on the size of the environment", penalties "from −0.01 to −1" — so
 Task 0's scales are reused): ``[15 (1 − tanh(d / c1)) − 0.05 ‖v_b‖² − 0.01 ‖ω_b‖²] · dt`` with
-``d = ‖goal − p‖`` and **c1 = 3.0 m** (Task 0's 0.8 m gives no gradient 8 m from the goal), plus
-``crash_penalty`` (−10 default, 0 for parity) on the step of a crash and ``success_bonus`` (0 default)
-on reaching the goal. Each term's episode sum is in ``info["episode_metrics"]["reward_terms/<term>"]``
-(terms ``lin_vel``, ``ang_vel``, ``distance_to_goal``, ``crash``, ``success``), with ``episode/success``,
-``episode/crash`` (0/1) and ``episode/final_distance_to_goal``.
+``d = ‖goal − p‖`` and **c1 = 5.0 m**, plus ``crash_penalty`` (−10 default, 0 for parity) on the step
+of a crash and ``success_bonus`` (0 default) on the step the goal is first reached. Why c1 = 5 m: the
+drone starts 8 m from the goal; with Task 0's 0.8 m (or 3 m) the distance term there is < 1 % of its
+maximum, and PPO settles on hovering at the start (measured: mean final distance 7.7 m after 2 M
+steps with 3 m, 1.1 m after 6 M steps with 5 m). Each term's episode sum is in
+``info["episode_metrics"]["reward_terms/<term>"]`` (terms ``lin_vel``, ``ang_vel``,
+``distance_to_goal``, ``crash``, ``success``), with ``episode/success``, ``episode/crash`` (0/1) and
+``episode/final_distance_to_goal``.
 
-Terminations: z < 0.1, z > 2.0, spike collision ``‖p_xy − c_xy‖ < r + 0.06``, leaving the arena's xy
-box, a non-finite state (all crashes, ``episode/crash = 1``), and success ``d < success_radius`` (0.3 m)
-— success is checked after the crash conditions, a step that does both is a crash. Truncation (not
-terminated) when the step counter reaches ``max_episode_length − 1`` as in Task 0 / IsaacLab (499 of
-500 policy steps); the first training reset randomises the step counters (``evaluation`` off).
+Terminations (the spec's list): z < 0.1, z > 2.0, spike collision ``‖p_xy − c_xy‖ < r + 0.06``,
+leaving the arena's xy box, a non-finite state — all crashes, ``episode/crash = 1``. Success,
+``d < success_radius`` (0.3 m) at any step of the episode without a crash on that step, is recorded
+(``episode/success = 1``) and the flight goes on: the distance reward keeps paying for staying at the
+goal. Ending the episode there instead (``terminate_on_success``) would cut off that positive per-step
+reward, so with no large ``success_bonus`` the best policy would hover just outside the radius.
+Truncation (not terminated) when the step counter reaches ``max_episode_length − 1`` as in Task 0 /
+IsaacLab (499 of 500 policy steps); the first training reset randomises the step counters
+(``evaluation`` off).
 
 Auto-reset in the same step (``info["final_obs"]`` etc. as in Task 0). The done envs get fresh
 episodes drawn for them alone (``_fresh(#done)`` then ``index_copy``), not a whole-batch draw blended
@@ -57,6 +77,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from reciperl.envs.drones.camera import PinholeCamera, camera_strip, to_uint8
 from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState
 from reciperl.envs.drones.hover import goal_reward_terms
 from reciperl.envs.drones.quaternion import quat_from_yaw, quat_rotate_inverse, yaw_from_quat
@@ -84,13 +105,14 @@ class NavConfig:
     start_goal_y: tuple[float, float] = (-2.0, 2.0)  # start and goal y ~ U(lo, hi)
     start_goal_z: tuple[float, float] = (0.5, 1.5)  # start and goal z ~ U(lo, hi)
     random_yaw: bool = True  # start heading ~ U(−π, π)
-    success_radius: float = 0.3  # m, ‖goal − p‖ below it → success (terminated)
+    success_radius: float = 0.3  # m, ‖goal − p‖ below it → success (recorded; terminal only with terminate_on_success)
+    terminate_on_success: bool = False  # end the episode on success (the spec lists no success termination)
     lin_vel_reward_scale: float = -0.05  # per (m/s)² of body linear velocity (Task 0)
     ang_vel_reward_scale: float = -0.01  # per (rad/s)² of body angular velocity (Task 0)
     distance_to_goal_reward_scale: float = 15.0  # times 1 − tanh(d / distance_scale) (Task 0)
-    distance_scale: float = 3.0  # m, c1 of seed eq. 4.6 (Task 0 uses 0.8 over a 2 m box)
+    distance_scale: float = 5.0  # m, c1 of seed eq. 4.6 (Task 0 uses 0.8 over a 2 m box; see the docstring)
     crash_penalty: float = -10.0  # once, on the crash step (0 for parity)
-    success_bonus: float = 0.0  # once, on the success step
+    success_bonus: float = 0.0  # once, on the step the goal is first reached
     obs_spikes: int = 8  # obs="state": nearest spikes listed
     lidar_azimuths: int = 36  # every 360/36 = 10°, counter-clockwise from the heading
     lidar_elevations: tuple[float, ...] = (-10.0, 0.0, 10.0, 20.0)  # degrees, positive up
@@ -98,9 +120,26 @@ class NavConfig:
     lidar_cull_k: int = 12  # cast against the k nearest spikes only (≥ num_spikes: all)
     lidar_ceiling: bool = True  # the ceiling z = z_max is a LiDAR plane
     lidar_target: bool = True  # the target is a LiDAR sphere of radius success_radius
+    camera_width: int = 80  # pixels
+    camera_height: int = 80  # pixels (square pixels: the vertical FOV follows from the aspect ratio)
+    camera_hfov: float = 90.0  # degrees, horizontal field of view
+    camera_cull_k: int = 20  # cast against the k nearest spikes only (≥ num_spikes: all; no range limit culls)
+    camera_stabilised: bool = True  # gimbal: level, yaw only (fast path); False: rigid, full attitude
+    camera_fog_distance: float = 6.0  # m, pixel = sky + exp(−t / this) · (surface − sky)
+    camera_light: tuple[float, float, float] = (-0.5, 0.3, 0.8)  # world direction towards the light (normalised)
+    camera_ambient: float = 0.35  # Lambert: albedo · (ambient + (1 − ambient) · max(0, n·l))
+    camera_spike_rgb: tuple[float, float, float] = (0.62, 0.55, 0.5)  # spike albedo
+    camera_target_rgb: tuple[float, float, float] = (0.95, 0.2, 0.1)  # target sphere albedo
+    camera_ground_rgb: tuple[tuple[float, float, float], tuple[float, float, float]] = (
+        (0.45, 0.58, 0.38), (0.33, 0.45, 0.28))  # checker albedos: cell ⌊x/s⌋ + ⌊y/s⌋ even, odd
+    camera_checker: float = 0.5  # m, ground checker cell
+    camera_sky_rgb: tuple[tuple[float, float, float], tuple[float, float, float]] = (
+        (0.8, 0.86, 0.92), (0.38, 0.56, 0.85))  # horizon (and fog below it), zenith
     randomize_episode_start: bool = True  # first reset: random step counters in [0, max length)
 
 
+OBS_IDS = {"state": "reciperl/NavSpikes-v0", "lidar": "reciperl/NavSpikesLidar-v0",
+           "camera": "reciperl/NavSpikesCamera-v0"}  # obs mode → env id
 TERMS = ("lin_vel", "ang_vel", "distance_to_goal", "crash", "success")
 BASE = 15
 
@@ -117,15 +156,15 @@ class BatchedNav:
         config: NavConfig = NavConfig(),
         dtype: torch.dtype = torch.float32,
     ) -> None:
-        if obs not in ("state", "lidar"):
-            raise ValueError(f"obs must be 'state' or 'lidar', not {obs!r}")
+        if obs not in OBS_IDS:
+            raise ValueError(f"obs must be one of {tuple(OBS_IDS)}, not {obs!r}")
         self.num_envs, self.obs_mode = num_envs, obs
         self.device = torch.device(device)
         self.params, self.cfg, self.dtype = params, config, dtype
         self.dyn = QuadrotorDynamics(params, self.device, dtype)
         self.step_dt = params.policy_dt
         self.max_episode_length = int(np.ceil(config.episode_length_s / self.step_dt))
-        self.env_id = "reciperl/NavSpikes-v0" if obs == "state" else "reciperl/NavSpikesLidar-v0"
+        self.env_id = OBS_IDS[obs]
         self.evaluation = False
         c = config
         self.lidar_shape = (1, c.lidar_azimuths, len(c.lidar_elevations))
@@ -134,16 +173,31 @@ class BatchedNav:
             "lin_vel_b": slice(0, 3), "ang_vel_b": slice(3, 6), "projected_gravity": slice(6, 9),
             "goal_b": slice(9, 12), "pos_w": slice(12, 15), "base": slice(0, BASE),
         }
+        self.camera_shape = (3, c.camera_height, c.camera_width)
+        self.obs_shapes: dict[str, tuple[int, ...]] = {}  # structure of the image-like blocks of obs_layout
         if obs == "state":
             self.obs_layout["spikes"] = slice(BASE, BASE + 3 * min(c.obs_spikes, c.num_spikes))
-        else:
+        elif obs == "lidar":
             self.obs_layout["lidar"] = slice(BASE, BASE + n_lidar)
-        dim = self.obs_layout["spikes" if obs == "state" else "lidar"].stop
-        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
+            self.obs_shapes["lidar"] = self.lidar_shape
+        else:
+            self.obs_layout["camera"] = slice(BASE, BASE + math.prod(self.camera_shape))
+            self.obs_shapes["camera"] = self.camera_shape
+        block = {"state": "spikes", "lidar": "lidar", "camera": "camera"}[obs]
+        dim = self.obs_layout[block].stop
+        low, high = np.full(dim, -np.inf, np.float32), np.full(dim, np.inf, np.float32)
+        if obs == "camera":
+            low[BASE:], high[BASE:] = 0.0, 1.0
+        self.single_observation_space = gym.spaces.Box(low, high, (dim,), np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
         az = [360.0 * i / c.lidar_azimuths for i in range(c.lidar_azimuths)]
         self._cos_el = torch.tensor([math.cos(math.radians(e)) for e in c.lidar_elevations], device=self.device, dtype=dtype)
         self.ray_dirs = lidar_directions(az, c.lidar_elevations, self.device, dtype).reshape(-1, 3)  # [A·E, 3]
+        self.camera = PinholeCamera(
+            c.camera_width, c.camera_height, c.camera_hfov, fog_distance=c.camera_fog_distance, light=c.camera_light,
+            ambient=c.camera_ambient, spike_rgb=c.camera_spike_rgb, target_rgb=c.camera_target_rgb,
+            ground_rgb=c.camera_ground_rgb, checker=c.camera_checker, sky_rgb=c.camera_sky_rgb,
+            device=self.device, dtype=dtype)  # built in every mode (tables only): ``camera_rgb`` works for all
         self._nonfinite_terms = torch.tensor([0.0, 0.0, 0.0, c.crash_penalty, 0.0], device=self.device, dtype=dtype)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(0)
@@ -155,6 +209,7 @@ class BatchedNav:
         self.ep_len = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.ep_ret = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
         self.term_sums = torch.zeros(num_envs, len(TERMS), dtype=torch.float64, device=self.device)
+        self.reached = torch.zeros(num_envs, dtype=torch.bool, device=self.device)  # goal reached this episode
 
     # ------------------------------------------------------------------ resets
     def _u(self, *shape: int) -> Tensor:
@@ -199,6 +254,7 @@ class BatchedNav:
         self.ep_len.zero_()
         self.ep_ret.zero_()
         self.term_sums.zero_()
+        self.reached.zero_()
         return self._obs()
 
     # ------------------------------------------------------------------ sensing
@@ -240,12 +296,37 @@ class BatchedNav:
         """Structured LiDAR ``[N, 1, A, E]`` (channel, azimuth, elevation) from flat ``obs="lidar"`` observations."""
         return obs[..., self.obs_layout["lidar"]].reshape(*obs.shape[:-1], *self.lidar_shape)
 
+    def camera_image(self, idx: Tensor | None = None, out: Tensor | None = None) -> Tensor:
+        """Camera images of all envs (or of ``idx``), float in [0, 1], ``[N, 3, H, W]`` (into ``out`` if given).
+
+        Available in every obs mode (e.g. to watch a LiDAR policy fly); only ``obs="camera"`` observes it."""
+        c = self.cfg
+        s, goal, spike_xy, spike_r = self._subset(idx)
+        if c.camera_cull_k < c.num_spikes:
+            spike_xy, spike_r = nearest_k_spikes(s.pos[:, :2], spike_xy, spike_r, c.camera_cull_k)
+        return self.camera.render(s.pos, s.quat, spike_xy, spike_r, goal, c.success_radius, c.camera_stabilised, out)
+
+    def camera_view(self, obs: Tensor) -> Tensor:
+        """Structured images ``[N, 3, H, W]`` (float in [0, 1]) from flat ``obs="camera"`` observations."""
+        return obs[..., self.obs_layout["camera"]].reshape(*obs.shape[:-1], *self.camera_shape)
+
+    def camera_rgb(self, index: int = 0) -> np.ndarray:
+        """The current camera image of env ``index`` as uint8 ``[H, W, 3]`` (``round(255·x)``), for display."""
+        img = self.camera_image(torch.tensor([index], device=self.device))[0]
+        return to_uint8(img).permute(1, 2, 0).cpu().numpy()
+
     def _obs(self, idx: Tensor | None = None) -> Tensor:
         s, goal, spike_xy, spike_r = self._subset(idx)
         goal_b = quat_rotate_inverse(s.quat, goal - s.pos)
         base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), goal_b, s.pos), -1)
         if self.obs_mode == "lidar":
             return torch.cat((base, self.lidar(idx)), -1)
+        if self.obs_mode == "camera":
+            # rendered straight into the observation: no [N, 3·H·W] concatenation copy
+            obs = torch.empty(s.num_envs, self.single_observation_space.shape[0], device=self.device, dtype=self.dtype)
+            obs[:, :BASE] = base
+            self.camera_image(idx, out=obs[:, BASE:].view(s.num_envs, *self.camera_shape))
+            return obs
         k = self.obs_layout["spikes"].stop - BASE
         k //= 3
         cxy, cr = nearest_k_spikes(s.pos[:, :2], spike_xy, spike_r, k)
@@ -271,12 +352,13 @@ class BatchedNav:
         out_z = (z < c.z_min) | (z > c.z_max)
         out_xy = (p[:, 0] < c.arena_x[0]) | (p[:, 0] > c.arena_x[1]) | (p[:, 1] < c.arena_y[0]) | (p[:, 1] > c.arena_y[1])
         crash = out_z | out_xy | hit_spike | ~finite
-        success = (dist < c.success_radius) & ~crash
-        terminated = crash | success
+        arrived = (dist < c.success_radius) & ~crash & ~self.reached  # first arrival this episode
+        self.reached |= arrived
+        terminated = crash | arrived if c.terminate_on_success else crash
         terms = torch.stack((
             *goal_reward_terms(s, dist, c, self.step_dt),
             crash.to(self.dtype) * c.crash_penalty,
-            success.to(self.dtype) * c.success_bonus,
+            arrived.to(self.dtype) * c.success_bonus,
         ), -1)
         terms = torch.where(finite[:, None], terms, self._nonfinite_terms)  # a NaN state: only the crash penalty
         reward = terms.sum(-1)
@@ -296,7 +378,7 @@ class BatchedNav:
                 "episode_length": self.ep_len.clone(),
                 "episode_metrics": {
                     **{f"reward_terms/{k}": self.term_sums[:, i].clone() for i, k in enumerate(TERMS)},
-                    "episode/success": success.to(torch.float32),
+                    "episode/success": self.reached.to(torch.float32),
                     "episode/crash": crash.to(torch.float32),
                     "episode/final_distance_to_goal": torch.nan_to_num(dist, nan=0.0, posinf=0.0).clone(),
                 },
@@ -314,6 +396,7 @@ class BatchedNav:
             self.ep_len = torch.where(done, 0, self.ep_len)
             self.ep_ret = torch.where(done, 0.0, self.ep_ret)
             self.term_sums = torch.where(done[:, None], 0.0, self.term_sums)
+            self.reached = self.reached & ~done
             # only the reset envs need a new observation (the LiDAR cast is the costly part of one)
             obs = obs.index_copy(0, idx, self._obs(idx))
         return obs, reward, terminated, truncated, info
@@ -322,24 +405,40 @@ class BatchedNav:
     def state_dict(self) -> dict[str, Any]:
         # clones: on CPU ``.cpu()`` is the same tensor, and ``steps``/``ep_len`` are updated in place
         t = {"state": self.state.as_tensor(), "goal": self.goal, "spike_xy": self.spike_xy, "spike_r": self.spike_r,
-             "steps": self.steps, "ep_len": self.ep_len, "ep_ret": self.ep_ret, "term_sums": self.term_sums}
+             "steps": self.steps, "ep_len": self.ep_len, "ep_ret": self.ep_ret, "term_sums": self.term_sums,
+             "reached": self.reached}
         return {"supported": True, **{k: v.detach().cpu().clone() for k, v in t.items()},
                 "generator": self.generator.get_state()}
 
     def load_state_dict(self, sd: dict[str, Any]) -> bool:
         self.state = QuadrotorState.from_tensor(sd["state"].to(self.device))
-        for k in ("goal", "spike_xy", "spike_r", "steps", "ep_len", "ep_ret", "term_sums"):
+        sd = {"reached": torch.zeros_like(sd["steps"], dtype=torch.bool), **sd}  # saved before success was sticky
+        for k in ("goal", "spike_xy", "spike_r", "steps", "ep_len", "ep_ret", "term_sums", "reached"):
             setattr(self, k, sd[k].to(self.device).clone())
         self.generator.set_state(sd["generator"])
         return True
 
     def render(self, index: int = 0) -> np.ndarray:
-        d = self.lidar_distances()[index]
-        dirs = yaw_rotate(self.ray_dirs, yaw_from_quat(self.state.quat[index : index + 1]))[0]
+        """Top view with the LiDAR hits; with ``obs="camera"`` the spike hits of the camera's horizontal column
+        rays instead and, to its right, the camera image (nearest-neighbour scaled up)."""
         pos = self.state.pos[index]
-        hits = (pos + d[:, None] * dirs)[d < self.cfg.lidar_range]
-        return render_nav(pos.tolist(), self.state.quat[index].tolist(), self.goal[index].tolist(),
-                          self.spike_xy[index].tolist(), self.spike_r[index].tolist(), hits.tolist(), self.cfg)
+        yaw = yaw_from_quat(self.state.quat[index : index + 1])
+        if self.obs_mode != "camera":
+            d = self.lidar_distances()[index]
+            dirs = yaw_rotate(self.ray_dirs, yaw)[0]
+            hits = (pos + d[:, None] * dirs)[d < self.cfg.lidar_range]
+        else:
+            dirs = self.camera.column_rays(yaw)  # [1, W, 3]
+            one = slice(index, index + 1)
+            d = ray_vertical_cylinders(pos[None, None], dirs, self.spike_xy[one], self.spike_r[one])[0]
+            hits = (pos + d[:, None] * dirs[0])[d < 3 * self.cfg.camera_fog_distance]  # beyond: fogged out
+        top = render_nav(pos.tolist(), self.state.quat[index].tolist(), self.goal[index].tolist(),
+                         self.spike_xy[index].tolist(), self.spike_r[index].tolist(), hits.tolist(), self.cfg)
+        if self.obs_mode != "camera":
+            return top
+        cam = camera_strip(self.camera_rgb(index), top.shape[0])
+        gap = np.full((top.shape[0], 8, 3), 245, np.uint8)
+        return np.ascontiguousarray(np.concatenate((top, gap, cam), 1))
 
     def close(self) -> None:
         pass

@@ -20,6 +20,10 @@ Primitives:
 ``nearest_k_spikes`` culls each env's spikes to the ``k`` nearest (by horizontal distance from the
 sensor to the spike's *surface*, ``‖p_xy − c_xy‖ − r``) before casting: exact for every ray whose
 first hit lies within the k-th spike's surface distance, an approximation beyond it.
+
+``cylinder_entry_distances`` (per primitive, ``[..., R, P]``) and ``ray_vertical_cylinders_first``
+(``(t, index of the cylinder hit)``) serve the camera (``reciperl.envs.drones.camera``), which needs
+the hit cylinder's axis for its normal.
 """
 
 from __future__ import annotations
@@ -118,3 +122,34 @@ def cast_scene(origins: Tensor, dirs: Tensor, max_range: float, cyl_centres: Ten
     if sph_centres is not None and sph_radii is not None:
         t = torch.minimum(t, ray_spheres(origins, dirs, sph_centres, sph_radii))
     return t.clamp(max=max_range)
+
+
+def cylinder_entry_distances(origins: Tensor, dirs: Tensor, centres: Tensor, radii: Tensor) -> Tensor:
+    """Entry distance of every ray into every vertical cylinder, ``[..., R, P]`` (``inf`` on a miss, 0 from inside).
+
+    The per-primitive form of ``ray_vertical_cylinders`` (same formula and conventions), for callers that
+    need to know *which* cylinder a ray hits (the camera's normals).
+    """
+    ox = origins[..., :, None, 0] - centres[..., None, :, 0]  # [..., R or 1, P]
+    oy = origins[..., :, None, 1] - centres[..., None, :, 1]
+    dx, dy = dirs[..., :, None, 0], dirs[..., :, None, 1]  # [..., R, 1]
+    a = dx * dx + dy * dy
+    b = ox * dx + oy * dy
+    c = ox * ox + oy * oy - radii[..., None, :].square()
+    disc = b * b - a * c
+    t = (-b - torch.sqrt(disc.clamp(min=0.0))) / a.clamp(min=1e-12)
+    t = torch.where((disc >= 0) & (a > 1e-12) & (t >= 0), t, INF)
+    return torch.where(c <= 0, 0.0, t)
+
+
+def ray_vertical_cylinders_first(origins: Tensor, dirs: Tensor, centres: Tensor, radii: Tensor) -> tuple[Tensor, Tensor]:
+    """``ray_vertical_cylinders`` plus which cylinder is hit first: ``(t [..., R], index [..., R])``.
+
+    ``index`` (long) points into the ``P`` axis of ``centres``/``radii``; it is meaningless (but a valid
+    index, or 0 with no cylinders at all) where ``t`` is ``inf``.
+    """
+    t = cylinder_entry_distances(origins, dirs, centres, radii)
+    if t.shape[-1] == 0:
+        return t.new_full(t.shape[:-1], INF), torch.zeros(t.shape[:-1], dtype=torch.long, device=t.device)
+    first = t.min(-1)
+    return first.values, first.indices

@@ -10,6 +10,7 @@ from __future__ import annotations
 import gymnasium as gym
 import torch
 
+from reciperl.envs.drones.combat import COMBAT_ATTACKER_ID, COMBAT_DEFENDER_ID
 from reciperl.envs.native.cartpole import BatchedCartPole, CartPoleParams
 from reciperl.envs.registry import register_native
 
@@ -33,6 +34,7 @@ def make_hover_view(render_mode: str | None = None) -> gym.Env:
 
 NAV_ID = "reciperl/NavSpikes-v0"
 NAV_LIDAR_ID = "reciperl/NavSpikesLidar-v0"
+NAV_CAMERA_ID = "reciperl/NavSpikesCamera-v0"
 
 
 def _nav(obs: str):  # noqa: ANN202
@@ -56,6 +58,21 @@ def make_nav_lidar_view(render_mode: str | None = None) -> gym.Env:
     return make_nav_view(render_mode, obs="lidar")
 
 
+def make_nav_camera_view(render_mode: str | None = None) -> gym.Env:
+    return make_nav_view(render_mode, obs="camera")
+
+
+def _combat(side: str):  # noqa: ANN202
+    """Task B seen by one side: the other flies its scripted controller (``envs/multiagent.FixedOpponentEnv``)."""
+
+    def make(n: int, device: torch.device):  # noqa: ANN202
+        from reciperl.envs.drones import combat
+
+        return (combat.make_combat_defender if side == "defender" else combat.make_combat_attacker)(n, device)
+
+    return make
+
+
 def register_all() -> None:
     if _ID not in gym.registry:
         gym.register(
@@ -74,6 +91,15 @@ def register_all() -> None:
         gym.register(id=NAV_LIDAR_ID, entry_point="reciperl.envs.native:make_nav_lidar_view")
     register_native(NAV_ID, _nav("state"))
     register_native(NAV_LIDAR_ID, _nav("lidar"))
+    if NAV_CAMERA_ID not in gym.registry:
+        gym.register(id=NAV_CAMERA_ID, entry_point="reciperl.envs.native:make_nav_camera_view")
+    register_native(NAV_CAMERA_ID, _nav("camera"))
+    if COMBAT_DEFENDER_ID not in gym.registry:
+        gym.register(id=COMBAT_DEFENDER_ID, entry_point="reciperl.envs.drones.combat:make_combat_defender_view")
+    if COMBAT_ATTACKER_ID not in gym.registry:
+        gym.register(id=COMBAT_ATTACKER_ID, entry_point="reciperl.envs.drones.combat:make_combat_attacker_view")
+    register_native(COMBAT_DEFENDER_ID, _combat("defender"))
+    register_native(COMBAT_ATTACKER_ID, _combat("attacker"))
 
 
 register_all()

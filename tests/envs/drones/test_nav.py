@@ -1,6 +1,7 @@
 """Task A (spike navigation): layouts, LiDAR order, spikes, terminations, rewards, API, PPO smoke."""
 
 import math
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -164,8 +165,27 @@ def test_time_limit_truncates():
     assert env.max_episode_length == 500
 
 
-def test_success_terminates_with_success_one():
-    env = BatchedNav(2, config=FIXED)
+def test_success_is_recorded_and_the_flight_goes_on():
+    env = BatchedNav(2, config=replace(FIXED, success_bonus=2.0))
+    env.reset(seed=0)
+    _no_spikes(env)
+    _place(env, (4.0, 0.0, 1.0))
+    env.goal = torch.tensor([[4.1, 0.0, 1.0], [3.0, 0.0, 1.0]])
+    _, r0, te, tr, info = env.step(_hover(2))
+    assert not te.any() and not tr.any() and not info and env.reached.tolist() == [True, False]
+    _, r1, _, _, _ = env.step(_hover(2))
+    assert r0[0] - r1[0] == pytest.approx(2.0, abs=1e-3)  # the bonus is paid once, on the first arrival
+    env.goal[0] = torch.tensor([0.0, 0.0, 1.0])  # leaving the goal again does not undo the success
+    env.steps[:] = env.max_episode_length - 2
+    _, _, te, tr, info = env.step(_hover(2))
+    assert tr.all() and not te.any()
+    m = info["episode_metrics"]
+    assert m["episode/success"].tolist() == [1.0, 0.0] and m["reward_terms/success"][0] == pytest.approx(2.0)
+    assert not env.reached.any()  # the next episodes start unreached
+
+
+def test_terminate_on_success_ends_the_episode():
+    env = BatchedNav(2, config=replace(FIXED, terminate_on_success=True))
     env.reset(seed=0)
     _no_spikes(env)
     _place(env, (4.0, 0.0, 1.0))
@@ -197,7 +217,7 @@ def test_reward_terms_sum_to_the_return_and_hand_computed_step():
     _place(one, (0.0, 0.0, 1.0))
     one.goal = torch.tensor([[3.0, 0.0, 1.0]])
     _, r, _, _, _ = one.step(_hover(1))
-    assert r.item() == pytest.approx(15 * (1 - np.tanh(1.0)) * 0.02, rel=1e-4)
+    assert r.item() == pytest.approx(15 * (1 - np.tanh(3.0 / 5.0)) * 0.02, rel=1e-4)
 
 
 def test_non_finite_state_terminates():
@@ -209,7 +229,7 @@ def test_non_finite_state_terminates():
     assert info["episode_metrics"]["episode/crash"][0] == 1
 
 
-@pytest.mark.parametrize("env_id", ["reciperl/NavSpikes-v0", "reciperl/NavSpikesLidar-v0"])
+@pytest.mark.parametrize("env_id", ["reciperl/NavSpikes-v0", "reciperl/NavSpikesLidar-v0", "reciperl/NavSpikesCamera-v0"])
 def test_single_env_views_pass_check_env_and_render(env_id):
     from gymnasium.utils.env_checker import check_env
 
@@ -225,6 +245,29 @@ def test_native_registry_builds_batched_envs():
 
     assert make_vec_env("reciperl/NavSpikesLidar-v0", 3).single_observation_space.shape == (159,)
     assert make_vec_env("reciperl/NavSpikes-v0", 3).obs_mode == "state"
+    assert make_vec_env("reciperl/NavSpikesCamera-v0", 3).single_observation_space.shape == (15 + 3 * 80 * 80,)
+
+
+@pytest.mark.parametrize("obs,shapes", [("state", {}), ("lidar", {"lidar": (1, 36, 4)}),
+                                        ("camera", {"camera": (3, 80, 80)})])
+def test_obs_shapes_describe_the_image_blocks_of_obs_layout(obs, shapes):
+    env = BatchedNav(3, obs=obs, config=FIXED)
+    o = env.reset(seed=0)
+    assert env.obs_shapes == shapes
+    assert env.obs_layout["base"] == slice(0, 15)
+    assert max(sl.stop for sl in env.obs_layout.values()) == o.shape[1] == env.single_observation_space.shape[0]
+    for name, shape in shapes.items():
+        sl = env.obs_layout[name]
+        assert sl.stop - sl.start == math.prod(shape) and sl.start == 15
+        block = o[:, sl].reshape(3, *shape)  # what a policy encoder does
+        view = env.lidar_view(o) if name == "lidar" else env.camera_view(o)
+        assert torch.equal(view, block)
+    if obs == "lidar":
+        assert torch.equal(env.lidar_view(o).reshape(3, -1), env.lidar())
+    if obs == "camera":
+        assert torch.equal(env.camera_view(o), env.camera_image())
+    if obs == "state":
+        assert "spikes" in env.obs_layout and "lidar" not in env.obs_layout and "camera" not in env.obs_layout
 
 
 def test_state_dict_round_trip_and_seed_determinism():

@@ -6,11 +6,13 @@ import torch
 
 from reciperl.envs.drones.raycast import (
     cast_scene,
+    cylinder_entry_distances,
     lidar_directions,
     nearest_k_spikes,
     ray_horizontal_plane,
     ray_spheres,
     ray_vertical_cylinders,
+    ray_vertical_cylinders_first,
     yaw_rotate,
 )
 
@@ -134,3 +136,23 @@ def test_lidar_directions_order_and_convention():
     assert d[0, 0, 2] < 0 < d[0, 3, 2]  # −10° down, +20° up
     w = yaw_rotate(d.reshape(-1, 3), torch.tensor([math.pi / 2]))
     assert torch.allclose(w[0, 1], torch.tensor([0.0, 1.0, 0.0]), atol=1e-6)  # heading +y: ahead is +y
+
+
+def test_cylinders_first_reports_which_cylinder_and_matches_the_plain_cast():
+    g = torch.Generator().manual_seed(4)
+    origins = torch.rand(3, 1, 3, generator=g) * 2
+    dirs = _rand_dirs(g, 3, 100).float()
+    centres = torch.rand(3, 6, 2, generator=g) * 6 - 3
+    radii = 0.1 + 0.3 * torch.rand(3, 6, generator=g)
+    per = cylinder_entry_distances(origins, dirs, centres, radii)
+    assert per.shape == (3, 100, 6)
+    for k in range(6):  # column k is the cast against cylinder k alone
+        assert torch.equal(per[..., k], ray_vertical_cylinders(origins, dirs, centres[:, k : k + 1], radii[:, k : k + 1]))
+    t, idx = ray_vertical_cylinders_first(origins, dirs, centres, radii)
+    assert torch.equal(t, ray_vertical_cylinders(origins, dirs, centres, radii))
+    hit = torch.isfinite(t)
+    assert hit.float().mean() > 0.2 and idx.dtype == torch.long
+    assert torch.equal(per.gather(-1, idx[..., None])[..., 0][hit], t[hit])
+    # no cylinders at all: every ray misses
+    t0, i0 = ray_vertical_cylinders_first(origins, dirs, centres[:, :0], radii[:, :0])
+    assert torch.isinf(t0).all() and t0.shape == (3, 100) and (i0 == 0).all()

@@ -1,0 +1,542 @@
+"""Task B: 1-vs-1 drone combat (seed ``002`` chapter 5; specs/drones.md, Task B), batched on torch.
+
+``N`` independent combats, agents ``("attacker", "defender")``, both IsaacLab's Crazyflie under the
+same action map (``Box(−1, 1, (4,))`` each: thrust, roll, pitch, yaw moments; seed eq. 6–8). The env
+is a dict of agents (DESIGN section 6, ``reciperl.envs.multiagent.MultiAgentVecEnv``): ``reset`` and
+``step`` take and return ``{agent: [N, ...]}`` dicts, with **one** episode-level ``terminated`` /
+``truncated`` per env shared by both agents (IsaacLab's multi-agent envs reset an env only when all its
+agents are done). Both drones are simulated by one ``QuadrotorDynamics.step`` on a stacked ``[2N]``
+state: rows ``0 … N−1`` are the attackers, rows ``N … 2N−1`` the defenders.
+
+Arena x, y ∈ [−6, 6], z ∈ [0, 3]. A fixed target ``T`` per env, ``(0, 0, 1)`` by default, its xy
+optionally shifted per episode by U(±``target_xy``). Spawns: attacker at a horizontal distance
+U(4, 5) m from ``T`` at a uniform bearing, defender U(0.5, 1.5) m from ``T`` at its own uniform bearing;
+altitudes U(0.5, 1.5) m, level, at rest, yaw U(−π, π).
+
+Events, once per policy step, with a **swept** check (at a 10 m/s closing speed the drones cover 20 cm
+per step, more than the 12 cm interception radius, so checking the sampled instants misses passes):
+each drone's motion over the step is taken as the straight segment from its position before to its
+position after the step, and the closest approach is the closed-form minimum over s ∈ [0, 1] of
+``‖(p_a0 − p_d0) + s ((p_a1 − p_a0) − (p_d1 − p_d0))‖`` (``segment_min_distance``); likewise the
+attacker against the fixed target.
+
+- interception: attacker–defender closest approach < 0.12 m → the defender wins;
+- target reached: attacker–target closest approach < 0.2 m → the attacker wins; interception wins
+  ties (both in one step is an interception);
+- crash of a drone (z < 0.1, z > 3, |x| or |y| > 6, a non-finite state) → −10 for the crasher and a
+  win for the other; both crash in the same step → a draw (both −10). Priority: interception >
+  target reached > crashes (a crash in the step of an interception or a target hit is ignored);
+- time-out when the step counter reaches ``max_episode_length`` (10 s = 500 policy steps; unlike
+  Task 0's IsaacLab ``max_episode_length − 1``) → a draw, **truncated** (not terminated). Wins, losses
+  and crashes are terminations. As in Tasks 0 and A, the first training reset randomises the step
+  counters in [0, 500) so time-outs do not arrive in lockstep (``randomize_episode_start``; off when
+  ``evaluation`` is set, so every evaluated episode is a whole one).
+
+Rewards per agent per policy step (seed eq. 9–12; every scale in ``CombatConfig``), in ``TERMS`` order:
+
+- ``distance = 15 (1 − tanh(d / c)) · dt``: the defender's ``d = ‖p_d − p_a‖`` with c1 = 2 m, the
+  attacker's ``d = ‖p_a − T‖`` with c2 = 3 m (eq. 12 as printed repeats eq. 10's ``‖p_d, p_a‖``; its
+  text, "proximity to the goal", is followed here). The seed leaves c1, c2 and the scale open: Task
+  0's 15 and length scales of the arena's size. Distances at the end of the step;
+- ``lin_vel = −0.05 ‖v_b‖² · dt``, ``ang_vel = −0.01 ‖ω_b‖² · dt`` (Task 0's penalties);
+- ``win = +300`` on the agent's win (interception for the defender, target reached for the attacker,
+  or the opponent's lone crash);
+- ``loss = −300`` on the opponent's win *by interception or by reaching the target* only. The seed
+  gives a crash "−10 … and the other drone gains a positive reward as it can be considered a win":
+  read here as +300 (``win``) to the other and only the −10 ``crash`` term to the crasher (no −300);
+- ``crash = −10`` on the agent's own crash.
+
+A non-finite drone gets only its ``crash`` term (its dense terms, and the opponent's terms that
+depend on its position, are zeroed). Episode sums of every term are in
+``info["episode_metrics"]["reward_terms/<agent>/<term>"]``.
+
+Observation per agent (21, ``BatchedCombat.obs_layout``), all from the agent's own point of view:
+own body linear velocity ``R(q)ᵀv`` (3), body angular velocity (3), projected gravity ``R(q)ᵀ(0,0,−1)``
+(3), own world position (3), opponent position relative to self ``R(q)ᵀ(p_o − p)`` (3), opponent
+velocity relative to self ``R(q)ᵀ(v_o − v)`` (3), target relative to self ``R(q)ᵀ(T − p)`` (3).
+
+Global state (35, ``STATE_LAYOUT``, seed eq. 5 order) for a centralised critic: ``p_d, q_d, p_a, q_a,
+p_t, v_d, ω_d, v_a, ω_a, g_d, g_a`` (quaternions (w, x, y, z), body → world; v and ω in each drone's
+body frame as the seed says, g its projected gravity).
+
+``info`` on steps where an episode ended (absent otherwise, as in ``reciperl.envs.vector``):
+``final_obs`` ({agent: [N, 21]}), ``final_state`` ([N, 35]), ``done``, ``episode_return`` ({agent:
+float64 [N]}), ``episode_length``, ``outcome`` (int64 [N], the ``OUTCOME_*`` codes, ``ONGOING`` where
+not done) and ``episode_metrics``: the reward terms, the 0/1 flags ``outcome/attacker_win``,
+``outcome/defender_win``, ``outcome/interception``, ``outcome/target_reached``,
+``outcome/attacker_crash``, ``outcome/defender_crash``, ``outcome/draw`` (crash flags are the crashes
+that counted, after the priority above) and ``episode/final_distance_to_target``,
+``episode/final_separation``. Done envs are auto-reset in the same step with fresh episodes drawn for
+them alone (``index_copy`` as in Task A); the other envs are untouched.
+
+Speed: the step allocates no constants, has no per-env Python loop and synchronises with the host
+once (``bool(done.any())``); ~370k env-steps/s at 1024 envs on one CPU thread (benchmarks/drone_envs.py).
+
+``attacker_controller`` / ``defender_controller`` are scripted baselines and fixed opponents on an
+agent's own observation; ``make_combat_defender`` / ``make_combat_attacker`` wrap the env as a
+single-agent ``VecEnv`` for one side against the other side's script (``FixedOpponentEnv``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState
+from reciperl.envs.drones.hover import hover_controller
+
+
+@dataclass(frozen=True)
+class CombatConfig:
+    """1-vs-1 combat task settings (specs/drones.md, Task B)."""
+
+    episode_length_s: float = 10.0  # seconds per episode (500 policy steps at 50 Hz); time-out = draw
+    arena_xy: float = 6.0  # m, |x| or |y| beyond → crash
+    z_min: float = 0.1  # m, crash below
+    z_max: float = 3.0  # m, crash above
+    target: tuple[float, float, float] = (0.0, 0.0, 1.0)  # m, the defended point T
+    target_xy: float = 0.0  # per episode T's x, y += U(−target_xy, target_xy)
+    attacker_distance: tuple[float, float] = (4.0, 5.0)  # m, horizontal spawn distance from T ~ U(lo, hi)
+    defender_distance: tuple[float, float] = (0.5, 1.5)  # m, horizontal spawn distance from T ~ U(lo, hi)
+    spawn_z: tuple[float, float] = (0.5, 1.5)  # m, spawn altitudes ~ U(lo, hi)
+    random_yaw: bool = True  # spawn headings ~ U(−π, π)
+    target_radius: float = 0.2  # m, attacker's closest approach to T below it → attacker wins
+    intercept_radius: float = 0.12  # m, attacker–defender closest approach below it → defender wins
+    swept: bool = True  # closest approach over the step's segments; False = end-of-step points only
+    distance_reward_scale: float = 15.0  # times 1 − tanh(d / c) (Task 0's 15)
+    defender_distance_scale: float = 2.0  # m, c1 of seed eq. 10 (defender ↔ attacker)
+    attacker_distance_scale: float = 3.0  # m, c2 of seed eq. 12 (attacker ↔ target)
+    lin_vel_reward_scale: float = -0.05  # per (m/s)² of body linear velocity (Task 0)
+    ang_vel_reward_scale: float = -0.01  # per (rad/s)² of body angular velocity (Task 0)
+    win_reward: float = 300.0  # once, to the winner
+    loss_reward: float = -300.0  # once, to the loser of an interception or a target hit
+    crash_reward: float = -10.0  # once, to a drone that crashes
+    randomize_episode_start: bool = True  # first training reset: random step counters in [0, max length)
+
+    def __post_init__(self) -> None:
+        if self.target_xy + self.attacker_distance[1] > self.arena_xy:
+            raise ValueError("target_xy + attacker_distance[1] must be <= arena_xy, or spawns leave the arena")
+        if not (self.z_min < self.spawn_z[0] <= self.spawn_z[1] < self.z_max):
+            raise ValueError("spawn_z must lie strictly inside (z_min, z_max)")
+
+
+AGENTS: tuple[str, str] = ("attacker", "defender")
+TERMS: tuple[str, ...] = ("distance", "lin_vel", "ang_vel", "win", "loss", "crash")
+OBS_DIM = 21
+STATE_DIM = 35
+
+#: ``info["outcome"]`` codes (one per env; valid where ``info["done"]``)
+ONGOING = -1
+OUTCOME_DRAW_TIMEOUT = 0  # time-out: draw (truncated)
+OUTCOME_INTERCEPTION = 1  # defender wins
+OUTCOME_TARGET_REACHED = 2  # attacker wins
+OUTCOME_ATTACKER_CRASH = 3  # defender wins
+OUTCOME_DEFENDER_CRASH = 4  # attacker wins
+OUTCOME_BOTH_CRASH = 5  # draw
+OUTCOMES: tuple[str, ...] = ("draw_timeout", "interception", "target_reached", "attacker_crash", "defender_crash", "both_crash")
+
+OBS_LAYOUT: dict[str, slice] = {
+    "lin_vel_b": slice(0, 3), "ang_vel_b": slice(3, 6), "projected_gravity": slice(6, 9), "pos_w": slice(9, 12),
+    "opponent_pos_b": slice(12, 15), "opponent_vel_b": slice(15, 18), "target_b": slice(18, 21),
+}
+STATE_LAYOUT: dict[str, slice] = {
+    "p_d": slice(0, 3), "q_d": slice(3, 7), "p_a": slice(7, 10), "q_a": slice(10, 14), "p_t": slice(14, 17),
+    "v_d": slice(17, 20), "w_d": slice(20, 23), "v_a": slice(23, 26), "w_a": slice(26, 29),
+    "g_d": slice(29, 32), "g_a": slice(32, 35),
+}
+_AGENT_SET = frozenset(AGENTS)
+_FLAGS = ("attacker_win", "defender_win", "interception", "target_reached", "attacker_crash", "defender_crash", "draw")
+
+
+def segment_min_distance(r0: Tensor, r1: Tensor, dim: int = -1) -> Tensor:
+    """``min over s ∈ [0, 1] of ‖r0 + s (r1 − r0)‖``, closed form; the vectors lie along ``dim``.
+
+    ``r0`` / ``r1`` are one point relative to another at the start / end of a step, both moving on
+    straight segments; the minimiser ``s* = −r0·Δ / ‖Δ‖²`` (Δ = r1 − r0) is clamped to [0, 1]; Δ = 0
+    gives s* = 0. NaN inputs give NaN (so no event fires on a non-finite state).
+    """
+    dr = r1 - r0
+    s = (-(r0 * dr).sum(dim, keepdim=True) / (dr * dr).sum(dim, keepdim=True).clamp(min=1e-30)).clamp(0.0, 1.0)
+    return (r0 + s * dr).square().sum(dim).sqrt()  # not vector_norm: much slower over a non-last dim on CPU
+
+
+# R(q) from P = 2·(xx, xy, xz, yy, yz, zz, wx, wy, wz) of a unit q: entry (i, j) = base + sA·P[a] + sB·P[b]
+_PA, _PB = (1, 1, 1, 2, 2, 3, 0, 0, 0), (1, 2, 3, 2, 3, 3, 1, 2, 3)  # q rows (w, x, y, z) of each product
+_ROT_A = (3, 1, 2, 1, 0, 4, 2, 4, 0)
+_ROT_SA = (-1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0)
+_ROT_B = (5, 8, 7, 8, 5, 6, 7, 6, 3)
+_ROT_SB = (-1.0, -1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, -1.0)
+_ROT_BASE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+
+
+class BatchedCombat:
+    """N independent 1-vs-1 combats (attacker vs defender around a target), a dict-of-agents torch env.
+
+    ``drones`` is the stacked ``[2N]`` ``QuadrotorState`` (attackers, then defenders) and ``target``
+    the ``[N, 3]`` targets; ``state()`` is the method of the multi-agent protocol (the global state).
+    Per-step geometry runs component-major (``[3, 2N]`` rows, long contiguous vectors): with the
+    dynamics' ``[2N, 3]`` layout every small op pays for strided, broadcast inner dimensions, and
+    this layout is ~6× faster for the observation's rotations. Everything is elementwise (no matmul),
+    so each env's numbers are bitwise the same whatever the batch size.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        device: str | torch.device = "cpu",
+        params: QuadrotorParams = QuadrotorParams(),
+        config: CombatConfig = CombatConfig(),
+        dtype: torch.dtype = torch.float32,
+    ) -> None:
+        self.num_envs = num_envs
+        self.device = torch.device(device)
+        self.params, self.cfg, self.dtype = params, config, dtype
+        self.dyn = QuadrotorDynamics(params, self.device, dtype)
+        self.step_dt = params.policy_dt
+        self.max_episode_length = int(np.ceil(config.episode_length_s / self.step_dt))
+        self.env_id = "reciperl/Combat-v0"
+        self.evaluation = False  # VecEnv protocol: evaluation envs skip the random episode start
+        self.possible_agents: tuple[str, ...] = AGENTS
+        self.agents: tuple[str, ...] = AGENTS  # both always live: an env ends for both at once
+        self.obs_layout = dict(OBS_LAYOUT)
+        self.state_layout = dict(STATE_LAYOUT)
+        # one space object per agent, returned by every call (PettingZoo requires the same object and
+        # seeds each agent's space on its own)
+        self.observation_spaces: dict[str, gym.Space] = {
+            a: gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32) for a in AGENTS}
+        self.action_spaces: dict[str, gym.Space] = {a: gym.spaces.Box(-1.0, 1.0, (4,), np.float32) for a in AGENTS}
+        self.state_space = gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)
+        c, n, dev = config, num_envs, self.device
+
+        def const(x: Any) -> Tensor:
+            return torch.tensor(x, device=dev, dtype=dtype)
+
+        # constants reused every step and reset (no per-step allocation of them)
+        self._target0 = const(c.target)
+        # spawn ranges [quantity, agent, 1]: horizontal distance from T, bearing, altitude, half-yaw
+        half_yaw = math.pi / 2 if c.random_yaw else 0.0
+        lo = ((c.attacker_distance[0], c.defender_distance[0]), (0.0, 0.0), (c.spawn_z[0],) * 2, (-half_yaw,) * 2)
+        hi = ((c.attacker_distance[1], c.defender_distance[1]), (2 * math.pi,) * 2, (c.spawn_z[1],) * 2, (half_yaw,) * 2)
+        self._spawn_lo = const(lo)[..., None]
+        self._spawn_span = const(hi)[..., None] - self._spawn_lo
+        self._wrench0 = self.dyn.reset_state(1, device=dev, dtype=dtype).wrench  # [1, 4] hover thrust
+        self._inv_c = torch.cat((torch.full((n,), 1.0 / c.attacker_distance_scale, device=dev, dtype=dtype),
+                                 torch.full((n,), 1.0 / c.defender_distance_scale, device=dev, dtype=dtype)))
+        self._rot = (torch.tensor(_PA, device=dev), torch.tensor(_PB, device=dev), torch.tensor(_ROT_A, device=dev),
+                     const(_ROT_SA)[:, None], torch.tensor(_ROT_B, device=dev), const(_ROT_SB)[:, None],
+                     const(_ROT_BASE)[:, None])
+        self._outcome_codes = torch.tensor((OUTCOME_INTERCEPTION, OUTCOME_TARGET_REACHED, OUTCOME_ATTACKER_CRASH,
+                                            OUTCOME_DEFENDER_CRASH, OUTCOME_BOTH_CRASH), device=dev)[:, None]
+        self._dist_k = c.distance_reward_scale * self.step_dt
+        self._lin_k = c.lin_vel_reward_scale * self.step_dt
+        self._ang_k = c.ang_vel_reward_scale * self.step_dt
+        self.generator = torch.Generator(device=dev)
+        self.generator.manual_seed(0)
+        self.drones = self.dyn.reset_state(2 * n)
+        self.target = self._target0.expand(n, 3).clone()
+        self.steps = torch.zeros(n, dtype=torch.long, device=dev)
+        self.ep_len = torch.zeros(n, dtype=torch.long, device=dev)
+        self.ep_ret = torch.zeros(2 * n, dtype=torch.float64, device=dev)  # attackers then defenders
+        self.term_sums = torch.zeros(len(TERMS), 2 * n, dtype=torch.float64, device=dev)  # [term, 2N]
+        self._obs_buf = self._observe(self.drones, self.target)[0]
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> gym.Space:
+        return self.observation_spaces[self._check_agent(agent)]
+
+    def action_space(self, agent: str) -> gym.Space:
+        return self.action_spaces[self._check_agent(agent)]
+
+    def _check_agent(self, agent: str) -> str:
+        if agent not in AGENTS:
+            raise ValueError(f"unknown agent {agent!r}; the agents are {', '.join(AGENTS)}")
+        return agent
+
+    # ------------------------------------------------------------------ resets
+    def _fresh(self, n: int) -> tuple[Tensor, Tensor, Tensor]:
+        """``n`` new episodes: stacked ``[2n]`` spawn positions and attitudes (attackers, then defenders), targets ``[n, 3]``.
+
+        The drones start at rest (the callers zero the velocities and reset the actuator wrench).
+        One ``[10, n]`` uniform draw: rows 0, 1 shift the target (drawn even when ``target_xy`` is 0,
+        so the stream does not depend on the option), rows 2…9 are (distance, bearing, altitude,
+        half-yaw) × (attacker, defender), mapped to their ranges by one affine ``lo + span·u``.
+        """
+        u = torch.rand(10, n, generator=self.generator, device=self.device, dtype=self.dtype)
+        target = self._target0.expand(n, 3)
+        if self.cfg.target_xy > 0:
+            target = target + torch.cat(((2 * u[0:2] - 1) * self.cfg.target_xy, torch.zeros_like(u[:1]))).t()
+        v = (self._spawn_lo + self._spawn_span * u[2:].view(4, 2, n)).view(4, 2 * n)
+        r, z = v[0], v[2]
+        ang = v[1::2]  # bearing, half-yaw
+        cos, sin = torch.cos(ang), torch.sin(ang)
+        t2 = target.repeat(2, 1)
+        pos = torch.stack((t2[:, 0] + r * cos[0], t2[:, 1] + r * sin[0], z), -1)
+        zero = torch.zeros_like(z)
+        quat = torch.stack((cos[1], zero, zero, sin[1]), -1)  # level, heading 2·half-yaw (quat_from_yaw)
+        return pos, quat, target.contiguous()
+
+    def reset(self, seed: int | None = None) -> dict[str, Tensor]:
+        if seed is not None:
+            self.generator.manual_seed(seed)
+        n = self.num_envs
+        pos, quat, self.target = self._fresh(n)
+        self.drones = self.dyn.reset_state(2 * n, pos=pos, quat=quat, device=self.device, dtype=self.dtype)
+        if self.cfg.randomize_episode_start and not self.evaluation:
+            self.steps = torch.randint(0, self.max_episode_length, (n,), generator=self.generator, device=self.device)
+        else:
+            self.steps = torch.zeros(n, dtype=torch.long, device=self.device)
+        self.ep_len = torch.zeros_like(self.ep_len)
+        self.ep_ret = torch.zeros_like(self.ep_ret)
+        self.term_sums = torch.zeros_like(self.term_sums)
+        self._obs_buf = self._observe(self.drones, self.target)[0]
+        return self._split(self._obs_buf)
+
+    # ------------------------------------------------------------------ sensing
+    @staticmethod
+    def _split(x: Tensor) -> dict[str, Tensor]:
+        n = x.shape[0] // 2
+        return {"attacker": x[:n], "defender": x[n:]}
+
+    def _observe(self, s: QuadrotorState, target: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """Observations of a stacked ``[2M]`` batch with targets ``[M, 3]``, and geometry for the step.
+
+        Returns ``obs [2M, 21]`` and, component-major, ``obs_t [21, 2M]``, the world positions
+        ``pos_t [3, 2M]`` and the end-of-step distances ``d [2M]`` (attackers to their target,
+        defenders to their attacker).
+        """
+        m = target.shape[0]
+        pa, pb, ia, sa, ib, sb, base = self._rot
+        x = torch.cat((s.pos.t(), s.lin_vel.t(), s.ang_vel.t(), s.quat.t()))  # [13, 2M]
+        pos, vel, ang, q = x[0:3], x[3:6], x[6:9], x[9:13]
+        rel = torch.roll(x[0:6], m, 1) - x[0:6]  # the opponent's position and velocity relative to self
+        tgt = target.t().repeat(1, 2) - pos
+        world = torch.cat((vel, rel, tgt)).view(4, 3, 2 * m)  # v, p_o − p, v_o − v, T − p
+        # R(q) [3 (i), 3 (j), 2M], then body_j = Σ_i R_ij · world_i  (= R(q)ᵀ world)
+        p2 = q.index_select(0, pa) * (2 * q).index_select(0, pb)
+        rot = (base + sa * p2.index_select(0, ia) + sb * p2.index_select(0, ib)).view(3, 3, 2 * m)
+        body = world[:, 0:1] * rot[0] + world[:, 1:2] * rot[1] + world[:, 2:3] * rot[2]  # [4, 3, 2M]
+        obs_t = torch.cat((body[0], ang, -rot[2], pos, body[1:].reshape(9, 2 * m)))  # g_b = R(q)ᵀ(0, 0, −1) = −R[2, :]
+        # (a sum over the leading dim: ``vector_norm(dim=0)`` reduces across strides, ~30× slower here)
+        d = torch.cat((tgt[:, :m], rel[0:3, m:]), 1).square().sum(0).sqrt()
+        return obs_t.t().contiguous(), obs_t, pos, d
+
+    @staticmethod
+    def _global_state(pos: Tensor, quat: Tensor, obs: Tensor, target: Tensor) -> Tensor:
+        """Seed eq. 5's 35 values ``[M, 35]`` from the stacked state and its observations."""
+        m = target.shape[0]
+        a, d = slice(0, m), slice(m, 2 * m)
+        return torch.cat((pos[d], quat[d], pos[a], quat[a], target, obs[d, 0:6], obs[a, 0:6], obs[d, 6:9], obs[a, 6:9]), -1)
+
+    def state(self) -> Tensor:
+        """The global state ``[N, 35]`` (``STATE_LAYOUT``) of the current step, for a centralised critic."""
+        return self._global_state(self.drones.pos, self.drones.quat, self._obs_buf, self.target)
+
+    # ------------------------------------------------------------------ step
+    def step(self, actions: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor, Tensor, dict[str, Any]]:
+        if actions.keys() != _AGENT_SET:
+            raise ValueError(f"step needs one action tensor per agent ({', '.join(AGENTS)}), got {sorted(actions)}")
+        c, n = self.cfg, self.num_envs
+        prev = self.drones.pos.t()
+        # both drones in one dynamics call (the action map clamps to [−1, 1])
+        s = self.dyn.step(self.drones, torch.cat((actions["attacker"], actions["defender"]), 0))
+        self.drones = s
+        obs, obs_t, p, d_end = self._observe(s, self.target)
+
+        # closest approaches over the step: [0] attacker–defender, [1] attacker–target
+        tgt_t = self.target.t()
+        r1 = p[:, :n] - torch.stack((p[:, n:], tgt_t))  # [2, 3, N]
+        if c.swept:
+            dmin = segment_min_distance(prev[:, :n] - torch.stack((prev[:, n:], tgt_t)), r1, dim=1)
+        else:
+            dmin = r1.square().sum(1).sqrt()
+        intercept = dmin[0] < c.intercept_radius
+        reached = (dmin[1] < c.target_radius) & ~intercept
+        decided = intercept | reached
+        # crashes of all 2N drones at once; a drone's own observation part (v_b, ω, g, p) is finite
+        # exactly when its state is
+        own_ok = torch.isfinite(obs_t[:12]).all(0)
+        z = p[2]
+        crash = ((z < c.z_min) | (z > c.z_max) | (p[:2].abs().amax(0) > c.arena_xy) | ~own_ok) & ~decided.repeat(2)
+        own_event = torch.cat((reached, intercept))  # the agent's decisive win (attackers, defenders)
+        win = own_event | (torch.roll(crash, n, 0) & ~crash)
+        loss = torch.roll(own_event, n, 0)
+        crash_a, crash_d = crash[:n], crash[n:]
+        terminated = decided | crash_a | crash_d
+
+        # rewards [term, 2N] (TERMS order)
+        terms = torch.stack((
+            (1 - torch.tanh(d_end * self._inv_c)) * self._dist_k,
+            obs_t[0:3].square().sum(0) * self._lin_k,
+            obs_t[3:6].square().sum(0) * self._ang_k,
+            win.to(self.dtype) * c.win_reward,
+            loss.to(self.dtype) * c.loss_reward,
+            crash.to(self.dtype) * c.crash_reward,
+        ))
+        terms = torch.nan_to_num(terms, nan=0.0, posinf=0.0, neginf=0.0)  # a non-finite drone: only its crash term
+        reward = terms.sum(0)
+        self.steps += 1
+        self.ep_len += 1
+        truncated = (self.steps >= self.max_episode_length) & ~terminated
+        self.ep_ret += reward.to(torch.float64)
+        self.term_sums += terms.to(torch.float64)
+        info: dict[str, Any] = {}
+        done = terminated | truncated
+        if bool(done.any()):
+            info = self._done_info(obs, done, truncated, intercept, reached, crash_a, crash_d, d_end)
+            obs = self._reset_done(done, obs)
+        self._obs_buf = obs
+        return self._split(obs), self._split(reward), terminated, truncated, info
+
+    def _done_info(self, obs: Tensor, done: Tensor, truncated: Tensor, intercept: Tensor, reached: Tensor,
+                   crash_a: Tensor, crash_d: Tensor, d_end: Tensor) -> dict[str, Any]:
+        n = self.num_envs
+        both = crash_a & crash_d
+        lone_a, lone_d = crash_a & ~crash_d, crash_d & ~crash_a
+        # the events are mutually exclusive (a time-out is code 0): the code is a dot product
+        code = (torch.stack((intercept, reached, lone_a, lone_d, both)) * self._outcome_codes).sum(0)
+        outcome = torch.where(done, code, ONGOING)
+        flags = torch.stack((reached | lone_d, intercept | lone_a, intercept, reached, crash_a, crash_d,
+                             truncated | both)).to(torch.float32)  # _FLAGS order
+        # the sums are views: ``_reset_done`` replaces ``ep_ret`` / ``term_sums`` / ``ep_len`` by new tensors
+        # (out of place), so the finished episodes' values stay intact without a copy
+        sums = self.term_sums
+        metrics: dict[str, Tensor] = {}
+        for k, a in enumerate(AGENTS):
+            for i, t in enumerate(TERMS):
+                metrics[f"reward_terms/{a}/{t}"] = sums[i, k * n:(k + 1) * n]
+        metrics.update({f"outcome/{f}": flags[i] for i, f in enumerate(_FLAGS)})
+        d = torch.nan_to_num(d_end, nan=0.0, posinf=0.0)
+        metrics["episode/final_distance_to_target"] = d[:n]
+        metrics["episode/final_separation"] = d[n:]
+        s = self.drones
+        return {
+            "final_obs": self._split(obs),
+            "final_state": self._global_state(s.pos, s.quat, obs, self.target),
+            "done": done,
+            "episode_return": self._split(self.ep_ret),
+            "episode_length": self.ep_len,
+            "episode_metrics": metrics,
+            "outcome": outcome,
+        }
+
+    def _reset_done(self, done: Tensor, obs: Tensor) -> Tensor:
+        """Fresh episodes for the done envs only (both of their drones); returns the updated observations."""
+        n = self.num_envs
+        idx = done.nonzero().squeeze(-1)
+        k = int(idx.numel())
+        idx2 = torch.cat((idx, idx + n))  # rows of their attackers and defenders
+        pos, quat, target = self._fresh(k)
+        s = self.drones
+        fresh = QuadrotorState(pos, torch.zeros_like(pos), quat, torch.zeros_like(pos), self._wrench0.expand(2 * k, 4))
+        self.drones = QuadrotorState(s.pos.index_copy(0, idx2, pos), s.lin_vel.index_fill(0, idx2, 0.0),
+                                     s.quat.index_copy(0, idx2, quat), s.ang_vel.index_fill(0, idx2, 0.0),
+                                     s.wrench.index_copy(0, idx2, fresh.wrench))
+        self.target = self.target.index_copy(0, idx, target)
+        self.steps = torch.where(done, 0, self.steps)
+        self.ep_len = torch.where(done, 0, self.ep_len)
+        done2 = done.repeat(2)
+        self.ep_ret = torch.where(done2, 0.0, self.ep_ret)
+        self.term_sums = torch.where(done2, 0.0, self.term_sums)
+        return obs.index_copy(0, idx2, self._observe(fresh, target)[0])
+
+    # ------------------------------------------------------------------ protocol rest
+    def state_dict(self) -> dict[str, Any]:
+        t = {"state": self.drones.as_tensor(), "target": self.target, "steps": self.steps, "ep_len": self.ep_len,
+             "ep_ret": self.ep_ret, "term_sums": self.term_sums, "obs": self._obs_buf}
+        # clones: on CPU ``.cpu()`` is the same tensor, and the counters are updated in place
+        return {"supported": True, **{k: v.detach().cpu().clone() for k, v in t.items()},
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, sd: dict[str, Any]) -> bool:
+        self.drones = QuadrotorState.from_tensor(sd["state"].to(self.device))
+        self.target = sd["target"].to(self.device).clone()
+        self.steps, self.ep_len = sd["steps"].to(self.device).clone(), sd["ep_len"].to(self.device).clone()
+        self.ep_ret, self.term_sums = sd["ep_ret"].to(self.device).clone(), sd["term_sums"].to(self.device).clone()
+        self._obs_buf = sd["obs"].to(self.device).clone()
+        self.generator.set_state(sd["generator"])
+        return True
+
+    def render(self, index: int = 0) -> np.ndarray:
+        return self.render_state(self.state()[index])
+
+    def render_state(self, state: Tensor | np.ndarray) -> np.ndarray:
+        """Draw one env from its 35-value global state (also a finished episode's ``final_state`` row)."""
+        from reciperl.envs.drones.render import draw_combat
+
+        x = np.asarray(state.detach().cpu() if isinstance(state, Tensor) else state, dtype=np.float64)
+        L = STATE_LAYOUT
+        c = self.cfg
+        return draw_combat(x[L["p_a"]], x[L["q_a"]], x[L["p_d"]], x[L["q_d"]], x[L["p_t"]], half_width=c.arena_xy,
+                           z_max=c.z_max, z_min=c.z_min, target_radius=c.target_radius)
+
+    def close(self) -> None:
+        pass
+
+
+# ---------------------------------------------------------------------------------- scripted sides
+def attacker_controller(obs: Tensor, params: QuadrotorParams = QuadrotorParams(), max_lateral: float = 6.0) -> Tensor:
+    """Fly straight at the target: Task 0's ``hover_controller`` with the target as its goal.
+
+    Its 12-value input ``[v_b, ω_b, g_b, goal_b]`` is the observation's first nine values and
+    ``target_b``; ``max_lateral`` is raised from 4 to 6 m/s² for a faster run in.
+    """
+    return hover_controller(torch.cat((obs[:, 0:9], obs[:, 18:21]), -1), params, max_lateral=max_lateral)
+
+
+def defender_controller(obs: Tensor, params: QuadrotorParams = QuadrotorParams(), kp: float = 3.0, kd: float = 2.5,
+                        max_lateral: float = 10.0) -> Tensor:
+    """Pursue the attacker: ``hover_controller`` on the attacker's position *relative* to self.
+
+    The goal is ``opponent_pos_b`` and the damped velocity is the own velocity relative to the
+    attacker (``−opponent_vel_b``), so the PD law ``kp·e − kd·(v − v_o)`` drives the relative position
+    and velocity to zero together: a pursuit that matches a steadily moving attacker's velocity
+    instead of lagging behind it. ``max_lateral`` 10 m/s² for aggressive flight (tilt ≈ 45°).
+    """
+    x = torch.cat((-obs[:, 15:18], obs[:, 3:9], obs[:, 12:15]), -1)
+    return hover_controller(x, params, kp=kp, kd=kd, max_lateral=max_lateral)
+
+
+# ---------------------------------------------------------------------------------- registration
+COMBAT_DEFENDER_ID = "reciperl/CombatDefender-v0"
+COMBAT_ATTACKER_ID = "reciperl/CombatAttacker-v0"
+
+
+def make_combat_defender(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig()):  # noqa: ANN201
+    """The defender learns against the scripted ``attacker_controller`` (a single-agent ``VecEnv``)."""
+    from reciperl.envs.multiagent import FixedOpponentEnv
+
+    return FixedOpponentEnv(BatchedCombat(n, device=device, config=config), "defender", attacker_controller,
+                            env_id=COMBAT_DEFENDER_ID)
+
+
+def make_combat_attacker(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig()):  # noqa: ANN201
+    """The attacker learns against the scripted ``defender_controller`` (a single-agent ``VecEnv``)."""
+    from reciperl.envs.multiagent import FixedOpponentEnv
+
+    return FixedOpponentEnv(BatchedCombat(n, device=device, config=config), "attacker", defender_controller,
+                            env_id=COMBAT_ATTACKER_ID)
+
+
+# ``reciperl.train(recipe, env=make_combat_defender)`` takes these as VecEnv factories (learn.runner.env_factory)
+make_combat_defender.__reciperl_vec__ = True  # type: ignore[attr-defined]
+make_combat_attacker.__reciperl_vec__ = True  # type: ignore[attr-defined]
+
+
+def make_combat_defender_view(render_mode: str | None = None) -> gym.Env:
+    """Single-env Gymnasium view of ``CombatDefender`` (no random episode start: that is for batched training)."""
+    from reciperl.envs.native.gym_view import SingleEnvView
+
+    return SingleEnvView(lambda n: make_combat_defender(n, config=CombatConfig(randomize_episode_start=False)), render_mode)
+
+
+def make_combat_attacker_view(render_mode: str | None = None) -> gym.Env:
+    """Single-env Gymnasium view of ``CombatAttacker``."""
+    from reciperl.envs.native.gym_view import SingleEnvView
+
+    return SingleEnvView(lambda n: make_combat_attacker(n, config=CombatConfig(randomize_episode_start=False)), render_mode)

@@ -1,0 +1,202 @@
+"""Multi-agent batched torch environments as a dict of agents (DESIGN section 6), and single-agent views.
+
+A :class:`MultiAgentVecEnv` runs ``num_envs`` independent copies of a game between named agents.
+``reset(seed) -> {agent: obs [N, ...]}`` and ``step({agent: actions [N, ...]}) -> (obs, rewards,
+terminated, truncated, info)`` with ``obs`` / ``rewards`` dicts of ``[N, ...]`` / ``[N]`` tensors and
+**one** episode-level ``terminated`` / ``truncated`` ``[N]`` per env shared by all agents (IsaacLab's
+multi-agent envs reset an env only when all its agents are done; ``agents`` therefore always lists
+every agent). Auto-reset happens in the same step, as in the single-agent protocol of
+``reciperl.envs.vector``: where an episode ended, ``obs`` is already the next episode's first
+observation and ``info`` (present only on such steps) carries ``final_obs`` ({agent: [N, ...]}),
+``done``, ``episode_return`` ({agent: float64 [N]}), ``episode_length`` and ``episode_metrics``
+({name: [N]} valid at the done indices); an env may add ``final_state`` (the global state at the
+episode's end) and other keys. ``state() -> [N, ...]`` is the global state for a centralised critic
+(``state_space`` its single-env space). An env with training-only randomisation exposes a boolean
+``evaluation`` attribute, as single-agent envs do.
+
+:class:`FixedOpponentEnv` turns one side of a two-player game into a single-agent ``VecEnv`` (the
+other side played by a fixed callable on its own observation), so every single-agent recipe trains
+it unchanged; :class:`CheckpointPolicy` makes such a callable from a trained reciperl checkpoint.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+
+@runtime_checkable
+class MultiAgentVecEnv(Protocol):
+    possible_agents: tuple[str, ...]
+    agents: tuple[str, ...]
+    num_envs: int
+    device: torch.device
+    observation_spaces: dict[str, gym.Space]  # single-env spaces, one object per agent
+    action_spaces: dict[str, gym.Space]
+    state_space: gym.Space
+
+    def observation_space(self, agent: str) -> gym.Space: ...
+
+    def action_space(self, agent: str) -> gym.Space: ...
+
+    def reset(self, seed: int | None = None) -> dict[str, Tensor]: ...
+
+    def step(self, actions: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor, Tensor, dict[str, Any]]: ...
+
+    def state(self) -> Tensor: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> bool: ...
+
+    def render(self, index: int = 0) -> np.ndarray: ...
+
+    def close(self) -> None: ...
+
+
+Policy = Callable[[Tensor], Tensor]
+
+
+class FixedOpponentEnv:
+    """One agent of a two-player ``MultiAgentVecEnv`` behind the single-agent ``VecEnv`` protocol.
+
+    Each step the opponent's actions are ``opponent(its own last observation)`` (under ``no_grad``);
+    the learner sees its own observation and reward, ``final_obs`` / ``episode_return`` of its own,
+    and the env's ``episode_metrics`` (both sides' reward terms, outcomes) unchanged; the shared
+    episode-level done is the learner's. Other ``info`` keys of the wrapped env (``final_state``,
+    ``outcome``, ...) are passed through. ``evaluation`` reads and writes the wrapped env's flag.
+    """
+
+    def __init__(self, env: MultiAgentVecEnv, learner: str, opponent: Policy, env_id: str | None = None) -> None:
+        agents = tuple(env.possible_agents)
+        if learner not in agents:
+            raise ValueError(f"unknown learner {learner!r}; the agents of this env are {', '.join(agents)}")
+        others = [a for a in agents if a != learner]
+        if len(others) != 1:
+            raise ValueError(f"FixedOpponentEnv needs a two-player env, this one has agents {', '.join(agents)}")
+        if not callable(opponent):
+            raise TypeError(f"opponent must be a callable obs -> actions, got {type(opponent).__name__}")
+        self.env, self.learner, self.opponent_agent, self.opponent = env, learner, others[0], opponent
+        self.num_envs = env.num_envs
+        self.device = env.device
+        self.single_observation_space = env.observation_space(learner)
+        self.single_action_space = env.action_space(learner)
+        self.env_id = env_id or f"{getattr(env, 'env_id', type(env).__name__)}:{learner}"
+        self._opp_obs: Tensor | None = None  # the opponent's latest observation (it acts on it next step)
+
+    @property
+    def evaluation(self) -> bool:
+        return bool(getattr(self.env, "evaluation", False))
+
+    @evaluation.setter
+    def evaluation(self, value: bool) -> None:
+        self.env.evaluation = value
+
+    def reset(self, seed: int | None = None) -> Tensor:
+        obs = self.env.reset(seed=seed)
+        self._opp_obs = obs[self.opponent_agent]
+        return obs[self.learner]
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+        if self._opp_obs is None:
+            raise RuntimeError("call reset() before step()")
+        with torch.no_grad():
+            opp = self.opponent(self._opp_obs)
+        obs, rew, terminated, truncated, info = self.env.step({self.learner: actions, self.opponent_agent: opp})
+        self._opp_obs = obs[self.opponent_agent]
+        if info:
+            info = dict(info)
+            for k in ("final_obs", "episode_return"):
+                if k in info:
+                    info[k] = info[k][self.learner]
+        return obs[self.learner], rew[self.learner], terminated, truncated, info
+
+    def state(self) -> Tensor:
+        return self.env.state()
+
+    def state_dict(self) -> dict[str, Any]:
+        opp = None if self._opp_obs is None else self._opp_obs.detach().cpu().clone()
+        return {"supported": True, "env": self.env.state_dict(), "opponent_obs": opp}
+
+    def load_state_dict(self, state: dict[str, Any]) -> bool:
+        ok = bool(self.env.load_state_dict(state["env"]))
+        opp = state.get("opponent_obs")
+        self._opp_obs = None if opp is None else opp.to(self.device)
+        return ok
+
+    def render(self, index: int = 0) -> np.ndarray:
+        return self.env.render(index)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class CheckpointPolicy:
+    """A trained reciperl checkpoint's deterministic policy as a callable ``obs [B, d] -> actions``.
+
+    ``path_or_run_dir`` is a checkpoint file or a run directory (its ``checkpoints/last.pt``). The
+    file is read by ``reciperl.io.checkpoint.load_checkpoint`` (``weights_only=True``) and the model
+    is rebuilt as the Trainer builds it: the recipe through ``recipe.overrides.from_dict``, the action
+    distribution through ``learn.runner.make_distribution`` and ``nn.actor_critic.ActorCritic`` with
+    the recipe's network, noise and code-level settings, then the saved weights (normaliser included).
+    ``Trainer.from_checkpoint`` is not used on purpose: it rebuilds the whole training state (an env
+    of ``num_envs`` copies, optimisers, rollout storage), resets the thread count and reseeds and
+    restores the *global* RNGs, which must not happen when an opponent is loaded in the middle of
+    another run. The observation and action sizes are read off the saved weights, so a run on a
+    custom env factory loads too. Actions are ``ActorCritic.act_deterministic`` (Gaussian mean /
+    argmax), returned on the device and, for Box policies, in the dtype of the observations.
+    """
+
+    def __init__(self, path_or_run_dir: str | Path, device: str | torch.device = "cpu") -> None:
+        from reciperl.io.checkpoint import CheckpointError, load_checkpoint
+        from reciperl.io.rundir import checkpoint_path
+        from reciperl.learn.runner import make_distribution
+        from reciperl.nn.actor_critic import ActorCritic
+        from reciperl.recipe.overrides import from_dict
+
+        path = Path(path_or_run_dir)
+        if path.is_dir():
+            path = checkpoint_path(path)
+        sd = load_checkpoint(path)
+        try:
+            recipe = from_dict(sd["recipe"])
+            if recipe.network.encoder != "flat":
+                raise CheckpointError(f"checkpoint {path}: a network.encoder={recipe.network.encoder} policy needs its env's "
+                                      "image layout; rebuild it with reciperl.learn.runner.Trainer.from_checkpoint")
+            weights = sd["model"]
+            obs_dim, space = _spaces_from_weights(weights)
+            model = ActorCritic(obs_dim, make_distribution(space), recipe.network, recipe.noise, recipe.code_level)
+            model.load_state_dict(weights)
+        except (KeyError, TypeError, RuntimeError, ValueError) as e:
+            raise CheckpointError(f"checkpoint {path} does not hold a model this reciperl can rebuild ({e})") from None
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.path = path
+        self.env_id: str = sd.get("env_id", "")
+        self.recipe = recipe
+        self.observation_dim = obs_dim
+        self.action_space = space
+
+    @torch.no_grad()
+    def __call__(self, obs: Tensor) -> Tensor:
+        a = self.model.act_deterministic(obs.to(self.device, torch.float32))
+        return a.to(obs.device, obs.dtype if a.is_floating_point() else a.dtype)
+
+
+def _spaces_from_weights(weights: dict[str, Tensor]) -> tuple[int, gym.Space]:
+    """Observation size and action space of an ``ActorCritic`` state dict (first actor layer, head, log-std)."""
+    first = weights["actor_trunk.0.weight"] if "actor_trunk.0.weight" in weights else weights["actor_head.weight"]
+    out = int(weights["actor_head.weight"].shape[0])
+    if "log_std" in weights:  # a Gaussian policy: the head outputs the mean
+        return int(first.shape[1]), gym.spaces.Box(-1.0, 1.0, (out,), np.float32)
+    return int(first.shape[1]), gym.spaces.Discrete(out)
+
+
+__all__ = ["CheckpointPolicy", "FixedOpponentEnv", "MultiAgentVecEnv", "Policy"]

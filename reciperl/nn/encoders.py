@@ -1,0 +1,102 @@
+"""Observation encoders in front of the MLP trunk: a CNN over one image-like block of a flat observation.
+
+The runner keeps every observation a flat ``[N, D]`` float vector (one Box, one storage tensor). An env
+whose observation holds an image-like block describes it with two attributes: ``obs_layout[name]``
+(the block's slice of the flat vector) and ``obs_shapes[name]`` (its structure, channel first), e.g.
+``BatchedNav(obs="lidar")``: ``lidar`` = ``(1, 36, 4)`` (channel, azimuth, elevation);
+``obs="camera"``: ``camera`` = ``(3, 80, 80)``. With ``network.encoder: cnn`` the trunk starts with a
+:class:`ImageEncoder`: the block is reshaped to its structure and passed through the convolutions;
+the flattened features are concatenated after the rest of the observation (the thesis's "features
+flattened and concatenated with the other modalities, the robot state", seed 002 §4.2), and the MLP
+follows.
+
+Every convolution is zero-padded by ``kernel // 2`` on each side, so a block narrower than a kernel
+(the LiDAR's 4 elevations under the thesis's 4×4 and 3×3 kernels) still gives an output:
+``(1, 36, 4)`` → 32 × 19 × 3 → 64 × 10 × 2 → 64 × 5 × 1 = 320 features with the thesis's CNN.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor, nn
+
+from reciperl.nn.init import init_linear
+from reciperl.nn.mlp import ACTIVATIONS
+
+
+@dataclass(frozen=True)
+class ImageBlock:
+    """Where an image-like block sits in the flat observation and what shape it has."""
+
+    name: str  # the env's name for the block (``lidar``, ``camera``)
+    start: int  # first index of the block in the flat observation
+    stop: int  # one past its last index
+    shape: tuple[int, ...]  # (channels, height, width), channel first
+
+    def __post_init__(self) -> None:
+        n = 1
+        for s in self.shape:
+            n *= s
+        if len(self.shape) != 3 or n != self.stop - self.start:
+            raise ValueError(f"image block {self.name!r}: shape {self.shape} does not fill slice [{self.start}, {self.stop})")
+
+
+def image_block(env: object, name: str = "") -> ImageBlock:
+    """The image block ``name`` of an env (``""``: its only one), with a readable error if there is none."""
+    shapes: dict[str, tuple[int, ...]] = dict(getattr(env, "obs_shapes", {}) or {})
+    layout = getattr(env, "obs_layout", {}) or {}
+    env_id = getattr(env, "env_id", type(env).__name__)
+    if not shapes:
+        raise ValueError(
+            f"network.encoder=cnn needs an observation with an image block, and {env_id} has none; "
+            "use network.encoder=flat, or an env with one (reciperl/NavSpikesLidar-v0, reciperl/NavSpikesCamera-v0)")
+    if not name:
+        if len(shapes) > 1:
+            raise ValueError(f"{env_id} has several image blocks ({', '.join(shapes)}); choose one with network.cnn_block")
+        name = next(iter(shapes))
+    if name not in shapes or name not in layout:
+        raise ValueError(f"network.cnn_block={name!r}: {env_id} has the image blocks {', '.join(shapes)}")
+    sl = layout[name]
+    return ImageBlock(name, int(sl.start), int(sl.stop), tuple(int(s) for s in shapes[name]))
+
+
+class ImageEncoder(nn.Module):
+    """Flat observation ``[N, D]`` → ``[rest of the observation, CNN features]`` ``[N, out_dim]``."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        block: ImageBlock,
+        filters: tuple[int, ...],
+        kernels: tuple[int, ...],
+        strides: tuple[int, ...],
+        activation: str = "relu",
+        init: str = "kaiming_uniform",
+        gain: float = 1.4142135623730951,
+        zero_bias: bool = True,
+    ) -> None:
+        super().__init__()
+        if not (len(filters) == len(kernels) == len(strides)) or not filters:
+            raise ValueError(f"network.cnn_filters, cnn_kernels and cnn_strides need one entry per layer, got "
+                             f"{len(filters)}, {len(kernels)} and {len(strides)}")
+        if block.stop > obs_dim:
+            raise ValueError(f"image block {block.name!r} ends at {block.stop}, past the observation's {obs_dim} values")
+        self.block = block
+        layers: list[nn.Module] = []
+        c, h, w = block.shape
+        for f, k, s in zip(filters, kernels, strides):
+            conv = nn.Conv2d(c, f, k, stride=s, padding=k // 2)
+            init_linear(conv, init, gain, zero_bias)
+            layers += [conv, ACTIVATIONS[activation]()]
+            c, h, w = f, (h + 2 * (k // 2) - k) // s + 1, (w + 2 * (k // 2) - k) // s + 1
+        self.cnn = nn.Sequential(*layers)
+        self.features = c * h * w
+        self.out_dim = obs_dim - (block.stop - block.start) + self.features
+
+    def forward(self, x: Tensor) -> Tensor:
+        b = self.block
+        img = x[:, b.start : b.stop].reshape(x.shape[0], *b.shape)
+        rest = torch.cat((x[:, : b.start], x[:, b.stop :]), -1)
+        return torch.cat((rest, self.cnn(img).flatten(1)), -1)

@@ -1,0 +1,114 @@
+"""The CNN observation encoder: shapes (thesis LiDAR CNN, camera CNN), block routing, errors, gradients."""
+
+from types import SimpleNamespace
+
+import pytest
+import torch
+from torch import nn
+
+from reciperl.nn.actor_critic import ActorCritic
+from reciperl.nn.distributions import DiagGaussian
+from reciperl.nn.encoders import ImageBlock, ImageEncoder, image_block
+from reciperl.recipe import load_recipe
+from reciperl.recipe.overrides import RecipeError
+
+
+def _lidar_env():
+    # BatchedNav(obs="lidar")'s description: 15 base values, then the (1, 36, 4) LiDAR block
+    return SimpleNamespace(env_id="lidar-like", obs_layout={"base": slice(0, 15), "lidar": slice(15, 159)},
+                           obs_shapes={"lidar": (1, 36, 4)})
+
+
+def test_thesis_cnn_on_the_lidar_gives_320_features():
+    enc = ImageEncoder(159, image_block(_lidar_env()), (32, 64, 64), (4, 3, 3), (2, 2, 2))
+    assert enc.features == 64 * 5 * 1  # 36x4 -> 19x3 -> 10x2 -> 5x1 with kernel // 2 padding
+    assert enc.out_dim == 15 + 320
+    assert enc(torch.randn(7, 159)).shape == (7, 335)
+
+
+def test_camera_cnn_shape():
+    block = ImageBlock("camera", 15, 15 + 3 * 80 * 80, (3, 80, 80))
+    enc = ImageEncoder(15 + 19200, block, (16, 32, 32), (8, 4, 3), (4, 2, 2))
+    assert enc.features == 32 * 6 * 6  # 80 -> 21 -> 11 -> 6
+    assert enc(torch.rand(2, 15 + 19200)).shape == (2, 15 + 1152)
+
+
+def test_rest_passes_through_and_the_block_is_reshaped_channel_first():
+    # a block in the middle of the observation: [a(2), image (2, 2, 3), b(1)]
+    block = ImageBlock("img", 2, 14, (2, 2, 3))
+    enc = ImageEncoder(15, block, (1,), (1,), (1,), activation="relu")
+    conv = enc.cnn[0]
+    with torch.no_grad():  # a 1x1 convolution that sums the two channels
+        conv.weight.fill_(1.0)
+        conv.bias.zero_()
+    x = torch.arange(15.0).reshape(1, 15)
+    out = enc(x)
+    img = x[0, 2:14].reshape(2, 2, 3)
+    assert torch.equal(out[0, :3], torch.tensor([0.0, 1.0, 14.0]))  # the rest, in order
+    assert torch.equal(out[0, 3:], (img[0] + img[1]).flatten())
+
+
+def test_image_block_errors_name_the_fix():
+    with pytest.raises(ValueError, match="encoder=flat"):
+        image_block(SimpleNamespace(env_id="CartPole-v1"))
+    two = SimpleNamespace(obs_layout={"a": slice(0, 4), "b": slice(4, 8)}, obs_shapes={"a": (1, 2, 2), "b": (1, 2, 2)})
+    with pytest.raises(ValueError, match="cnn_block"):
+        image_block(two)
+    assert image_block(two, "b") == ImageBlock("b", 4, 8, (1, 2, 2))
+    with pytest.raises(ValueError, match="image blocks a, b"):
+        image_block(two, "c")
+    with pytest.raises(ValueError, match="does not fill"):
+        ImageBlock("x", 0, 10, (1, 3, 3))
+
+
+def test_actor_critic_with_cnn_trunks_trains_the_convolutions():
+    r = load_recipe("thesis-nav-ppo", ["network.encoder=cnn", "network.hidden=[32]"])
+    m = ActorCritic(159, DiagGaussian(4), r.network, r.noise, r.code_level, image_block(_lidar_env()))
+    assert isinstance(m.actor_trunk[0], ImageEncoder) and isinstance(m.critic_trunk[0], ImageEncoder)
+    assert m.actor_trunk[0] is not m.critic_trunk[0]  # separate networks, each with its CNN
+    params, v = m(torch.randn(5, 159))
+    assert params.shape == (5, 8) and v.shape == (5,)
+    (params.sum() + v.sum()).backward()
+    conv = m.actor_trunk[0].cnn[0]
+    assert isinstance(conv, nn.Conv2d) and conv.weight.grad is not None and conv.weight.grad.abs().sum() > 0
+    assert any(p is conv.weight for p in m.policy_parameters())
+    assert any(p is m.critic_trunk[0].cnn[0].weight for p in m.value_parameters())
+
+
+def test_cnn_without_an_image_block_is_a_clear_error():
+    r = load_recipe("thesis-nav-ppo", ["network.encoder=cnn"])
+    with pytest.raises(ValueError, match="image block"):
+        ActorCritic(159, DiagGaussian(4), r.network, r.noise, r.code_level)
+
+
+def test_cnn_layer_lists_must_match():
+    with pytest.raises(RecipeError, match="same number"):
+        load_recipe("ppo", ["network.cnn_filters=[8,8]"])
+
+
+def _cnn_trainer():
+    from reciperl.learn.runner import Trainer
+
+    over = {"network.hidden": (32,), "rollout.num_envs": 8, "rollout.steps_per_env": 8, "train.total_steps": 128,
+            "update.epochs": 1}
+    t = Trainer(load_recipe("thesis-nav-ppo", over), "reciperl/NavSpikesLidar-v0")
+    t.learn()
+    return t
+
+
+def test_thesis_preset_trains_its_cnn_on_lidar_navigation():
+    t = _cnn_trainer()
+    enc = t.model.actor_trunk[0]
+    assert isinstance(enc, ImageEncoder) and enc.block.name == "lidar" and enc.features == 320
+    fresh = ActorCritic(159, DiagGaussian(4), t.recipe.network, t.recipe.noise, t.recipe.code_level, enc.block)
+    fresh.load_state_dict(t.model.state_dict())  # same architecture: a checkpoint reloads
+    obs = torch.randn(3, 159)
+    assert torch.equal(fresh.act_deterministic(obs), t.model.act_deterministic(obs))
+
+
+def test_cnn_policy_exports_to_onnx_with_parity(tmp_path):
+    pytest.importorskip("onnxruntime")
+    from reciperl.io.export import export_onnx
+
+    rep = export_onnx(_cnn_trainer().model, tmp_path / "cnn.onnx")
+    assert rep["format"] == "onnx" and rep["max_abs_diff"] < 1e-4
