@@ -17,13 +17,16 @@ def evaluate_policy(model: ActorCritic, env: VecEnv, episodes: int, seed: int, d
     """Run exactly ``episodes`` episodes spread over the env copies; returns ``eval.json`` fields.
 
     Each copy runs a fixed quota of episodes (as SB3's ``evaluate_policy`` does), so short episodes
-    do not crowd out long ones and the estimate is unbiased.
+    do not crowd out long ones and the estimate is unbiased. ``metrics`` holds the mean over the
+    counted episodes of every ``info["episode_metrics"]`` entry the env reports (success rates,
+    crash rates, reward terms), ``{}`` for an env without them.
     """
     n = env.num_envs
     quota = np.array([episodes // n + (1 if i < episodes % n else 0) for i in range(n)])
     counts = np.zeros(n, dtype=int)
     returns: list[float] = []
     lengths: list[int] = []
+    metrics: dict[str, list[float]] = {}
     was_training = model.training
     model.eval()
     if hasattr(env, "evaluation"):
@@ -43,10 +46,13 @@ def evaluate_policy(model: ActorCritic, env: VecEnv, episodes: int, seed: int, d
                 d = info["done"].cpu().numpy()
                 er = info["episode_return"].cpu().numpy()
                 el = info["episode_length"].cpu().numpy()
+                em = {k: v.cpu().numpy() for k, v in info.get("episode_metrics", {}).items()}
                 for i in np.flatnonzero(d):
                     if counts[i] < quota[i]:
                         returns.append(float(er[i]))
                         lengths.append(int(el[i]))
+                        for k, v in em.items():
+                            metrics.setdefault(k, []).append(float(v[i]))
                         counts[i] += 1
             steps += 1
             if steps > max_steps:
@@ -61,4 +67,5 @@ def evaluate_policy(model: ActorCritic, env: VecEnv, episodes: int, seed: int, d
         "episodes": len(returns),
         "deterministic": deterministic,
         "returns": returns,
+        "metrics": {k: float(np.mean(v)) for k, v in metrics.items()},
     }

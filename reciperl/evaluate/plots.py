@@ -33,3 +33,41 @@ def plot_curve(metrics_csv: str | Path, out: str | Path, title: str = "") -> Pat
     fig.savefig(out)
     plt.close(fig)
     return Path(out)
+
+
+def plot_episode_metrics(metrics_csvs: list[str | Path], out: str | Path, labels: list[str] | None = None,
+                         prefixes: tuple[str, ...] = ("reward_terms/", "episode/"), cols: int = 3) -> Path:
+    """One panel per logged episode metric (per-term reward sums ``reward_terms/*``, success and crash
+    rates ``episode/*``) against environment steps, one line per run: the reward-term breakdown of a
+    drone task (seed 002 §4.3 plots each term's contribution)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = [read_metrics(p) for p in metrics_csvs]
+    labels = labels or [Path(p).parent.name for p in metrics_csvs]
+    names: list[str] = []
+    for rows in runs:
+        for r in rows:
+            names += [k for k in r if k.startswith(prefixes) and k not in names]
+    if not names:
+        raise ValueError(f"no column starting with {', '.join(prefixes)} in {', '.join(map(str, metrics_csvs))}")
+    rows_n = (len(names) + cols - 1) // cols
+    fig, axes = plt.subplots(rows_n, cols, figsize=(3.6 * cols, 2.6 * rows_n), dpi=100, squeeze=False)
+    for ax, name in zip(axes.flat, names):
+        for rows, label in zip(runs, labels):
+            pts = [(r["global_step"], r[name]) for r in rows if name in r]
+            if pts:
+                ax.plot(*zip(*pts), label=label, lw=1)
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+    for ax in list(axes.flat)[len(names):]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc="best")
+    fig.supxlabel("environment steps", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out)
+    plt.close(fig)
+    return Path(out)

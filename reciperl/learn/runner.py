@@ -312,6 +312,7 @@ class Trainer:
                     ev = self.evaluate()
                     stats["eval/mean_return"] = ev["mean_return"]
                     stats["eval/std_return"] = ev["std_return"]
+                    stats.update({f"eval/{k}": v for k, v in ev["metrics"].items()})
                 if self.logger is not None:
                     self.logger.log(self.global_step, stats)
                 if r.train.checkpoint_every and self.iteration % r.train.checkpoint_every == 0:

@@ -112,3 +112,14 @@ def test_cnn_policy_exports_to_onnx_with_parity(tmp_path):
 
     rep = export_onnx(_cnn_trainer().model, tmp_path / "cnn.onnx")
     assert rep["format"] == "onnx" and rep["max_abs_diff"] < 1e-4
+
+
+def test_camera_preset_builds_its_cnn_on_the_camera_block():
+    from reciperl.learn.runner import Trainer
+
+    over = {"network.hidden": (16,), "rollout.num_envs": 2, "rollout.steps_per_env": 4, "train.total_steps": 8,
+            "update.epochs": 1, "update.minibatches": 1}
+    t = Trainer(load_recipe("thesis-nav-camera-ppo", over), "reciperl/NavSpikesCamera-v0")
+    t.learn()
+    enc = t.model.actor_trunk[0]
+    assert enc.block == ImageBlock("camera", 15, 15 + 19200, (3, 80, 80)) and enc.features == 32 * 6 * 6

@@ -118,6 +118,7 @@ class CombatConfig:
     loss_reward: float = -300.0  # once, to the loser of an interception or a target hit
     crash_reward: float = -10.0  # once, to a drone that crashes
     randomize_episode_start: bool = True  # first training reset: random step counters in [0, max length)
+    compile: bool = False  # torch.compile the per-step computation (first step compiles, ~30-60 s)
 
     def __post_init__(self) -> None:
         if self.target_xy + self.attacker_distance[1] > self.arena_xy:
@@ -245,6 +246,8 @@ class BatchedCombat:
         self.ep_ret = torch.zeros(2 * n, dtype=torch.float64, device=dev)  # attackers then defenders
         self.term_sums = torch.zeros(len(TERMS), 2 * n, dtype=torch.float64, device=dev)  # [term, 2N]
         self._obs_buf = self._observe(self.drones, self.target)[0]
+        # the pure per-step computation, compiled per instance when asked (the eager one otherwise)
+        self._core = torch.compile(self._step_core, dynamic=False) if config.compile else self._step_core
 
     # ------------------------------------------------------------------ spaces
     def observation_space(self, agent: str) -> gym.Space:
@@ -338,18 +341,19 @@ class BatchedCombat:
         return self._global_state(self.drones.pos, self.drones.quat, self._obs_buf, self.target)
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor, Tensor, dict[str, Any]]:
-        if actions.keys() != _AGENT_SET:
-            raise ValueError(f"step needs one action tensor per agent ({', '.join(AGENTS)}), got {sorted(actions)}")
-        c, n = self.cfg, self.num_envs
-        prev = self.drones.pos.t()
+    def _step_core(self, pos: Tensor, lin_vel: Tensor, quat: Tensor, ang_vel: Tensor, wrench: Tensor, target: Tensor,
+                   act_attacker: Tensor, act_defender: Tensor) -> tuple[Tensor, ...]:
+        """The pure part of ``step`` (tensors in, tensors out; no host sync) on the stacked ``[2N]`` drones: their
+        state fields after the step, then ``obs [2N, 21]``, ``terms [6, 2N]``, ``reward [2N]``, ``terminated``,
+        ``intercept``, ``reached``, ``crash [2N]`` and ``d_end [2N]``."""
+        c, n = self.cfg, target.shape[0]
+        prev = pos.t()
         # both drones in one dynamics call (the action map clamps to [−1, 1])
-        s = self.dyn.step(self.drones, torch.cat((actions["attacker"], actions["defender"]), 0))
-        self.drones = s
-        obs, obs_t, p, d_end = self._observe(s, self.target)
+        s = self.dyn.step(QuadrotorState(pos, lin_vel, quat, ang_vel, wrench), torch.cat((act_attacker, act_defender), 0))
+        obs, obs_t, p, d_end = self._observe(s, target)
 
         # closest approaches over the step: [0] attacker–defender, [1] attacker–target
-        tgt_t = self.target.t()
+        tgt_t = target.t()
         r1 = p[:, :n] - torch.stack((p[:, n:], tgt_t))  # [2, 3, N]
         if c.swept:
             dmin = segment_min_distance(prev[:, :n] - torch.stack((prev[:, n:], tgt_t)), r1, dim=1)
@@ -366,8 +370,7 @@ class BatchedCombat:
         own_event = torch.cat((reached, intercept))  # the agent's decisive win (attackers, defenders)
         win = own_event | (torch.roll(crash, n, 0) & ~crash)
         loss = torch.roll(own_event, n, 0)
-        crash_a, crash_d = crash[:n], crash[n:]
-        terminated = decided | crash_a | crash_d
+        terminated = decided | crash[:n] | crash[n:]
 
         # rewards [term, 2N] (TERMS order)
         terms = torch.stack((
@@ -380,6 +383,15 @@ class BatchedCombat:
         ))
         terms = torch.nan_to_num(terms, nan=0.0, posinf=0.0, neginf=0.0)  # a non-finite drone: only its crash term
         reward = terms.sum(0)
+        return s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, obs, terms, reward, terminated, intercept, reached, crash, d_end
+
+    def step(self, actions: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor, Tensor, dict[str, Any]]:
+        if actions.keys() != _AGENT_SET:
+            raise ValueError(f"step needs one action tensor per agent ({', '.join(AGENTS)}), got {sorted(actions)}")
+        n, d = self.num_envs, self.drones
+        *x, obs, terms, reward, terminated, intercept, reached, crash, d_end = self._core(
+            d.pos, d.lin_vel, d.quat, d.ang_vel, d.wrench, self.target, actions["attacker"], actions["defender"])
+        self.drones = QuadrotorState(*x)
         self.steps += 1
         self.ep_len += 1
         truncated = (self.steps >= self.max_episode_length) & ~terminated
@@ -388,7 +400,7 @@ class BatchedCombat:
         info: dict[str, Any] = {}
         done = terminated | truncated
         if bool(done.any()):
-            info = self._done_info(obs, done, truncated, intercept, reached, crash_a, crash_d, d_end)
+            info = self._done_info(obs, done, truncated, intercept, reached, crash[:n], crash[n:], d_end)
             obs = self._reset_done(done, obs)
         self._obs_buf = obs
         return self._split(obs), self._split(reward), terminated, truncated, info

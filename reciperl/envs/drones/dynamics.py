@@ -41,17 +41,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
-from typing import Sequence
+from typing import Callable, Sequence
 
 import torch
 from torch import Tensor
 
 from reciperl.envs.drones.quaternion import (
-    quat_exp,
+    _sinc,
     quat_identity,
-    quat_mul,
     quat_normalize,
-    quat_rotate,
     quat_rotate_inverse,
 )
 
@@ -176,6 +174,14 @@ class QuadrotorState:
         """Pack into ``[N, 17]``: pos, lin_vel, quat, ang_vel, wrench (for checkpoints and logs)."""
         return torch.cat((self.pos, self.lin_vel, self.quat, self.ang_vel, self.wrench), -1)
 
+    def finite(self) -> Tensor:
+        """``[N]`` bool: every value of the env's state is finite, ``isfinite(as_tensor()).all(-1)``.
+
+        Computed as ``(x·0).sum(-1) == 0`` (x·0 is ±0 for finite x and NaN for ±inf and NaN, so the
+        result is the same), ~5× cheaper on CPU than ``isfinite(...).all(-1)`` over 17 values per row.
+        """
+        return (self.as_tensor() * 0).sum(-1) == 0
+
     @classmethod
     def from_tensor(cls, x: Tensor) -> QuadrotorState:
         """Inverse of ``as_tensor``."""
@@ -190,6 +196,77 @@ class QuadrotorState:
         # = −(third row of R) = −(2(xz − wy), 2(yz + wx), 1 − 2(x² + y²))
         w, x, y, z = self.quat.unbind(-1)
         return torch.stack((2 * (w * y - x * z), -2 * (y * z + w * x), 2 * (x * x + y * y) - 1), -1)
+
+
+# R(q) from P = 2·(xx, xy, xz, yy, yz, zz, wx, wy, wz) of a unit q: entry (i, j) = base + sA·P[a] + sB·P[b]
+_PA, _PB = (1, 1, 1, 2, 2, 3, 0, 0, 0), (1, 2, 3, 2, 3, 3, 1, 2, 3)  # q rows (w, x, y, z) of each product
+_ROT_A = (3, 1, 2, 1, 0, 4, 2, 4, 0)
+_ROT_SA = (-1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0)
+_ROT_B = (5, 8, 7, 8, 5, 6, 7, 6, 3)
+_ROT_SB = (-1.0, -1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, -1.0)
+_ROT_BASE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+_ROT_TABLES: dict[tuple[torch.device, torch.dtype], tuple[Tensor, ...]] = {}
+
+
+def _rot_tables(device: torch.device, dtype: torch.dtype) -> tuple[Tensor, ...]:
+    key = (device, dtype)
+    t = _ROT_TABLES.get(key)
+    if t is None:
+        def idx(x):
+            return torch.tensor(x, device=device)
+
+        def col(x):
+            return torch.tensor(x, device=device, dtype=dtype)[:, None]
+
+        t = _ROT_TABLES[key] = (idx(_PA), idx(_PB), idx(_ROT_A), col(_ROT_SA), idx(_ROT_B), col(_ROT_SB), col(_ROT_BASE))
+    return t
+
+
+def rotation_matrix_t(q_t: Tensor) -> Tensor:
+    """``R(q)`` of unit quaternions given component-major, ``q_t [4, M]`` (rows w, x, y, z) → ``[3, 3, M]`` (i, j).
+
+    Component-major (each entry a contiguous ``[M]`` row) with the nine entries built by a handful of
+    row gathers: on CPU far fewer and cheaper ops than rotating ``[M, 3]`` vectors one by one.
+    """
+    pa, pb, ia, sa, ib, sb, base = _rot_tables(q_t.device, q_t.dtype)
+    p2 = q_t.index_select(0, pa) * (2 * q_t).index_select(0, pb)
+    return (base + sa * p2.index_select(0, ia) + sb * p2.index_select(0, ib)).view(3, 3, q_t.shape[-1])
+
+
+def to_body_t(rot: Tensor, world: Tensor) -> Tensor:
+    """``R(q)ᵀ v`` for component-major world vectors ``world [K, 3, M]`` and ``rot = rotation_matrix_t(q) [3, 3, M]``."""
+    return world[:, 0:1] * rot[0] + world[:, 1:2] * rot[1] + world[:, 2:3] * rot[2]
+
+
+def body_observation(state: QuadrotorState, goal: Tensor, append_pos: bool = False,
+                     return_rot: bool = False) -> Tensor | tuple[Tensor, Tensor]:
+    """``[N, 12]``: body linear velocity ``R(q)ᵀv``, body angular velocity, projected gravity ``R(q)ᵀ(0, 0, −1)``
+    and the goal in the body frame ``R(q)ᵀ(goal − p)`` (Task 0's observation); ``append_pos``: then the
+    world position, ``[N, 15]`` (Task A's base). ``return_rot``: also ``R(q)`` component-major ``[3, 3, N]``.
+
+    Component-major: ~1.6× cheaper eager on CPU than ``quat_rotate_inverse`` twice and
+    ``projected_gravity`` (the values agree to float round-off).
+    """
+    n = state.pos.shape[0]
+    x = torch.cat((state.lin_vel.t(), (goal - state.pos).t(), state.quat.t()))  # [10, N]
+    rot = rotation_matrix_t(x[6:10])
+    body = to_body_t(rot, x[0:6].view(2, 3, n))
+    rows = (body[0], state.ang_vel.t(), -rot[2], body[1]) + ((state.pos.t(),) if append_pos else ())  # g_b = −R[2, :]
+    obs = torch.cat(rows).t().contiguous()
+    return (obs, rot) if return_rot else obs
+
+
+def heading_cos_sin(rot: Tensor) -> tuple[Tensor, Tensor]:
+    """``cos ψ``, ``sin ψ`` of the heading ψ (``yaw_from_quat``: the angle of body x projected on the ground)
+    from ``R(q)`` component-major ``[3, 3, M]`` → two ``[M]``; ``(1, 0)`` when body x is vertical (atan2(0, 0) = 0).
+
+    ``(R₀₀, R₁₀) / ‖(R₀₀, R₁₀)‖`` = ``(cos, sin)(atan2(R₁₀, R₀₀))``: a few multiplications instead of
+    ``atan2``, ``cos`` and ``sin``.
+    """
+    x, y = rot[0, 0], rot[1, 0]
+    h = (x * x + y * y).sqrt()
+    ok = h > 0
+    return torch.where(ok, x / h, 1.0), torch.where(ok, y / h, 0.0)
 
 
 def action_to_wrench(action: Tensor, params: QuadrotorParams) -> Tensor:
@@ -251,10 +328,12 @@ def rotor_thrusts_from_wrench(wrench: Tensor, params: QuadrotorParams) -> Tensor
     )
 
 
-def _as_rows(x: Tensor | Sequence[float] | None, n: int, width: int, default: Tensor) -> Tensor:
+def _as_rows(x: Tensor | Sequence[float] | None, n: int, width: int, default: Callable[[], Tensor],
+             device: torch.device, dtype: torch.dtype) -> Tensor:
+    """``x`` as a new ``[n, width]`` tensor (one ``[width]`` row is repeated); ``default()`` when ``x`` is None."""
     if x is None:
-        return default
-    t = torch.as_tensor(x, device=default.device, dtype=default.dtype)
+        return default()
+    t = torch.as_tensor(x, device=device, dtype=dtype)
     return t.expand(n, width).clone()
 
 
@@ -280,22 +359,46 @@ class QuadrotorDynamics:
             self._lag_decay = math.exp(-r)
             self._lag_mean = -math.expm1(-r) / r
         self._gyro = (p.inertia[2] - p.inertia[0]) / p.inertia[0]  # (Jzz − Jxx)/Jxx
+        self._consts(self.device, dtype)  # filled now, so a torch.compile'd step only reads the cache
 
     def with_params(self, **changes) -> QuadrotorDynamics:
         """A copy with some parameters replaced (``dataclasses.replace`` on the params)."""
         return QuadrotorDynamics(replace(self.params, **changes), self.device, self.dtype)
 
     def _consts(self, device: torch.device, dtype: torch.dtype) -> dict[str, Tensor]:
+        """Constant tensors of the component-major step, per (device, dtype): columns ``[k, 1]`` and row indices."""
         key = (device, dtype)
         c = self._cache.get(key)
         if c is None:
             p = self.params
-            J = torch.tensor(p.inertia, device=device, dtype=dtype)
-            c = {"J": J, "J_inv": 1.0 / J, "g": torch.tensor((0.0, 0.0, -p.gravity), device=device, dtype=dtype)}
+
+            def col(x: Sequence[float]) -> Tensor:
+                return torch.tensor(x, device=device, dtype=dtype)[:, None]
+
+            def idx(x: Sequence[int]) -> Tensor:
+                return torch.tensor(x, device=device)
+
+            J = col(p.inertia)
+            sx, sy, sz = p.moment_scales
+            ratio = p.inertia[2] / p.inertia[0]
+            c = {
+                "J": J, "J_inv": 1.0 / J, "g": col((0.0, 0.0, -p.gravity)),
+                # action map (a + (1, 0, 0, 0)) ⊙ (T_max / 2, sx, sy, sz): T = T_max/2 · (a₀ + 1), τ = s ⊙ a
+                "act_off": col((1.0, 0.0, 0.0, 0.0)), "act_scale": col((p.max_thrust * 0.5, sx, sy, sz)),
+                # R(q) ẑ = base + f ⊙ (A + s ⊙ B), A = (xz, yz, xx), B = (wy, wx, yy)
+                "bz_a": idx((1, 2, 1)), "bz_a2": idx((3, 3, 1)), "bz_b": idx((0, 0, 2)), "bz_b2": idx((2, 1, 2)),
+                "bz_s": col((1.0, -1.0, 1.0)), "bz_f": col((2.0, 2.0, -2.0)), "bz_base": col((0.0, 0.0, 1.0)),
+                # Hamilton product a ⊗ b = a_w b + a_x P_x b + a_y P_y b + a_z P_z b, P_k b rows of (b, −b)
+                "qm_x": idx((5, 0, 7, 2)), "qm_y": idx((6, 3, 0, 5)), "qm_z": idx((7, 6, 1, 0)),
+                # q ⊗ (c, 0, 0, s) = c q + s (−z, y, −x, w)
+                "spin_perm": idx((3, 2, 1, 0)), "spin_sign": col((-1.0, 1.0, -1.0, 1.0)),
+                "prec": col((1.0, 1.0, ratio)),  # L_b / Jxx = (ωx, ωy, Jzz/Jxx ωz)
+                "cross_a": idx((1, 2, 0)), "cross_b": idx((2, 0, 1)),
+            }
             if p.linear_drag is not None:
-                c["k_v"] = torch.tensor(p.linear_drag, device=device, dtype=dtype)
+                c["k_v"] = col(p.linear_drag)
             if p.angular_drag is not None:
-                k_w = torch.tensor(p.angular_drag, device=device, dtype=dtype)
+                k_w = col(p.angular_drag)
                 c["k_w"] = k_w
                 c["w_decay"] = torch.exp(-k_w / J * p.dt)  # exact decay of ω̇ = −k/J ω over dt
             self._cache[key] = c
@@ -320,59 +423,89 @@ class QuadrotorDynamics:
         """
         dev = torch.device(device) if device is not None else self.device
         dt = dtype or self.dtype
-        z3 = torch.zeros(n, 3, device=dev, dtype=dt)
-        w0 = torch.zeros(n, 4, device=dev, dtype=dt)
-        w0[:, 0] = self.params.weight
-        q = _as_rows(quat, n, 4, quat_identity(n, device=dev, dtype=dt))
+
+        def zeros3() -> Tensor:
+            return torch.zeros(n, 3, device=dev, dtype=dt)
+
+        def hover_wrench() -> Tensor:
+            w0 = torch.zeros(n, 4, device=dev, dtype=dt)
+            w0[:, 0] = self.params.weight
+            return w0
+
+        # the defaults are built only where no value is given (a reset is a few small ops; this halves them)
+        q = _as_rows(quat, n, 4, lambda: quat_identity(n, device=dev, dtype=dt), dev, dt)
         return QuadrotorState(
-            pos=_as_rows(pos, n, 3, z3.clone()),
-            lin_vel=_as_rows(lin_vel, n, 3, z3.clone()),
+            pos=_as_rows(pos, n, 3, zeros3, dev, dt),
+            lin_vel=_as_rows(lin_vel, n, 3, zeros3, dev, dt),
             quat=quat_normalize(q),
-            ang_vel=_as_rows(ang_vel, n, 3, z3.clone()),
-            wrench=_as_rows(wrench, n, 4, w0),
+            ang_vel=_as_rows(ang_vel, n, 3, zeros3, dev, dt),
+            wrench=_as_rows(wrench, n, 4, hover_wrench, dev, dt),
         )
 
     def action_to_wrench(self, action: Tensor) -> Tensor:
         return action_to_wrench(action, self.params)
 
+    # The step runs component-major: the state as one [17, N] tensor (rows pos 0:3, lin_vel 3:6, quat 6:10,
+    # ang_vel 10:13, wrench 13:17), each quantity a contiguous [N] row. On CPU this needs about half the ops
+    # of the [N, k] layout (whole quaternion products and rotations are a few row gathers) and each op runs
+    # on long contiguous rows; under torch.compile the kernels vectorise over the envs. The arithmetic is
+    # the same expression for expression, bar the 3- and 4-vector norms (sqrt of the sum of squares).
+    @staticmethod
+    def _pack(state: QuadrotorState) -> Tensor:
+        return torch.cat((state.pos.t(), state.lin_vel.t(), state.quat.t(), state.ang_vel.t(), state.wrench.t()))
+
+    @staticmethod
+    def _unpack(x: Tensor) -> QuadrotorState:
+        return QuadrotorState(*(x[i:j].t().contiguous() for i, j in ((0, 3), (3, 6), (6, 10), (10, 13), (13, 17))))
+
     def step(self, state: QuadrotorState, action: Tensor) -> QuadrotorState:
         """One policy step: ``action [N, 4]`` in [−1, 1] (clamped) held for ``decimation`` substeps."""
-        cmd = action_to_wrench(action.to(device=state.device, dtype=state.dtype), self.params)
+        c = self._consts(state.device, state.dtype)
+        a = action.to(device=state.device, dtype=state.dtype).clamp(-1.0, 1.0).t()
+        cmd = (a + c["act_off"]) * c["act_scale"]  # action_to_wrench, component-major [4, N]
+        x = self._pack(state)
         for _ in range(self.params.decimation):
-            state = self.substep(state, cmd)
-        return state
+            x = self._substep_t(x, cmd, c)
+        return self._unpack(x)
 
     def substep(self, state: QuadrotorState, wrench_cmd: Tensor) -> QuadrotorState:
         """One physics substep of dt under the commanded body wrench ``[N, 4]`` = (T, τx, τy, τz)."""
-        p = self.params
         c = self._consts(state.device, state.dtype)
+        return self._unpack(self._substep_t(self._pack(state), wrench_cmd.t(), c))
+
+    def _substep_t(self, x: Tensor, wrench_cmd: Tensor, c: dict[str, Tensor]) -> Tensor:
+        """``substep`` on the component-major state ``x [17, N]`` and command ``[4, N]``."""
+        p = self.params
         dt = p.dt
 
         # actuator: exact first-order lag for a command held over the substep
         if p.motor_time_constant is not None:
-            gap = state.wrench - wrench_cmd
+            gap = x[13:17] - wrench_cmd
             applied = wrench_cmd + self._lag_mean * gap
             wrench_next = wrench_cmd + self._lag_decay * gap
         else:
             applied = wrench_next = wrench_cmd
-        thrust, torque = applied[:, :1], applied[:, 1:]
+        thrust, torque = applied[0:1], applied[1:4]
 
         # translation: semi-implicit Euler with the attitude at the start of the substep
-        q = state.quat
-        w, x, y, z = q.unbind(-1)
-        body_z = torch.stack((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)), -1)  # R(q) ẑ
-        force = thrust * body_z
+        q = x[6:10]
+        body_z = c["bz_base"] + c["bz_f"] * (q.index_select(0, c["bz_a"]) * q.index_select(0, c["bz_a2"])
+                                             + c["bz_s"] * (q.index_select(0, c["bz_b"]) * q.index_select(0, c["bz_b2"])))
+        force = thrust * body_z  # R(q) (0, 0, T)
         if p.linear_drag is not None:
-            force = force + quat_rotate(q, -c["k_v"] * quat_rotate_inverse(q, state.lin_vel))
-        lin_vel = state.lin_vel + dt * (force / p.mass + c["g"])
-        pos = state.pos + dt * lin_vel
+            rot = rotation_matrix_t(q)
+            f_b = -c["k_v"] * to_body_t(rot, x[None, 3:6])[0]  # body-frame drag −k ⊙ R(q)ᵀ v
+            force = force + rot[:, 0] * f_b[0:1] + rot[:, 1] * f_b[1:2] + rot[:, 2] * f_b[2:3]
+        lin_vel = x[3:6] + dt * (force / p.mass + c["g"])
+        pos = x[0:3] + dt * lin_vel
 
         # rotation
         if p.integrator == "exact":
-            quat, ang_vel = self._rotate_exact(q, state.ang_vel, torque, c)
+            quat, ang_vel = self._rotate_exact(q, x[10:13], torque, c)
         else:
-            quat, ang_vel = self._rotate_rk4(q, state.ang_vel, torque, c)
-        return QuadrotorState(pos, lin_vel, quat_normalize(quat), ang_vel, wrench_next)
+            quat, ang_vel = self._rotate_rk4(q, x[10:13], torque, c)
+        quat = quat / quat.square().sum(0, keepdim=True).sqrt()  # renormalise
+        return torch.cat((pos, lin_vel, quat, ang_vel, wrench_next))
 
     def _rotate_exact(self, q: Tensor, omega: Tensor, torque: Tensor, c: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
         """Strang splitting: half kick, exact torque-free symmetric-top flow (+ exact drag decay), half kick."""
@@ -380,18 +513,19 @@ class QuadrotorDynamics:
         dt = p.dt
         half_kick = 0.5 * dt * torque * c["J_inv"]
         omega = omega + half_kick
-        wx, wy, wz = omega.unbind(-1)
+        wz = omega[2:3]
         # attitude: precession about the (conserved) angular momentum L = Jω, then body spin about z:
         # R(t) = R₀ exp(t [L_b/Jxx]×) exp(t (1 − Jzz/Jxx) ωz [ẑ]×), the exact free symmetric top
         ratio = p.inertia[2] / p.inertia[0]
-        prec = torch.stack((wx, wy, ratio * wz), -1)
-        zero = torch.zeros_like(wz)
-        spin = torch.stack((zero, zero, (1.0 - ratio) * wz), -1)
-        q = quat_mul(quat_mul(q, quat_exp(0.5 * dt * prec)), quat_exp(0.5 * dt * spin))
+        q = _quat_mul_t(q, _quat_exp_t(0.5 * dt * (omega * c["prec"])), c)
+        s = 0.5 * dt * ((1.0 - ratio) * wz)  # the spin's exp((0, 0, s)) = (cos|s|, 0, 0, sinc|s| · s)
+        theta = s.abs()
+        q = torch.cos(theta) * q + (_sinc(theta) * s) * (q.index_select(0, c["spin_perm"]) * c["spin_sign"])
         # body rate: (ωx, ωy) rotates by (Jzz − Jxx)/Jxx · ωz · dt, ωz is constant
         ang = self._gyro * wz * dt
         ca, sa = torch.cos(ang), torch.sin(ang)
-        omega = torch.stack((ca * wx - sa * wy, sa * wx + ca * wy, wz), -1)
+        wx, wy = omega[0:1], omega[1:2]
+        omega = torch.cat((ca * wx - sa * wy, sa * wx + ca * wy, wz))
         if p.angular_drag is not None:
             # ω̇ = −(k/J) ω solved exactly as its own split step; with kx = ky it commutes with the
             # (ωx, ωy) rotation, so the splitting error is only through ωz's decay (first order in k)
@@ -403,9 +537,12 @@ class QuadrotorDynamics:
         dt = self.params.dt
         J, J_inv = c["J"], c["J_inv"]
         k_w = c.get("k_w")
+        ia, ib = c["cross_a"], c["cross_b"]
 
         def f(w: Tensor) -> Tensor:
-            tau = torque - torch.linalg.cross(w, J * w, dim=-1)
+            jw = J * w
+            cross = w.index_select(0, ia) * jw.index_select(0, ib) - w.index_select(0, ib) * jw.index_select(0, ia)
+            tau = torque - cross
             if k_w is not None:
                 tau = tau - k_w * w
             return tau * J_inv
@@ -415,5 +552,18 @@ class QuadrotorDynamics:
         k3 = f(omega + 0.5 * dt * k2)
         k4 = f(omega + dt * k3)
         omega_next = omega + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        q = quat_mul(q, quat_exp(0.25 * dt * (omega + omega_next)))
+        q = _quat_mul_t(q, _quat_exp_t(0.25 * dt * (omega + omega_next)), c)
         return q, omega_next
+
+
+def _quat_exp_t(v: Tensor) -> Tensor:
+    """``quat_exp`` component-major: ``v [3, N]`` → ``[4, N]`` = (cos|v|, sinc|v| · v)."""
+    theta = v.square().sum(0, keepdim=True).sqrt()
+    return torch.cat((torch.cos(theta), _sinc(theta) * v))
+
+
+def _quat_mul_t(a: Tensor, b: Tensor, c: dict[str, Tensor]) -> Tensor:
+    """Hamilton product ``a ⊗ b`` of component-major quaternions ``[4, N]`` (``quat_mul``'s sums, in its order)."""
+    bb = torch.cat((b, -b))
+    return a[0:1] * b + a[1:2] * bb.index_select(0, c["qm_x"]) + a[2:3] * bb.index_select(0, c["qm_y"]) \
+        + a[3:4] * bb.index_select(0, c["qm_z"])

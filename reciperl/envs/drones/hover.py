@@ -15,6 +15,11 @@ Reproduced from IsaacLab's ``quadcopter_env.py`` (specs/drones.md, Task 0):
 
 The env auto-resets in the same step and returns ``info["final_obs"]`` (IsaacLab does not; rsl_rl
 then bootstraps time-outs from V(s_t), our ``current_value`` truncation variant).
+
+Speed: the pure per-step computation (dynamics, observation, rewards, terminations) is one function of
+tensors, ``BatchedHover._step_core``; ``HoverConfig(compile=True)`` runs it through ``torch.compile``
+(``dynamic=False``, one compiled callable per env instance; the first step compiles), the
+data-dependent auto-reset stays eager. Eager and compiled run the same code.
 """
 
 from __future__ import annotations
@@ -27,8 +32,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState
-from reciperl.envs.drones.quaternion import quat_rotate_inverse
+from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState, body_observation
 
 
 @dataclass(frozen=True)
@@ -46,20 +50,24 @@ class HoverConfig:
     goal_xy: float = 2.0  # goal x, y ~ U(−goal_xy, goal_xy)
     goal_z: tuple[float, float] = (0.5, 1.5)  # goal z ~ U(lo, hi)
     randomize_episode_start: bool = True  # first reset: random step counters in [0, max length)
+    compile: bool = False  # torch.compile the per-step computation (first step compiles, ~30-60 s)
 
 
 TERMS = ("lin_vel", "ang_vel", "distance_to_goal")
 
 
-def goal_reward_terms(state: QuadrotorState, dist: Tensor, cfg: Any, step_dt: float) -> list[Tensor]:
+def goal_reward_terms(state: QuadrotorState, dist: Tensor, cfg: Any, step_dt: float,
+                      lin_vel_b: Tensor | None = None) -> list[Tensor]:
     """IsaacLab's three per-step terms ``[lin_vel, ang_vel, distance_to_goal]`` (each ``[N]``), times dt.
 
     Shared by every drone task that rewards closing in on a goal (Task 0 and Task A); ``cfg`` holds
     ``lin_vel_reward_scale``, ``ang_vel_reward_scale``, ``distance_to_goal_reward_scale`` and
-    ``distance_scale``.
+    ``distance_scale``. ``lin_vel_b``: ``state.lin_vel_body()`` if the caller has it already.
     """
+    if lin_vel_b is None:
+        lin_vel_b = state.lin_vel_body()
     return [
-        state.lin_vel_body().square().sum(-1) * cfg.lin_vel_reward_scale * step_dt,
+        lin_vel_b.square().sum(-1) * cfg.lin_vel_reward_scale * step_dt,
         state.ang_vel.square().sum(-1) * cfg.ang_vel_reward_scale * step_dt,
         (1 - torch.tanh(dist / cfg.distance_scale)) * cfg.distance_to_goal_reward_scale * step_dt,
     ]
@@ -94,6 +102,8 @@ class BatchedHover:
         self.ep_len = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.ep_ret = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
         self.term_sums = torch.zeros(num_envs, len(TERMS), dtype=torch.float64, device=self.device)
+        # the pure per-step computation, compiled per instance when asked (the eager one otherwise)
+        self._core = torch.compile(self._step_core, dynamic=False) if config.compile else self._step_core
 
     # ------------------------------------------------------------------ resets
     def _fresh(self, n: int) -> tuple[QuadrotorState, Tensor]:
@@ -119,27 +129,33 @@ class BatchedHover:
         return self._obs()
 
     def _obs(self) -> Tensor:
-        s = self.state
-        goal_b = quat_rotate_inverse(s.quat, self.goal - s.pos)
-        return torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), goal_b), -1)
+        return body_observation(self.state, self.goal)
 
     # ------------------------------------------------------------------ step
-    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+    def _step_core(self, pos: Tensor, lin_vel: Tensor, quat: Tensor, ang_vel: Tensor, wrench: Tensor, goal: Tensor,
+                   actions: Tensor) -> tuple[Tensor, ...]:
+        """The pure part of ``step`` (tensors in, tensors out; no host sync): the state fields after the
+        step, then ``obs``, ``terms [N, 3]``, ``reward``, ``dist`` (to the goal) and ``terminated``."""
         c = self.cfg
-        self.state = self.dyn.step(self.state, actions.to(self.device, self.dtype).clamp(-1.0, 1.0))
-        s = self.state
-        dist = torch.linalg.vector_norm(self.goal - s.pos, dim=-1)
-        terms = torch.stack(goal_reward_terms(s, dist, c, self.step_dt), -1)
+        s = self.dyn.step(QuadrotorState(pos, lin_vel, quat, ang_vel, wrench), actions.clamp(-1.0, 1.0))
+        obs = body_observation(s, goal)
+        dist = torch.linalg.vector_norm(goal - s.pos, dim=-1)
+        terms = torch.stack(goal_reward_terms(s, dist, c, self.step_dt, obs[:, 0:3]), -1)
         reward = terms.sum(-1)
         z = s.pos[:, 2]
-        finite = torch.isfinite(s.as_tensor()).all(-1)
-        terminated = (z < c.z_min) | (z > c.z_max) | ~finite
+        terminated = (z < c.z_min) | (z > c.z_max) | ~s.finite()
+        return s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, obs, terms, reward, dist, terminated
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+        s = self.state
+        *x, obs, terms, reward, dist, terminated = self._core(s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, self.goal,
+                                                              actions.to(self.device, self.dtype))
+        self.state = QuadrotorState(*x)
         self.steps += 1
         self.ep_len += 1
         truncated = (self.steps >= self.max_episode_length - 1) & ~terminated
         self.ep_ret += reward.to(torch.float64)
         self.term_sums += terms.to(torch.float64)
-        obs = self._obs()
         info: dict[str, Any] = {}
         done = terminated | truncated
         if bool(done.any()):

@@ -40,14 +40,17 @@ takes ``obs[:, obs_layout[name]].reshape(N, *obs_shapes[name])``.
 Reward per policy step (seed eq. 4.5–4.6: ``r = r_distance − r_lin_vel − r_ang_vel``; the seed leaves
 the scales open — "c_1 depends on the size of the environment", penalties "from −0.01 to −1" — so
 Task 0's scales are reused): ``[15 (1 − tanh(d / c1)) − 0.05 ‖v_b‖² − 0.01 ‖ω_b‖²] · dt`` with
-``d = ‖goal − p‖`` and **c1 = 5.0 m**, plus ``crash_penalty`` (−10 default, 0 for parity) on the step
-of a crash and ``success_bonus`` (0 default) on the step the goal is first reached. Why c1 = 5 m: the
-drone starts 8 m from the goal; with Task 0's 0.8 m (or 3 m) the distance term there is < 1 % of its
-maximum, and PPO settles on hovering at the start (measured: mean final distance 7.7 m after 2 M
-steps with 3 m, 1.1 m after 6 M steps with 5 m). Each term's episode sum is in
+``d = ‖goal − p‖`` and **c1 = 5.0 m**, plus a second, sharp distance term ``15 (1 − tanh(d / 0.8)) · dt``
+(``distance_near``, Task 0's scale), ``crash_penalty`` (−10 default, 0 for parity) on the step of a
+crash and ``success_bonus`` (0 default) on the step the goal is first reached. Why two scales
+(BENCHMARKS.md, LiDAR navigation): the drone starts 8 m from the goal; with Task 0's 0.8 m (or 3 m)
+alone the distance term there is < 1 % of its maximum and PPO settles on hovering at the start
+(measured: mean final distance 7.7 m after 2 M steps with 3 m); with 5 m alone it flies across but
+stops ≈ 0.5 m short (5 % success: 1 − tanh(d/5) is nearly flat near the goal); with both, 45–73 %
+success over three seeds at 1e7 steps. Each term's episode sum is in
 ``info["episode_metrics"]["reward_terms/<term>"]`` (terms ``lin_vel``, ``ang_vel``,
-``distance_to_goal``, ``crash``, ``success``), with ``episode/success``, ``episode/crash`` (0/1) and
-``episode/final_distance_to_goal``.
+``distance_to_goal``, ``distance_near``, ``crash``, ``success``), with ``episode/success``,
+``episode/crash`` (0/1) and ``episode/final_distance_to_goal``.
 
 Terminations (the spec's list): z < 0.1, z > 2.0, spike collision ``‖p_xy − c_xy‖ < r + 0.06``,
 leaving the arena's xy box, a non-finite state — all crashes, ``episode/crash = 1``. Success,
@@ -69,7 +72,7 @@ synchronised, so the data-dependent size costs nothing more on CUDA.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import Any
 
 import gymnasium as gym
@@ -78,10 +81,28 @@ import torch
 from torch import Tensor
 
 from reciperl.envs.drones.camera import PinholeCamera, camera_strip, to_uint8
-from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState
+from reciperl.envs.drones.dynamics import (
+    QuadrotorDynamics,
+    QuadrotorParams,
+    QuadrotorState,
+    body_observation,
+    heading_cos_sin,
+    rotation_matrix_t,
+)
 from reciperl.envs.drones.hover import goal_reward_terms
-from reciperl.envs.drones.quaternion import quat_from_yaw, quat_rotate_inverse, yaw_from_quat
-from reciperl.envs.drones.raycast import cast_scene, lidar_directions, nearest_k_spikes, ray_vertical_cylinders, yaw_rotate
+from reciperl.envs.drones.quaternion import quat_from_yaw, yaw_from_quat
+from reciperl.envs.drones.raycast import (
+    heading_rotate,
+    lidar_directions,
+    nearest_k_indices,
+    nearest_k_spikes,
+    ray_horizontal_plane,
+    ray_spheres,
+    ray_vertical_cylinders,
+    ray_vertical_cylinders_envs,
+    spike_surface_distances,
+    yaw_rotate,
+)
 
 
 @dataclass(frozen=True)
@@ -111,6 +132,8 @@ class NavConfig:
     ang_vel_reward_scale: float = -0.01  # per (rad/s)² of body angular velocity (Task 0)
     distance_to_goal_reward_scale: float = 15.0  # times 1 − tanh(d / distance_scale) (Task 0)
     distance_scale: float = 5.0  # m, c1 of seed eq. 4.6 (Task 0 uses 0.8 over a 2 m box; see the docstring)
+    near_distance_reward_scale: float = 15.0  # times 1 − tanh(d / near_distance_scale): precision at the goal (0 = off)
+    near_distance_scale: float = 0.8  # m, the sharp distance term's length scale (Task 0's)
     crash_penalty: float = -10.0  # once, on the crash step (0 for parity)
     success_bonus: float = 0.0  # once, on the step the goal is first reached
     obs_spikes: int = 8  # obs="state": nearest spikes listed
@@ -136,11 +159,12 @@ class NavConfig:
     camera_sky_rgb: tuple[tuple[float, float, float], tuple[float, float, float]] = (
         (0.8, 0.86, 0.92), (0.38, 0.56, 0.85))  # horizon (and fog below it), zenith
     randomize_episode_start: bool = True  # first reset: random step counters in [0, max length)
+    compile: bool = False  # torch.compile the per-step computation (first step compiles, ~30-60 s)
 
 
 OBS_IDS = {"state": "reciperl/NavSpikes-v0", "lidar": "reciperl/NavSpikesLidar-v0",
            "camera": "reciperl/NavSpikesCamera-v0"}  # obs mode → env id
-TERMS = ("lin_vel", "ang_vel", "distance_to_goal", "crash", "success")
+TERMS = ("lin_vel", "ang_vel", "distance_to_goal", "distance_near", "crash", "success")
 BASE = 15
 
 
@@ -193,12 +217,26 @@ class BatchedNav:
         az = [360.0 * i / c.lidar_azimuths for i in range(c.lidar_azimuths)]
         self._cos_el = torch.tensor([math.cos(math.radians(e)) for e in c.lidar_elevations], device=self.device, dtype=dtype)
         self.ray_dirs = lidar_directions(az, c.lidar_elevations, self.device, dtype).reshape(-1, 3)  # [A·E, 3]
+        self._ray_flat = lidar_directions(az, (0.0,), self.device, dtype)[:, 0, :2]  # [A, 2] horizontal unit rays
+        self._el_dirs = self.ray_dirs.view(c.lidar_azimuths, -1, 3)[:1]  # [1, E, 3]: the elevations' rays (any azimuth)
         self.camera = PinholeCamera(
             c.camera_width, c.camera_height, c.camera_hfov, fog_distance=c.camera_fog_distance, light=c.camera_light,
             ambient=c.camera_ambient, spike_rgb=c.camera_spike_rgb, target_rgb=c.camera_target_rgb,
             ground_rgb=c.camera_ground_rgb, checker=c.camera_checker, sky_rgb=c.camera_sky_rgb,
             device=self.device, dtype=dtype)  # built in every mode (tables only): ``camera_rgb`` works for all
-        self._nonfinite_terms = torch.tensor([0.0, 0.0, 0.0, c.crash_penalty, 0.0], device=self.device, dtype=dtype)
+        self._nonfinite_terms = torch.tensor([0.0, 0.0, 0.0, 0.0, c.crash_penalty, 0.0], device=self.device, dtype=dtype)
+        # constants of the resets (``_fresh``), built once
+        (ylo, yhi), (zlo, zhi) = c.start_goal_y, c.start_goal_z
+
+        def const(x: Any) -> Tensor:
+            return torch.tensor(x, device=self.device, dtype=dtype)
+
+        self._start_goal_map = (const([c.start_x, ylo, zlo, c.goal_x, ylo, zlo]),
+                                const([0.0, yhi - ylo, zhi - zlo, 0.0, yhi - ylo, zhi - zlo]),
+                                torch.tensor([0, 0, 1, 2, 2, 3], device=self.device))
+        self._spike_map = (const([c.spike_x[0], c.spike_y[0], c.spike_radius[0]]),
+                           const([c.spike_x[1] - c.spike_x[0], c.spike_y[1] - c.spike_y[0], c.spike_radius[1] - c.spike_radius[0]]))
+        self._far = const([1e3, 1e3])
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(0)
         self.state = self.dyn.reset_state(num_envs)
@@ -210,6 +248,8 @@ class BatchedNav:
         self.ep_ret = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
         self.term_sums = torch.zeros(num_envs, len(TERMS), dtype=torch.float64, device=self.device)
         self.reached = torch.zeros(num_envs, dtype=torch.bool, device=self.device)  # goal reached this episode
+        # the pure per-step computation, compiled per instance when asked (the eager one otherwise)
+        self._core = torch.compile(self._step_core, dynamic=False) if config.compile else self._step_core
 
     # ------------------------------------------------------------------ resets
     def _u(self, *shape: int) -> Tensor:
@@ -219,19 +259,18 @@ class BatchedNav:
         """``n`` new episodes: drone state, goal, spike centres and radii (no Python loop; fixed-try rejection)."""
         c = self.cfg
         u = self._u(n, 5)
-        ylo, yhi = c.start_goal_y
-        zlo, zhi = c.start_goal_z
-        start = torch.stack((torch.full_like(u[:, 0], c.start_x), ylo + (yhi - ylo) * u[:, 0], zlo + (zhi - zlo) * u[:, 1]), -1)
-        goal = torch.stack((torch.full_like(u[:, 0], c.goal_x), ylo + (yhi - ylo) * u[:, 2], zlo + (zhi - zlo) * u[:, 3]), -1)
+        # start (start_x, y ~ U, z ~ U) and goal (goal_x, y ~ U, z ~ U) by one affine map lo + span·u of
+        # u's columns (span 0 on x: exactly start_x / goal_x); the same float ops as one map per column
+        lo, span, cols = self._start_goal_map
+        sg = (lo + span * u[:, cols]).view(n, 2, 3)
+        start, goal = sg[:, 0], sg[:, 1]
         yaw = (2 * u[:, 4] - 1) * math.pi if c.random_yaw else torch.zeros_like(u[:, 4])
         state = self.dyn.reset_state(n, pos=start, quat=quat_from_yaw(yaw), device=self.device, dtype=self.dtype)
         # rejection sampling with a fixed number of candidates: first valid candidate per spike
         m, tries = c.num_spikes, c.spike_tries
-        v = self._u(n, m, tries, 3)
-        cx = c.spike_x[0] + (c.spike_x[1] - c.spike_x[0]) * v[..., 0]
-        cy = c.spike_y[0] + (c.spike_y[1] - c.spike_y[0]) * v[..., 1]
-        r = c.spike_radius[0] + (c.spike_radius[1] - c.spike_radius[0]) * v[..., 2]
-        cand = torch.stack((cx, cy), -1)  # [n, m, tries, 2]
+        lo, span = self._spike_map
+        x = lo + span * self._u(n, m, tries, 3)  # (x, y, radius) candidates [n, m, tries, 3]
+        cand, r = x[..., :2].contiguous(), x[..., 2]  # [n, m, tries, 2], [n, m, tries]
         ds = torch.linalg.vector_norm(cand - start[:, None, None, :2], dim=-1) - r
         dg = torch.linalg.vector_norm(cand - goal[:, None, None, :2], dim=-1) - r
         ok = (ds >= c.spike_clearance) & (dg >= c.spike_clearance)
@@ -239,8 +278,7 @@ class BatchedNav:
         xy = cand.gather(2, first[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
         rr = r.gather(2, first[..., None]).squeeze(2)
         any_ok = ok.any(-1)
-        far = torch.tensor([1e3, 1e3], device=self.device, dtype=self.dtype)  # parked, out of every ray's reach
-        xy = torch.where(any_ok[..., None], xy, far)
+        xy = torch.where(any_ok[..., None], xy, self._far)  # no valid candidate: parked out of every ray's reach
         return state, goal, xy, rr
 
     def reset(self, seed: int | None = None) -> Tensor:
@@ -268,25 +306,29 @@ class BatchedNav:
         """Distance to the first hit of every ray, ``[N, A·E]`` (azimuth-major), clipped to the range."""
         c = self.cfg
         s, goal, spike_xy, spike_r = self._subset(idx)
-        n = s.num_envs
-        yaw = yaw_from_quat(s.quat)
-        dirs = yaw_rotate(self.ray_dirs, yaw)  # [N, R, 3]
         if c.lidar_cull_k < c.num_spikes:
-            cxy, cr = nearest_k_spikes(s.pos[:, :2], spike_xy, spike_r, c.lidar_cull_k)
-        else:
-            cxy, cr = spike_xy, spike_r
+            spike_xy, spike_r = nearest_k_spikes(s.pos[:, :2], spike_xy, spike_r, c.lidar_cull_k)
+        return self._cast_lidar(s, goal, spike_xy, spike_r, heading_cos_sin(rotation_matrix_t(s.quat.t())))
+
+    def _cast_lidar(self, s: QuadrotorState, goal: Tensor, cxy: Tensor, cr: Tensor, heading: tuple[Tensor, Tensor]) -> Tensor:
+        """``lidar_distances`` of the state ``s`` against the (already culled) spikes ``cxy``, ``cr``; ``heading``:
+        ``cos``, ``sin`` of the drones' headings (``heading_cos_sin``)."""
+        c = self.cfg
+        n = s.num_envs
         origin = s.pos[:, None, :]
         # spikes are vertical: the hit distance depends on the azimuth only, t = t_horizontal / cos(el),
-        # so cast the A horizontal rays and scale them (E times less work than casting all A·E rays)
-        n_el = len(c.lidar_elevations)
-        flat = dirs.reshape(n, c.lidar_azimuths, n_el, 3)[:, :, 0, :2]
-        flat = flat / torch.linalg.vector_norm(flat, dim=-1, keepdim=True)
-        t_h = ray_vertical_cylinders(origin, torch.cat((flat, torch.zeros_like(flat[..., :1])), -1), cxy, cr)
-        t = (t_h[:, :, None] / self._cos_el).reshape(n, -1)
-        planes = (0.0, c.z_max) if c.lidar_ceiling else (0.0,)
-        sph_c = goal[:, None, :] if c.lidar_target else None
-        sph_r = torch.full((n, 1), c.success_radius, device=self.device, dtype=self.dtype) if c.lidar_target else None
-        return torch.minimum(t, cast_scene(origin, dirs, c.lidar_range, None, None, planes, sph_c, sph_r)).clamp(max=c.lidar_range)
+        # so cast the A horizontal unit rays (cos, sin)(az + ψ) and scale them (E times less work than all A·E)
+        t_h = ray_vertical_cylinders_envs(s.pos[:, :2], heading_rotate(self._ray_flat, *heading), cxy, cr)  # [N, A]
+        t = t_h[:, :, None] / self._cos_el  # [N, A, E]
+        # the planes: heading turns no ray's z, so the hit distance depends on the elevation only ([N, E])
+        for h in (0.0, c.z_max) if c.lidar_ceiling else (0.0,):
+            t = torch.minimum(t, ray_horizontal_plane(origin, self._el_dirs, h)[:, None, :])
+        t = t.reshape(n, -1)
+        if c.lidar_target:
+            dirs = heading_rotate(self.ray_dirs, *heading)  # [N, A·E, 3]
+            sph_r = torch.full((n, 1), c.success_radius, device=self.device, dtype=self.dtype)
+            t = torch.minimum(t, ray_spheres(origin, dirs, goal[:, None, :], sph_r))
+        return t.clamp(max=c.lidar_range)
 
     def lidar(self, idx: Tensor | None = None) -> Tensor:
         """The LiDAR observation block ``range − distance``, flat ``[N, A·E]`` (azimuth-major)."""
@@ -315,80 +357,112 @@ class BatchedNav:
         img = self.camera_image(torch.tensor([index], device=self.device))[0]
         return to_uint8(img).permute(1, 2, 0).cpu().numpy()
 
-    def _obs(self, idx: Tensor | None = None) -> Tensor:
-        s, goal, spike_xy, spike_r = self._subset(idx)
-        goal_b = quat_rotate_inverse(s.quat, goal - s.pos)
-        base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), goal_b, s.pos), -1)
-        if self.obs_mode == "lidar":
-            return torch.cat((base, self.lidar(idx)), -1)
+    def _observe(self, s: QuadrotorState, goal: Tensor, spike_xy: Tensor, spike_r: Tensor,
+                 surface: Tensor | None = None) -> Tensor:
+        """The observation of the envs in ``s`` (pure: tensors in, tensors out); ``obs="camera"``: the base
+        only (``_with_camera`` renders the image into the full observation). ``surface``: the drones' spike
+        surface distances ``[N, M]`` if the caller has them (the step's collision check)."""
+        c = self.cfg
         if self.obs_mode == "camera":
-            # rendered straight into the observation: no [N, 3·H·W] concatenation copy
-            obs = torch.empty(s.num_envs, self.single_observation_space.shape[0], device=self.device, dtype=self.dtype)
-            obs[:, :BASE] = base
-            self.camera_image(idx, out=obs[:, BASE:].view(s.num_envs, *self.camera_shape))
-            return obs
-        k = self.obs_layout["spikes"].stop - BASE
-        k //= 3
-        cxy, cr = nearest_k_spikes(s.pos[:, :2], spike_xy, spike_r, k)
-        rel = cxy - s.pos[:, None, :2]
-        yaw = yaw_from_quat(s.quat)[:, None]
-        cy, sy = torch.cos(yaw), torch.sin(yaw)
-        bx = cy * rel[..., 0] + sy * rel[..., 1]
-        by = -sy * rel[..., 0] + cy * rel[..., 1]
-        spikes = torch.stack((bx, by, cr), -1).reshape(s.num_envs, -1)
+            return body_observation(s, goal, append_pos=True)
+        base, rot = body_observation(s, goal, append_pos=True, return_rot=True)
+        heading = heading_cos_sin(rot)  # cos, sin of the heading ψ = yaw_from_quat(q)
+        p = s.pos
+        if self.obs_mode == "lidar":
+            if c.lidar_cull_k < c.num_spikes:
+                spike_xy, spike_r = nearest_k_spikes(p[:, :2], spike_xy, spike_r, c.lidar_cull_k, surface)
+            return torch.cat((base, self.cfg.lidar_range - self._cast_lidar(s, goal, spike_xy, spike_r, heading)), -1)
+        if surface is None:
+            surface = spike_surface_distances(p[:, :2], spike_xy, spike_r)
+        idx = nearest_k_indices(surface, (self.obs_layout["spikes"].stop - BASE) // 3)
+        # the k nearest spikes relative to the drone, in the body-yaw frame, component-wise ([N, k] each)
+        dx = spike_xy[..., 0].gather(1, idx) - p[:, 0:1]
+        dy = spike_xy[..., 1].gather(1, idx) - p[:, 1:2]
+        cy, sy = heading[0][:, None], heading[1][:, None]
+        bx = cy * dx + sy * dy
+        by = -sy * dx + cy * dy
+        spikes = torch.stack((bx, by, spike_r.gather(1, idx)), -1).reshape(s.num_envs, -1)
         return torch.cat((base, spikes), -1)
 
+    def _with_camera(self, base: Tensor, idx: Tensor | None = None) -> Tensor:
+        """``obs="camera"``: the full observation, the image rendered straight into it (no [N, 3·H·W] concatenation copy)."""
+        n = base.shape[0]
+        obs = torch.empty(n, self.single_observation_space.shape[0], device=self.device, dtype=self.dtype)
+        obs[:, :BASE] = base
+        self.camera_image(idx, out=obs[:, BASE:].view(n, *self.camera_shape))
+        return obs
+
+    def _obs(self, idx: Tensor | None = None) -> Tensor:
+        obs = self._observe(*self._subset(idx))
+        return self._with_camera(obs, idx) if self.obs_mode == "camera" else obs
+
     # ------------------------------------------------------------------ step
-    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+    def _step_core(self, pos: Tensor, lin_vel: Tensor, quat: Tensor, ang_vel: Tensor, wrench: Tensor, goal: Tensor,
+                   spike_xy: Tensor, spike_r: Tensor, reached: Tensor, actions: Tensor) -> tuple[Tensor, ...]:
+        """The pure part of ``step`` (tensors in, tensors out; no host sync): the state fields after the step,
+        then ``obs`` (the base only for ``obs="camera"``), ``terms [N, 6]``, ``reward``, ``dist`` (to the goal),
+        ``crash``, ``arrived`` (first arrival this episode) and ``terminated``."""
         c = self.cfg
-        self.state = self.dyn.step(self.state, actions.to(self.device, self.dtype).clamp(-1.0, 1.0))
-        s = self.state
+        s = self.dyn.step(QuadrotorState(pos, lin_vel, quat, ang_vel, wrench), actions.clamp(-1.0, 1.0))
         p = s.pos
-        finite = torch.isfinite(s.as_tensor()).all(-1)
-        dist = torch.linalg.vector_norm(self.goal - p, dim=-1)
-        xy_gap = torch.linalg.vector_norm(p[:, None, :2] - self.spike_xy, dim=-1) - self.spike_r
-        hit_spike = (xy_gap < c.drone_radius).any(-1)
+        finite = s.finite()
+        dist = torch.linalg.vector_norm(goal - p, dim=-1)
+        # drone–spike surface distances once per step: the collision check and the observation's nearest spikes
+        surface = spike_surface_distances(p[:, :2], spike_xy, spike_r)
+        hit_spike = (surface < c.drone_radius).any(-1)
         z = p[:, 2]
         out_z = (z < c.z_min) | (z > c.z_max)
         out_xy = (p[:, 0] < c.arena_x[0]) | (p[:, 0] > c.arena_x[1]) | (p[:, 1] < c.arena_y[0]) | (p[:, 1] > c.arena_y[1])
         crash = out_z | out_xy | hit_spike | ~finite
-        arrived = (dist < c.success_radius) & ~crash & ~self.reached  # first arrival this episode
-        self.reached |= arrived
+        arrived = (dist < c.success_radius) & ~crash & ~reached  # first arrival this episode
         terminated = crash | arrived if c.terminate_on_success else crash
+        obs = self._observe(s, goal, spike_xy, spike_r, surface)
         terms = torch.stack((
-            *goal_reward_terms(s, dist, c, self.step_dt),
+            *goal_reward_terms(s, dist, c, self.step_dt, obs[:, 0:3]),
+            (1 - torch.tanh(dist / c.near_distance_scale)) * (c.near_distance_reward_scale * self.step_dt),
             crash.to(self.dtype) * c.crash_penalty,
             arrived.to(self.dtype) * c.success_bonus,
         ), -1)
         terms = torch.where(finite[:, None], terms, self._nonfinite_terms)  # a NaN state: only the crash penalty
         reward = terms.sum(-1)
+        return s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, obs, terms, reward, dist, crash, arrived, terminated
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+        s = self.state
+        *x, obs, terms, reward, dist, crash, arrived, terminated = self._core(
+            s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, self.goal, self.spike_xy, self.spike_r, self.reached,
+            actions.to(self.device, self.dtype))
+        self.state = QuadrotorState(*x)
+        self.reached |= arrived
+        if self.obs_mode == "camera":
+            obs = self._with_camera(obs)
         self.steps += 1
         self.ep_len += 1
         truncated = (self.steps >= self.max_episode_length - 1) & ~terminated
         self.ep_ret += reward.to(torch.float64)
         self.term_sums += terms.to(torch.float64)
-        obs = self._obs()
         info: dict[str, Any] = {}
         done = terminated | truncated
         if bool(done.any()):
+            sums = self.term_sums.t().contiguous()  # one copy; its rows are the per-term episode sums
             info = {
                 "final_obs": obs,
                 "done": done,
                 "episode_return": self.ep_ret.clone(),
                 "episode_length": self.ep_len.clone(),
                 "episode_metrics": {
-                    **{f"reward_terms/{k}": self.term_sums[:, i].clone() for i, k in enumerate(TERMS)},
+                    **{f"reward_terms/{k}": sums[i] for i, k in enumerate(TERMS)},
                     "episode/success": self.reached.to(torch.float32),
                     "episode/crash": crash.to(torch.float32),
-                    "episode/final_distance_to_goal": torch.nan_to_num(dist, nan=0.0, posinf=0.0).clone(),
+                    "episode/final_distance_to_goal": torch.nan_to_num(dist, nan=0.0, posinf=0.0),
                 },
             }
             # fresh episodes drawn for the done envs only (the spike field's rejection sampling is the
             # costly part of a reset; ``done.any()`` above has synchronised already)
             idx = done.nonzero().squeeze(-1)
             fresh, goal, sxy, sr = self._fresh(int(idx.numel()))
-            st = self.state.as_tensor().index_copy(0, idx, fresh.as_tensor())
-            self.state = QuadrotorState.from_tensor(st)
+            s = self.state
+            self.state = QuadrotorState(*(getattr(s, f.name).index_copy(0, idx, getattr(fresh, f.name)) for f in fields(s)))
             self.goal = self.goal.index_copy(0, idx, goal)
             self.spike_xy = self.spike_xy.index_copy(0, idx, sxy)
             self.spike_r = self.spike_r.index_copy(0, idx, sr)
@@ -397,8 +471,11 @@ class BatchedNav:
             self.ep_ret = torch.where(done, 0.0, self.ep_ret)
             self.term_sums = torch.where(done[:, None], 0.0, self.term_sums)
             self.reached = self.reached & ~done
-            # only the reset envs need a new observation (the LiDAR cast is the costly part of one)
-            obs = obs.index_copy(0, idx, self._obs(idx))
+            # only the reset envs need a new observation (the LiDAR cast is the costly part of one); their
+            # state, goal and spikes are the fresh draws (the camera renders from the env's own tensors)
+            new = self._with_camera(self._observe(fresh, goal, sxy, sr), idx) if self.obs_mode == "camera" \
+                else self._observe(fresh, goal, sxy, sr)
+            obs = obs.index_copy(0, idx, new)
         return obs, reward, terminated, truncated, info
 
     # ------------------------------------------------------------------ protocol rest

@@ -433,3 +433,38 @@ def test_render_draws_arena_target_and_both_drones():
 
     assert has((210, 40, 40)) and has((30, 60, 200)) and has((40, 160, 40))  # attacker, defender, target
     assert np.array_equal(env.render_state(env.state()[1].numpy()), img)
+
+
+# ---------------------------------------------------------------------------------------- speed paths
+def test_compiled_step_matches_eager():
+    # one torch.compile (a few seconds to ~1 min cold): 20 steps of compiled vs eager, with resets
+    n = 16
+    eager, comp = BatchedCombat(n, config=FIXED), BatchedCombat(n, config=CombatConfig(randomize_episode_start=False, compile=True))
+    eager.reset(seed=0)
+    comp.reset(seed=0)
+    g = torch.Generator().manual_seed(0)
+    resets = 0
+    for t in range(20):
+        if t == 0:
+            for e in (eager, comp):
+                e.steps[1] = e.max_episode_length - 3  # env 1 times out at t = 2
+        if t == 5:
+            for e in (eager, comp):
+                e.drones.pos[0, 2] = 0.05  # env 0's attacker crashes at t = 5
+        acts = {a: _hover(n) + 0.1 * (torch.rand(n, 4, generator=g) * 2 - 1) for a in AGENTS}
+        (oa, ra, ta, ua, ia), (ob, rb, tb, ub, ib) = eager.step(acts), comp.step(acts)
+        for a in AGENTS:
+            torch.testing.assert_close(ob[a], oa[a], rtol=1e-5, atol=1e-5)
+            torch.testing.assert_close(rb[a], ra[a], rtol=1e-5, atol=1e-6)
+        assert torch.equal(ta, tb) and torch.equal(ua, ub) and bool(ia) == bool(ib)
+        if ia:
+            assert torch.equal(ia["outcome"], ib["outcome"])
+            torch.testing.assert_close(ib["final_state"], ia["final_state"], rtol=1e-5, atol=1e-5)
+            resets += int(ia["done"].sum())
+    assert resets >= 2
+    torch.testing.assert_close(comp.state(), eager.state(), rtol=1e-5, atol=1e-5)
+    # the pure step is one graph (no graph break)
+    d = eager.drones
+    ex = torch._dynamo.explain(eager._step_core)(d.pos, d.lin_vel, d.quat, d.ang_vel, d.wrench, eager.target,
+                                                 acts["attacker"], acts["defender"])
+    assert ex.graph_count == 1 and ex.graph_break_count == 0

@@ -347,3 +347,30 @@ def test_quaternion_helpers():
     quat_exp(w).sum().backward()
     assert torch.isfinite(w.grad).all()
     torch.testing.assert_close(quat_exp(torch.zeros(1, 3, dtype=F64)), torch.tensor([[1.0, 0, 0, 0]], dtype=F64))
+
+
+def test_state_finite_equals_isfinite_all():
+    s = QuadrotorDynamics().reset_state(6, pos=[0.0, 0.0, 1.0])
+    s.pos[1, 0] = float("nan")
+    s.quat[2, 3] = float("inf")
+    s.wrench[3, 1] = -float("inf")
+    s.lin_vel[4, 2] = 3e38  # finite however large (x·0 is 0)
+    assert torch.equal(s.finite(), torch.isfinite(s.as_tensor()).all(-1))
+    assert s.finite().tolist() == [True, False, False, False, True, True]
+
+
+def test_component_major_rotation_and_body_observation():
+    from reciperl.envs.drones.dynamics import body_observation, rotation_matrix_t, to_body_t
+
+    g = torch.Generator().manual_seed(0)
+    q = torch.randn(32, 4, generator=g, dtype=F64)
+    q = q / q.norm(dim=-1, keepdim=True)
+    v = torch.randn(32, 3, generator=g, dtype=F64)
+    rot = rotation_matrix_t(q.t().contiguous())
+    torch.testing.assert_close(rot.permute(2, 0, 1), quat_to_rotmat(q))
+    torch.testing.assert_close(to_body_t(rot, v.t()[None])[0].t(), quat_rotate_inverse(q, v))
+    s = QuadrotorDynamics(dtype=F64).reset_state(32, quat=q, lin_vel=v, ang_vel=v.flip(-1), pos=v * 2)
+    goal = torch.randn(32, 3, generator=g, dtype=F64)
+    ref = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), quat_rotate_inverse(s.quat, goal - s.pos), s.pos), -1)
+    torch.testing.assert_close(body_observation(s, goal, append_pos=True), ref)
+    torch.testing.assert_close(body_observation(s, goal), ref[:, :12])

@@ -143,3 +143,57 @@ def test_ppo_learns_above_a_random_policy_on_hover():
                          runs_dir=None, eval_episodes=8, overrides=["rollout.num_envs=256"])
     random_ret = _random_policy_return()
     assert res.eval["mean_return"] > random_ret + 1.0, (res.eval["mean_return"], random_ret)
+
+
+# ---------------------------------------------------------------------------------- speed paths
+def _assert_steps_close(a, b):
+    (oa, ra, ta, ua, ia), (ob, rb, tb, ub, ib) = a, b
+    torch.testing.assert_close(ob, oa, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(rb, ra, rtol=1e-5, atol=1e-6)
+    assert torch.equal(ta, tb) and torch.equal(ua, ub) and bool(ia) == bool(ib)
+    if ia:
+        torch.testing.assert_close(ib["final_obs"], ia["final_obs"], rtol=1e-5, atol=1e-5)
+        assert torch.equal(ia["done"], ib["done"])
+        return int(ia["done"].sum())
+    return 0
+
+
+def test_observation_matches_the_quaternion_formulas():
+    from reciperl.envs.drones.quaternion import quat_rotate_inverse
+
+    env = BatchedHover(64, config=FIXED)
+    env.reset(seed=0)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(10):
+        env.step(torch.rand(64, 4, generator=g) * 2 - 1)
+    s = env.state
+    ref = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), quat_rotate_inverse(s.quat, env.goal - s.pos)), -1)
+    torch.testing.assert_close(env._obs(), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_compiled_step_matches_eager():
+    # one torch.compile (a few seconds to ~1 min cold): 20 steps of compiled vs eager, with resets
+    n = 16
+    eager, comp = BatchedHover(n, config=FIXED), BatchedHover(n, config=HoverConfig(randomize_episode_start=False, compile=True))
+    eager.reset(seed=0)
+    comp.reset(seed=0)
+    g = torch.Generator().manual_seed(0)
+    resets = 0
+    for t in range(20):
+        if t == 0:
+            for e in (eager, comp):
+                e.steps[1] = e.max_episode_length - 4  # env 1 times out at t = 2
+        if t == 5:
+            for e in (eager, comp):
+                e.state.pos[0, 2] = 0.05  # env 0 crashes at t = 5
+        a = torch.zeros(n, 4)
+        a[:, 0] = QuadrotorParams().hover_action
+        a += 0.1 * (torch.rand(n, 4, generator=g) * 2 - 1)
+        resets += _assert_steps_close(eager.step(a), comp.step(a))
+    assert resets >= 2
+    torch.testing.assert_close(comp.state.as_tensor(), eager.state.as_tensor(), rtol=1e-5, atol=1e-5)
+    assert torch.equal(comp.steps, eager.steps)
+    # the pure step is one graph (no graph break)
+    s = eager.state
+    ex = torch._dynamo.explain(eager._step_core)(s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, eager.goal, a)
+    assert ex.graph_count == 1 and ex.graph_break_count == 0

@@ -217,7 +217,7 @@ def test_reward_terms_sum_to_the_return_and_hand_computed_step():
     _place(one, (0.0, 0.0, 1.0))
     one.goal = torch.tensor([[3.0, 0.0, 1.0]])
     _, r, _, _, _ = one.step(_hover(1))
-    assert r.item() == pytest.approx(15 * (1 - np.tanh(3.0 / 5.0)) * 0.02, rel=1e-4)
+    assert r.item() == pytest.approx(15 * (2 - np.tanh(3.0 / 5.0) - np.tanh(3.0 / 0.8)) * 0.02, rel=1e-4)
 
 
 def test_non_finite_state_terminates():
@@ -315,3 +315,97 @@ def test_lidar_fast_path_equals_the_generic_cast():
                      torch.full((32, 1), 0.3))
     assert torch.allclose(env.lidar_distances(), ref, atol=2e-4)
     assert (ref < 4.0).float().mean() > 0.2
+
+
+def _random_policy_return(obs: str, episodes: int = 16) -> float:
+    env = BatchedNav(episodes, obs=obs, config=FIXED)
+    env.reset(seed=123)
+    g = torch.Generator().manual_seed(0)
+    rets, done = torch.zeros(episodes), torch.zeros(episodes, dtype=torch.bool)
+    while not done.all():
+        _, r, te, tr, _ = env.step(torch.rand(episodes, 4, generator=g) * 2 - 1)
+        rets += torch.where(done, 0.0, r)
+        done |= te | tr
+    return float(rets.mean())
+
+
+def test_ppo_learns_above_a_random_policy_on_lidar_navigation():
+    # short version of the nav-lidar-ppo run whose success rates are in BENCHMARKS.md
+    res = reciperl.train("nav-lidar-ppo", env="reciperl/NavSpikesLidar-v0", steps=256 * 24 * 20, runs_dir=None,
+                         eval_episodes=16, overrides=["rollout.num_envs=256"])
+    random_ret = _random_policy_return("lidar")
+    assert res.eval["mean_return"] > random_ret + 2.0, (res.eval["mean_return"], random_ret)
+
+
+# ---------------------------------------------------------------------------------- speed paths
+def test_step_reuses_one_spike_distance_for_collision_and_observation():
+    from reciperl.envs.drones.quaternion import quat_rotate_inverse, yaw_from_quat
+
+    env = BatchedNav(64, obs="state", config=FIXED)
+    env.reset(seed=0)
+    g = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        obs = env.step(torch.rand(64, 4, generator=g) * 0.2 - 0.1 + torch.tensor([HOVER, 0, 0, 0]))[0]
+    s = env.state  # (envs reset in the last step observe their fresh state: the same reference holds)
+    # the reference: the pre-optimisation observation (quaternion rotations, vector_norm, sorted topk)
+    base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), quat_rotate_inverse(s.quat, env.goal - s.pos), s.pos), -1)
+    surf = torch.linalg.vector_norm(env.spike_xy - s.pos[:, None, :2], dim=-1) - env.spike_r
+    idx = surf.topk(8, largest=False, sorted=True).indices
+    rel = env.spike_xy.gather(1, idx[..., None].expand(-1, -1, 2)) - s.pos[:, None, :2]
+    yaw = yaw_from_quat(s.quat)[:, None]
+    bx = torch.cos(yaw) * rel[..., 0] + torch.sin(yaw) * rel[..., 1]
+    by = -torch.sin(yaw) * rel[..., 0] + torch.cos(yaw) * rel[..., 1]
+    ref = torch.cat((base, torch.stack((bx, by, env.spike_r.gather(1, idx)), -1).reshape(64, -1)), -1)
+    torch.testing.assert_close(obs, ref, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(env._obs(), ref, rtol=1e-5, atol=1e-5)
+
+
+def _assert_obs_close(b, a):
+    # LiDAR ranges amplify round-off (grazing rays: t = (h − z) / d_z, near-tangent cylinders: √disc), so
+    # the compiled kernels' float32 rounding moves them by up to ~1e-4 m where the state differs by ~1e-7
+    torch.testing.assert_close(b[:, :15], a[:, :15], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(b[:, 15:], a[:, 15:], rtol=1e-5, atol=5e-4 if a.shape[1] == 159 else 1e-5)
+
+
+def _assert_steps_close(a, b):
+    (oa, ra, ta, ua, ia), (ob, rb, tb, ub, ib) = a, b
+    _assert_obs_close(ob, oa)
+    torch.testing.assert_close(rb, ra, rtol=1e-5, atol=1e-6)
+    assert torch.equal(ta, tb) and torch.equal(ua, ub) and bool(ia) == bool(ib)
+    if ia:
+        _assert_obs_close(ib["final_obs"], ia["final_obs"])
+        assert torch.equal(ia["done"], ib["done"])
+        return int(ia["done"].sum())
+    return 0
+
+
+def test_compiled_step_matches_eager():
+    # one torch.compile per observation mode (a few seconds to ~1 min cold each): 20 steps of compiled vs
+    # eager, with a spike crash, a time-out and a floor crash (same-step resets); LiDAR and state observations
+    n = 16
+    for obs in ("state", "lidar"):
+        eager = BatchedNav(n, obs=obs, config=FIXED)
+        comp = BatchedNav(n, obs=obs, config=replace(FIXED, compile=True))
+        eager.reset(seed=0)
+        comp.reset(seed=0)
+        g = torch.Generator().manual_seed(1)
+        resets = 0
+        for t in range(20):
+            if t == 0:
+                for e in (eager, comp):
+                    e.steps[1] = e.max_episode_length - 4  # env 1 times out at t = 2
+                    e.spike_xy[2, 0] = e.state.pos[2, :2] + torch.tensor([0.1, 0.0])  # env 2 hits a spike
+                    e.spike_r[2, 0] = 0.05
+            if t == 5:
+                for e in (eager, comp):
+                    e.state.pos[0, 2] = 0.05  # env 0 crashes into the floor
+            a = torch.rand(n, 4, generator=g) * 0.2 - 0.1 + torch.tensor([HOVER, 0.0, 0.0, 0.0])
+            resets += _assert_steps_close(eager.step(a), comp.step(a))
+        assert resets >= 3, obs
+        torch.testing.assert_close(comp.state.as_tensor(), eager.state.as_tensor(), rtol=1e-5, atol=1e-5)
+        assert torch.equal(comp.spike_xy, eager.spike_xy) and torch.equal(comp.reached, eager.reached)
+        # the pure step is one graph (no graph break)
+        s = eager.state
+        ex = torch._dynamo.explain(eager._step_core)(s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, eager.goal,
+                                                    eager.spike_xy, eager.spike_r, eager.reached, a)
+        assert ex.graph_count == 1 and ex.graph_break_count == 0, obs

@@ -156,3 +156,67 @@ def test_cylinders_first_reports_which_cylinder_and_matches_the_plain_cast():
     # no cylinders at all: every ray misses
     t0, i0 = ray_vertical_cylinders_first(origins, dirs, centres[:, :0], radii[:, :0])
     assert torch.isinf(t0).all() and t0.shape == (3, 100) and (i0 == 0).all()
+
+
+# --------------------------------------------------------------------------- nearest spikes (speed paths)
+def _tied(g, n=256, m=20):
+    d = (torch.rand(n, m, generator=g) * 4).round()  # many exact ties
+    d[::7, 3] = float("nan")
+    d[::11] = float("nan")  # whole rows NaN (a non-finite drone)
+    d[::13, 5] = float("inf")
+    d[::17, 2] = -float("nan")
+    d[::19, 4], d[::19, 6] = -0.0, 0.0
+    d[::23, 1] = -float("inf")
+    return d
+
+
+def _compiling(monkeypatch):
+    """Run the ``torch.compile`` branch of ``nearest_k_indices`` eagerly (its logic, without compiling)."""
+    monkeypatch.setattr(torch.compiler, "is_compiling", lambda: True)
+
+
+def test_nearest_k_indices_equals_topk_on_distinct_values(monkeypatch):
+    from reciperl.envs.drones.raycast import nearest_k_indices
+
+    g = torch.Generator().manual_seed(5)
+    d = torch.rand(512, 20, generator=g) * 6 - 1
+    for k in (1, 8, 12, 20):
+        ref = d.topk(k, dim=-1, largest=False, sorted=True).indices
+        assert torch.equal(nearest_k_indices(d, k), ref)
+        with monkeypatch.context() as m:
+            _compiling(m)
+            assert torch.equal(nearest_k_indices(d, k), ref)
+    assert nearest_k_indices(d, 30).shape == (512, 20)
+
+
+def test_nearest_k_indices_ties_by_index_and_nan_last(monkeypatch):
+    from reciperl.envs.drones.raycast import nearest_k_indices
+
+    d = _tied(torch.Generator().manual_seed(6))
+    for k in (8, 12, 20):
+        ref = torch.sort(d, dim=-1, stable=True).indices[:, :k]  # ascending, ties by index, NaN last
+        eager = nearest_k_indices(d, k)
+        with monkeypatch.context() as m:
+            _compiling(m)
+            ranked = nearest_k_indices(d, k)
+        assert torch.equal(eager, ref) and torch.equal(ranked, ref)
+        # the same distances as topk (which leaves the order among ties unspecified)
+        ok = ~torch.isnan(d).any(-1)
+        top = d.topk(k, dim=-1, largest=False, sorted=True).values
+        assert torch.equal(d.gather(1, eager)[ok], top[ok])
+    one = torch.tensor([[1.0, 0.5, 1.0, 0.5, 2.0]])
+    assert nearest_k_indices(one, 4).tolist() == [[1, 3, 0, 2]]
+
+
+def test_spike_surface_distances_match_vector_norm():
+    from reciperl.envs.drones.raycast import spike_surface_distances
+
+    g = torch.Generator().manual_seed(7)
+    pos = torch.rand(64, 2, generator=g) * 6 - 3
+    c = torch.rand(64, 20, 2, generator=g) * 6 - 3
+    r = torch.rand(64, 20, generator=g) * 0.1 + 0.05
+    ref = torch.linalg.vector_norm(c - pos[:, None], dim=-1) - r
+    torch.testing.assert_close(spike_surface_distances(pos, c, r), ref, rtol=0, atol=1e-6)
+    kc, kr = nearest_k_spikes(pos, c, r, 5, surface=spike_surface_distances(pos, c, r))
+    kc2, kr2 = nearest_k_spikes(pos, c, r, 5)
+    assert torch.equal(kc, kc2) and torch.equal(kr, kr2)
