@@ -72,8 +72,8 @@ def table(a: argparse.Namespace, compile: bool) -> None:
     envs = {"nav (camera)": a.camera_envs}  # per-case env counts; the other cases run at --envs
     title = "compiled (compile=True)" if compile else "eager"
     print(f"\n{title}, {a.threads} thread(s)\n")
-    extra = " compile s |" if compile else ""
-    print(f"| task | envs | env-steps/s (median of {a.repeats}) | min | max |{extra}\n|---|---|---|---|---|{'---|' if compile else ''}")
+    extra, rule = (" compile s |", "---|") if compile else ("", "")
+    print(f"| task | envs | env-steps/s (median of {a.repeats}) | min | max |{extra}\n|---|---|---|---|---|{rule}")
     for name, make in cases(compile).items():
         n = envs.get(name, a.envs)
         c = f" {warm_up(make, n):.1f} |" if compile else ""

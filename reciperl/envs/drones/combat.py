@@ -71,6 +71,9 @@ them alone (``index_copy`` as in Task A); the other envs are untouched.
 
 Speed: the step allocates no constants, has no per-env Python loop and synchronises with the host
 once (``bool(done.any())``); ~370k env-steps/s at 1024 envs on one CPU thread (benchmarks/drone_envs.py).
+Its pure part (dynamics, observations, events, rewards) is one function of tensors,
+``BatchedCombat._step_core``; ``CombatConfig(compile=True)`` runs it through ``torch.compile``
+(``dynamic=False``, per env instance, the first step compiles), the auto-reset stays eager.
 
 ``attacker_controller`` / ``defender_controller`` are scripted baselines and fixed opponents on an
 agent's own observation; ``make_combat_defender`` / ``make_combat_attacker`` wrap the env as a
@@ -88,7 +91,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState
+from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState, rotation_matrix_t, to_body_t
 from reciperl.envs.drones.hover import hover_controller
 
 
@@ -167,15 +170,6 @@ def segment_min_distance(r0: Tensor, r1: Tensor, dim: int = -1) -> Tensor:
     return (r0 + s * dr).square().sum(dim).sqrt()  # not vector_norm: much slower over a non-last dim on CPU
 
 
-# R(q) from P = 2·(xx, xy, xz, yy, yz, zz, wx, wy, wz) of a unit q: entry (i, j) = base + sA·P[a] + sB·P[b]
-_PA, _PB = (1, 1, 1, 2, 2, 3, 0, 0, 0), (1, 2, 3, 2, 3, 3, 1, 2, 3)  # q rows (w, x, y, z) of each product
-_ROT_A = (3, 1, 2, 1, 0, 4, 2, 4, 0)
-_ROT_SA = (-1.0, 1.0, 1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0)
-_ROT_B = (5, 8, 7, 8, 5, 6, 7, 6, 3)
-_ROT_SB = (-1.0, -1.0, 1.0, 1.0, -1.0, -1.0, -1.0, 1.0, -1.0)
-_ROT_BASE = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
-
-
 class BatchedCombat:
     """N independent 1-vs-1 combats (attacker vs defender around a target), a dict-of-agents torch env.
 
@@ -229,9 +223,6 @@ class BatchedCombat:
         self._wrench0 = self.dyn.reset_state(1, device=dev, dtype=dtype).wrench  # [1, 4] hover thrust
         self._inv_c = torch.cat((torch.full((n,), 1.0 / c.attacker_distance_scale, device=dev, dtype=dtype),
                                  torch.full((n,), 1.0 / c.defender_distance_scale, device=dev, dtype=dtype)))
-        self._rot = (torch.tensor(_PA, device=dev), torch.tensor(_PB, device=dev), torch.tensor(_ROT_A, device=dev),
-                     const(_ROT_SA)[:, None], torch.tensor(_ROT_B, device=dev), const(_ROT_SB)[:, None],
-                     const(_ROT_BASE)[:, None])
         self._outcome_codes = torch.tensor((OUTCOME_INTERCEPTION, OUTCOME_TARGET_REACHED, OUTCOME_ATTACKER_CRASH,
                                             OUTCOME_DEFENDER_CRASH, OUTCOME_BOTH_CRASH), device=dev)[:, None]
         self._dist_k = c.distance_reward_scale * self.step_dt
@@ -314,16 +305,13 @@ class BatchedCombat:
         defenders to their attacker).
         """
         m = target.shape[0]
-        pa, pb, ia, sa, ib, sb, base = self._rot
         x = torch.cat((s.pos.t(), s.lin_vel.t(), s.ang_vel.t(), s.quat.t()))  # [13, 2M]
         pos, vel, ang, q = x[0:3], x[3:6], x[6:9], x[9:13]
         rel = torch.roll(x[0:6], m, 1) - x[0:6]  # the opponent's position and velocity relative to self
         tgt = target.t().repeat(1, 2) - pos
         world = torch.cat((vel, rel, tgt)).view(4, 3, 2 * m)  # v, p_o − p, v_o − v, T − p
-        # R(q) [3 (i), 3 (j), 2M], then body_j = Σ_i R_ij · world_i  (= R(q)ᵀ world)
-        p2 = q.index_select(0, pa) * (2 * q).index_select(0, pb)
-        rot = (base + sa * p2.index_select(0, ia) + sb * p2.index_select(0, ib)).view(3, 3, 2 * m)
-        body = world[:, 0:1] * rot[0] + world[:, 1:2] * rot[1] + world[:, 2:3] * rot[2]  # [4, 3, 2M]
+        rot = rotation_matrix_t(q)  # R(q) [3 (i), 3 (j), 2M]
+        body = to_body_t(rot, world)  # [4, 3, 2M]: R(q)ᵀ world
         obs_t = torch.cat((body[0], ang, -rot[2], pos, body[1:].reshape(9, 2 * m)))  # g_b = R(q)ᵀ(0, 0, −1) = −R[2, :]
         # (a sum over the leading dim: ``vector_norm(dim=0)`` reduces across strides, ~30× slower here)
         d = torch.cat((tgt[:, :m], rel[0:3, m:]), 1).square().sum(0).sqrt()

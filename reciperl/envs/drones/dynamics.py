@@ -32,6 +32,13 @@ Integration of one substep (all of it batched, no host synchronisation):
   ``ω̄`` the mean of the substep's start and end rates.
 - ``q`` is renormalised after every substep; the exponential maps are guarded at ``|ω| → 0``.
 
+Implementation: ``step`` runs component-major, on the state packed as one ``[17, N]`` tensor (each
+quantity a contiguous row over the envs): on CPU that takes about half the ops of the ``[N, k]``
+layout, on long contiguous rows, and under ``torch.compile`` the kernels vectorise over the envs. The
+arithmetic is the row-major formulas', expression by expression (only the 3- and 4-vector norms are
+written as the square root of the sum of squares). ``rotation_matrix_t`` / ``to_body_t`` /
+``body_observation`` / ``heading_cos_sin`` are the same layout for the tasks' observations.
+
 Conventions: positions and linear velocities in the world frame (z up, gravity −z); quaternions
 (w, x, y, z), body → world (IsaacLab's ``root_quat_w``); angular velocity in the body frame
 (IsaacLab's ``root_ang_vel_b``); body axes x forward, y left, z up (thrust axis).

@@ -67,6 +67,15 @@ episodes drawn for them alone (``_fresh(#done)`` then ``index_copy``), not a who
 with ``torch.where`` as in Task 0: the spike field's rejection sampling (``num_spikes × spike_tries``
 candidates per env) would otherwise dominate the step at 1024 envs. ``bool(done.any())`` has already
 synchronised, so the data-dependent size costs nothing more on CUDA.
+
+Speed: the pure per-step computation (dynamics, collision checks, observation incl. the LiDAR cast,
+rewards, terminations) is one function of tensors, ``BatchedNav._step_core``, used by both paths;
+``NavConfig(compile=True)`` runs it through ``torch.compile`` (``dynamic=False``, one compiled callable per
+env instance, the first step compiles; the camera image and the auto-reset stay eager). The drone–spike
+surface distances are computed once per step, component-wise (``spike_surface_distances``), for the
+collision check and the post-step observation's nearest spikes (``nearest_k_indices``: nearest first,
+exact ties by index); the LiDAR casts the spikes env-innermost in cache-sized chunks
+(``ray_vertical_cylinders_envs``) and the planes per elevation only.
 """
 
 from __future__ import annotations
@@ -234,8 +243,8 @@ class BatchedNav:
         self._start_goal_map = (const([c.start_x, ylo, zlo, c.goal_x, ylo, zlo]),
                                 const([0.0, yhi - ylo, zhi - zlo, 0.0, yhi - ylo, zhi - zlo]),
                                 torch.tensor([0, 0, 1, 2, 2, 3], device=self.device))
-        self._spike_map = (const([c.spike_x[0], c.spike_y[0], c.spike_radius[0]]),
-                           const([c.spike_x[1] - c.spike_x[0], c.spike_y[1] - c.spike_y[0], c.spike_radius[1] - c.spike_radius[0]]))
+        (xlo, xhi), (sylo, syhi), (rlo, rhi) = c.spike_x, c.spike_y, c.spike_radius
+        self._spike_map = (const([xlo, sylo, rlo]), const([xhi - xlo, syhi - sylo, rhi - rlo]))
         self._far = const([1e3, 1e3])
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(0)

@@ -25,6 +25,9 @@ public so that a caller with the distances at hand (the nav step's collision che
 ~5× faster on CPU than ``vector_norm`` over the interleaved ``[N, M, 2]``, round-off apart equal) and
 ``nearest_k_indices`` (nearest first, exact ties by index, NaN last).
 
+``ray_vertical_cylinders_envs`` is the cylinder cast for one origin per env laid out env-innermost
+(the LiDAR's fast path); all casts floor the discriminant at ``_DISC_FLOOR`` before the square root.
+
 ``cylinder_entry_distances`` (per primitive, ``[..., R, P]``) and ``ray_vertical_cylinders_first``
 (``(t, index of the cylinder hit)``) serve the camera (``reciperl.envs.drones.camera``), which needs
 the hit cylinder's axis for its normal.

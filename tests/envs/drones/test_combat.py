@@ -439,7 +439,8 @@ def test_render_draws_arena_target_and_both_drones():
 def test_compiled_step_matches_eager():
     # one torch.compile (a few seconds to ~1 min cold): 20 steps of compiled vs eager, with resets
     n = 16
-    eager, comp = BatchedCombat(n, config=FIXED), BatchedCombat(n, config=CombatConfig(randomize_episode_start=False, compile=True))
+    eager = BatchedCombat(n, config=FIXED)
+    comp = BatchedCombat(n, config=CombatConfig(randomize_episode_start=False, compile=True))
     eager.reset(seed=0)
     comp.reset(seed=0)
     g = torch.Generator().manual_seed(0)

@@ -174,7 +174,8 @@ def test_observation_matches_the_quaternion_formulas():
 def test_compiled_step_matches_eager():
     # one torch.compile (a few seconds to ~1 min cold): 20 steps of compiled vs eager, with resets
     n = 16
-    eager, comp = BatchedHover(n, config=FIXED), BatchedHover(n, config=HoverConfig(randomize_episode_start=False, compile=True))
+    eager = BatchedHover(n, config=FIXED)
+    comp = BatchedHover(n, config=HoverConfig(randomize_episode_start=False, compile=True))
     eager.reset(seed=0)
     comp.reset(seed=0)
     g = torch.Generator().manual_seed(0)

@@ -348,7 +348,8 @@ def test_step_reuses_one_spike_distance_for_collision_and_observation():
         obs = env.step(torch.rand(64, 4, generator=g) * 0.2 - 0.1 + torch.tensor([HOVER, 0, 0, 0]))[0]
     s = env.state  # (envs reset in the last step observe their fresh state: the same reference holds)
     # the reference: the pre-optimisation observation (quaternion rotations, vector_norm, sorted topk)
-    base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), quat_rotate_inverse(s.quat, env.goal - s.pos), s.pos), -1)
+    goal_b = quat_rotate_inverse(s.quat, env.goal - s.pos)
+    base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), goal_b, s.pos), -1)
     surf = torch.linalg.vector_norm(env.spike_xy - s.pos[:, None, :2], dim=-1) - env.spike_r
     idx = surf.topk(8, largest=False, sorted=True).indices
     rel = env.spike_xy.gather(1, idx[..., None].expand(-1, -1, 2)) - s.pos[:, None, :2]
