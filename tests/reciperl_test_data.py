@@ -21,3 +21,16 @@ def estimator_trajectory() -> dict[str, torch.Tensor]:
     truncated = torch.tensor([[0, 0], [0, 0], [0, 1], [1, 0], [0, 0]], dtype=torch.bool)
     return dict(rewards=rewards, values=values, next_values=next_values, terminated=terminated,
                 dones=terminated | truncated)
+
+
+def random_policy_return(env, seed: int = 123) -> float:
+    """Mean return of one whole episode per copy of a batched drone env under uniform random actions in [−1, 1]."""
+    n = env.num_envs
+    env.reset(seed=seed)
+    g = torch.Generator().manual_seed(0)
+    rets, done = torch.zeros(n), torch.zeros(n, dtype=torch.bool)
+    while not done.all():
+        _, r, te, tr, _ = env.step(torch.rand(n, 4, generator=g) * 2 - 1)
+        rets += torch.where(done, 0.0, r)
+        done |= te | tr
+    return float(rets.mean())

@@ -55,17 +55,7 @@ def ray_vertical_cylinders(origins: Tensor, dirs: Tensor, centres: Tensor, radii
     ``origins [..., R, 3]`` (or ``[..., 1, 3]``), unit ``dirs [..., R, 3]``, ``centres [..., P, 2]``,
     ``radii [..., P]`` → ``[..., R]`` (``inf`` on a miss).
     """
-    ox = origins[..., :, None, 0] - centres[..., None, :, 0]  # [..., R, P]
-    oy = origins[..., :, None, 1] - centres[..., None, :, 1]
-    dx, dy = dirs[..., :, None, 0], dirs[..., :, None, 1]  # [..., R, 1]
-    a = dx * dx + dy * dy
-    b = ox * dx + oy * dy
-    c = ox * ox + oy * oy - radii[..., None, :].square()
-    disc = b * b - a * c
-    t = (-b - torch.sqrt(disc.clamp(min=_DISC_FLOOR))) / a.clamp(min=1e-12)
-    hit = (disc >= 0) & (a > 1e-12) & (t >= 0)
-    t = torch.where(hit, t, INF)
-    t = torch.where(c <= 0, 0.0, t)  # inside the cylinder
+    t = cylinder_entry_distances(origins, dirs, centres, radii)  # [..., R, P]
     return t.amin(-1) if t.shape[-1] > 0 else t.new_full(t.shape[:-1], INF)
 
 
@@ -220,8 +210,8 @@ def cast_scene(origins: Tensor, dirs: Tensor, max_range: float, cyl_centres: Ten
 def cylinder_entry_distances(origins: Tensor, dirs: Tensor, centres: Tensor, radii: Tensor) -> Tensor:
     """Entry distance of every ray into every vertical cylinder, ``[..., R, P]`` (``inf`` on a miss, 0 from inside).
 
-    The per-primitive form of ``ray_vertical_cylinders`` (same formula and conventions), for callers that
-    need to know *which* cylinder a ray hits (the camera's normals).
+    ``ray_vertical_cylinders`` is its minimum over the cylinders; callers that need to know *which*
+    cylinder a ray hits (the camera's normals) use it directly.
     """
     ox = origins[..., :, None, 0] - centres[..., None, :, 0]  # [..., R or 1, P]
     oy = origins[..., :, None, 1] - centres[..., None, :, 1]
@@ -232,7 +222,7 @@ def cylinder_entry_distances(origins: Tensor, dirs: Tensor, centres: Tensor, rad
     disc = b * b - a * c
     t = (-b - torch.sqrt(disc.clamp(min=_DISC_FLOOR))) / a.clamp(min=1e-12)
     t = torch.where((disc >= 0) & (a > 1e-12) & (t >= 0), t, INF)
-    return torch.where(c <= 0, 0.0, t)
+    return torch.where(c <= 0, 0.0, t)  # 0 from inside the cylinder
 
 
 def ray_vertical_cylinders_first(origins: Tensor, dirs: Tensor, centres: Tensor, radii: Tensor) -> tuple[Tensor, Tensor]:

@@ -9,6 +9,7 @@ import reciperl  # noqa: F401  (registers the ids)
 from reciperl.envs.drones.dynamics import QuadrotorParams
 from reciperl.envs.drones.hover import BatchedHover, HoverConfig, hover_controller
 from reciperl.envs.drones.quaternion import quat_from_yaw
+from reciperl_test_data import random_policy_return
 
 FIXED = HoverConfig(randomize_episode_start=False)
 
@@ -125,23 +126,11 @@ def test_evaluation_runs_whole_episodes():
     assert (env.steps == 0).all()
 
 
-def _random_policy_return(episodes: int = 8) -> float:
-    env = BatchedHover(episodes, config=FIXED)
-    env.reset(seed=123)
-    g = torch.Generator().manual_seed(0)
-    rets, done = torch.zeros(episodes), torch.zeros(episodes, dtype=torch.bool)
-    while not done.all():
-        _, r, te, tr, _ = env.step(torch.rand(episodes, 4, generator=g) * 2 - 1)
-        rets += torch.where(done, 0.0, r)
-        done |= te | tr
-    return float(rets.mean())
-
-
 def test_ppo_learns_above_a_random_policy_on_hover():
     # short version; the full preset run (4096 envs x 200 iterations) is in BENCHMARKS.md
     res = reciperl.train("isaaclab-quadcopter-ppo", env="reciperl/QuadcopterHover-v0", steps=256 * 24 * 20,
                          runs_dir=None, eval_episodes=8, overrides=["rollout.num_envs=256"])
-    random_ret = _random_policy_return()
+    random_ret = random_policy_return(BatchedHover(8, config=FIXED))
     assert res.eval["mean_return"] > random_ret + 1.0, (res.eval["mean_return"], random_ret)
 
 

@@ -12,6 +12,7 @@ import reciperl  # noqa: F401  (registers the ids)
 from reciperl.envs.drones.dynamics import QuadrotorParams
 from reciperl.envs.drones.nav import TERMS, BatchedNav, NavConfig
 from reciperl.envs.drones.quaternion import quat_from_yaw
+from reciperl_test_data import random_policy_return
 
 FIXED = NavConfig(randomize_episode_start=False)
 HOVER = QuadrotorParams().hover_action
@@ -317,23 +318,11 @@ def test_lidar_fast_path_equals_the_generic_cast():
     assert (ref < 4.0).float().mean() > 0.2
 
 
-def _random_policy_return(obs: str, episodes: int = 16) -> float:
-    env = BatchedNav(episodes, obs=obs, config=FIXED)
-    env.reset(seed=123)
-    g = torch.Generator().manual_seed(0)
-    rets, done = torch.zeros(episodes), torch.zeros(episodes, dtype=torch.bool)
-    while not done.all():
-        _, r, te, tr, _ = env.step(torch.rand(episodes, 4, generator=g) * 2 - 1)
-        rets += torch.where(done, 0.0, r)
-        done |= te | tr
-    return float(rets.mean())
-
-
 def test_ppo_learns_above_a_random_policy_on_lidar_navigation():
     # short version of the nav-lidar-ppo run whose success rates are in BENCHMARKS.md
     res = reciperl.train("nav-lidar-ppo", env="reciperl/NavSpikesLidar-v0", steps=256 * 24 * 20, runs_dir=None,
                          eval_episodes=16, overrides=["rollout.num_envs=256"])
-    random_ret = _random_policy_return("lidar")
+    random_ret = random_policy_return(BatchedNav(16, obs="lidar", config=FIXED))
     assert res.eval["mean_return"] > random_ret + 2.0, (res.eval["mean_return"], random_ret)
 
 
