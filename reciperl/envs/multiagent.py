@@ -172,6 +172,8 @@ class CheckpointPolicy:
             obs_dim, space = _spaces_from_weights(weights)
             model = ActorCritic(obs_dim, make_distribution(space), recipe.network, recipe.noise, recipe.code_level)
             model.load_state_dict(weights)
+        except CheckpointError:
+            raise  # already a readable message (a CheckpointError is a RuntimeError: keep it unwrapped)
         except (KeyError, TypeError, RuntimeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} does not hold a model this reciperl can rebuild ({e})") from None
         self.device = torch.device(device)

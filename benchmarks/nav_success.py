@@ -1,0 +1,64 @@
+"""Deterministic success and crash rates of trained LiDAR-navigation runs on fresh spike fields.
+
+    python benchmarks/nav_success.py RUN [RUN ...] --episodes 256 --seed 12345
+
+Each run's final checkpoint (``CheckpointPolicy``: the Gaussian mean, frozen normaliser) flies one
+whole episode in each of ``--episodes`` parallel ``reciperl/NavSpikesLidar-v0`` envs (evaluation
+mode: no random episode start; new spikes, start and goal per env). Success = within the success
+radius at some step without a crash (``episode/success``). Also prints quantiles of the closest
+approach to the goal, which tell a policy that stops short from one that crashes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+_HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+sys.path.insert(0, os.path.dirname(_HERE))
+
+import torch  # noqa: E402
+
+
+def evaluate(run: str, episodes: int, seed: int) -> dict[str, float | list[float]]:
+    from reciperl.envs.drones.nav import BatchedNav, NavConfig
+    from reciperl.envs.multiagent import CheckpointPolicy
+
+    policy = CheckpointPolicy(run)
+    env = BatchedNav(episodes, obs="lidar", config=NavConfig(randomize_episode_start=False))
+    env.evaluation = True
+    obs = env.reset(seed=seed)
+    closest = torch.full((episodes,), float("inf"))
+    done = torch.zeros(episodes, dtype=torch.bool)
+    success, crash = torch.zeros(episodes), torch.zeros(episodes)
+    while not done.all():
+        closest = torch.where(done, closest, torch.minimum(closest, torch.linalg.vector_norm(env.goal - env.state.pos, dim=-1)))
+        obs, _, _, _, info = env.step(policy(obs))
+        if info:
+            m, new = info["episode_metrics"], info["done"] & ~done
+            success = torch.where(new, m["episode/success"], success)
+            crash = torch.where(new, m["episode/crash"], crash)
+            done |= info["done"]
+    q = torch.quantile(closest, torch.tensor([0.1, 0.25, 0.5, 0.75, 0.9])).tolist()
+    return {"success": float(success.mean()), "crash": float(crash.mean()), "closest_quantiles": q}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", nargs="+")
+    p.add_argument("--episodes", type=int, default=256)
+    p.add_argument("--seed", type=int, default=12345)
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    print(f"| run | success ({a.episodes} ep.) | crash | closest approach q10 / q25 / q50 / q75 / q90 (m) |\n|---|---|---|---|")
+    for run in a.runs:
+        r = evaluate(run, a.episodes, a.seed)
+        qs = " / ".join(f"{x:.2f}" for x in r["closest_quantiles"])
+        print(f"| {run} | {100 * r['success']:.1f} % | {100 * r['crash']:.1f} % | {qs} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
