@@ -7,7 +7,7 @@ comma := ,
 EXTRAS ?= dev
 STAMP := $(VENV)/.installed-$(subst $(comma),-,$(EXTRAS))
 
-.PHONY: venv demo test test-slow bench clean
+.PHONY: venv demo test test-slow docs bench clean
 
 $(BIN)/python:
 	$(PY) -m venv $(VENV)
@@ -29,6 +29,11 @@ test: venv
 
 test-slow: venv
 	$(BIN)/python -m pytest -m slow
+
+# the documentation site (mkdocs-material + mkdocstrings); --strict turns every warning into an error
+docs: venv
+	$(BIN)/pip install -q -e ".[docs]"
+	$(BIN)/mkdocs build --strict --site-dir build/site
 
 bench: venv
 	$(BIN)/pip install -q -e ".[bench,mujoco]"

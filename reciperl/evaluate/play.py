@@ -67,7 +67,7 @@ def _frame(env: gym.Env) -> np.ndarray:
         f = env.render()
     except Exception as e:  # noqa: BLE001 - e.g. pygame / a display missing
         raise EnvError(f"{env.spec.id if env.spec else env}: rendering an rgb_array frame failed "
-                       f"({type(e).__name__}: {e}); classic-control envs need `pip install pygame`") from None
+                       f"({type(e).__name__}: {e}); classic-control envs need pygame: pip install 'reciperl[play]'") from None
     if isinstance(f, list):  # render_mode "rgb_array_list"-like wrappers
         f = f[-1] if f else None
     if not isinstance(f, np.ndarray) or f.ndim != 3 or f.shape[-1] not in (3, 4):
