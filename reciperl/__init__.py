@@ -6,5 +6,7 @@ __version__ = "0.1.0"
 
 from reciperl.api import evaluate, load_recipe, train  # noqa: E402
 from reciperl.envs import native as _native  # noqa: E402,F401  (registers the native envs)
+from reciperl.learn.callbacks import Callback  # noqa: E402
+from reciperl.policies import Policy, load  # noqa: E402
 
-__all__ = ["train", "evaluate", "load_recipe", "__version__"]
+__all__ = ["train", "evaluate", "load", "load_recipe", "Callback", "Policy", "__version__"]

@@ -40,8 +40,8 @@ def _print_result(res: Any, what: str) -> None:
 
 
 def _progress(a: argparse.Namespace) -> bool:
-    """A live progress bar on a terminal; none in logs and CI (a redrawn bar there is noise)."""
-    return not a.no_progress and sys.stderr.isatty()
+    """Progress: a live bar on a terminal, one line every few seconds in logs and CI (``--no-progress``: none)."""
+    return not a.no_progress
 
 
 def cmd_train(a: argparse.Namespace) -> int:
@@ -70,7 +70,7 @@ def cmd_resume(a: argparse.Namespace) -> int:
 def cmd_eval(a: argparse.Namespace) -> int:
     from reciperl.api import evaluate
 
-    ev = evaluate(a.run, episodes=a.episodes, seed=a.seed)
+    ev = evaluate(a.run, episodes=a.episodes, seed=a.seed, env=a.env, runs_dir=a.runs_dir)
     print(json.dumps({k: v for k, v in ev.items() if k != "returns"}, indent=2))
     return 0
 
@@ -79,7 +79,7 @@ def cmd_play(a: argparse.Namespace) -> int:
     from reciperl.evaluate.play import play_run
     from reciperl.io.rundir import resolve_run
 
-    out = play_run(resolve_run(a.run, a.runs_dir), a.gif, episodes=a.episodes, seed=a.seed)
+    out = play_run(resolve_run(a.run, a.runs_dir), a.gif, episodes=a.episodes, seed=a.seed, env=a.env)
     print(f"wrote {out['path']} ({out['frames']} frames, returns {out['returns']})")
     return 0
 
@@ -219,6 +219,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("run")
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--seed", type=int, default=None)
+    e.add_argument("--runs-dir", default="runs")
+    e.add_argument("--env", default=None, help="env id to evaluate on instead of the run's (e.g. module:EnvId-v0)")
     e.set_defaults(func=cmd_eval)
 
     pl = sub.add_parser("play", help="record the deterministic policy as a GIF")
@@ -227,6 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--episodes", type=int, default=1)
     pl.add_argument("--seed", type=int, default=0)
     pl.add_argument("--runs-dir", default="runs")
+    pl.add_argument("--env", default=None, help="env id to play on instead of the run's (e.g. module:EnvId-v0)")
     pl.set_defaults(func=cmd_play)
 
     x = sub.add_parser("export", help="export the deterministic policy (normaliser inside) with a parity check")

@@ -136,69 +136,16 @@ class FixedOpponentEnv:
         self.env.close()
 
 
-class CheckpointPolicy:
-    """A trained reciperl checkpoint's deterministic policy as a callable ``obs [B, d] -> actions``.
+def CheckpointPolicy(path_or_run_dir: str | Path, device: str | torch.device = "cpu") -> Any:  # noqa: N802 - old class name
+    """A trained run's deterministic policy (``obs [B, d] -> actions``): :func:`reciperl.policies.load`.
 
-    ``path_or_run_dir`` is a checkpoint file or a run directory (its ``checkpoints/last.pt``). The
-    file is read by ``reciperl.io.checkpoint.load_checkpoint`` (``weights_only=True``) and the model
-    is rebuilt as the Trainer builds it: the recipe through ``recipe.overrides.from_dict``, the action
-    distribution through ``learn.runner.make_distribution`` and ``nn.actor_critic.ActorCritic`` with
-    the recipe's network, noise and code-level settings, then the saved weights (normaliser included).
-    ``Trainer.from_checkpoint`` is not used on purpose: it rebuilds the whole training state (an env
-    of ``num_envs`` copies, optimisers, rollout storage), resets the thread count and reseeds and
-    restores the *global* RNGs, which must not happen when an opponent is loaded in the middle of
-    another run. The observation and action sizes are read off the saved weights, so a run on a
-    custom env factory loads too. Actions are ``ActorCritic.act_deterministic`` (Gaussian mean /
-    argmax), returned on the device and, for Box policies, in the dtype of the observations.
+    Kept under its old name; it returns the same :class:`~reciperl.policies.TrainedPolicy` that
+    evaluation, export and ``reciperl.load`` use. Loading never touches the global RNGs or the
+    thread count, so an opponent can be loaded in the middle of another run.
     """
+    from reciperl.policies import load
 
-    def __init__(self, path_or_run_dir: str | Path, device: str | torch.device = "cpu") -> None:
-        from reciperl.io.checkpoint import CheckpointError, load_checkpoint
-        from reciperl.io.rundir import checkpoint_path
-        from reciperl.learn.runner import make_distribution
-        from reciperl.nn.actor_critic import ActorCritic
-        from reciperl.recipe.overrides import from_dict
-
-        path = Path(path_or_run_dir)
-        if path.is_dir():
-            path = checkpoint_path(path)
-        sd = load_checkpoint(path)
-        try:
-            recipe = from_dict(sd["recipe"])
-            if recipe.network.encoder != "flat":
-                raise CheckpointError(f"checkpoint {path}: a network.encoder={recipe.network.encoder} policy needs its env's "
-                                      "image layout; rebuild it with reciperl.learn.runner.Trainer.from_checkpoint")
-            weights = sd["model"]
-            obs_dim, space = _spaces_from_weights(weights)
-            model = ActorCritic(obs_dim, make_distribution(space), recipe.network, recipe.noise, recipe.code_level)
-            model.load_state_dict(weights)
-        except CheckpointError:
-            raise  # already a readable message (a CheckpointError is a RuntimeError: keep it unwrapped)
-        except (KeyError, TypeError, RuntimeError, ValueError) as e:
-            raise CheckpointError(f"checkpoint {path} does not hold a model this reciperl can rebuild ({e})") from None
-        self.device = torch.device(device)
-        self.model = model.to(self.device).eval()
-        for p in self.model.parameters():
-            p.requires_grad_(False)
-        self.path = path
-        self.env_id: str = sd.get("env_id", "")
-        self.recipe = recipe
-        self.observation_dim = obs_dim
-        self.action_space = space
-
-    @torch.no_grad()
-    def __call__(self, obs: Tensor) -> Tensor:
-        a = self.model.act_deterministic(obs.to(self.device, torch.float32))
-        return a.to(obs.device, obs.dtype if a.is_floating_point() else a.dtype)
-
-
-def _spaces_from_weights(weights: dict[str, Tensor]) -> tuple[int, gym.Space]:
-    """Observation size and action space of an ``ActorCritic`` state dict (first actor layer, head, log-std)."""
-    first = weights["actor_trunk.0.weight"] if "actor_trunk.0.weight" in weights else weights["actor_head.weight"]
-    out = int(weights["actor_head.weight"].shape[0])
-    if "log_std" in weights:  # a Gaussian policy: the head outputs the mean
-        return int(first.shape[1]), gym.spaces.Box(-1.0, 1.0, (out,), np.float32)
-    return int(first.shape[1]), gym.spaces.Discrete(out)
+    return load(path_or_run_dir, device=device)
 
 
 __all__ = ["CheckpointPolicy", "FixedOpponentEnv", "MultiAgentVecEnv", "Policy"]

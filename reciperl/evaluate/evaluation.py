@@ -11,16 +11,38 @@ from reciperl.envs.vector import VecEnv
 from reciperl.nn.actor_critic import ActorCritic
 
 
+class _CallableActor(torch.nn.Module):
+    """Gives a plain policy callable the two methods evaluation uses."""
+
+    def __init__(self, fn: Any) -> None:
+        super().__init__()
+        self.fn = fn
+
+    def act_deterministic(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.fn(obs)
+
+
+def _evaluate_callable(fn: Any, env: VecEnv, episodes: int, seed: int, max_steps: int) -> dict[str, Any]:
+    return evaluate_policy(_CallableActor(fn), env, episodes, seed, True, max_steps)
+
+
 @torch.no_grad()
-def evaluate_policy(model: ActorCritic, env: VecEnv, episodes: int, seed: int, deterministic: bool = True,
+def evaluate_policy(model: ActorCritic | Any, env: VecEnv, episodes: int, seed: int, deterministic: bool = True,
                     max_steps: int = 1_000_000) -> dict[str, Any]:
     """Run exactly ``episodes`` episodes spread over the env copies; returns ``eval.json`` fields.
+
+    ``model`` is an :class:`ActorCritic`, a :class:`~reciperl.policies.TrainedPolicy`, or any
+    :class:`~reciperl.policies.Policy` (a scripted controller: its own, deterministic, actions).
 
     Each copy runs a fixed quota of episodes (as SB3's ``evaluate_policy`` does), so short episodes
     do not crowd out long ones and the estimate is unbiased. ``metrics`` holds the mean over the
     counted episodes of every ``info["episode_metrics"]`` entry the env reports (success rates,
     crash rates, reward terms), ``{}`` for an env without them.
     """
+    if hasattr(model, "model") and hasattr(model.model, "act_deterministic"):
+        model = model.model  # a TrainedPolicy: evaluate its actor-critic
+    if not hasattr(model, "act_deterministic"):
+        return _evaluate_callable(model, env, episodes, seed, max_steps)
     n = env.num_envs
     quota = np.array([episodes // n + (1 if i < episodes % n else 0) for i in range(n)])
     counts = np.zeros(n, dtype=int)

@@ -212,13 +212,10 @@ def play_run(
     which must then make its env with ``render_mode="rgb_array"``).
     """
     from reciperl.io.rundir import checkpoint_path
-    from reciperl.learn.runner import Trainer
+    from reciperl.policies import load
 
     run_dir = Path(run_dir)
-    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), env=env)
-    close = getattr(trainer.env, "close", None)
-    if close is not None:
-        close()
+    policy = load(checkpoint_path(run_dir))
     gif_path = run_dir / "play.gif" if gif_path is None else gif_path
-    return record_gif(trainer.model, env or trainer.env_id, gif_path, episodes=episodes, max_frames=max_frames,
+    return record_gif(policy.model, env or policy.env_id, gif_path, episodes=episodes, max_frames=max_frames,
                       fps=fps, seed=seed)

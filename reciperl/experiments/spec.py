@@ -138,6 +138,11 @@ def load_spec(file: str | Path, scale: float = 1.0) -> SweepSpec:
         data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise SweepError(f"sweep file {path} is not valid YAML: {e}") from None
+    except RecursionError:
+        raise SweepError(f"sweep file {path} nests too deeply for the YAML parser") from None
+    from reciperl.recipe.overrides import check_yaml_tree
+
+    check_yaml_tree(data, f"sweep file {path}", SweepError)  # recursive anchors, alias bombs
     return parse_spec(data, path=path, text=text, scale=scale)
 
 

@@ -71,6 +71,35 @@ CREATE INDEX IF NOT EXISTS runs_status ON runs (status);
 """
 
 JSON_COLUMNS = ("overrides", "cell", "toggles", "curve")
+TABLES = ("meta", "runs")
+
+
+class StoreError(ValueError):
+    """A sweep's results database cannot be used (not SQLite, damaged, foreign tables, locked); names the file and the fix."""
+
+
+def _fix(path: Path) -> str:
+    return (f"move it aside (mv {path} {path}.bad) and run `reciperl sweep run FILE` again (each run continues from "
+            f"its checkpoint under {path.parent / 'runs'}), or use another --sweeps-dir")
+
+
+def _store_error(path: Path, e: sqlite3.Error) -> StoreError:
+    msg = str(e)
+    if "locked" in msg or "busy" in msg:
+        return StoreError(f"sweep store {path} stayed locked by another process ({msg}); wait for the other "
+                          "reciperl sweep command to finish, or stop it")
+    if isinstance(e, sqlite3.OperationalError) and "unable to open" in msg:
+        return StoreError(f"sweep store {path} cannot be opened ({msg}); check that its folder is writable")
+    return StoreError(f"sweep store {path} is damaged or not a reciperl results database ({msg}); {_fix(path)}")
+
+
+@contextmanager
+def _guard(path: Path) -> Iterator[None]:
+    """SQLite errors of a damaged or foreign database as one StoreError naming the file."""
+    try:
+        yield
+    except sqlite3.Error as e:
+        raise _store_error(path, e) from None
 
 
 def pid_alive(pid: int) -> bool:
@@ -93,31 +122,70 @@ class Store:
 
     def __init__(self, path: str | Path, stale_after: float = 300.0, timeout: float = 60.0) -> None:
         self.path = Path(path)
+        if self.path.is_dir():
+            raise StoreError(f"sweep store {self.path} is a directory, not a SQLite file; {_fix(self.path)}")
+        if self.path.parent.exists() and not self.path.parent.is_dir():
+            raise StoreError(f"sweep store {self.path}: {self.path.parent} is a file, not a folder; use another --sweeps-dir")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.stale_after = stale_after
         # autocommit mode: transactions are explicit (BEGIN IMMEDIATE ... COMMIT) in transaction()
         self.conn = sqlite3.connect(str(self.path), timeout=timeout, isolation_level=None, check_same_thread=False)
-        self.conn.row_factory = sqlite3.Row
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA synchronous=NORMAL")
-        self.conn.execute(f"PRAGMA busy_timeout={int(timeout * 1000)}")
-        with self.transaction() as c:
-            for stmt in SCHEMA.split(";"):
-                if stmt.strip():
-                    c.execute(stmt)
+        try:
+            with _guard(self.path):
+                self.conn.row_factory = sqlite3.Row
+                self.conn.execute("PRAGMA journal_mode=WAL")
+                self.conn.execute("PRAGMA synchronous=NORMAL")
+                self.conn.execute(f"PRAGMA busy_timeout={int(timeout * 1000)}")
+                with self.transaction() as c:
+                    self._check_schema(c)
+                    for stmt in SCHEMA.split(";"):
+                        if stmt.strip():
+                            c.execute(stmt)
+        except BaseException:
+            self.conn.close()
+            raise
+
+    def _check_schema(self, c: sqlite3.Connection) -> None:
+        """A new database gets the schema; one with tables must be a results store (both tables, every column)."""
+        tables = {r[0] for r in c.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        if not tables:
+            return
+        missing = [t for t in TABLES if t not in tables]
+        if missing:
+            what = (f"holds the tables {', '.join(sorted(tables))}" if not tables & set(TABLES)
+                    else f"misses its table{'s' if len(missing) > 1 else ''} {', '.join(missing)}")
+            raise StoreError(f"sweep store {self.path} is not a complete reciperl results database (it {what}); {_fix(self.path)}")
+        want = {line.split()[0] for line in SCHEMA.split("CREATE TABLE IF NOT EXISTS runs (", 1)[1].split(");", 1)[0].splitlines()
+                if line.strip() and not line.strip().startswith("--")}
+        have = {r[1] for r in c.execute("PRAGMA table_info(runs)")}
+        lost = sorted(want - have)
+        if lost:
+            shown = ", ".join(lost[:5]) + (f" and {len(lost) - 5} more" if len(lost) > 5 else "")
+            raise StoreError(f"sweep store {self.path} has a runs table without the column(s) {shown} "
+                             f"(damaged, or written by another program); {_fix(self.path)}")
 
     # ------------------------------------------------------------------ plumbing
     @contextmanager
     def transaction(self) -> Iterator[sqlite3.Connection]:
-        """One write transaction; takes the write lock up front, rolls back on any exception."""
-        self.conn.execute("BEGIN IMMEDIATE")
+        """One write transaction; takes the write lock up front, rolls back on any exception.
+
+        A SQLite error (a damaged database, a lock held past the timeout) is raised as a StoreError.
+        """
+        with _guard(self.path):
+            self.conn.execute("BEGIN IMMEDIATE")
         try:
             yield self.conn
-        except BaseException:
-            self.conn.execute("ROLLBACK")
+        except BaseException as e:
+            try:
+                self.conn.execute("ROLLBACK")
+            except sqlite3.Error:
+                pass  # nothing to roll back (the failed statement ended the transaction)
+            if isinstance(e, sqlite3.Error):
+                raise _store_error(self.path, e) from None
             raise
         else:
-            self.conn.execute("COMMIT")
+            with _guard(self.path):
+                self.conn.execute("COMMIT")
 
     def close(self) -> None:
         self.conn.close()
@@ -130,11 +198,13 @@ class Store:
 
     @property
     def journal_mode(self) -> str:
-        return self.conn.execute("PRAGMA journal_mode").fetchone()[0]
+        with _guard(self.path):
+            return self.conn.execute("PRAGMA journal_mode").fetchone()[0]
 
     # ------------------------------------------------------------------ meta
     def get_meta(self, key: str, default: Any = None) -> Any:
-        row = self.conn.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
+        with _guard(self.path):
+            row = self.conn.execute("SELECT value FROM meta WHERE key = ?", (key,)).fetchone()
         return json.loads(row[0]) if row else default
 
     def set_meta(self, **values: Any) -> None:
@@ -156,7 +226,8 @@ class Store:
             return c.total_changes - before
 
     def get(self, run_id: str) -> dict[str, Any] | None:
-        row = self.conn.execute("SELECT * FROM runs WHERE run_id = ?", (run_id,)).fetchone()
+        with _guard(self.path):
+            row = self.conn.execute("SELECT * FROM runs WHERE run_id = ?", (run_id,)).fetchone()
         return _dec(row) if row else None
 
     def rows(self, run_ids: list[str] | None = None, status: str | None = None) -> list[dict[str, Any]]:
@@ -164,7 +235,8 @@ class Store:
         if status is not None:
             sql += " WHERE status = ?"
             args.append(status)
-        out = [_dec(r) for r in self.conn.execute(sql + " ORDER BY created_at, rowid", args)]
+        with _guard(self.path):
+            out = [_dec(r) for r in self.conn.execute(sql + " ORDER BY created_at, rowid", args)]
         if run_ids is not None:
             pos = {rid: i for i, rid in enumerate(run_ids)}
             out = sorted((r for r in out if r["run_id"] in pos), key=lambda r: pos[r["run_id"]])
@@ -271,11 +343,15 @@ class Heartbeat:
                     items = list(self.claims.items())
                 if not items:
                     continue
-                store = store or Store(self.db)
+                if store is None:
+                    try:
+                        store = Store(self.db)
+                    except StoreError:
+                        continue  # the driver reports a damaged store; keep trying quietly
                 for rid, claim in items:
                     try:
                         store.heartbeat(rid, claim)
-                    except sqlite3.Error:
+                    except (sqlite3.Error, StoreError):
                         pass  # a busy database: the next beat will do
         finally:
             if store is not None:
@@ -298,4 +374,4 @@ def _dec(row: sqlite3.Row) -> dict[str, Any]:
     return d
 
 
-__all__ = ["Store", "Heartbeat", "STATUSES", "HOST", "pid_alive"]
+__all__ = ["Store", "StoreError", "Heartbeat", "STATUSES", "HOST", "pid_alive"]

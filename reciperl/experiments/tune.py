@@ -26,8 +26,9 @@ import csv
 import math
 import os
 import re
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 
 from reciperl.recipe.config import Recipe
@@ -176,6 +177,80 @@ def _make_pruner(optuna: Any, spec: dict[str, Any]) -> Any:
                                        n_warmup_steps=int(spec.get("n_warmup_steps", 0)))
 
 
+SQLITE_MAGIC = b"SQLite format 3\x00"
+
+
+def check_storage(path: str | Path, explicit: bool = True) -> Path:
+    """A usable Optuna SQLite storage file: absent (a new study), or a SQLite database holding Optuna's tables.
+
+    Raises TuneError naming ``--storage`` and the fix for a URL, a directory, a missing or non-folder
+    parent (``explicit``: the user named the file, so a typo must not silently start a new study), a file
+    that is not SQLite, and a SQLite database of something else (e.g. a sweep's results.sqlite).
+    """
+    import sqlite3
+
+    text = str(path)
+    if "://" in text:
+        raise TuneError(f"--storage {text}: give the path of a SQLite file, not a URL "
+                        f"(e.g. --storage {text.split(':///', 1)[-1] or 'tunes/study.sqlite'})")
+    path = Path(path)
+    if path.is_dir():
+        raise TuneError(f"--storage {path} is a directory, not a SQLite file; give a file path such as {path / 'study.sqlite'}")
+    parent = path.parent
+    if parent.exists() and not parent.is_dir():
+        raise TuneError(f"--storage {path}: {parent} is a file, not a folder; put the storage file in a folder")
+    if not parent.exists():
+        if explicit:
+            raise TuneError(f"--storage {path}: the folder {parent} does not exist; create it first (mkdir -p {parent}) "
+                            "or leave --storage out to use tunes/<study>.sqlite")
+        return path
+    if not path.exists():
+        return path
+    try:
+        with path.open("rb") as fh:
+            head = fh.read(len(SQLITE_MAGIC))
+    except OSError as e:
+        raise TuneError(f"--storage {path} cannot be read ({e.strerror or e}); check its permissions or choose another file") from None
+    if not head:
+        return path  # an empty file: SQLite makes it a new database
+    if head != SQLITE_MAGIC:
+        raise TuneError(f"--storage {path} is not a SQLite database (it is some other file); point --storage at a new "
+                        "file or at the .sqlite file of an existing study")
+    try:
+        con = sqlite3.connect(f"file:{path.resolve()}?mode=ro", uri=True)
+        try:
+            tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+        finally:
+            con.close()
+    except sqlite3.Error as e:
+        raise TuneError(f"--storage {path} is a damaged SQLite database ({e}); move it aside and point --storage at "
+                        "a new file") from None
+    if tables and "studies" not in tables:
+        raise TuneError(f"--storage {path} is a SQLite database but not an Optuna study storage (it holds the tables "
+                        f"{', '.join(sorted(tables))}); point --storage at a new file or at an existing study's file")
+    return path
+
+
+@contextmanager
+def _storage_errors(path: Path) -> Iterator[None]:
+    """Opening the Optuna storage: a database error or an incompatible schema is one TuneError naming the file."""
+    try:
+        yield
+    except (KeyError, ValueError):
+        raise
+    except Exception as e:  # noqa: BLE001 - SQLAlchemy's errors, Optuna's StorageInternalError and RuntimeError (old schema)
+        mods = {type(x).__module__.split(".")[0] for x in (e, e.__cause__) if x is not None}
+        if not (mods & {"sqlalchemy", "optuna", "sqlite3"} or isinstance(e, RuntimeError)):
+            raise
+        root: BaseException = e
+        while root.__cause__ is not None:
+            root = root.__cause__
+        detail = (str(getattr(root, "orig", None) or root).strip().splitlines() or [type(root).__name__])[0]
+        raise TuneError(f"--storage {path} cannot be used as an Optuna study storage ({detail}); point --storage at "
+                        "a new file, or upgrade a study of an older Optuna with `optuna storage upgrade --storage "
+                        f"sqlite:///{path}`") from None
+
+
 def _slug(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_") or "study"
 
@@ -223,7 +298,8 @@ def tune(
         base = apply_overrides(base, {"train.total_steps": steps})
     env_id = _env_name(env)
     study_name = study_name or _slug(f"{base.name}-{env_id}-{Path(space_file).stem}")
-    storage_path = Path(storage_path) if storage_path is not None else Path(tunes_dir) / f"{study_name}.sqlite"
+    explicit = storage_path is not None
+    storage_path = check_storage(storage_path if explicit else Path(tunes_dir) / f"{study_name}.sqlite", explicit)
     storage_path.parent.mkdir(parents=True, exist_ok=True)
     out = Path(out) if out is not None else Path(tunes_dir) / study_name
     out.mkdir(parents=True, exist_ok=True)
@@ -235,14 +311,15 @@ def tune(
         optuna.logging.set_verbosity(optuna.logging.WARNING)
     storage = f"sqlite:///{storage_path}"
     # offset the sampler seed by the trials already stored, so a resumed study does not replay its samples
-    try:
-        done_before = len(optuna.load_study(study_name=study_name, storage=storage).trials)
-    except KeyError:
-        done_before = 0
-    sampler = optuna.samplers.TPESampler(seed=space["sampler_seed"] + done_before)
-    study = optuna.create_study(study_name=study_name, storage=storage, load_if_exists=True, sampler=sampler,
-                                pruner=pruner if pruner is not None else _make_pruner(optuna, space["pruner"]),
-                                direction=space["direction"])
+    with _storage_errors(storage_path):
+        try:
+            done_before = len(optuna.load_study(study_name=study_name, storage=storage).trials)
+        except KeyError:
+            done_before = 0
+        sampler = optuna.samplers.TPESampler(seed=space["sampler_seed"] + done_before)
+        study = optuna.create_study(study_name=study_name, storage=storage, load_if_exists=True, sampler=sampler,
+                                    pruner=pruner if pruner is not None else _make_pruner(optuna, space["pruner"]),
+                                    direction=space["direction"])
 
     job = {"study_name": study_name, "storage": storage, "space": space, "run_base": to_dict(run_base), "env": env,
            "env_id": env_id, "seed": seed, "eval_every": eval_every, "eval_episodes": eval_episodes,
@@ -365,4 +442,4 @@ def write_trials_csv(study: Any, path: str | Path) -> Path:
     return path
 
 
-__all__ = ["TuneError", "load_space", "tune", "write_trials_csv"]
+__all__ = ["TuneError", "check_storage", "load_space", "tune", "write_trials_csv"]

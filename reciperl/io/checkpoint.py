@@ -1,15 +1,31 @@
-"""Checkpoints: the whole training state in one file, written atomically, loaded safely.
+"""Checkpoints: the whole training state in one file, written atomically, verified and loaded safely.
 
 Loading always uses ``torch.load(..., weights_only=True)``: a checkpoint holds only tensors and plain
 Python containers, so a file carrying pickled code is rejected instead of executed. Every failure
-mode (missing, truncated, corrupt, foreign, malicious) becomes one :class:`CheckpointError` whose
-message says what is wrong with which file.
+mode (missing, truncated, corrupt, altered, foreign, malicious, NaN weights, disk full, read-only
+directory) becomes one :class:`CheckpointError` whose message says what is wrong with which file.
+
+Format 2 (this version) wraps the serialised state in an envelope with its SHA-256, verified on
+load, so a file whose bytes were altered is refused instead of evaluating to another score::
+
+    {"format": "reciperl-checkpoint", "format_version": 2, "sha256": hex, "payload": uint8 tensor}
+
+and the state inside is ``{"recipe", "env_id", "seed", "policy" (spec: spaces, image block),
+"learner" (model, optimisers, KL-beta, reward scaler, generator), "runner" (RNG streams, env state,
+observations, counters, episode statistics), "version"}``. Format 1 files (a flat dict, no checksum)
+are migrated on load by :func:`migrate`.
+
+Writes go to a unique temporary file in the target folder, are fsynced, then renamed over the
+target; the temporary file is removed on any failure.
 """
 
 from __future__ import annotations
 
+import hashlib
+import io
 import os
 import pickle
+import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -17,25 +33,65 @@ from typing import Any
 import torch
 
 FORMAT = "reciperl-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint cannot be written or read; the message names the file and the fix."""
 
 
+def _serialise(obj: Any) -> bytes:
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
 def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
     """Write ``state`` to ``path`` atomically (a crash mid-write never leaves a half file behind)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {"format": FORMAT, "format_version": FORMAT_VERSION, **state}
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(payload, tmp)
-    os.replace(tmp, path)
+    data = _serialise(state)
+    envelope = {"format": FORMAT, "format_version": FORMAT_VERSION, "sha256": hashlib.sha256(data).hexdigest(),
+                "payload": torch.frombuffer(bytearray(data), dtype=torch.uint8)}
+    write_atomic(path, _serialise(envelope), what="checkpoint")
     return path
 
 
-def load_checkpoint(path: str | Path) -> dict[str, Any]:
+def write_atomic(path: Path, data: bytes, what: str = "file") -> None:
+    """``data`` to ``path`` through a unique, fsynced temporary file; one clear error on any OS failure."""
+    tmp: str | None = None
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        tmp = None
+    except OSError as e:
+        raise CheckpointError(f"cannot write the {what} {path}: {e.strerror or e} ({_hint(e)})") from None
+    finally:
+        if tmp is not None:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+
+
+def _hint(e: OSError) -> str:
+    import errno
+
+    return {errno.ENOSPC: "the disk is full: free space and resume the run",
+            errno.EDQUOT: "the disk quota is exceeded: free space and resume the run",
+            errno.EROFS: "the file system is read-only: give a writable --runs-dir",
+            errno.EACCES: "permission denied: give a writable --runs-dir",
+            errno.EPERM: "permission denied: give a writable --runs-dir",
+            errno.ENOTDIR: "a part of the path is a file, not a folder: choose another --runs-dir or run name",
+            errno.EISDIR: "the target is a folder"}.get(e.errno or 0, "check the path and the disk")
+
+
+def load_checkpoint(path: str | Path, check_finite: bool = True) -> dict[str, Any]:
+    """Read, verify and migrate a checkpoint; returns the format-2 state dict (plus ``format`` keys)."""
     path = Path(path)
     if not path.exists():
         raise CheckpointError(f"checkpoint {path} does not exist")
@@ -43,11 +99,41 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"{path} is a directory; pass a checkpoint file (or a run directory to `reciperl resume`)")
     if path.stat().st_size == 0:
         raise CheckpointError(f"checkpoint {path} is empty (the write was interrupted?); use an earlier checkpoint")
-    if not zipfile.is_zipfile(path):
+    outer = _torch_load(path, path)
+    if not isinstance(outer, dict) or outer.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is a readable torch file but not a reciperl checkpoint (no '{FORMAT}' marker)")
+    version = outer.get("format_version", 0)
+    if version > FORMAT_VERSION:
+        raise CheckpointError(
+            f"checkpoint {path} has format version {version}, newer than this reciperl understands ({FORMAT_VERSION}); upgrade reciperl")
+    if version >= 2:
+        payload = outer.get("payload")
+        if not isinstance(payload, torch.Tensor) or payload.dtype != torch.uint8 or "sha256" not in outer:
+            raise CheckpointError(f"checkpoint {path} has no payload or checksum; the file is damaged, use an earlier checkpoint")
+        data = payload.numpy().tobytes()
+        if hashlib.sha256(data).hexdigest() != outer["sha256"]:
+            raise CheckpointError(f"checkpoint {path} fails its checksum: its bytes were altered or damaged; use an earlier checkpoint")
+        state = _torch_load(io.BytesIO(data), path)
+        if not isinstance(state, dict):
+            raise CheckpointError(f"checkpoint {path} holds no training state")
+    else:
+        state = migrate(outer)
+    if check_finite:
+        model = state.get("learner", {}).get("model", {}) if isinstance(state.get("learner"), dict) else {}
+        bad = [k for k, v in model.items() if isinstance(v, torch.Tensor) and v.is_floating_point() and not torch.isfinite(v).all()]
+        if bad:
+            raise CheckpointError(f"checkpoint {path} holds NaN/inf weights ({', '.join(bad[:3])}); it cannot act or resume. "
+                                  "Use an earlier checkpoint")
+    state["format"], state["format_version"] = FORMAT, FORMAT_VERSION
+    return state
+
+
+def _torch_load(src: Any, path: Path) -> Any:
+    if isinstance(src, Path) and not zipfile.is_zipfile(src):
         # torch.save writes a zip archive; anything else is damaged or some other format
         raise CheckpointError(f"checkpoint {path} is corrupt or truncated, or not a torch checkpoint at all; use an earlier checkpoint")
     try:
-        state = torch.load(path, map_location="cpu", weights_only=True)
+        return torch.load(src, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as e:
         raise CheckpointError(
             f"checkpoint {path} holds objects other than tensors and plain containers and was refused by the "
@@ -55,14 +141,28 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         ) from None
     except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError) as e:
         raise CheckpointError(f"checkpoint {path} is corrupt or truncated and cannot be read ({_short(e)})") from None
-    if not isinstance(state, dict) or state.get("format") != FORMAT:
-        raise CheckpointError(f"{path} is a readable torch file but not a reciperl checkpoint (no '{FORMAT}' marker)")
-    if state.get("format_version", 0) > FORMAT_VERSION:
-        raise CheckpointError(
-            f"checkpoint {path} has format version {state['format_version']}, newer than this reciperl "
-            f"understands ({FORMAT_VERSION}); upgrade reciperl"
-        )
-    return state
+
+
+_V1_LEARNER = ("model", "optimizer", "value_optimizer", "kl_beta", "reward_scaler")
+
+
+def migrate(sd: dict[str, Any]) -> dict[str, Any]:
+    """A format-1 state (one flat dict) in the format-2 layout; keys it lacks stay absent (errors name them)."""
+    if "learner" in sd or "model" not in sd:
+        return dict(sd)
+    rng = dict(sd.get("rng", {}))
+    learner = {k: sd[k] for k in _V1_LEARNER if k in sd}
+    if "generator" in rng:
+        learner["generator"] = rng.pop("generator")
+    counters = dict(sd.get("counters", {}))
+    recent = sd.get("recent", {})
+    episode_stats = {"episodes": counters.pop("episodes", 0), "returns": recent.get("returns", []),
+                     "lengths": recent.get("lengths", []), "metrics": recent.get("metrics", {})}
+    out = {k: sd[k] for k in ("recipe", "env_id", "seed", "version") if k in sd}
+    out["policy"] = None  # format 1 stored no spec: flat policies are rebuilt from their weights
+    out["learner"] = learner
+    out["runner"] = {"rng": rng, "env": sd.get("env"), "obs": sd.get("obs"), "counters": counters, "episode_stats": episode_stats}
+    return out
 
 
 def _short(e: BaseException) -> str:

@@ -237,23 +237,18 @@ def export_run(
     Returns one parity report per written file.
     """
     from reciperl.io.rundir import checkpoint_path
-    from reciperl.learn.runner import Trainer
+    from reciperl.policies import load
 
     if not (onnx or torchscript):
         raise ValueError("nothing to export: enable onnx and/or torchscript")
     run_dir = Path(run_dir)
     if onnx:
         _require_onnx()  # fail before the (slower) checkpoint load
-    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), env=env)
-    try:
-        dest = Path(out_dir) if out_dir is not None else run_dir
-        reports: list[dict[str, Any]] = []
-        if onnx:
-            reports.append(export_onnx(trainer.model, dest / "policy.onnx", opset=opset))
-        if torchscript:
-            reports.append(export_torchscript(trainer.model, dest / "policy.pt"))
-    finally:
-        close = getattr(trainer.env, "close", None)
-        if close is not None:
-            close()
+    policy = load(checkpoint_path(run_dir))  # the policy spec rebuilds the model: no env is needed (``env`` is kept for old callers)
+    dest = Path(out_dir) if out_dir is not None else run_dir
+    reports: list[dict[str, Any]] = []
+    if onnx:
+        reports.append(export_onnx(policy.model, dest / "policy.onnx", opset=opset))
+    if torchscript:
+        reports.append(export_torchscript(policy.model, dest / "policy.pt"))
     return reports

@@ -1,18 +1,30 @@
-"""The runner: collect -> truncation -> estimate -> update -> log -> evaluate -> checkpoint.
+"""The runner: the loop over an env and a learner; counters, episode statistics, evaluation,
+logging, checkpoints and progress are callbacks on it.
 
-One :class:`Trainer` runs every recipe. Its whole state (model, optimisers, schedules, RNG, counters,
-normalisers, environment state) round-trips through :meth:`Trainer.state_dict`, so a resumed run
-continues bit for bit on CPU.
+One iteration: schedules -> collect (``Learner.act`` / ``observe`` per env step) ->
+``Learner.finish_rollout`` -> ``Learner.update`` (estimator + the recipe's update) -> callbacks.
+:class:`Trainer` is the runner over one :class:`~reciperl.learn.learner.Learner` built from a recipe
+and an env spec: the object the CLI, the API and sweeps use. Its whole state (learner, RNG streams,
+counters, environment state, episode statistics) round-trips through :meth:`Runner.state_dict`, so
+a resumed run continues bit for bit on CPU.
+
+Nothing is lost: at the end of every completed iteration the runner keeps an in-memory snapshot of
+that state (when it has a run directory). Ctrl-C, SIGTERM and SIGHUP, a callback that raises, and a
+NaN/inf divergence all write that snapshot, the last completed iteration, as ``checkpoints/last.pt``;
+resuming it to N steps equals an uninterrupted N-step run bit for bit, wherever the signal landed.
 """
+
 
 from __future__ import annotations
 
+import copy
 import math
 import random
+import signal
+import threading
 import time
-from collections import deque
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 import torch
@@ -22,31 +34,31 @@ import gymnasium as gym
 
 from reciperl.envs.gym_adapter import GymVecEnv
 from reciperl.envs.vector import VecEnv
-from reciperl.estimators import estimate
-from reciperl.estimators.truncation import apply_truncation
 from reciperl.evaluate.evaluation import evaluate_policy
 from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
-from reciperl.io.logging import MetricLogger
 from reciperl.io.rundir import checkpoint_path
-from reciperl.learn.storage import Batch, Rollout
-from reciperl.learn.updater import DivergenceError, UpdateState, update
-from reciperl.nn.actor_critic import ActorCritic
+from reciperl.learn.callbacks import Callback, CallbackList, StepData
+from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
+from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress
+from reciperl.learn.storage import Rollout
+from reciperl.learn.updater import DivergenceError
 from reciperl.nn.encoders import image_block
-from reciperl.nn.distributions import Categorical, DiagGaussian
-from reciperl.nn.flat import FlatParameters
-from reciperl.nn.normalizers import RewardScaler
-from reciperl.objectives.policy import AdaptiveKLBeta
-from reciperl.optim.factory import make_optimizer
-from reciperl.optim.schedules import KLAdaptiveLR, annealed_std, linear_schedule, set_lr
 from reciperl.recipe.config import Recipe
 from reciperl.recipe.overrides import from_dict, to_dict
-from reciperl.trust_region.early_stop import KLEarlyStop
 
 EnvFactory = Callable[[int], VecEnv]
 
 
+class TrainingInterrupted(KeyboardInterrupt):
+    """SIGTERM or SIGHUP arrived; the runner saved the last completed iteration and stopped."""
+
+    def __init__(self, signum: int) -> None:
+        self.signum = signum
+        super().__init__(f"training stopped by {signal.Signals(signum).name}")
+
+
 def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cpu") -> EnvFactory:
-    """Normalise an env spec (Gymnasium id, gym.Env factory, or ``num_envs -> VecEnv``) to a factory."""
+    """Normalise an env spec (Gymnasium id, gym.Env, gym.Env factory, or ``num_envs -> VecEnv``) to a factory."""
     if isinstance(env, str):
         from reciperl.envs.registry import make_vec_env
 
@@ -70,16 +82,270 @@ def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cp
     raise TypeError(f"cannot make an environment from {env!r}")
 
 
-def make_distribution(space: gym.Space) -> Categorical | DiagGaussian:
-    if isinstance(space, gym.spaces.Discrete):
-        return Categorical(int(space.n))
-    if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
-        return DiagGaussian(space.shape[0])
-    raise ValueError(f"unsupported action space {space}; Discrete and 1-D Box are supported")
+class Runner:
+    """The loop over one vectorised env and one :class:`Learner`, with callbacks at every moment.
+
+    Args:
+        env: the training env (the :class:`~reciperl.envs.vector.VecEnv` protocol).
+        learner: the learner it feeds (``learner.num_envs == env.num_envs``).
+        make_env: ``num_envs -> VecEnv`` for evaluation copies (None: no evaluation).
+        callbacks: run after the runner's own (episode statistics, evaluation, logs, checkpoints, progress).
+        total_steps: the budget; the schedules' horizon.
+        seed: the env reset seed (and the evaluation seed's base).
+        run_dir: where checkpoints go; None writes nothing.
+        env_id: how logs and errors name the env.
+    """
+
+    def __init__(self, env: VecEnv, learner: Learner, *, make_env: EnvFactory | None = None,
+                 callbacks: Iterable[Callback] = (), total_steps: int | None = None, seed: int = 0,
+                 run_dir: str | Path | None = None, env_id: str = "custom", eval_episodes: int = 10,
+                 own_callbacks: Iterable[Callback] = ()) -> None:
+        if learner.num_envs != env.num_envs:
+            raise ValueError(f"the learner collects from {learner.num_envs} envs but the env has {env.num_envs}")
+        self.env, self.learner, self.make_env = env, learner, make_env
+        self.seed, self.env_id, self.eval_episodes = seed, env_id, eval_episodes
+        self.run_dir = Path(run_dir) if run_dir is not None else None
+        self.total_steps = total_steps if total_steps is not None else learner.recipe.train.total_steps
+        self.episode_stats = EpisodeStats()
+        self.own_callbacks: list[Callback] = [self.episode_stats, *own_callbacks]
+        self.user_callbacks: list[Callback] = list(callbacks)
+        self.callbacks = CallbackList(self.own_callbacks + self.user_callbacks)
+        self.obs = env.reset(seed=seed)
+        self.global_step = 0
+        self.iteration = 0
+        self.wall_time = 0.0
+        self.last_eval: dict[str, Any] | None = None
+        self._snapshot: dict[str, Any] | None = None
+        self._critical = 0  # > 0 while a checkpoint or snapshot is being written: signals wait
+        self._pending_signal: int | None = None
+
+    # ------------------------------------------------------------------ shortcuts to the learner
+    @property
+    def recipe(self) -> Recipe:
+        return self.learner.recipe
+
+    @property
+    def model(self):  # noqa: ANN201 - the learner's ActorCritic
+        return self.learner.model
+
+    @property
+    def batch_size(self) -> int:
+        return self.learner.batch_size
+
+    @property
+    def num_iterations(self) -> int:
+        return math.ceil(self.total_steps / self.batch_size)
+
+    @property
+    def episodes(self) -> int:
+        return self.episode_stats.episodes
+
+    # ------------------------------------------------------------------ one iteration
+    @torch.no_grad()
+    def collect(self) -> Rollout:
+        """Step the env for one rollout through the learner; returns the learner's filled storage."""
+        learner, env, cbs = self.learner, self.env, self.callbacks
+        cbs.on_rollout_start(self)
+        obs = self.obs
+        for t in range(learner.steps_per_env):
+            a = learner.act(obs)
+            nobs, rew, term, trunc, info = env.step(a)
+            learner.observe(rew, term, trunc, info.get("final_obs"))
+            cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info))
+            obs = nobs
+        self.obs = obs
+        rollout = learner.finish_rollout(obs)
+        self.global_step += self.batch_size
+        cbs.on_rollout_end(self, rollout)
+        return rollout
+
+    def iterate(self) -> dict[str, float]:
+        """One policy iteration (schedules, rollout, update); returns its statistics."""
+        t0 = time.perf_counter()
+        lr = self.learner.apply_schedules(self.iteration / max(1, self.num_iterations))
+        self.collect()
+        t1 = time.perf_counter()
+        stats = self.learner.update(self.callbacks)
+        t2 = time.perf_counter()
+        self.iteration += 1
+        self.wall_time += t2 - t0
+        stats["charts/learning_rate"] = lr
+        stats["charts/sps"] = self.batch_size / (t2 - t0)
+        stats["time/rollout_s"] = t1 - t0
+        stats["time/update_s"] = t2 - t1
+        if not self.learner.dist.discrete:
+            stats["charts/action_std"] = float(self.model.log_std.detach().exp().mean())
+        return stats
+
+    # ------------------------------------------------------------------ evaluation
+    def evaluate(self, episodes: int | None = None, seed: int | None = None) -> dict[str, Any]:
+        """Deterministic evaluation on fresh env copies (never touches the training env or RNG streams)."""
+        if self.make_env is None:
+            raise ValueError("this runner has no make_env: it cannot build evaluation envs")
+        episodes = episodes or self.eval_episodes
+        seed = self.seed + 1_000_003 if seed is None else seed
+        env = self.make_env(min(episodes, 8))
+        try:
+            ev = evaluate_policy(self.model, env, episodes, seed)
+        finally:
+            env.close()
+        self.last_eval = ev
+        self.callbacks.on_evaluation(self, ev)
+        return ev
+
+    # ------------------------------------------------------------------ the loop
+    def learn(self, total_steps: int | None = None, stop_after_iterations: int | None = None) -> dict[str, Any]:
+        """Train until ``total_steps`` (the schedules' horizon) or after ``stop_after_iterations``.
+
+        On Ctrl-C, SIGTERM, SIGHUP, a raising callback or a divergence, the last completed iteration
+        is written to ``checkpoints/last.pt`` (with a run directory) and the exception propagates.
+        """
+        if total_steps is not None:
+            self.total_steps = total_steps
+        keep = self.run_dir is not None
+        if keep:
+            self._take_snapshot()
+        restore = self._install_signal_handlers()
+        done_here = 0
+        try:
+            self.callbacks.on_training_start(self)
+            while self.iteration < self.num_iterations:
+                if stop_after_iterations is not None and done_here >= stop_after_iterations:
+                    break
+                stats = self.iterate()
+                done_here += 1
+                if keep:
+                    self._take_snapshot()  # the iteration is complete: this is what an interruption keeps
+                self.callbacks.on_iteration_end(self, stats)
+            if keep:
+                self.save()
+            self.callbacks.on_training_end(self)
+        except BaseException:
+            if keep and self._snapshot is not None:
+                self._critical += 1
+                try:
+                    path = save_checkpoint(self._snapshot, checkpoint_path(self.run_dir))
+                finally:
+                    self._critical -= 1
+                self.callbacks.on_checkpoint(self, path)
+            raise
+        finally:
+            restore()
+            self._close_own()
+        return {"global_step": self.global_step, "iterations": self.iteration, "wall_time": self.wall_time}
+
+    def _take_snapshot(self) -> None:
+        self._critical += 1
+        try:
+            self._snapshot = copy.deepcopy(self.state_dict())
+        finally:
+            self._critical -= 1
+        self._raise_pending()
+
+    def _close_own(self) -> None:
+        for cb in self.own_callbacks:
+            close = getattr(cb, "close", None)
+            if close is not None and not isinstance(cb, MetricLogging):
+                close()
+
+    # ------------------------------------------------------------------ signals
+    def _install_signal_handlers(self) -> Callable[[], None]:
+        """SIGTERM / SIGHUP raise :class:`TrainingInterrupted` (Ctrl-C raises KeyboardInterrupt already).
+
+        While a checkpoint or snapshot is being written the signal waits until it is complete, so
+        nothing on disk or in memory is ever half written. Only the main thread can own handlers.
+        """
+        if threading.current_thread() is not threading.main_thread():
+            return lambda: None
+        old: dict[int, Any] = {}
+
+        def handler(signum: int, frame: Any) -> None:
+            if self._critical:
+                self._pending_signal = signum
+                return
+            raise TrainingInterrupted(signum) if signum != signal.SIGINT else KeyboardInterrupt()
+
+        for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):
+            if sig is None:
+                continue
+            try:
+                old[sig] = signal.signal(sig, handler)
+            except (ValueError, OSError):  # not allowed here (embedded interpreter): keep the default
+                pass
+
+        def restore() -> None:
+            for sig, h in old.items():
+                signal.signal(sig, h)
+        return restore
+
+    def _raise_pending(self) -> None:
+        if self._pending_signal is not None and not self._critical:
+            signum, self._pending_signal = self._pending_signal, None
+            raise TrainingInterrupted(signum) if signum != signal.SIGINT else KeyboardInterrupt()
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        """The whole training state (checkpoint format 2): recipe, policy spec, learner, runner."""
+        from reciperl.policies import policy_spec
+
+        learner = self.learner
+        return {
+            "recipe": to_dict(self.recipe),
+            "env_id": self.env_id,
+            "seed": self.seed,
+            "policy": policy_spec(learner.observation_space, learner.action_space, learner.image),
+            "learner": learner.state_dict(),
+            "runner": {
+                "rng": {"torch": torch.get_rng_state(), "numpy": _np_state(), "python": _py_state()},
+                "env": self.env.state_dict(),
+                "obs": self.obs.cpu(),
+                "counters": {"global_step": self.global_step, "iteration": self.iteration,
+                             "total_steps": self.total_steps, "wall_time": self.wall_time},
+                "episode_stats": self.episode_stats.state_dict(),
+            },
+            "version": _version(),
+        }
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        self.learner.load_state_dict(sd["learner"])
+        rs = sd["runner"]
+        c = rs["counters"]
+        self.global_step, self.iteration = c["global_step"], c["iteration"]
+        self.total_steps, self.wall_time = c["total_steps"], c["wall_time"]
+        self.episode_stats.load_state_dict(rs["episode_stats"])
+        if self.env.load_state_dict(rs["env"]):
+            self.obs = rs["obs"].to(self.learner.device)
+        else:
+            self.obs = self.env.reset(seed=self.seed + self.iteration)
+        torch.set_rng_state(rs["rng"]["torch"])
+        _np_restore(rs["rng"]["numpy"])
+        _py_restore(rs["rng"]["python"])
+
+    def save(self, path: str | Path | None = None) -> Path:
+        """Write the current state (``checkpoints/last.pt`` of the run directory by default)."""
+        if path is None:
+            if self.run_dir is None:
+                raise ValueError("no run directory: pass a path to save()")
+            path = checkpoint_path(self.run_dir)
+        self._critical += 1
+        try:
+            out = save_checkpoint(self.state_dict(), path)
+        finally:
+            self._critical -= 1
+        self.callbacks.on_checkpoint(self, out)
+        self._raise_pending()
+        return out
 
 
-class Trainer:
-    """Trains one recipe on one environment; the object every CLI command and API call uses."""
+class Trainer(Runner):
+    """Trains one recipe on one environment: the runner over one learner, built from a recipe and an env spec.
+
+    ``env`` is a Gymnasium id, a ``gym.Env`` instance, a ``gym.Env`` factory, or a ``num_envs ->
+    VecEnv`` factory marked ``__reciperl_vec__ = True`` (see :mod:`reciperl.envs.vector`).
+    ``progress``: a bar on a terminal, a line every few seconds elsewhere. ``callbacks`` run after
+    the trainer's own. It seeds the global RNGs and sets the torch thread count from the recipe
+    (``train.torch_threads``), as a whole training process should; the learner does neither.
+    """
 
     def __init__(
         self,
@@ -89,318 +355,74 @@ class Trainer:
         run_dir: str | Path | None = None,
         progress: bool = False,
         env_id: str | None = None,
+        callbacks: Iterable[Callback] = (),
     ) -> None:
-        self.recipe = recipe
-        self.seed = seed
-        self.env_id = env_id or _env_name(env)
-        self.run_dir = Path(run_dir) if run_dir is not None else None
-        self.progress = progress
         r = recipe
         torch.set_num_threads(r.train.torch_threads)
-        self.device = torch.device(r.train.device)
         _seed_everything(seed)
-        self.make_env = env_factory(env, device=r.train.device)
-        self.env = self.make_env(r.rollout.num_envs)
-        obs_space = self.env.single_observation_space
+        env_id = env_id or _env_name(env)
+        make_env = env_factory(env, device=r.train.device)
+        vec = make_env(r.rollout.num_envs)
+        obs_space = vec.single_observation_space
         if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
-            raise ValueError(f"{self.env_id}: observations of shape {obs_space.shape} need a flat (1-D) Box for the MLP policy")
-        self.obs_shape = obs_space.shape
-        self.dist = make_distribution(self.env.single_action_space)
-        image = image_block(self.env, r.network.cnn_block) if r.network.encoder == "cnn" else None
-        self.model = ActorCritic(obs_space.shape[0], self.dist, r.network, r.noise, r.code_level, image).to(self.device)
-        joint = r.value.optimizer == "joint"
-        natural = r.trust_region.kind in ("natural", "trpo")
-        policy_flat = FlatParameters(self.model.policy_parameters())
-        value_flat = FlatParameters(self.model.value_parameters())
-        pol_params = [policy_flat.param, value_flat.param] if joint else [policy_flat.param]
-        self.state = UpdateState(
-            optimizer=None if natural else make_optimizer(r.optimizer.kind, pol_params, r.lr.lr, r.optimizer.eps, r.optimizer.momentum, r.optimizer.alpha),
-            value_optimizer=None if joint else make_optimizer("adam", [value_flat.param], r.value.lr, 1e-8),
-            policy_flat=policy_flat,
-            value_flat=value_flat,
-            kl_beta=AdaptiveKLBeta(r.objective.kl_beta, r.objective.kl_target, r.objective.kl_beta_factor) if r.objective.kind == "kl_penalty" else None,
-            kl_lr=KLAdaptiveLR(r.lr.kl_variant, r.lr.kl_target) if r.lr.schedule == "kl_adaptive" else None,
-            early_stop=KLEarlyStop(r.trust_region.target_kl, r.trust_region.scope, r.trust_region.threshold) if r.trust_region.kind == "early_stop" else None,
-        )
-        # each trainer owns its sampling/shuffling RNG, so trainers in one process never interfere
-        self.generator = torch.Generator(device=self.device)
-        self.generator.manual_seed(seed)
-        self.state.generator = self.generator
-        self.reward_scaler = RewardScaler(r.rollout.num_envs, r.rollout.gamma, r.code_level.reward_clip).to(self.device) if r.code_level.reward_scale else None
-        T, N = r.rollout.steps_per_env, r.rollout.num_envs
-        self.storage = Rollout.allocate(T, N, self.obs_shape, self.dist.action_shape, self.dist.param_dim, self.dist.discrete, self.device)
-        self.obs = self.env.reset(seed=seed)
-        self.global_step = 0
-        self.iteration = 0
-        self.episodes = 0
-        self.recent_returns: deque[float] = deque(maxlen=100)
-        self.recent_lengths: deque[float] = deque(maxlen=100)
-        self.recent_metrics: dict[str, deque[float]] = {}  # env-reported per-episode metrics
-        self.total_steps = r.train.total_steps
-        self.wall_time = 0.0
-        self.last_eval: dict[str, Any] | None = None
-        self.logger: MetricLogger | None = None
+            raise ValueError(f"{env_id}: observations of shape {obs_space.shape} need a flat (1-D) Box for the MLP policy")
+        image = image_block(vec, r.network.cnn_block) if r.network.encoder == "cnn" else None
+        learner = Learner(r, obs_space, vec.single_action_space, r.rollout.num_envs, device=r.train.device,
+                          seed=seed, image=image, name=env_id)
+        own: list[Callback] = [PeriodicEvaluation(r.train.eval_every)]
+        self.metric_logging = MetricLogging(run_dir) if run_dir is not None else None
+        if self.metric_logging is not None:
+            own.append(self.metric_logging)
+        own.append(PeriodicCheckpoint(r.train.checkpoint_every))
+        if progress:
+            own.append(Progress())
+        super().__init__(vec, learner, make_env=make_env, callbacks=callbacks, total_steps=r.train.total_steps,
+                         seed=seed, run_dir=run_dir, env_id=env_id, eval_episodes=r.train.eval_episodes, own_callbacks=own)
 
-    # ------------------------------------------------------------------ schedules
+    # the learner's pieces under their old names (tests, benchmarks and scripts use them)
     @property
-    def batch_size(self) -> int:
-        return self.recipe.rollout.num_envs * self.recipe.rollout.steps_per_env
+    def dist(self):  # noqa: ANN201
+        return self.learner.dist
 
     @property
-    def num_iterations(self) -> int:
-        return math.ceil(self.total_steps / self.batch_size)
+    def state(self):  # noqa: ANN201 - the learner's UpdateState
+        return self.learner.state
 
-    def _apply_schedules(self) -> float:
-        """Per-iteration schedules, from the fraction of the planned iterations already done."""
-        r = self.recipe
-        progress = self.iteration / max(1, self.num_iterations)
-        lr = r.lr.lr
-        if r.lr.schedule == "linear":
-            lr = linear_schedule(r.lr.lr, r.lr.final, progress)
-            if self.state.optimizer is not None:
-                set_lr(self.state.optimizer, lr)
-            if r.lr.anneal_value and self.state.value_optimizer is not None:
-                set_lr(self.state.value_optimizer, linear_schedule(r.value.lr, 0.0, progress))
-        if r.noise.std_mode == "annealed" and self.dist.discrete is False:
-            std = annealed_std(progress, r.noise.std_init, r.noise.std_final)
-            self.model.log_std.fill_(math.log(std))
-        if self.state.optimizer is not None:
-            lr = self.state.optimizer.param_groups[0]["lr"]
-        return lr
+    @property
+    def storage(self) -> Rollout:
+        return self.learner.storage
 
-    # ------------------------------------------------------------------ collection
-    @torch.no_grad()
-    def collect(self) -> Rollout:
-        """Step the envs for one rollout; only the actor runs per step.
+    @property
+    def generator(self) -> torch.Generator:
+        return self.learner.generator
 
-        Behaviour log-probs, distribution parameters and values are computed afterwards in one
-        batched forward: the policy does not change during collection, so this is the same
-        quantity, and with observation standardisation it is sipga's re-normalisation with
-        end-of-rollout statistics (importance ratios then start at exactly 1).
-        """
-        s, m, dist = self.storage, self.model, self.dist
-        obs_norm = m.obs_norm is not None
-        final_idx: list[tuple[int, Tensor]] = []
-        obs = self.obs
-        T, N = self.recipe.rollout.steps_per_env, self.recipe.rollout.num_envs
-        # per-step tensors are gathered in lists and stacked once into storage (one copy per field
-        # per rollout instead of an indexed write per field per step)
-        obs_l, act_l, rew_l, term_l, trunc_l = [], [], [], [], []
-        sample = m.rollout_sampler(self.generator)
-        for t in range(T):
-            if obs_norm:
-                m.update_normalizer(obs)
-            a = sample(obs)
-            obs_l.append(obs)
-            act_l.append(a)
-            obs, rew, term, trunc, info = self.env.step(a)
-            if self.reward_scaler is not None:
-                rew = self.reward_scaler(rew, term | trunc)
-            rew_l.append(rew)
-            term_l.append(term)
-            trunc_l.append(trunc)
-            if "final_obs" in info:  # some episode ended at this step
-                s.final_obs[t] = info["final_obs"]
-                if trunc.any():
-                    final_idx.append((t, trunc.nonzero().squeeze(-1)))
-                d = info["done"].cpu()
-                rets = info["episode_return"].cpu()[d].tolist()
-                self.recent_returns.extend(rets)
-                self.recent_lengths.extend(info["episode_length"].cpu()[d].tolist())
-                self.episodes += len(rets)
-                for k, v in info.get("episode_metrics", {}).items():
-                    self.recent_metrics.setdefault(k, deque(maxlen=100)).extend(v.cpu()[d].tolist())
-        self.obs = obs
-        for buf, xs in ((s.obs, obs_l), (s.actions, act_l), (s.rewards, rew_l), (s.terminated, term_l), (s.truncated, trunc_l)):
-            torch.stack(xs, out=buf)
-        # one finiteness check per rollout (not per step): nothing from a bad rollout is learned
-        if not (torch.isfinite(s.obs).all() and torch.isfinite(obs).all()):
-            raise DivergenceError(f"{self.env_id} returned a NaN/inf observation before step {self.global_step + T * N}; check the environment")
-        if not torch.isfinite(s.rewards).all():
-            raise DivergenceError(f"{self.env_id} returned a NaN/inf reward before step {self.global_step + T * N}; check the environment")
-        flat = s.obs.reshape(T * N, *self.obs_shape)
-        params, v = m(flat)
-        s.dist_params.copy_(params.reshape(s.dist_params.shape))
-        s.logp.copy_(dist.log_prob(params, s.actions.reshape(T * N, *dist.action_shape)).reshape(T, N))
-        s.values.copy_(v.reshape(T, N))
-        s.next_values[:-1] = s.values[1:]
-        s.next_values[-1] = m.value(obs)
-        for t, idx in final_idx:
-            s.next_values[t, idx] = m.value(s.final_obs[t, idx])
-        self.global_step += self.batch_size
-        return s
+    @property
+    def reward_scaler(self):  # noqa: ANN201
+        return self.learner.reward_scaler
 
-    def estimate(self, s: Rollout) -> Batch:
-        r = self.recipe
-        nv, term = apply_truncation(r.advantage.truncation, s.values, s.next_values, s.terminated, s.truncated)
-        dones = s.terminated | s.truncated
-        adv, ret = estimate(
-            r.advantage.kind, s.rewards, s.values, nv, term, dones, r.rollout.gamma, r.advantage.lam,
-            r.advantage.rho_bar, r.advantage.c_bar, r.advantage.baseline,
-        )
-        B = self.batch_size
-        return Batch(
-            obs=s.obs.reshape(B, *self.obs_shape),
-            actions=s.actions.reshape(B, *self.dist.action_shape),
-            logp=s.logp.reshape(B),
-            dist_params=s.dist_params.reshape(B, -1),
-            values=s.values.reshape(B),
-            advantages=adv.reshape(B),
-            returns=ret.reshape(B),
-        )
+    @property
+    def logger(self):  # noqa: ANN201 - the run's MetricLogger (None without a run directory or after close)
+        return self.metric_logging.logger if self.metric_logging is not None else None
 
-    def iterate(self) -> dict[str, float]:
-        """One policy iteration; returns its metrics."""
-        t0 = time.perf_counter()
-        lr = self._apply_schedules()
-        rollout = self.collect()
-        t1 = time.perf_counter()
-        batch = self.estimate(rollout)
-        stats = update(self.model, batch, self.recipe, self.state)
-        t2 = time.perf_counter()
-        self.iteration += 1
-        self.wall_time += t2 - t0
-        stats["charts/learning_rate"] = lr
-        stats["charts/sps"] = self.batch_size / (t2 - t0)
-        stats["time/rollout_s"] = t1 - t0
-        stats["time/update_s"] = t2 - t1
-        if self.recent_returns:
-            stats["charts/episodic_return"] = float(np.mean(self.recent_returns))
-            stats["charts/episodic_length"] = float(np.mean(self.recent_lengths))
-        for k, v in self.recent_metrics.items():
-            if v:
-                stats[k] = float(np.mean(v))
-        if self.recipe.noise.std_mode != "learned" or not self.dist.discrete:
-            if not self.dist.discrete:
-                stats["charts/action_std"] = float(self.model.log_std.detach().exp().mean())
-        return stats
-
-    # ------------------------------------------------------------------ evaluation
-    def evaluate(self, episodes: int | None = None, seed: int | None = None) -> dict[str, Any]:
-        episodes = episodes or self.recipe.train.eval_episodes
-        seed = self.seed + 1_000_003 if seed is None else seed
-        n = min(episodes, 8)
-        env = self.make_env(n)
-        try:
-            return evaluate_policy(self.model, env, episodes, seed)
-        finally:
-            env.close()
-
-    # ------------------------------------------------------------------ the loop
-    def learn(self, total_steps: int | None = None, stop_after_iterations: int | None = None) -> dict[str, Any]:
-        """Train until ``total_steps`` (the schedules' horizon) or after ``stop_after_iterations``."""
-        if total_steps is not None:
-            self.total_steps = total_steps
-        r = self.recipe
-        if self.run_dir is not None and self.logger is None:
-            self.logger = MetricLogger(self.run_dir)
-            self.logger.truncate_after(self.global_step)
-        bar = None
-        if self.progress:
-            from tqdm import tqdm
-
-            bar = tqdm(total=self.num_iterations * self.batch_size, initial=self.global_step, unit="step", dynamic_ncols=True)
-        done_here = 0
-        try:
-            while self.iteration < self.num_iterations:
-                if stop_after_iterations is not None and done_here >= stop_after_iterations:
-                    break
-                stats = self.iterate()
-                done_here += 1
-                last = self.iteration == self.num_iterations
-                if r.train.eval_every and self.iteration % r.train.eval_every == 0 and not last:
-                    ev = self.evaluate()
-                    stats["eval/mean_return"] = ev["mean_return"]
-                    stats["eval/std_return"] = ev["std_return"]
-                    stats.update({f"eval/{k}": v for k, v in ev["metrics"].items()})
-                if self.logger is not None:
-                    self.logger.log(self.global_step, stats)
-                if r.train.checkpoint_every and self.iteration % r.train.checkpoint_every == 0:
-                    self.save()
-                if bar is not None:
-                    bar.update(self.batch_size)
-                    bar.set_postfix(sps=f"{stats['charts/sps']:.0f}", ret=f"{stats.get('charts/episodic_return', float('nan')):.1f}")
-        except KeyboardInterrupt:
-            # a Ctrl-C leaves a resumable checkpoint of the last completed iteration
-            if self.run_dir is not None:
-                self.save()
-            raise
-        except DivergenceError:
-            # keep the last good checkpoint untouched: nothing is saved from the diverged state
-            raise
-        finally:
-            if bar is not None:
-                bar.close()
-        if self.run_dir is not None:
-            self.save()
-        return {"global_step": self.global_step, "iterations": self.iteration, "wall_time": self.wall_time}
-
-    # ------------------------------------------------------------------ checkpoints
-    def state_dict(self) -> dict[str, Any]:
-        st = self.state
-        return {
-            "recipe": to_dict(self.recipe),
-            "env_id": self.env_id,
-            "seed": self.seed,
-            "model": self.model.state_dict(),
-            "optimizer": st.optimizer.state_dict() if st.optimizer is not None else None,
-            "value_optimizer": st.value_optimizer.state_dict() if st.value_optimizer is not None else None,
-            "kl_beta": st.kl_beta.state_dict() if st.kl_beta is not None else None,
-            "reward_scaler": self.reward_scaler.state_dict() if self.reward_scaler is not None else None,
-            "rng": {"generator": self.generator.get_state(), "torch": torch.get_rng_state(), "numpy": _np_state(), "python": _py_state()},
-            "env": self.env.state_dict(),
-            "obs": self.obs.cpu(),
-            "counters": {"global_step": self.global_step, "iteration": self.iteration, "episodes": self.episodes,
-                         "total_steps": self.total_steps, "wall_time": self.wall_time},
-            "recent": {"returns": list(self.recent_returns), "lengths": list(self.recent_lengths),
-                       "metrics": {k: list(v) for k, v in self.recent_metrics.items()}},
-            "version": _version(),
-        }
-
-    def load_state_dict(self, sd: dict[str, Any]) -> None:
-        st = self.state
-        self.model.load_state_dict(sd["model"])
-        if st.optimizer is not None and sd["optimizer"] is not None:
-            st.optimizer.load_state_dict(sd["optimizer"])
-        if st.value_optimizer is not None and sd["value_optimizer"] is not None:
-            st.value_optimizer.load_state_dict(sd["value_optimizer"])
-        if st.kl_beta is not None and sd["kl_beta"] is not None:
-            st.kl_beta.load_state_dict(sd["kl_beta"])
-        if self.reward_scaler is not None and sd["reward_scaler"] is not None:
-            self.reward_scaler.load_state_dict(sd["reward_scaler"])
-        c = sd["counters"]
-        self.global_step, self.iteration, self.episodes = c["global_step"], c["iteration"], c["episodes"]
-        self.total_steps, self.wall_time = c["total_steps"], c["wall_time"]
-        self.recent_returns.clear(); self.recent_returns.extend(sd["recent"]["returns"])  # noqa: E702
-        self.recent_lengths.clear(); self.recent_lengths.extend(sd["recent"]["lengths"])  # noqa: E702
-        self.recent_metrics = {k: deque(v, maxlen=100) for k, v in sd["recent"].get("metrics", {}).items()}
-        if self.env.load_state_dict(sd["env"]):
-            self.obs = sd["obs"].to(self.device)
-        else:
-            self.obs = self.env.reset(seed=self.seed + self.iteration)
-        self.generator.set_state(sd["rng"]["generator"])
-        torch.set_rng_state(sd["rng"]["torch"])
-        _np_restore(sd["rng"]["numpy"])
-        _py_restore(sd["rng"]["python"])
-
-    def save(self, path: str | Path | None = None) -> Path:
-        if path is None:
-            if self.run_dir is None:
-                raise ValueError("no run directory: pass a path to save()")
-            path = checkpoint_path(self.run_dir)
-        return save_checkpoint(self.state_dict(), path)
+    def close_logger(self) -> None:
+        if self.metric_logging is not None:
+            self.metric_logging.close()
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, run_dir: str | Path | None = None, progress: bool = False,
-                        env: str | Callable[..., Any] | None = None) -> "Trainer":
+                        env: str | Callable[..., Any] | None = None, callbacks: Iterable[Callback] = ()) -> "Trainer":
+        from reciperl.io.checkpoint import CheckpointError
+
         sd = load_checkpoint(path)
         try:
             recipe = from_dict(sd["recipe"])
-            trainer = cls(recipe, env or sd["env_id"], seed=sd["seed"], run_dir=run_dir, progress=progress, env_id=sd["env_id"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"checkpoint {path} holds a recipe this reciperl cannot read ({e})") from None
+        trainer = cls(recipe, env or sd["env_id"], seed=sd["seed"], run_dir=run_dir, progress=progress,
+                      env_id=sd["env_id"], callbacks=callbacks)
+        try:
             trainer.load_state_dict(sd)
-        except (KeyError, TypeError, RuntimeError) as e:
-            from reciperl.io.checkpoint import CheckpointError
-
+        except (KeyError, TypeError, RuntimeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} does not match this reciperl's training state ({e})") from None
         return trainer
 

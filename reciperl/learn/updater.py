@@ -18,16 +18,11 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from reciperl.learn.callbacks import CallbackList, OptimizerStep
 from reciperl.learn.storage import Batch
 from reciperl.nn.actor_critic import ActorCritic
 from reciperl.nn.flat import FlatParameters
-from reciperl.objectives.policy import (
-    AdaptiveKLBeta,
-    clipped_surrogate_loss,
-    iwpg_loss,
-    kl_penalty_loss,
-    vanilla_pg_loss,
-)
+from reciperl.objectives.policy import SURROGATES, AdaptiveKLBeta, SurrogateInputs
 from reciperl.objectives.value import value_loss
 from reciperl.optim.grad_clip import clip_gradients
 from reciperl.optim.schedules import KLAdaptiveLR, get_lr, set_lr
@@ -77,8 +72,14 @@ def _check_finite(name: str, x: Tensor) -> None:
         )
 
 
-def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> dict[str, float]:
-    """Optimise policy (and value) on one batch; returns the iteration's loss / KL statistics."""
+def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbacks: CallbackList | None = None,
+           learner: Any = None) -> dict[str, float]:
+    """Optimise policy (and value) on one batch; returns the iteration's loss / KL statistics.
+
+    ``callbacks`` get :meth:`~reciperl.learn.callbacks.Callback.on_optimizer_step` after every
+    optimiser step (policy or joint, separate value, natural-gradient), with ``learner`` in the event.
+    """
+    cbs = callbacks if callbacks is not None and callbacks.has("on_optimizer_step") else None
     dist = model.dist
     code, obj, tr = r.code_level, r.objective, r.trust_region
     adv = batch.advantages
@@ -89,12 +90,12 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> dict
     stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
 
     if tr.kind in ("natural", "trpo"):
-        stats.update(_natural_step(model, batch, adv, r))
+        stats.update(_natural_step(model, batch, adv, r, cbs, learner))
     else:
-        stats.update(_gradient_epochs(model, batch, adv, r, st))
+        stats.update(_gradient_epochs(model, batch, adv, r, st, cbs, learner))
 
     if not joint:
-        stats["value"] = _value_update(model, batch, r, st)
+        stats["value"] = _value_update(model, batch, r, st, cbs, learner)
 
     with torch.no_grad():
         params_new = model.dist_params(batch.obs)
@@ -110,7 +111,7 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> dict
     out["losses/grad_norm"] = sum(stats["grad_norm"]) / len(stats["grad_norm"]) if stats["grad_norm"] else float("nan")
     var_y = batch.returns.var()
     out["losses/explained_variance"] = float(1 - (batch.returns - batch.values).var() / var_y) if var_y > 0 else float("nan")
-    for k in ("early_stopped", "epochs_done", "kl_beta"):
+    for k in ("early_stopped", "epochs_done", "optimizer_steps", "kl_beta"):
         if k in stats:
             out[f"trust_region/{k}"] = float(stats[k][0])  # type: ignore[arg-type]
     for k in ("cg_residual", "step_size", "accepted", "backtracks", "surrogate_improvement"):
@@ -119,37 +120,38 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> dict
     return out
 
 
-def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, st: UpdateState) -> dict[str, Any]:
+def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, st: UpdateState,
+                     cbs: CallbackList | None = None, learner: Any = None) -> dict[str, Any]:
     """Epochs over shuffled minibatches of the first-order objectives (REINFORCE, IWPG, PPO, KL-penalty).
 
-    Per-minibatch statistics stay tensors until the end of the iteration: converting each to a
-    Python float costs more than the arithmetic on networks this small.
+    The minibatch-scope KL hooks act on the KL of this minibatch's forward pass, *before* its step,
+    as their anchors do: rsl_rl's adaptive rate sets the rate this step uses, and SB3's early stop
+    skips the step that would exceed the target. Per-minibatch statistics stay tensors until the
+    end of the iteration: converting each to a Python float costs more than the arithmetic on
+    networks this small.
     """
     dist, code, obj, tr = model.dist, r.code_level, r.objective, r.trust_region
     joint = r.value.optimizer == "joint"
+    surrogate = SURROGATES[obj.kind]
     n = len(batch)
     size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
     # the flat buffers when present: one tensor each instead of one per layer
     clip_policy = [st.policy_flat.param] if st.policy_flat is not None else model.policy_parameters()
-    clip_value = None
-    if joint:
-        clip_value = [st.value_flat.param] if st.value_flat is not None else model.value_parameters()
+    clip_value = ([st.value_flat.param] if st.value_flat is not None else model.value_parameters()) if joint else None
     clip_modules = model.policy_modules() + (model.value_modules() if joint else [])
+    kl_lr_mb = st.kl_lr is not None and st.kl_lr.scope == "minibatch"
+    stop_mb = st.early_stop is not None and st.early_stop.scope == "minibatch"
     pols, vals, ents, kls, clips, gns = [], [], [], [], [], []
-    stopped = False
+    stopped, epochs_done, steps = False, 0, 0
     perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
-    epochs_done = 0
-    for _epoch in range(r.update.epochs):
+    for epoch in range(r.update.epochs):
         perm = perm_once if perm_once is not None else torch.randperm(n, generator=st.generator)
         epoch_kls: list[Tensor] = []
         shuffled = batch.index(perm)  # one gather per epoch; minibatches are then contiguous views
         for start in range(0, n, size):
             mb = shuffled.slice(start, start + size)
             a = standardize(mb.advantages, code.adv_norm_mean) if code.adv_norm == "minibatch" else mb.advantages
-            if joint:
-                params, v = model(mb.obs)
-            else:
-                params, v = model.dist_params(mb.obs), None
+            params, v = model(mb.obs) if joint else (model.dist_params(mb.obs), None)
             if code.entropy_coef > 0:
                 logp, entropy = dist.log_prob_entropy(params, mb.actions)
                 entropy = entropy.mean()
@@ -157,15 +159,15 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
                 logp = dist.log_prob(params, mb.actions)
                 with torch.no_grad():
                     entropy = dist.entropy(params.detach()).mean()
-            if obj.kind == "vanilla":
-                pg = vanilla_pg_loss(logp, a)
-            elif obj.kind == "iwpg":
-                pg = iwpg_loss(logp, mb.logp, a)
-            elif obj.kind == "clip":
-                pg, clipfrac = clipped_surrogate_loss(logp, mb.logp, a, obj.clip_eps)
-                clips.append(clipfrac)
-            else:  # kl_penalty
-                pg = kl_penalty_loss(logp, mb.logp, a, dist.kl(mb.dist_params, params).mean(), st.kl_beta.beta)
+            with torch.no_grad():
+                approx_kl = k3_kl(mb.logp, logp.detach()).mean()  # SB3/CleanRL's approx_kl, for logs
+                if kl_lr_mb:  # rsl_rl: this minibatch's analytic KL sets the rate of its own step
+                    set_lr(st.optimizer, st.kl_lr.step(float(dist.kl(mb.dist_params, params.detach()).mean()), get_lr(st.optimizer)))
+                if stop_mb and st.early_stop.should_stop(_kl_for_stop(model, mb, params.detach(), approx_kl, tr), "minibatch"):
+                    stopped = True  # SB3: the step that would exceed the target is not taken
+                    break
+            pg, clipfrac = surrogate(SurrogateInputs(logp, mb.logp, a, lambda: dist.kl(mb.dist_params, params).mean(),
+                                                     obj.clip_eps, st.kl_beta.beta if st.kl_beta is not None else 0.0))
             loss = pg - code.entropy_coef * entropy if code.entropy_coef > 0 else pg
             if joint:
                 vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
@@ -173,25 +175,28 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
                 vals.append(vl.detach())
             st.zero_grad("joint")
             loss.backward()
-            gns.append(clip_gradients(code.grad_clip_scope, code.grad_clip, clip_policy, clip_value, clip_modules))
+            grads = _gradients(st, joint) if cbs is not None and cbs.wants_gradients else None  # before clipping
+            gn = clip_gradients(code.grad_clip_scope, code.grad_clip, clip_policy, clip_value, clip_modules)
             st.optimizer.step()
-            with torch.no_grad():
-                logp_d = logp.detach()
-                approx_kl = k3_kl(mb.logp, logp_d).mean()  # SB3/CleanRL's approx_kl, for logs
-                epoch_kls.append(approx_kl)
-                pols.append(pg.detach())
-                ents.append(entropy.detach())
-                # per-minibatch KL hooks: rsl_rl's adaptive LR (analytic KL) and SB3's early stop
-                if st.kl_lr is not None and st.kl_lr.scope == "minibatch":
-                    kl_now = float(dist.kl(mb.dist_params, params.detach()).mean())
-                    set_lr(st.optimizer, st.kl_lr.step(kl_now, get_lr(st.optimizer)))
-                if st.early_stop is not None:
-                    if st.early_stop.scope == "minibatch":
-                        stopped = st.early_stop.should_stop(_kl_for_stop(model, mb, params.detach(), logp_d, tr), "minibatch")
-                    elif st.early_stop.scope == "step":
-                        stopped = st.early_stop.should_stop(_full_kl(model, batch, tr), "step")
-            if stopped:
-                break
+            gns.append(gn)
+            epoch_kls.append(approx_kl)
+            pols.append(pg.detach())
+            ents.append(entropy.detach())
+            if clipfrac is not None:
+                clips.append(clipfrac)
+            if cbs is not None:
+                step_stats = {"policy": pg.detach(), "entropy": entropy.detach(), "approx_kl": approx_kl, "grad_norm": torch.as_tensor(gn)}
+                if joint:
+                    step_stats["value"] = vals[-1]
+                if clipfrac is not None:
+                    step_stats["clipfrac"] = clipfrac
+                cbs.on_optimizer_step(OptimizerStep(learner, model, mb, "policy", epoch, steps, step_stats, grads))
+            steps += 1
+            if st.early_stop is not None and st.early_stop.scope == "step":  # sipga's ESC: full-batch KL after the step
+                with torch.no_grad():
+                    stopped = st.early_stop.should_stop(_full_kl(model, batch, tr), "step")
+                if stopped:
+                    break
         kls.extend(epoch_kls)
         epochs_done += 1
         if epoch_kls and not stopped:
@@ -209,12 +214,21 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
     mean = lambda xs: [float(torch.stack(xs).mean())] if xs else []  # noqa: E731
     return {"policy": mean(pols), "value": mean(vals), "entropy": mean(ents), "approx_kl": mean(kls),
             "clipfrac": mean(clips), "grad_norm": [sum(gns) / len(gns)] if gns else [],
-            "early_stopped": [1.0 if stopped else 0.0], "epochs_done": [float(epochs_done)]}
+            "early_stopped": [1.0 if stopped else 0.0], "epochs_done": [float(epochs_done)],
+            "optimizer_steps": [float(steps)]}
 
 
-def _kl_for_stop(model: ActorCritic, mb: Batch, params: Tensor, logp: Tensor, tr: Any) -> float:
+def _gradients(st: UpdateState, joint: bool) -> dict[str, Tensor]:
+    """Copies of the flat gradients (before clipping), for callbacks that asked for them."""
+    out = {"policy": st.policy_flat.grad.clone()} if st.policy_flat is not None else {}
+    if st.value_flat is not None:
+        out["value"] = st.value_flat.grad.clone()
+    return out
+
+
+def _kl_for_stop(model: ActorCritic, mb: Batch, params: Tensor, k3: Tensor, tr: Any) -> float:
     if tr.kl_estimator == "k3":
-        return float(k3_kl(mb.logp, logp).mean())
+        return float(k3)
     return float(model.dist.kl(mb.dist_params, params).mean())
 
 
@@ -226,7 +240,8 @@ def _full_kl(model: ActorCritic, batch: Batch, tr: Any) -> float:
     return float(model.dist.kl(batch.dist_params, params).mean())
 
 
-def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe) -> dict[str, Any]:
+def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, cbs: CallbackList | None = None,
+                  learner: Any = None) -> dict[str, Any]:
     """NPG / TRPO on the full batch (Kakade 2001; Schulman et al. 2015)."""
     dist, tr = model.dist, r.trust_region
     ent = r.code_level.entropy_coef
@@ -244,8 +259,9 @@ def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe) -> d
     def kl_fvp() -> Tensor:
         return dist.kl(batch.dist_params[sub], model.dist_params(batch.obs[sub])).mean()
 
+    params_list = [p for p in model.policy_parameters() if p.requires_grad]
     res = natural_gradient_step(
-        [p for p in model.policy_parameters() if p.requires_grad], surrogate, kl, tr.delta,
+        params_list, surrogate, kl, tr.delta,
         cg_iters=tr.cg_iters, cg_tol=tr.cg_tol, damping=tr.damping, fvp_kl_fn=kl_fvp,
         line_search=tr.kind == "trpo", max_backtracks=tr.max_backtracks,
         backtrack_ratio=tr.backtrack_ratio, accept_kl_ratio=tr.accept_kl_ratio,
@@ -257,17 +273,24 @@ def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe) -> d
         entropy = float(dist.entropy(params).mean())
     out: dict[str, Any] = {"policy": [pg], "entropy": [entropy], "approx_kl": [res.get("kl", float("nan"))],
                            "grad_norm": [res.get("grad_norm", float("nan"))]}
+    if cbs is not None:
+        # the natural step's gradient is the surrogate's (computed inside the step, never clipped)
+        st_stats = {k: torch.as_tensor(float(v)) for k, v in res.items()}
+        st_stats.update(policy=torch.as_tensor(pg), entropy=torch.as_tensor(entropy))
+        cbs.on_optimizer_step(OptimizerStep(learner, model, batch, "natural", 0, 0, st_stats, None))
     out.update({k: res[k] for k in ("cg_residual", "step_size", "accepted", "backtracks", "surrogate_improvement") if k in res})
     return out
 
 
-def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) -> list[float]:
+def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, cbs: CallbackList | None = None,
+                  learner: Any = None) -> list[float]:
     """The separate value optimiser: epochs x minibatches of the value loss (sipga: Adam, 5 x 16)."""
     vc = r.value
     n = len(batch)
     size = math.ceil(n / vc.minibatches)
     losses: list[float] = []
-    for _ in range(vc.epochs):
+    k = 0
+    for epoch in range(vc.epochs):
         perm = torch.randperm(n, generator=st.generator)
         for i in range(0, n, size):
             idx = perm[i : i + size]
@@ -276,9 +299,14 @@ def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState) 
             _check_finite("the value loss", loss)
             st.zero_grad("value")
             loss.backward()
+            grads = _gradients(st, False) if cbs is not None and cbs.wants_gradients else None
+            grads = {"value": grads["value"]} if grads and "value" in grads else grads
             if r.code_level.grad_clip > 0 and r.code_level.grad_clip_scope == "per_module":
                 for m in model.value_modules():
                     torch.nn.utils.clip_grad_norm_(m.parameters(), r.code_level.grad_clip)
             st.value_optimizer.step()
             losses.append(float(loss.detach()))
+            if cbs is not None:
+                cbs.on_optimizer_step(OptimizerStep(learner, model, batch.index(idx), "value", epoch, k, {"value": loss.detach()}, grads))
+            k += 1
     return losses

@@ -7,11 +7,11 @@ through them would silently change the gradient.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Callable, Optional
+
 import torch
 from torch import Tensor
-
-#: Names of the policy objectives a recipe can pick.
-POLICY_OBJECTIVES: tuple[str, ...] = ("vanilla", "iwpg", "clip", "kl_penalty")
 
 
 def _check_same_shape(**tensors: Tensor) -> None:
@@ -136,3 +136,44 @@ class AdaptiveKLBeta:
     def __repr__(self) -> str:
         return (f"AdaptiveKLBeta(beta={self.beta}, target={self.target}, factor={self.factor}, "
                 f"tolerance={self.tolerance})")
+
+
+@dataclass
+class SurrogateInputs:
+    """What one minibatch hands a policy objective (``objective.kind``) in the update loop."""
+
+    logp: Tensor  # log pi_theta(a|s), with graph
+    logp_old: Tensor  # behaviour log-probabilities
+    adv: Tensor  # advantages (standardised when the recipe says so)
+    kl: Callable[[], Tensor]  # differentiable mean analytic KL(pi_old || pi_theta), computed on demand
+    clip_eps: float
+    beta: float  # the adaptive KL coefficient (kind=kl_penalty)
+
+
+def _vanilla(x: SurrogateInputs) -> tuple[Tensor, Optional[Tensor]]:
+    return vanilla_pg_loss(x.logp, x.adv), None
+
+
+def _iwpg(x: SurrogateInputs) -> tuple[Tensor, Optional[Tensor]]:
+    return iwpg_loss(x.logp, x.logp_old, x.adv), None
+
+
+def _clip(x: SurrogateInputs) -> tuple[Tensor, Optional[Tensor]]:
+    return clipped_surrogate_loss(x.logp, x.logp_old, x.adv, x.clip_eps)
+
+
+def _kl_penalty(x: SurrogateInputs) -> tuple[Tensor, Optional[Tensor]]:
+    return kl_penalty_loss(x.logp, x.logp_old, x.adv, x.kl(), x.beta), None
+
+
+#: The policy-objective registry: ``objective.kind`` -> ``inputs -> (loss, clip fraction or None)``.
+#: A new objective is one function here (with its loss above) and its test.
+SURROGATES: dict[str, Callable[[SurrogateInputs], tuple[Tensor, Optional[Tensor]]]] = {
+    "vanilla": _vanilla,
+    "iwpg": _iwpg,
+    "clip": _clip,
+    "kl_penalty": _kl_penalty,
+}
+
+#: Names of the policy objectives a recipe can pick.
+POLICY_OBJECTIVES: tuple[str, ...] = tuple(SURROGATES)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import typing
 from pathlib import Path
 from typing import Any
@@ -121,8 +122,11 @@ def _hints(cls: type) -> dict[str, Any]:
     return _HINTS[cls]
 
 
-def from_dict(d: dict[str, Any] | None, base: Recipe | None = None) -> Recipe:
-    """Build a recipe from a (possibly partial) nested or dotted dict on top of ``base``."""
+def from_dict(d: dict[str, Any] | None, base: Recipe | None = None, check_device_available: bool = True) -> Recipe:
+    """Build a recipe from a (possibly partial) nested or dotted dict on top of ``base``.
+
+    ``check_device_available=False`` accepts a ``train.device`` this machine lacks (see :func:`validate`).
+    """
     base = base or Recipe()
     flat = flatten(d or {})
     valid = leaves(base)
@@ -130,7 +134,7 @@ def from_dict(d: dict[str, Any] | None, base: Recipe | None = None) -> Recipe:
     if unknown:
         k = unknown[0]
         raise RecipeError(f"unknown recipe key '{k}'.{_nearest(k, list(valid))} (`reciperl recipe show NAME` lists every key)")
-    return validate(_replace(base, flat))
+    return validate(_replace(base, flat), check_device_available=check_device_available)
 
 
 def _replace(obj: Any, flat: dict[str, Any], prefix: str = "") -> Any:
@@ -180,20 +184,66 @@ def get(recipe: Recipe, key: str) -> Any:
     return valid[key][0]
 
 
+# a YAML file whose aliases expand to more values than this is refused (an "alias bomb": a few lines of
+# nested anchors that expand to billions of values); real recipe, sweep and space files hold a few hundred
+MAX_YAML_NODES = 100_000
+
+
+def check_yaml_tree(data: Any, where: str, error: type[Exception] = RecipeError) -> None:
+    """Refuse a loaded YAML document that refers to itself (a recursive anchor) or expands too far.
+
+    ``yaml.safe_load`` turns ``a: &x {b: *x}`` into a mapping that contains itself; walking it
+    (flattening, comparing, printing) would recurse forever. ``where`` names the file in the message.
+    """
+    count = 0
+    # iterative depth-first walk; ``path`` holds the ids of the containers from the root to the current one
+    stack: list[tuple[Any, frozenset[int]]] = [(data, frozenset())]
+    while stack:
+        node, path = stack.pop()
+        count += 1
+        if count > MAX_YAML_NODES:
+            raise error(f"{where} expands to more than {MAX_YAML_NODES:,} values through its YAML aliases (*name); "
+                        "write the values out instead of nesting anchors")
+        if isinstance(node, dict):
+            children = [*node.keys(), *node.values()]
+        elif isinstance(node, (list, tuple)):
+            children = list(node)
+        else:
+            continue
+        if id(node) in path:
+            raise error(f"{where} has a recursive YAML anchor: an alias (*name) inside the anchored (&name) value "
+                        "refers back to it; write the value out instead")
+        inner = path | {id(node)}
+        stack.extend((c, inner) for c in children)
+
+
 def read_yaml_mapping(path: str | Path, what: str = "recipe file", error: type[Exception] = RecipeError,
                       expected: str = "a mapping of recipe keys", allow_empty: bool = True) -> dict[str, Any]:
-    """``yaml.safe_load`` a file that must hold a mapping; every failure is one ``error`` naming the file."""
+    """``yaml.safe_load`` a file that must hold a mapping; every failure is one ``error`` naming the file.
+
+    Besides YAML syntax and the top-level type this refuses recursive anchors and alias bombs
+    (:func:`check_yaml_tree`) and documents nested too deeply for the parser.
+    """
     path = Path(path)
     if not path.exists():
         raise error(f"{what} {path} does not exist")
+    if path.is_dir():
+        raise error(f"{what} {path} is a directory, not a YAML file")
     try:
-        data = yaml.safe_load(path.read_text())
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise error(f"{what} {path} cannot be read as text: {e}") from None
+    try:
+        data = yaml.safe_load(text)
     except yaml.YAMLError as e:
         raise error(f"{what} {path} is not valid YAML: {e}") from None
+    except RecursionError:
+        raise error(f"{what} {path} nests its values too deeply to be read; flatten it") from None
     if data is None and allow_empty:
         return {}
     if not isinstance(data, dict):
         raise error(f"{what} {path} must hold {expected}, not {type(data).__name__}")
+    check_yaml_tree(data, f"{what} {path}", error)
     return data
 
 
@@ -215,21 +265,156 @@ def diff(a: Recipe, b: Recipe) -> list[tuple[str, Any, Any]]:
     return [(k, la[k][0], lb[k][0]) for k in la if la[k][0] != lb[k][0] and k not in ("name", "description")]
 
 
-def validate(r: Recipe) -> Recipe:
-    """Value ranges and impossible combinations; raises RecipeError naming the fix."""
+# The range of every numeric leaf: ``key -> (range, note)``. A range is ``">= a"``, ``"> a"`` or an
+# interval ``"in [a, b]"`` / ``"in (a, b)"`` / ``"in [a, b)"`` / ``"in (a, b]"``; the note (may be empty)
+# says why, or what the boundary means. ``validate`` checks each and names the key, the value and the
+# default as the fix. Keys missing here are only checked by the combination rules in ``validate``
+# (``RANGE_BY_COMBINATION``); a test keeps every numeric leaf of the Recipe in one of the two.
+RANGES: dict[str, tuple[str, str]] = {
+    "rollout.num_envs": (">= 1", ""),
+    "rollout.steps_per_env": (">= 1", ""),
+    "rollout.gamma": ("in [0, 1]", ""),
+    "objective.clip_eps": ("> 0", ""),
+    "objective.kl_beta": ("> 0", "the adaptive beta only ever multiplies or divides it, so 0 would stay 0"),
+    "objective.kl_target": ("> 0", ""),
+    "objective.kl_beta_factor": ("> 1", "beta is multiplied by it when KL is too high and divided when too low"),
+    "trust_region.target_kl": ("> 0", ""),
+    "trust_region.threshold": ("> 0", "early stopping fires when KL > threshold x target_kl"),
+    "trust_region.delta": ("> 0", ""),
+    "trust_region.cg_iters": (">= 1", ""),
+    "trust_region.cg_tol": (">= 0", "0 = always run all trust_region.cg_iters"),
+    "trust_region.damping": (">= 0", "a negative damping makes the Fisher matrix indefinite"),
+    "trust_region.fvp_subsample": (">= 1", "1 = every observation"),
+    "trust_region.max_backtracks": (">= 1", ""),
+    "trust_region.backtrack_ratio": ("in (0, 1)", ""),
+    "trust_region.accept_kl_ratio": ("> 0", "a step is accepted when KL <= ratio x trust_region.delta"),
+    "advantage.lam": ("in [0, 1]", ""),
+    "advantage.rho_bar": ("> 0", ""),
+    "advantage.c_bar": ("> 0", ""),
+    "value.coef": (">= 0", "it weights the value loss in the joint loss; a negative one maximises the value error"),
+    "value.clip_eps": ("> 0", ""),
+    "value.huber_delta": ("> 0", ""),
+    "value.lr": ("> 0", ""),
+    "value.epochs": (">= 1", ""),
+    "value.minibatches": (">= 1", ""),
+    "update.epochs": (">= 1", ""),
+    "update.minibatches": (">= 0", "0 = use update.minibatch_size"),
+    "update.minibatch_size": (">= 0", ""),
+    "code_level.obs_norm_clip": (">= 0", "0 = no clip"),
+    "code_level.obs_norm_eps": ("> 0", ""),
+    "code_level.reward_clip": (">= 0", "0 = no clip"),
+    "code_level.grad_clip": (">= 0", "0 = off"),
+    "code_level.entropy_coef": (">= 0", "a negative one penalises exploration"),
+    "noise.std_init": ("> 0", ""),
+    "noise.std_final": ("> 0", ""),
+    "lr.lr": ("> 0", ""),
+    "lr.final": (">= 0", ""),
+    "lr.kl_target": ("> 0", ""),
+    "optimizer.eps": ("> 0", ""),
+    "optimizer.momentum": ("in [0, 1)", "at 1 or more past gradients never fade"),
+    "optimizer.alpha": ("in [0, 1)", "1 freezes RMSprop's squared-gradient average at 0"),
+    "network.hidden_gain": (">= 0", ""),
+    "network.policy_head_gain": (">= 0", ""),
+    "network.value_head_gain": (">= 0", ""),
+    "train.total_steps": (">= 1", ""),
+    "train.eval_every": (">= 0", "0 = only at the end"),
+    "train.eval_episodes": (">= 1", ""),
+    "train.checkpoint_every": (">= 0", "0 = only at the end"),
+    "train.torch_threads": (">= 1", ""),
+}
+# numeric leaves checked only together with another key (finite, and the rule in ``validate``)
+RANGE_BY_COMBINATION = ("noise.log_std_min", "noise.log_std_max")
+
+
+def _in_range(v: float, spec: str) -> bool:
+    if spec.startswith(">="):
+        return v >= float(spec[2:])
+    if spec.startswith(">"):
+        return v > float(spec[1:])
+    lo_s, hi_s = spec[3:].split(",")
+    lo, hi = float(lo_s[1:]), float(hi_s.strip()[:-1])
+    return (v >= lo if lo_s[0] == "[" else v > lo) and (v <= hi if hi_s.strip()[-1] == "]" else v < hi)
+
+
+def _fmt(v: Any) -> str:
+    return repr(v) if isinstance(v, str) else f"{v:g}" if isinstance(v, float) else str(v)
+
+
+def _exp(x: float) -> str:
+    try:
+        return f"{math.exp(x):.3g}"
+    except OverflowError:
+        return "inf"
+
+
+def check_device(device: str, available: bool = True) -> None:
+    """``train.device`` must name a torch training device and (``available``) one this machine has.
+
+    Raises RecipeError naming ``train.device`` and the fix.
+    """
+    if device == "cpu":
+        return
+    import torch
+
+    try:
+        d = torch.device(device)
+    except (RuntimeError, ValueError, TypeError):
+        raise RecipeError(f"train.device={device!r} is not a torch device; use train.device=cpu, or cuda / cuda:0 "
+                          "on a machine with an NVIDIA GPU, or mps on Apple silicon") from None
+    if d.type not in ("cpu", "cuda", "mps", "xpu"):
+        raise RecipeError(f"train.device={device!r} cannot train a policy; use train.device=cpu, cuda or mps")
+    if d.type == "cpu" or not available:
+        return
+    if d.type == "cuda":
+        if not torch.cuda.is_available():
+            raise RecipeError(f"train.device={device!r} is not available: this torch ({torch.__version__}) sees no CUDA GPU; "
+                              "use train.device=cpu")
+        n = torch.cuda.device_count()
+        if d.index is not None and d.index >= n:
+            raise RecipeError(f"train.device={device!r} is not available: {n} CUDA device(s) are visible "
+                              f"(cuda:0 to cuda:{n - 1}); use train.device=cuda:0 or train.device=cpu")
+        return
+    if d.type == "mps":
+        mps = getattr(torch.backends, "mps", None)
+        if mps is None or not mps.is_available():
+            raise RecipeError(f"train.device={device!r} is not available: MPS needs Apple silicon with a torch built "
+                              "for it; use train.device=cpu")
+        return
+    if d.type == "xpu":
+        xpu = getattr(torch, "xpu", None)
+        if xpu is None or not xpu.is_available():
+            raise RecipeError(f"train.device={device!r} is not available: this torch sees no Intel XPU; use train.device=cpu")
+
+
+def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
+    """Value ranges and impossible combinations; raises RecipeError naming the key and the fix.
+
+    ``check_device_available=False`` still checks that ``train.device`` names a training device but not
+    that this machine has it (for code that only reads a recipe, e.g. to rebuild a policy on another device).
+    """
 
     def need(cond: bool, msg: str) -> None:
         if not cond:
             raise RecipeError(msg)
 
-    need(r.rollout.num_envs >= 1, "rollout.num_envs must be >= 1")
-    need(r.rollout.steps_per_env >= 1, "rollout.steps_per_env must be >= 1")
-    need(0.0 <= r.rollout.gamma <= 1.0, "rollout.gamma must be in [0, 1]")
-    need(0.0 <= r.advantage.lam <= 1.0, "advantage.lam must be in [0, 1]")
-    need(r.advantage.rho_bar > 0 and r.advantage.c_bar > 0, "advantage.rho_bar and advantage.c_bar must be > 0")
-    need(r.objective.clip_eps > 0, "objective.clip_eps must be > 0")
-    need(r.update.epochs >= 1, "update.epochs must be >= 1")
-    need(r.update.minibatches >= 0 and r.update.minibatch_size >= 0, "update.minibatches / minibatch_size must be >= 0")
+    for key, (v, f) in leaves(r).items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue
+        example = f"; e.g. {key}={_example(f)} (the default)"
+        need(math.isfinite(v), f"{key} must be a finite number (got {_fmt(v)}){example}")
+        if key in RANGES:
+            spec, note = RANGES[key]
+            need(_in_range(v, spec), f"{key} must be {spec} (got {_fmt(v)}{'; ' + note if note else ''}){example}")
+    need(r.noise.log_std_min < r.noise.log_std_max,
+         f"noise.log_std_min must be < noise.log_std_max (got {_fmt(r.noise.log_std_min)} and {_fmt(r.noise.log_std_max)})")
+    # the model clamps the log std to [log_std_min, log_std_max] in every std mode
+    stds = [("noise.std_init", r.noise.std_init)] + ([("noise.std_final", r.noise.std_final)] if r.noise.std_mode == "annealed" else [])
+    for key, std in stds:
+        need(r.noise.log_std_min <= math.log(std) <= r.noise.log_std_max,
+             f"{key}={_fmt(std)} lies outside the std clamp [exp(noise.log_std_min), exp(noise.log_std_max)] = "
+             f"[{_exp(r.noise.log_std_min)}, {_exp(r.noise.log_std_max)}], so the policy would use the clamp instead "
+             f"(and a learned std gets no gradient there); choose {key} inside it or widen noise.log_std_min / "
+             "noise.log_std_max")
     need(
         r.update.minibatches > 0 or r.update.minibatch_size > 0,
         "set update.minibatches > 0 or update.minibatch_size > 0",
@@ -239,26 +424,11 @@ def validate(r: Recipe) -> Recipe:
         need(r.update.minibatches <= batch, f"update.minibatches={r.update.minibatches} exceeds the batch size {batch}")
     else:
         need(r.update.minibatch_size <= batch, f"update.minibatch_size={r.update.minibatch_size} exceeds the batch size {batch}")
-    need(r.lr.lr > 0, "lr.lr must be > 0")
-    need(r.value.lr > 0, "value.lr must be > 0")
-    need(r.value.epochs >= 1 and r.value.minibatches >= 1, "value.epochs and value.minibatches must be >= 1")
-    need(r.trust_region.target_kl > 0, "trust_region.target_kl must be > 0")
-    need(r.trust_region.delta > 0, "trust_region.delta must be > 0")
-    need(r.trust_region.fvp_subsample >= 1, "trust_region.fvp_subsample must be >= 1")
-    need(r.trust_region.cg_iters >= 1, "trust_region.cg_iters must be >= 1")
-    need(0 < r.trust_region.backtrack_ratio < 1, "trust_region.backtrack_ratio must be in (0, 1)")
-    need(r.noise.std_init > 0 and r.noise.std_final > 0, "noise.std_init and noise.std_final must be > 0")
-    need(r.noise.log_std_min < r.noise.log_std_max, "noise.log_std_min must be < noise.log_std_max")
-    need(r.code_level.grad_clip >= 0, "code_level.grad_clip must be >= 0 (0 = off)")
-    need(r.code_level.entropy_coef >= 0, "code_level.entropy_coef must be >= 0")
     need(len(r.network.hidden) >= 1 and all(h > 0 for h in r.network.hidden), "network.hidden must list positive sizes, e.g. 64,64")
     cnn = (r.network.cnn_filters, r.network.cnn_kernels, r.network.cnn_strides)
     need(len({len(x) for x in cnn}) == 1 and len(cnn[0]) >= 1,
          "network.cnn_filters, network.cnn_kernels and network.cnn_strides need the same number (>= 1) of entries, one per layer")
     need(all(v > 0 for x in cnn for v in x), "network.cnn_filters, cnn_kernels and cnn_strides must be positive")
-    need(r.train.total_steps >= 1, "train.total_steps must be >= 1")
-    need(r.train.eval_episodes >= 1, "train.eval_episodes must be >= 1")
-    need(r.train.torch_threads >= 1, "train.torch_threads must be >= 1")
     if r.trust_region.kind in ("natural", "trpo"):
         need(
             r.value.optimizer == "separate",
@@ -278,4 +448,5 @@ def validate(r: Recipe) -> Recipe:
             "objective.kind=vanilla (REINFORCE / A2C) is only unbiased on fresh data: set update.epochs=1 and "
             "trust_region.kind=none, or use objective.kind=iwpg for several steps",
         )
+    check_device(r.train.device, available=check_device_available)
     return r

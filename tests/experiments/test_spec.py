@@ -188,3 +188,12 @@ def test_plan_cli_prints_runs_and_count(tmp_path, monkeypatch, capsys):
     assert main(["sweep", "plan", str(f), "--scale", "0.5"]) == 0
     assert "8 runs" in capsys.readouterr().out
     assert not (tmp_path / "sweeps").exists()
+
+
+def test_recursive_anchor_in_a_sweep_file_is_one_clear_error(tmp_path):
+    from reciperl.experiments.spec import SweepError, load_spec
+
+    p = tmp_path / "rec.yaml"
+    p.write_text("name: rec\nbase: ppo\nenvs: [CartPole-v1]\nseeds: [0]\noverrides: &a\n  x: *a\n")
+    with pytest.raises(SweepError, match="recursive YAML anchor"):
+        load_spec(p)

@@ -165,3 +165,72 @@ def test_curve_summary(tmp_path):
     assert c["points"] == 3 and c["final"] == 20 and c["best"] == 30 and c["first"] == 10 and c["final_step"] == 300
     assert c["auc"] == pytest.approx(((10 + 30) / 2 * 100 + (30 + 20) / 2 * 100) / 200)
     assert curve_summary(tmp_path / "none.csv") == {}
+
+
+# ------------------------------------------------------------------------------- a damaged results.sqlite
+def _damage(tmp_path, kind):
+    import sqlite3
+
+    path = tmp_path / "results.sqlite"
+    if kind == "text":
+        path.write_text("these are my notes\n")
+    elif kind == "directory":
+        path.mkdir()
+    elif kind in ("foreign", "no_runs", "columns"):
+        con = sqlite3.connect(path)
+        con.execute({"foreign": "CREATE TABLE other (x)", "no_runs": "CREATE TABLE meta (key TEXT, value TEXT)",
+                     "columns": "CREATE TABLE meta (key TEXT, value TEXT)"}[kind])
+        if kind == "columns":
+            con.execute("CREATE TABLE runs (run_id TEXT PRIMARY KEY, env TEXT)")
+        con.commit()
+        con.close()
+    elif kind == "truncated":
+        with Store(path) as s:
+            s.add_runs([row(i, recipe_yaml="x" * 2000) for i in range(20)])
+        data = path.read_bytes()
+        for extra in (path.with_name(path.name + "-wal"), path.with_name(path.name + "-shm")):
+            extra.unlink(missing_ok=True)
+        path.write_bytes(data[:4096 + 100])  # the header page, then a cut
+    return path
+
+
+DAMAGE = [("text", "is damaged or not a reciperl results database (file is not a database)"),
+          ("directory", "is a directory, not a SQLite file"),
+          ("foreign", "is not a complete reciperl results database (it holds the tables other)"),
+          ("no_runs", "misses its table runs"),
+          ("columns", "has a runs table without the column(s) attempts, base, cell, claim, completions and"),
+          ("truncated", "is damaged or not a reciperl results database")]
+
+
+@pytest.mark.parametrize("kind, words", DAMAGE, ids=[k for k, _ in DAMAGE])
+def test_damaged_store_is_one_clear_error_naming_the_file_and_the_fix(tmp_path, kind, words):
+    from reciperl.experiments.store import StoreError
+
+    path = _damage(tmp_path, kind)
+    with pytest.raises(StoreError) as e:
+        with Store(path) as s:
+            s.rows()  # a cut database may open and fail on its first read
+    msg = str(e.value)
+    assert msg.startswith(f"sweep store {path}") and words in msg, msg
+    assert f"mv {path} {path}.bad" in msg and "reciperl sweep run" in msg
+
+
+def test_empty_file_becomes_a_store(tmp_path):
+    (tmp_path / "results.sqlite").write_bytes(b"")
+    with Store(tmp_path / "results.sqlite") as s:
+        assert s.add_runs([row(0)]) == 1
+
+
+def test_cli_sweep_status_on_a_damaged_store(tmp_path, capsys):
+    from reciperl.cli import main
+
+    spec = tmp_path / "tiny.yaml"
+    spec.write_text("name: tiny\nbase: ppo\nenvs: [CartPole-v1]\nseeds: 1\nsteps: 512\n"
+                    "overrides: {rollout.num_envs: 2, rollout.steps_per_env: 64}\n")
+    (tmp_path / "sweeps" / "tiny").mkdir(parents=True)
+    db = tmp_path / "sweeps" / "tiny" / "results.sqlite"
+    db.write_text("not a database\n")
+    for action in ("status", "resume"):
+        assert main(["sweep", action, str(spec), "--sweeps-dir", str(tmp_path / "sweeps")]) == 2
+        err = capsys.readouterr().err.strip()
+        assert err.startswith(f"error: sweep store {db} is damaged") and "\n" not in err

@@ -156,3 +156,96 @@ def test_ray_backend_runs_the_trials(tmp_path: Path) -> None:
     assert res["n_trials"] == 2 and (tmp_path / "r" / "trials.csv").exists()
     with pytest.raises(TuneError, match="unknown backend"):
         tune("ppo", "CartPole-v1", space, trials=1, storage_path=db, study_name="r", backend="slurm")
+
+
+# ------------------------------------------------------------------------------- --storage that is not a database
+def _sqlite(path: Path, *stmts: str) -> Path:
+    import sqlite3
+
+    con = sqlite3.connect(path)
+    for s in stmts:
+        con.execute(s)
+    con.commit()
+    con.close()
+    return path
+
+
+def _bad_storages(tmp_path: Path) -> list[tuple[Path | str, str]]:
+    (tmp_path / "notes.txt").write_text("not a database\n")
+    (tmp_path / "folder").mkdir()
+    _sqlite(tmp_path / "results.sqlite", "CREATE TABLE runs (run_id TEXT)")
+    _sqlite(tmp_path / "whole.sqlite", "CREATE TABLE t (x)", *[f"INSERT INTO t VALUES ({i})" for i in range(50)])
+    data = (tmp_path / "whole.sqlite").read_bytes()
+    (tmp_path / "cut.sqlite").write_bytes(data[:100] + b"\0" * 200)  # a valid header, then garbage
+    return [
+        (tmp_path / "notes.txt", "is not a SQLite database"),
+        (tmp_path / "folder", "is a directory, not a SQLite file"),
+        (tmp_path / "missing" / "study.sqlite", f"the folder {tmp_path / 'missing'} does not exist"),
+        (tmp_path / "notes.txt" / "study.sqlite", "is a file, not a folder"),
+        (tmp_path / "results.sqlite", "not an Optuna study storage (it holds the tables runs)"),
+        (tmp_path / "cut.sqlite", "is a damaged SQLite database"),
+        (f"sqlite:///{tmp_path / 'x.sqlite'}", "not a URL"),
+    ]
+
+
+def test_storage_that_is_not_a_database_is_one_clear_error(tmp_path: Path) -> None:
+    from reciperl.experiments.tune import check_storage
+
+    for storage, words in _bad_storages(tmp_path):
+        with pytest.raises(TuneError) as e:
+            check_storage(storage)
+        assert str(e.value).startswith(f"--storage {storage}") and words in str(e.value), (storage, str(e.value))
+    assert not (tmp_path / "missing").exists()  # a typo in an explicit --storage folder starts nothing
+
+
+def test_storage_that_is_fine(tmp_path: Path) -> None:
+    from reciperl.experiments.tune import check_storage
+
+    assert check_storage(tmp_path / "new.sqlite") == tmp_path / "new.sqlite"
+    (tmp_path / "empty.sqlite").write_bytes(b"")
+    assert check_storage(tmp_path / "empty.sqlite") == tmp_path / "empty.sqlite"
+    # an existing study file (the tables Optuna's RDB storage creates; a real one is resumed in the first test)
+    _sqlite(tmp_path / "study.sqlite", "CREATE TABLE studies (study_id INTEGER)", "CREATE TABLE alembic_version (v)")
+    assert check_storage(tmp_path / "study.sqlite") == tmp_path / "study.sqlite"
+    # the default storage (no --storage) may create its tunes folder
+    assert check_storage(tmp_path / "tunes" / "s.sqlite", explicit=False) == tmp_path / "tunes" / "s.sqlite"
+
+
+def test_tune_refuses_a_bad_storage_before_training(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from reciperl.cli import main
+
+    space = _write(tmp_path, SPACE)
+    (tmp_path / "notes.txt").write_text("hello\n")
+    with pytest.raises(TuneError, match=r"--storage .*notes.txt is not a SQLite database"):
+        tune("ppo", "CartPole-v1", space, trials=1, storage_path=tmp_path / "notes.txt", out=tmp_path / "o")
+    assert not (tmp_path / "o").exists()
+    rc = main(["tune", "ppo", "--env", "CartPole-v1", "--space", str(space), "--trials", "1",
+               "--storage", str(tmp_path / "nowhere" / "s.sqlite"), "--tunes-dir", str(tmp_path / "tunes")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and err.startswith(f"error: --storage {tmp_path / 'nowhere' / 's.sqlite'}") and "\n" not in err
+
+
+def test_storage_with_a_broken_optuna_schema(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    # a file with a 'studies' table looks like an Optuna storage; Optuna then fails inside SQLAlchemy
+    # (StorageInternalError from "no such column: studies.study_id"); simulated here, as opening a real
+    # RDB storage the first time costs half a second of imports
+    import sqlite3
+
+    db = _sqlite(tmp_path / "fake.sqlite", "CREATE TABLE studies (x)")
+
+    def broken(*a: object, **k: object) -> None:
+        try:
+            raise sqlite3.OperationalError("no such column: studies.study_id")
+        except sqlite3.OperationalError as e:
+            raise optuna.exceptions.StorageInternalError("An exception is raised during the commit.") from e
+
+    monkeypatch.setattr(optuna, "load_study", broken)
+    with pytest.raises(TuneError, match=r"--storage .*fake.sqlite cannot be used as an Optuna study storage "
+                                        r"\(no such column: studies.study_id\)"):
+        tune("ppo", "CartPole-v1", _write(tmp_path, SPACE), trials=1, storage_path=db, out=tmp_path / "o")
+
+
+def test_space_file_with_a_recursive_anchor(tmp_path: Path) -> None:
+    space = _write(tmp_path, "params: &p {lr.lr: *p}\n")
+    with pytest.raises(TuneError, match=rf"search-space file {space} has a recursive YAML anchor"):
+        load_space(space, load_recipe("ppo"))

@@ -20,8 +20,8 @@ def good(tmp_path_factory):
 
 def test_round_trip(good):
     sd = load_checkpoint(good)
-    assert sd["format"] == "reciperl-checkpoint" and sd["counters"]["global_step"] == 64
-    assert "recipe" in sd and "rng" in sd and "optimizer" in sd and "env" in sd
+    assert sd["format"] == "reciperl-checkpoint" and sd["runner"]["counters"]["global_step"] == 64
+    assert "recipe" in sd and "rng" in sd["runner"] and "optimizer" in sd["learner"] and "env" in sd["runner"]
 
 
 class Evil:

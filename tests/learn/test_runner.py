@@ -93,7 +93,7 @@ def test_ctrl_c_leaves_resumable_checkpoint(tmp_path):
     with pytest.raises(KeyboardInterrupt):
         t.learn()
     sd = load_checkpoint(checkpoint_path(run))
-    assert sd["counters"]["iteration"] == 2
+    assert sd["runner"]["counters"]["iteration"] == 2
     resumed = Trainer.from_checkpoint(checkpoint_path(run), run_dir=run)
     resumed.learn()
     assert resumed.iteration == 5
@@ -124,8 +124,8 @@ def test_nan_observation_stops_with_clear_message_and_keeps_checkpoint(tmp_path)
         t.learn()
     sd = load_checkpoint(checkpoint_path(run))
     # each copy steps 64 times per iteration: its 200th step falls in iteration 4, so 3 is the last good one
-    assert sd["counters"]["iteration"] == 3
-    for v in sd["model"].values():
+    assert sd["runner"]["counters"]["iteration"] == 3
+    for v in sd["learner"]["model"].values():
         assert torch.isfinite(v).all()
 
 

@@ -132,3 +132,73 @@ def test_parity_presets_encode_their_anchor():
     assert sp.noise.std_mode == "fixed" and sp.noise.std_init == 0.5 and sp.value.optimizer == "separate"
     ip = preset("infoplane-ppo")
     assert ip.network.hidden == (32, 32) and ip.rollout.steps_per_env == 2048 and ip.update.minibatch_size == 64
+
+
+@pytest.mark.parametrize("value, shown", [("[ppo]", "list ['ppo']"), ("3", "int 3"), ("{a: 1}", "dict {'a': 1}"),
+                                          ("true", "bool True"), ('""', "an empty string")])
+def test_extends_must_be_a_name_or_a_path(tmp_path, value, shown):
+    p = tmp_path / "mine.yaml"
+    p.write_text(f"extends: {value}\nadvantage: {{lam: 0.8}}\n")
+    with pytest.raises(RecipeError) as e:
+        load_recipe(str(p))
+    msg = str(e.value)
+    assert f"recipe file {p}: 'extends' must be one preset name or the path of a recipe YAML file" in msg
+    assert msg.endswith(f"not {shown}")
+
+
+def test_extends_a_file_relative_to_the_extending_file(tmp_path):
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "sub" / "base.yaml").write_text("extends: trpo\ntrust_region: {delta: 0.02}\n")
+    (tmp_path / "sub" / "mine.yaml").write_text("extends: base.yaml\nadvantage: {lam: 0.8}\n")
+    r = load_recipe(str(tmp_path / "sub" / "mine.yaml"))
+    assert r.trust_region.kind == "trpo" and r.trust_region.delta == 0.02 and r.advantage.lam == 0.8
+
+
+def test_extends_cycle_between_files(tmp_path):
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\n")
+    with pytest.raises(RecipeError, match=r"a.yaml extends itself through .*a.yaml -> .*b.yaml -> .*a.yaml"):
+        load_recipe(str(tmp_path / "a.yaml"))
+
+
+@pytest.mark.parametrize("text", [
+    "extends: ppo\nadvantage: &x {lam: *x}\n",  # a mapping that contains itself
+    "extends: ppo\nnetwork: {hidden: &h [64, *h]}\n",  # a list that contains itself
+    "extends: &e [*e]\n",
+    "&top {extends: ppo, again: *top}\n",  # the whole document
+])
+def test_recursive_yaml_anchor_is_a_clear_error_naming_the_file(tmp_path, text):
+    p = tmp_path / "rec.yaml"
+    p.write_text(text)
+    with pytest.raises(RecipeError, match=rf"recipe file {p} has a recursive YAML anchor"):
+        load_recipe(str(p))
+
+
+def test_yaml_alias_bomb_and_deep_nesting_are_clear_errors(tmp_path):
+    lines = ["a: &a [1, 1, 1, 1, 1, 1, 1, 1, 1, 1]"]
+    for prev, name in zip("abcde", "bcdef"):
+        lines.append(f"{name}: &{name} [{', '.join(['*' + prev] * 10)}]")
+    (tmp_path / "bomb.yaml").write_text("\n".join(lines) + "\n")  # 10^6 values from 6 lines
+    with pytest.raises(RecipeError, match=r"bomb.yaml expands to more than 100,000 values"):
+        load_recipe(str(tmp_path / "bomb.yaml"))
+    (tmp_path / "deep.yaml").write_text("a: " + "[" * 600 + "]" * 600 + "\n")
+    with pytest.raises(RecipeError, match=r"deep.yaml nests its values too deeply"):
+        load_recipe(str(tmp_path / "deep.yaml"))
+
+
+def test_shared_non_recursive_anchors_still_work(tmp_path):
+    p = tmp_path / "anchors.yaml"
+    p.write_text("extends: ppo\nnetwork: {hidden: &h [32, 32], cnn_filters: [8, 8], cnn_kernels: [3, 3], "
+                 "cnn_strides: [1, 1]}\nvalue: &v {coef: 0.25}\n")
+    r = load_recipe(str(p))
+    assert r.network.hidden == (32, 32) and r.value.coef == 0.25
+
+
+def test_cli_bad_extends_is_one_error_line(tmp_path, capsys):
+    from reciperl.cli import main
+
+    p = tmp_path / "mine.yaml"
+    p.write_text("extends: [ppo, trpo]\n")
+    assert main(["recipe", "show", str(p)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: recipe file {p}: 'extends' must be") and "\n" not in err

@@ -1,0 +1,188 @@
+"""Callbacks: small objects called at named moments of training.
+
+A :class:`Callback` overrides any of the moments below; the rest are no-ops. They are passed as a
+list to :func:`reciperl.train`, to :class:`~reciperl.learn.runner.Runner` or to
+:meth:`~reciperl.learn.learner.Learner.update`. The moments, in the order one iteration meets them::
+
+    on_training_start(runner)
+    on_rollout_start(runner)
+    on_step(runner, step)                 after every env step (obs, actions, rewards, dones, info)
+    on_rollout_end(runner, rollout)       the filled Rollout, values and bootstraps computed
+    on_optimizer_step(event)              after every optimiser step of the update (see OptimizerStep)
+    on_iteration_end(runner, stats)       stats of the iteration, evaluation included when it ran
+    on_evaluation(runner, result)         each deterministic evaluation
+    on_checkpoint(runner, path)           after a checkpoint is written
+    on_training_end(runner)
+
+The moment SB3 lacks is :meth:`Callback.on_optimizer_step`: it fires after each step of the policy
+(or joint) optimiser, after each step of the separate value optimiser and after each
+natural-gradient / TRPO step, with the minibatch, the model and that step's statistics as tensors
+(never converted to floats on the fast path). A callback that sets ``wants_gradients = True`` also
+gets the gradients as they were before clipping.
+
+A callback that only observes leaves training bit for bit as it is without it (it must not draw
+from the global RNG or change the tensors it is handed). A callback that raises stops training;
+the runner then writes the checkpoint of the last completed iteration.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Iterable
+
+from torch import Tensor
+
+if TYPE_CHECKING:  # pragma: no cover
+    from reciperl.learn.runner import Runner
+    from reciperl.learn.storage import Batch, Rollout
+    from reciperl.nn.actor_critic import ActorCritic
+
+
+@dataclass
+class StepData:
+    """What :meth:`Callback.on_step` receives: one env step of the rollout."""
+
+    t: int  # index of the step within the rollout
+    obs: Tensor  # the observations the actions were chosen on, [N, D]
+    actions: Tensor  # the sampled actions (unclipped), [N, ...]
+    rewards: Tensor  # the env's rewards (before reward scaling), [N]
+    terminated: Tensor  # [N] bool
+    truncated: Tensor  # [N] bool
+    info: dict[str, Any]  # the env's info dict (``final_obs``, episode statistics on done steps)
+
+
+@dataclass
+class OptimizerStep:
+    """What :meth:`Callback.on_optimizer_step` receives: one optimiser step of an update.
+
+    ``which`` is ``"policy"`` (the policy optimiser; the joint loss when ``value.optimizer=joint``),
+    ``"value"`` (the separate value optimiser) or ``"natural"`` (one natural-gradient / TRPO step).
+    ``stats`` maps names (``policy``, ``value``, ``entropy``, ``approx_kl``, ``clipfrac``,
+    ``grad_norm``, ...) to 0-d tensors of this step. ``gradients`` maps ``"policy"`` / ``"value"``
+    to the flat gradient before clipping (only for callbacks with ``wants_gradients = True``).
+    """
+
+    learner: Any  # the Learner whose model stepped
+    model: "ActorCritic"
+    minibatch: "Batch"
+    which: str
+    epoch: int
+    index: int  # optimiser steps of this kind so far in this update (0-based)
+    stats: dict[str, Tensor] = field(default_factory=dict)
+    gradients: dict[str, Tensor] | None = None
+
+
+class Callback:
+    """Base class: override the moments you need. ``wants_gradients`` asks for pre-clip gradients."""
+
+    wants_gradients: bool = False
+
+    def on_training_start(self, runner: "Runner") -> None:
+        """Once, before the first iteration of :meth:`Runner.learn`."""
+
+    def on_rollout_start(self, runner: "Runner") -> None:
+        """Before the first env step of a rollout."""
+
+    def on_step(self, runner: "Runner", step: StepData) -> None:
+        """After every env step."""
+
+    def on_rollout_end(self, runner: "Runner", rollout: "Rollout") -> None:
+        """After collection, with values and bootstrap values computed; before the estimator."""
+
+    def on_optimizer_step(self, event: OptimizerStep) -> None:
+        """After every optimiser step of the update."""
+
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        """After the update (and the evaluation, when one ran this iteration)."""
+
+    def on_evaluation(self, runner: "Runner", result: dict[str, Any]) -> None:
+        """After each deterministic evaluation."""
+
+    def on_checkpoint(self, runner: "Runner", path: Any) -> None:
+        """After a checkpoint file is written."""
+
+    def on_training_end(self, runner: "Runner") -> None:
+        """Once, after the last iteration (not after an interruption)."""
+
+
+_MOMENTS = ("on_training_start", "on_rollout_start", "on_step", "on_rollout_end", "on_optimizer_step",
+            "on_iteration_end", "on_evaluation", "on_checkpoint", "on_training_end")
+
+
+class CallbackList:
+    """Dispatches each moment to the callbacks that override it (the others cost nothing).
+
+    ``has(moment)`` lets hot loops skip building the event for a moment no one listens to.
+    """
+
+    def __init__(self, callbacks: Iterable[Callback] = ()) -> None:
+        self.callbacks: list[Callback] = []
+        self._by_moment: dict[str, list[Any]] = {m: [] for m in _MOMENTS}
+        for cb in callbacks:
+            self.append(cb)
+
+    def append(self, cb: Callback) -> None:
+        if not isinstance(cb, Callback):
+            raise TypeError(f"{cb!r} is not a reciperl.learn.callbacks.Callback; subclass it and override the moments you need")
+        self.callbacks.append(cb)
+        for m in _MOMENTS:
+            if getattr(type(cb), m) is not getattr(Callback, m):
+                self._by_moment[m].append(getattr(cb, m))
+
+    def has(self, moment: str) -> bool:
+        return bool(self._by_moment[moment])
+
+    @property
+    def wants_gradients(self) -> bool:
+        return any(cb.wants_gradients for cb in self.callbacks if getattr(type(cb), "on_optimizer_step") is not Callback.on_optimizer_step)
+
+    def __len__(self) -> int:
+        return len(self.callbacks)
+
+    def __iter__(self):  # noqa: ANN204
+        return iter(self.callbacks)
+
+    def on_training_start(self, runner: "Runner") -> None:
+        for f in self._by_moment["on_training_start"]:
+            f(runner)
+
+    def on_rollout_start(self, runner: "Runner") -> None:
+        for f in self._by_moment["on_rollout_start"]:
+            f(runner)
+
+    def on_step(self, runner: "Runner", step: StepData) -> None:
+        for f in self._by_moment["on_step"]:
+            f(runner, step)
+
+    def on_rollout_end(self, runner: "Runner", rollout: "Rollout") -> None:
+        for f in self._by_moment["on_rollout_end"]:
+            f(runner, rollout)
+
+    def on_optimizer_step(self, event: OptimizerStep) -> None:
+        for f in self._by_moment["on_optimizer_step"]:
+            f(event)
+
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        for f in self._by_moment["on_iteration_end"]:
+            f(runner, stats)
+
+    def on_evaluation(self, runner: "Runner", result: dict[str, Any]) -> None:
+        for f in self._by_moment["on_evaluation"]:
+            f(runner, result)
+
+    def on_checkpoint(self, runner: "Runner", path: Any) -> None:
+        for f in self._by_moment["on_checkpoint"]:
+            f(runner, path)
+
+    def on_training_end(self, runner: "Runner") -> None:
+        for f in self._by_moment["on_training_end"]:
+            f(runner)
+
+
+def as_callback_list(callbacks: "CallbackList | Iterable[Callback] | None") -> CallbackList:
+    if isinstance(callbacks, CallbackList):
+        return callbacks
+    return CallbackList(callbacks or ())
+
+
+__all__ = ["Callback", "CallbackList", "OptimizerStep", "StepData", "as_callback_list"]

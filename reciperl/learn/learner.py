@@ -1,0 +1,253 @@
+"""The learner: one policy's model, optimisers, ingredient state and rollout storage.
+
+A :class:`Learner` does not own an environment, the global RNG or the thread count: whoever drives
+it (the :class:`~reciperl.learn.runner.Runner`, a self-play loop, an imitation loop) steps the envs
+and hands it what happened. One rollout is::
+
+    for t in range(learner.steps_per_env):
+        actions = learner.act(obs)                      # samples; updates the obs normaliser
+        obs, rewards, terminated, truncated, info = env.step(actions)
+        learner.observe(rewards, terminated, truncated, info.get("final_obs"))
+    rollout = learner.finish_rollout(obs)               # values, bootstrap values (one batched forward)
+    stats = learner.update(callbacks)                   # estimator + the recipe's update
+
+Its whole state (model with normalisers, optimisers, KL-β, reward scaler, its sampling and
+shuffling generator) round-trips through :meth:`state_dict`, so a resumed learner continues bit for
+bit on CPU.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import torch
+from torch import Tensor
+
+from reciperl.estimators import estimate
+from reciperl.estimators.truncation import apply_truncation
+from reciperl.learn.callbacks import CallbackList
+from reciperl.learn.storage import Batch, Rollout
+from reciperl.learn.updater import DivergenceError, UpdateState, update
+from reciperl.nn.actor_critic import ActorCritic
+from reciperl.nn.distributions import Categorical, DiagGaussian
+from reciperl.nn.encoders import ImageBlock
+from reciperl.nn.flat import FlatParameters
+from reciperl.nn.normalizers import RewardScaler
+from reciperl.objectives.policy import AdaptiveKLBeta
+from reciperl.optim.factory import make_optimizer
+from reciperl.optim.schedules import KLAdaptiveLR, annealed_std, linear_schedule, set_lr
+from reciperl.recipe.config import Recipe
+from reciperl.trust_region.early_stop import KLEarlyStop
+
+
+def make_distribution(space: gym.Space) -> Categorical | DiagGaussian:
+    """The action distribution of an action space: categorical for Discrete, diagonal Gaussian for 1-D Box."""
+    if isinstance(space, gym.spaces.Discrete):
+        return Categorical(int(space.n))
+    if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
+        return DiagGaussian(space.shape[0])
+    raise ValueError(f"unsupported action space {space}; Discrete and 1-D Box are supported")
+
+
+def build_model(recipe: Recipe, observation_space: gym.Space, action_space: gym.Space,
+                image: ImageBlock | None = None) -> ActorCritic:
+    """The recipe's actor-critic for these spaces: the one builder of training, loading and export."""
+    if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
+        raise ValueError(f"observations of shape {getattr(observation_space, 'shape', None)} need a flat (1-D) Box for the MLP policy")
+    r = recipe
+    return ActorCritic(observation_space.shape[0], make_distribution(action_space), r.network, r.noise, r.code_level, image)
+
+
+class Learner:
+    """One policy learning from rollouts of ``num_envs`` parallel envs (see the module docstring).
+
+    Args:
+        recipe: the validated recipe (its ``rollout``, ``update``, ``code_level``, ... sections).
+        observation_space: a flat 1-D Box (image blocks are slices of it, see ``image``).
+        action_space: Discrete or 1-D Box.
+        num_envs: parallel envs per rollout step (storage is ``[steps_per_env, num_envs, ...]``).
+        device: where the model and storage live.
+        generator: the learner's own sampling and shuffling RNG; ``seed`` seeds a new one when omitted.
+        image: the observation's image block for ``network.encoder=cnn``.
+        name: how error messages name the data source (the env id).
+    """
+
+    def __init__(self, recipe: Recipe, observation_space: gym.Space, action_space: gym.Space, num_envs: int, *,
+                 device: str | torch.device = "cpu", generator: torch.Generator | None = None, seed: int = 0,
+                 image: ImageBlock | None = None, name: str = "the environment") -> None:
+        r = self.recipe = recipe
+        self.device = torch.device(device)
+        self.name = name
+        self.observation_space, self.action_space = observation_space, action_space
+        self.num_envs, self.steps_per_env = num_envs, r.rollout.steps_per_env
+        self.image = image
+        self.model = build_model(r, observation_space, action_space, image).to(self.device)
+        self.dist = self.model.dist
+        self.obs_shape: tuple[int, ...] = tuple(observation_space.shape)
+        joint = r.value.optimizer == "joint"
+        natural = r.trust_region.kind in ("natural", "trpo")
+        policy_flat = FlatParameters(self.model.policy_parameters())
+        value_flat = FlatParameters(self.model.value_parameters())
+        pol_params = [policy_flat.param, value_flat.param] if joint else [policy_flat.param]
+        if generator is None:
+            generator = torch.Generator(device=self.device)
+            generator.manual_seed(seed)
+        self.generator = generator
+        self.state = UpdateState(
+            optimizer=None if natural else make_optimizer(r.optimizer.kind, pol_params, r.lr.lr, r.optimizer.eps, r.optimizer.momentum, r.optimizer.alpha),
+            value_optimizer=None if joint else make_optimizer("adam", [value_flat.param], r.value.lr, 1e-8),
+            policy_flat=policy_flat,
+            value_flat=value_flat,
+            kl_beta=AdaptiveKLBeta(r.objective.kl_beta, r.objective.kl_target, r.objective.kl_beta_factor) if r.objective.kind == "kl_penalty" else None,
+            kl_lr=KLAdaptiveLR(r.lr.kl_variant, r.lr.kl_target) if r.lr.schedule == "kl_adaptive" else None,
+            early_stop=KLEarlyStop(r.trust_region.target_kl, r.trust_region.scope, r.trust_region.threshold) if r.trust_region.kind == "early_stop" else None,
+            generator=generator,
+        )
+        self.reward_scaler = RewardScaler(num_envs, r.rollout.gamma, r.code_level.reward_clip).to(self.device) if r.code_level.reward_scale else None
+        self.storage = Rollout.allocate(self.steps_per_env, num_envs, self.obs_shape, self.dist.action_shape,
+                                        self.dist.param_dim, self.dist.discrete, self.device)
+        self._reset_rollout()
+        self.batch: Batch | None = None
+
+    # ------------------------------------------------------------------ schedules
+    @property
+    def batch_size(self) -> int:
+        return self.num_envs * self.steps_per_env
+
+    def apply_schedules(self, progress: float) -> float:
+        """Per-iteration schedules at ``progress`` (fraction of planned iterations done); returns the policy lr."""
+        r, st = self.recipe, self.state
+        if r.lr.schedule == "linear":
+            if st.optimizer is not None:
+                set_lr(st.optimizer, linear_schedule(r.lr.lr, r.lr.final, progress))
+            if r.lr.anneal_value and st.value_optimizer is not None:
+                set_lr(st.value_optimizer, linear_schedule(r.value.lr, 0.0, progress))
+        if r.noise.std_mode == "annealed" and not self.dist.discrete:
+            self.model.log_std.fill_(math.log(annealed_std(progress, r.noise.std_init, r.noise.std_final)))
+        return st.optimizer.param_groups[0]["lr"] if st.optimizer is not None else r.lr.lr
+
+    # ------------------------------------------------------------------ collection
+    def _reset_rollout(self) -> None:
+        self._t = 0
+        self._sample = None
+        self._lists: tuple[list[Tensor], ...] = ([], [], [], [], [])  # obs, actions, rewards, terminated, truncated
+        self._final_idx: list[tuple[int, Tensor]] = []
+
+    @torch.no_grad()
+    def act(self, obs: Tensor) -> Tensor:
+        """Sample actions for ``obs`` [N, D] (raw); the observation normaliser sees them first.
+
+        Only the actor runs per step: behaviour log-probs, distribution parameters and values are
+        computed in one batched forward by :meth:`finish_rollout` (the policy does not change during
+        collection, so it is the same quantity).
+        """
+        if self._t >= self.steps_per_env:
+            raise RuntimeError(f"Learner.act: the rollout already holds {self.steps_per_env} steps; call finish_rollout first")
+        m = self.model
+        if self._sample is None:  # the first step of a rollout: hoist what is constant over it
+            self._sample = m.rollout_sampler(self.generator)
+        if m.obs_norm is not None:
+            m.update_normalizer(obs)
+        a = self._sample(obs)
+        self._lists[0].append(obs)
+        self._lists[1].append(a)
+        return a
+
+    @torch.no_grad()
+    def observe(self, rewards: Tensor, terminated: Tensor, truncated: Tensor, final_obs: Tensor | None = None) -> None:
+        """Record the env's answer to the last :meth:`act`; ``final_obs`` is the auto-reset's last observation."""
+        t = self._t
+        if len(self._lists[1]) != t + 1:
+            raise RuntimeError("Learner.observe: call act(obs) before each observe(...)")
+        if self.reward_scaler is not None:
+            rewards = self.reward_scaler(rewards, terminated | truncated)
+        self._lists[2].append(rewards)
+        self._lists[3].append(terminated)
+        self._lists[4].append(truncated)
+        if final_obs is not None:
+            self.storage.final_obs[t] = final_obs
+            if truncated.any():
+                self._final_idx.append((t, truncated.nonzero().squeeze(-1)))
+        self._t = t + 1
+
+    @torch.no_grad()
+    def finish_rollout(self, last_obs: Tensor) -> Rollout:
+        """Close the rollout: stack it into storage, check it is finite, compute values and bootstraps."""
+        T, N = self.steps_per_env, self.num_envs
+        if self._t != T:
+            raise RuntimeError(f"Learner.finish_rollout after {self._t} of {T} steps")
+        s, m, dist = self.storage, self.model, self.dist
+        for buf, xs in zip((s.obs, s.actions, s.rewards, s.terminated, s.truncated), self._lists):
+            torch.stack(xs, out=buf)  # one copy per field per rollout instead of an indexed write per step
+        final_idx = self._final_idx
+        self._reset_rollout()
+        # one finiteness check per rollout (not per step): nothing from a bad rollout is learned
+        if not (torch.isfinite(s.obs).all() and torch.isfinite(last_obs).all()):
+            raise DivergenceError(f"{self.name} returned a NaN/inf observation in this rollout; check the environment")
+        if not torch.isfinite(s.rewards).all():
+            raise DivergenceError(f"{self.name} returned a NaN/inf reward in this rollout; check the environment")
+        flat = s.obs.reshape(T * N, *self.obs_shape)
+        params, v = m(flat)
+        s.dist_params.copy_(params.reshape(s.dist_params.shape))
+        s.logp.copy_(dist.log_prob(params, s.actions.reshape(T * N, *dist.action_shape)).reshape(T, N))
+        s.values.copy_(v.reshape(T, N))
+        s.next_values[:-1] = s.values[1:]
+        s.next_values[-1] = m.value(last_obs)
+        for t, idx in final_idx:
+            s.next_values[t, idx] = m.value(s.final_obs[t, idx])
+        return s
+
+    def estimate(self) -> Batch:
+        """The recipe's advantage estimator over the finished rollout, flattened into a :class:`Batch`."""
+        r, s = self.recipe, self.storage
+        nv, term = apply_truncation(r.advantage.truncation, s.values, s.next_values, s.terminated, s.truncated)
+        adv, ret = estimate(
+            r.advantage.kind, s.rewards, s.values, nv, term, s.terminated | s.truncated, r.rollout.gamma, r.advantage.lam,
+            r.advantage.rho_bar, r.advantage.c_bar, r.advantage.baseline,
+        )
+        B = self.batch_size
+        return Batch(
+            obs=s.obs.reshape(B, *self.obs_shape),
+            actions=s.actions.reshape(B, *self.dist.action_shape),
+            logp=s.logp.reshape(B),
+            dist_params=s.dist_params.reshape(B, -1),
+            values=s.values.reshape(B),
+            advantages=adv.reshape(B),
+            returns=ret.reshape(B),
+        )
+
+    def update(self, callbacks: CallbackList | None = None) -> dict[str, float]:
+        """Estimate advantages on the finished rollout and run the recipe's update; returns its statistics."""
+        self.batch = self.estimate()
+        return update(self.model, self.batch, self.recipe, self.state, callbacks, self)
+
+    # ------------------------------------------------------------------ checkpoints
+    def state_dict(self) -> dict[str, Any]:
+        st = self.state
+        return {
+            "model": self.model.state_dict(),
+            "optimizer": st.optimizer.state_dict() if st.optimizer is not None else None,
+            "value_optimizer": st.value_optimizer.state_dict() if st.value_optimizer is not None else None,
+            "kl_beta": st.kl_beta.state_dict() if st.kl_beta is not None else None,
+            "reward_scaler": self.reward_scaler.state_dict() if self.reward_scaler is not None else None,
+            "generator": self.generator.get_state(),
+        }
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        st = self.state
+        self.model.load_state_dict(sd["model"])
+        if st.optimizer is not None and sd["optimizer"] is not None:
+            st.optimizer.load_state_dict(sd["optimizer"])
+        if st.value_optimizer is not None and sd["value_optimizer"] is not None:
+            st.value_optimizer.load_state_dict(sd["value_optimizer"])
+        if st.kl_beta is not None and sd["kl_beta"] is not None:
+            st.kl_beta.load_state_dict(sd["kl_beta"])
+        if self.reward_scaler is not None and sd["reward_scaler"] is not None:
+            self.reward_scaler.load_state_dict(sd["reward_scaler"])
+        self.generator.set_state(sd["generator"])
+        self._reset_rollout()
+
+
+__all__ = ["Learner", "build_model", "make_distribution"]

@@ -1,0 +1,160 @@
+"""The runner's own callbacks: episode statistics, periodic evaluation, metric logs, checkpoints, progress.
+
+Each is an ordinary :class:`~reciperl.learn.callbacks.Callback`, so a user's callback sees the same
+moments with the same data; :class:`~reciperl.learn.runner.Trainer` installs them in this order
+before the user's.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections import deque
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
+
+import numpy as np
+
+from reciperl.learn.callbacks import Callback, StepData
+
+if TYPE_CHECKING:  # pragma: no cover
+    from reciperl.learn.runner import Runner
+
+
+class EpisodeStats(Callback):
+    """Returns, lengths and env-reported metrics of the last 100 finished training episodes."""
+
+    def __init__(self, window: int = 100) -> None:
+        self.window = window
+        self.episodes = 0
+        self.returns: deque[float] = deque(maxlen=window)
+        self.lengths: deque[float] = deque(maxlen=window)
+        self.metrics: dict[str, deque[float]] = {}
+
+    def on_step(self, runner: "Runner", step: StepData) -> None:
+        info = step.info
+        if "final_obs" not in info:  # no episode ended at this step
+            return
+        d = info["done"].cpu()
+        rets = info["episode_return"].cpu()[d].tolist()
+        self.returns.extend(rets)
+        self.lengths.extend(info["episode_length"].cpu()[d].tolist())
+        self.episodes += len(rets)
+        for k, v in info.get("episode_metrics", {}).items():
+            self.metrics.setdefault(k, deque(maxlen=self.window)).extend(v.cpu()[d].tolist())
+
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        if self.returns:
+            stats["charts/episodic_return"] = float(np.mean(self.returns))
+            stats["charts/episodic_length"] = float(np.mean(self.lengths))
+        for k, v in self.metrics.items():
+            if v:
+                stats[k] = float(np.mean(v))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"episodes": self.episodes, "returns": list(self.returns), "lengths": list(self.lengths),
+                "metrics": {k: list(v) for k, v in self.metrics.items()}}
+
+    def load_state_dict(self, sd: dict[str, Any]) -> None:
+        self.episodes = int(sd.get("episodes", 0))
+        self.returns = deque(sd["returns"], maxlen=self.window)
+        self.lengths = deque(sd["lengths"], maxlen=self.window)
+        self.metrics = {k: deque(v, maxlen=self.window) for k, v in sd.get("metrics", {}).items()}
+
+
+class PeriodicEvaluation(Callback):
+    """A deterministic evaluation every ``every`` iterations (not on the last: the caller evaluates then)."""
+
+    def __init__(self, every: int) -> None:
+        self.every = every
+
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        if not self.every or runner.iteration % self.every or runner.iteration == runner.num_iterations:
+            return
+        ev = runner.evaluate()
+        stats["eval/mean_return"] = ev["mean_return"]
+        stats["eval/std_return"] = ev["std_return"]
+        stats.update({f"eval/{k}": v for k, v in ev["metrics"].items()})
+
+
+class MetricLogging(Callback):
+    """One ``metrics.csv`` row and TensorBoard scalars per iteration, under the run directory."""
+
+    def __init__(self, run_dir: str | Path) -> None:
+        self.run_dir = Path(run_dir)
+        self.logger: Any = None
+
+    def on_training_start(self, runner: "Runner") -> None:
+        if self.logger is None:
+            from reciperl.io.logging import MetricLogger
+
+            self.logger = MetricLogger(self.run_dir)
+            self.logger.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
+
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        if self.logger is not None:
+            self.logger.log(runner.global_step, stats)
+
+    def log(self, step: int, stats: dict[str, float]) -> None:
+        if self.logger is not None:
+            self.logger.log(step, stats)
+
+    def close(self) -> None:
+        if self.logger is not None:
+            self.logger.close()
+            self.logger = None
+
+
+class PeriodicCheckpoint(Callback):
+    """``checkpoints/last.pt`` every ``every`` iterations (0 = only at the end and on interruption)."""
+
+    def __init__(self, every: int) -> None:
+        self.every = every
+
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        if self.every and runner.iteration % self.every == 0 and runner.run_dir is not None:
+            runner.save()
+
+
+class Progress(Callback):
+    """A live bar on a terminal; outside one (logs, ``nohup``, CI) one line every ``interval`` seconds."""
+
+    def __init__(self, interval: float = 5.0, stream: TextIO | None = None, tty: bool | None = None) -> None:
+        self.interval = interval
+        self.stream = stream if stream is not None else sys.stderr
+        self.tty = self.stream.isatty() if tty is None else tty
+        self.bar: Any = None
+        self._last = 0.0
+        self._t0 = 0.0
+
+    def on_training_start(self, runner: "Runner") -> None:
+        self._t0 = self._last = time.perf_counter()
+        if self.tty:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=runner.num_iterations * runner.batch_size, initial=runner.global_step, unit="step",
+                            dynamic_ncols=True, file=self.stream)
+
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        ret = stats.get("charts/episodic_return", float("nan"))
+        if self.bar is not None:
+            self.bar.update(runner.batch_size)
+            self.bar.set_postfix(sps=f"{stats['charts/sps']:.0f}", ret=f"{ret:.1f}")
+            return
+        now = time.perf_counter()
+        if now - self._last >= self.interval or runner.iteration == runner.num_iterations:
+            self._last = now
+            total = runner.num_iterations * runner.batch_size
+            line = (f"[{runner.env_id}] step {runner.global_step:,}/{total:,} ({100 * runner.global_step / max(1, total):.0f}%)"
+                    f" | {stats['charts/sps']:,.0f} SPS | return {ret:.1f} | {now - self._t0:.0f} s")
+            if "eval/mean_return" in stats:
+                line += f" | eval {stats['eval/mean_return']:.1f}"
+            print(line, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+
+__all__ = ["EpisodeStats", "MetricLogging", "PeriodicCheckpoint", "PeriodicEvaluation", "Progress"]

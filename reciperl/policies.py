@@ -1,0 +1,201 @@
+"""Policies: the one protocol every actor satisfies, and ``reciperl.load`` for trained ones.
+
+A :class:`Policy` is a callable from a batch of observations (a ``[B, D]`` tensor on its device) to
+a batch of actions, plus :meth:`Policy.predict`, which also takes numpy arrays and single
+observations and returns the same kind it was given. Scripted controllers (the drones' PD hover
+controller, the combat scripts) and trained checkpoints both satisfy it, so evaluation, export,
+fixed opponents and imitation experts accept either.
+
+``policy = reciperl.load("RUN" | path)`` resolves a run name exactly as the CLI does (a run directory
+under ``runs/``, a run directory path, or a checkpoint file) and rebuilds the policy from the
+checkpoint's *policy spec* (observation and action spaces, image block for CNN encoders), with
+the saved weights and normaliser statistics; nothing is guessed from weight shapes.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable, Protocol, runtime_checkable
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+from reciperl.nn.encoders import ImageBlock
+
+
+@runtime_checkable
+class Policy(Protocol):
+    """Observations ``[B, D]`` (tensor) -> actions ``[B, ...]``; ``predict`` for numpy / single observations."""
+
+    def __call__(self, obs: Tensor) -> Tensor: ...
+
+    def predict(self, obs: Any, deterministic: bool = True) -> Any: ...
+
+
+def predict_with(fn: Callable[[Tensor], Tensor], obs: Any, obs_dim: int | None = None,
+                 device: torch.device | str = "cpu") -> Any:
+    """``fn`` on numpy or torch, one observation or a batch; the answer has the input's kind and batch shape."""
+    is_numpy = not isinstance(obs, Tensor)
+    x = torch.as_tensor(np.asarray(obs) if is_numpy else obs)
+    single = x.dim() == 1 if obs_dim is None else (x.dim() == 1 and x.shape[0] == obs_dim)
+    if obs_dim is not None and x.shape[-1] != obs_dim:
+        raise ValueError(f"predict: observations must have {obs_dim} values, got shape {tuple(x.shape)}")
+    xb = x[None] if single else x
+    a = fn(xb.to(device, torch.float32))
+    a = a[0] if single else a
+    if is_numpy:
+        return a.cpu().numpy()
+    return a.to(obs.device)
+
+
+class FunctionPolicy:
+    """Wraps a plain ``obs -> actions`` tensor function (a scripted controller) as a :class:`Policy`."""
+
+    def __init__(self, fn: Callable[[Tensor], Tensor], name: str = "", obs_dim: int | None = None) -> None:
+        self.fn, self.name, self.obs_dim = fn, name or getattr(fn, "__name__", "policy"), obs_dim
+
+    def __call__(self, obs: Tensor) -> Tensor:
+        return self.fn(obs)
+
+    def predict(self, obs: Any, deterministic: bool = True) -> Any:
+        return predict_with(self.fn, obs, self.obs_dim)
+
+    def __repr__(self) -> str:
+        return f"FunctionPolicy({self.name})"
+
+
+# ---------------------------------------------------------------------- the policy spec
+def space_to_dict(space: gym.Space) -> dict[str, Any]:
+    """A Discrete / Box space as plain containers and tensors (safe for ``weights_only`` loading)."""
+    if isinstance(space, gym.spaces.Discrete):
+        return {"type": "discrete", "n": int(space.n)}
+    if isinstance(space, gym.spaces.Box):
+        return {"type": "box", "shape": list(space.shape), "low": torch.as_tensor(space.low), "high": torch.as_tensor(space.high),
+                "dtype": str(space.dtype)}
+    raise ValueError(f"cannot store the space {space}: Discrete and Box are supported")
+
+
+def space_from_dict(d: dict[str, Any]) -> gym.Space:
+    if d["type"] == "discrete":
+        return gym.spaces.Discrete(int(d["n"]))
+    if d["type"] == "box":
+        return gym.spaces.Box(d["low"].numpy(), d["high"].numpy(), tuple(d["shape"]), np.dtype(d.get("dtype", "float32")))
+    raise ValueError(f"unknown space type {d['type']!r}")
+
+
+def policy_spec(observation_space: gym.Space, action_space: gym.Space, image: ImageBlock | None) -> dict[str, Any]:
+    """What a checkpoint stores to rebuild its policy without the env: spaces and the image block."""
+    return {
+        "observation_space": space_to_dict(observation_space),
+        "action_space": space_to_dict(action_space),
+        "image": None if image is None else {"name": image.name, "start": image.start, "stop": image.stop, "shape": list(image.shape)},
+    }
+
+
+# ---------------------------------------------------------------------- trained policies
+class TrainedPolicy:
+    """A trained actor-critic's policy: deterministic (Gaussian mean / argmax) or sampled actions.
+
+    ``policy(obs)`` is the deterministic action on a tensor batch (the fast path evaluation and
+    opponents use); ``policy.predict(obs, deterministic=True)`` accepts numpy or torch, one
+    observation or a batch, and returns the same kind. Box actions are returned unclipped (the env
+    boundary clips, as in training); ``action_space`` says the bounds. ``model`` is the
+    :class:`~reciperl.nn.actor_critic.ActorCritic` (normaliser inside), frozen in eval mode.
+    """
+
+    def __init__(self, model: Any, observation_space: gym.Space, action_space: gym.Space, recipe: Any = None,
+                 env_id: str = "", path: Path | None = None, image: ImageBlock | None = None,
+                 device: str | torch.device = "cpu", generator: torch.Generator | None = None) -> None:
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.observation_space, self.action_space = observation_space, action_space
+        self.observation_dim = int(observation_space.shape[0])
+        self.recipe, self.env_id, self.path, self.image = recipe, env_id, path, image
+        self.generator = generator if generator is not None else torch.Generator(device=self.device).manual_seed(0)
+
+    @torch.no_grad()
+    def __call__(self, obs: Tensor) -> Tensor:
+        a = self.model.act_deterministic(obs.to(self.device, torch.float32))
+        return a.to(obs.device, obs.dtype if a.is_floating_point() else a.dtype)
+
+    @torch.no_grad()
+    def _act(self, obs: Tensor, deterministic: bool) -> Tensor:
+        if deterministic:
+            return self.model.act_deterministic(obs)
+        return self.model.dist.sample(self.model.dist_params(obs), self.generator)
+
+    def predict(self, obs: Any, deterministic: bool = True) -> Any:
+        return predict_with(lambda x: self._act(x, deterministic), obs, self.observation_dim, self.device)
+
+    def __repr__(self) -> str:
+        name = self.recipe.name if self.recipe is not None else "?"
+        return f"TrainedPolicy({name} on {self.env_id or '?'}, obs {self.observation_dim}, actions {self.action_space})"
+
+
+def _spaces_from_weights(weights: dict[str, Tensor]) -> tuple[gym.Space, gym.Space]:
+    """Format-1 checkpoints stored no spec: spaces of a flat ``ActorCritic`` read off its weights."""
+    first = weights["actor_trunk.0.weight"] if "actor_trunk.0.weight" in weights else weights["actor_head.weight"]
+    out = int(weights["actor_head.weight"].shape[0])
+    obs = gym.spaces.Box(-np.inf, np.inf, (int(first.shape[1]),), np.float32)
+    if "log_std" in weights:  # a Gaussian policy: the head outputs the mean
+        return obs, gym.spaces.Box(-1.0, 1.0, (out,), np.float32)
+    return obs, gym.spaces.Discrete(out)
+
+
+def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str | torch.device = "cpu") -> TrainedPolicy:
+    """Rebuild the policy of a loaded checkpoint dict (format 2, see :mod:`reciperl.io.checkpoint`)."""
+    from reciperl.io.checkpoint import CheckpointError
+    from reciperl.learn.learner import build_model
+    from reciperl.recipe.overrides import from_dict
+
+    where = f"checkpoint {path}" if path is not None else "checkpoint"
+    try:
+        recipe = from_dict(sd["recipe"], check_device_available=False)  # a GPU-trained policy acts on a CPU too
+        weights = sd["learner"]["model"]
+        spec = sd.get("policy")
+        image = None
+        if spec is None:
+            if recipe.network.encoder != "flat":
+                raise CheckpointError(f"{where} predates policy specs and holds a network.encoder={recipe.network.encoder} "
+                                      "policy; load it with reciperl.learn.runner.Trainer.from_checkpoint (it rebuilds the env)")
+            obs_space, act_space = _spaces_from_weights(weights)
+        else:
+            obs_space, act_space = space_from_dict(spec["observation_space"]), space_from_dict(spec["action_space"])
+            if spec.get("image"):
+                im = spec["image"]
+                image = ImageBlock(im["name"], int(im["start"]), int(im["stop"]), tuple(im["shape"]))
+        model = build_model(recipe, obs_space, act_space, image)
+        model.load_state_dict(weights)
+    except CheckpointError:
+        raise
+    except (KeyError, TypeError, RuntimeError, ValueError) as e:
+        raise CheckpointError(f"{where} does not hold a model this reciperl can rebuild ({e})") from None
+    return TrainedPolicy(model, obs_space, act_space, recipe, sd.get("env_id", ""), path, image, device)
+
+
+def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Path = "runs") -> TrainedPolicy:
+    """The policy of a run (name under ``runs_dir``, run directory, or checkpoint file), ready to act.
+
+    Example::
+
+        policy = reciperl.load("trpo-cp")
+        action = policy.predict(obs, deterministic=True)       # numpy in, numpy out
+    """
+    from reciperl.io.checkpoint import load_checkpoint
+    from reciperl.io.rundir import checkpoint_path, resolve_run
+
+    p = Path(run)
+    if p.is_file() or p.suffix == ".pt":
+        path = p
+    elif p.is_dir():
+        path = checkpoint_path(p)
+    else:
+        path = checkpoint_path(resolve_run(run, runs_dir))
+    return policy_from_state(load_checkpoint(path), path, device)
+
+
+__all__ = ["FunctionPolicy", "Policy", "TrainedPolicy", "load", "policy_from_state", "policy_spec", "predict_with"]
