@@ -84,6 +84,8 @@ nav:
   - API reference:
       - Overview: api/index.md
       - reciperl.api: api/api.md
+      - Training loop: api/learn.md
+      - Policies: api/policies.md
       - Recipes: api/recipe.md
       - Advantage estimators: api/estimators.md
       - Objectives: api/objectives.md

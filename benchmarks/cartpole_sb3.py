@@ -23,7 +23,8 @@ from benchmarks import common as C  # noqa: E402
 
 ENV_ID = "CartPole-v1"
 RECIPE = "infoplane-ppo"
-#: SB3 PPO set to exactly the infoplane-ppo preset (seed 003 Table II)
+#: SB3 PPO set to exactly the infoplane-ppo preset (Table II of *Analysis of the Information Plane for Deep
+#: Reinforcement Learning Using Proximal Policy Optimization*)
 SB3_KWARGS = dict(
     n_steps=2048, batch_size=64, n_epochs=10, gamma=0.99, gae_lambda=0.95, clip_range=0.2, ent_coef=0.0,
     vf_coef=0.5, max_grad_norm=0.5, learning_rate=3e-4,

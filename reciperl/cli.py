@@ -266,7 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
             q.add_argument("--all", action="store_true", help="list every run")
         q.add_argument("--sweeps-dir", default="sweeps", help="where sweeps/<name>/ lives")
         q.set_defaults(func=cmd_sweep)
-    q = swsub.add_parser("analyze", help="seed-001 tables and figures from a sweep's results (Exp. a, b, c, curves)")
+    q = swsub.add_parser("analyze", help="the tables and figures of 'The Successful Ingredients of Policy Gradient Algorithms' from a sweep's results (Exp. a, b, c, curves)")
     q.add_argument("file", help="sweep YAML file")
     q.add_argument("--exp", choices=("a", "b", "c", "curves"), required=True)
     q.add_argument("--row", default=None, help="Exp. B row key, e.g. trust_region.kind; join keys with + (objective.kind+trust_region.kind)")
@@ -316,14 +316,23 @@ def main(argv: list[str] | None = None) -> int:
     except (RecipeError, CheckpointError, EnvError, DivergenceError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except OSError as e:  # disk full, read-only file system, a path under a file, ...
+        from reciperl.io.checkpoint import os_error_hint
+
+        where = f" {e.filename}" if getattr(e, "filename", None) else ""
+        print(f"error: cannot write{where}: {e.strerror or e} ({os_error_hint(e)})", file=sys.stderr)
+        return 2
     except ImportError as e:
         print(f"error: a dependency is missing ({e}); install the matching extra, e.g. pip install -e '.[export]'", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and closed
         return 0
-    except KeyboardInterrupt:
-        print("\ninterrupted: a resumable checkpoint was written; continue with `reciperl resume RUN`", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as e:
+        from reciperl.learn.runner import TrainingInterrupted
+
+        what = str(e) if isinstance(e, TrainingInterrupted) else "interrupted"
+        print(f"\n{what}: the last completed iteration was saved; continue with `reciperl resume RUN`", file=sys.stderr)
+        return 128 + e.signum if isinstance(e, TrainingInterrupted) else 130
 
 
 if __name__ == "__main__":

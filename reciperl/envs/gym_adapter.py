@@ -8,6 +8,8 @@ log-probabilities stay those of the distribution that produced it.
 
 from __future__ import annotations
 
+import copy
+
 import warnings
 from typing import Any, Callable
 
@@ -25,8 +27,12 @@ def make_gym_env(env: str | gym.Env | Callable[[], gym.Env], render_mode: str | 
     if isinstance(env, gym.Env):
         # an instance: more copies are made from its registration spec (the instance's own
         # wrappers, if any, are part of that spec only when gym.make added them)
-        if env.spec is None:
-            raise EnvError(f"{env} has no registration spec, so no copies can be made; pass a factory (lambda: MyEnv()) instead")
+        if env.spec is None:  # unregistered: copies are deep copies (each reset with its own seed)
+            try:
+                return copy.deepcopy(env)
+            except Exception as e:  # noqa: BLE001 - e.g. an open handle that cannot be copied
+                raise EnvError(f"{env} has no registration spec and cannot be deep-copied ({type(e).__name__}: {e}); "
+                               "pass a factory (lambda: MyEnv()) instead") from None
         return gym.make(env.spec, render_mode=render_mode) if render_mode else gym.make(env.spec)
     if callable(env) and not isinstance(env, str):
         return env()

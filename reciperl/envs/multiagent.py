@@ -1,4 +1,4 @@
-"""Multi-agent batched torch environments as a dict of agents (DESIGN section 6), and single-agent views.
+"""Multi-agent batched torch environments as a dict of agents, and single-agent views.
 
 A :class:`MultiAgentVecEnv` runs ``num_envs`` independent copies of a game between named agents.
 ``reset(seed) -> {agent: obs [N, ...]}`` and ``step({agent: actions [N, ...]}) -> (obs, rewards,

@@ -1,4 +1,4 @@
-"""The torch vectorised-environment protocol every learner speaks (DESIGN section 3).
+"""The torch vectorised-environment protocol every learner speaks.
 
 ``reset(seed) -> obs`` and ``step(actions) -> (obs, reward, terminated, truncated, info)`` on
 ``[N, ...]`` tensors of one device. Environments auto-reset in the same step: ``obs`` is already the

@@ -39,7 +39,8 @@ def plot_episode_metrics(metrics_csvs: list[str | Path], out: str | Path, labels
                          prefixes: tuple[str, ...] = ("reward_terms/", "episode/"), cols: int = 3) -> Path:
     """One panel per logged episode metric (per-term reward sums ``reward_terms/*``, success and crash
     rates ``episode/*``) against environment steps, one line per run: the reward-term breakdown of a
-    drone task (seed 002 §4.3 plots each term's contribution)."""
+    drone task (section 4.3 of *Autonomous Drone Control: A Reinforcement Learning Approach* plots each
+    term's contribution)."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -1,4 +1,6 @@
-"""Study analyses of seed 001 section 5: ingredient impact (Exp. A), best cells (Exp. B), CDFs (Exp. C).
+"""Study analyses: ingredient impact (Exp. A), best cells (Exp. B), CDFs (Exp. C).
+
+They follow section 5 of *The Successful Ingredients of Policy Gradient Algorithms* ("the paper" below).
 
 Every function takes *records*: one dict per finished run with at least ``env`` (str), ``seed``
 (int), ``overrides`` (dotted key -> value, including the random toggles drawn for that run) and
@@ -26,7 +28,7 @@ def _value(r: Record, key: str) -> Any:
 
 # --------------------------------------------------------------------------- J_random
 def random_policy_score(env_id: str, episodes: int = 100, seed: int = 0) -> dict[str, float]:
-    """Mean return of a uniform random policy (seed 001's J_random), ``episodes`` full episodes."""
+    """Mean return of a uniform random policy (the paper's J_random), ``episodes`` full episodes."""
     from reciperl.envs.gym_adapter import make_gym_env
 
     env = make_gym_env(env_id)
@@ -65,7 +67,7 @@ def ingredient_impact(records: Iterable[Record], toggles: Sequence[str], j_rando
 
     ``impact = (J+ - J-) / (J- - J_random) * 100`` where J+ / J- are the mean final scores of the
     runs with the ingredient on / off (every other ingredient and grid value averaged over, as the
-    random toggling makes them balanced in expectation). Seed 001 writes the ratio
+    random toggling makes them balanced in expectation). The paper writes the ratio
     ``(J+ - J_random) / (J- - J_random)``, which is this number / 100 + 1; we report the change.
     The denominator is the improvement over random without the ingredient: when it is <= 0 (runs
     without the ingredient no better than random) the impact is undefined and reported as NaN.
@@ -89,7 +91,7 @@ def ingredient_impact(records: Iterable[Record], toggles: Sequence[str], j_rando
 
 
 def plot_impact(rows: list[dict[str, Any]], out: str | Path, title: str = "Ingredient impact") -> Path:
-    """Per-environment horizontal bar chart of the impacts (seed 001 Figure 1 layout)."""
+    """Per-environment horizontal bar chart of the impacts (the paper's Figure 1 layout)."""
     plt = _plt()
     envs = sorted({r["env"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 0.45 * max(4, len({r['ingredient'] for r in rows})) + 1.2),
@@ -123,7 +125,7 @@ def best_cells(records: Iterable[Record], row_key: str | Sequence[str], col_key:
                cell_keys: Sequence[str]) -> list[dict[str, Any]]:
     """For each (row, column) pair, the cell of ``cell_keys`` values maximising mean(J) - std(J) over seeds.
 
-    Seed 001 Table 4: rows = trust region, columns = estimator, cells = (lr, M) or (delta) grids,
+    The paper's Table 4: rows = trust region, columns = estimator, cells = (lr, M) or (delta) grids,
     4 seeds each; the table shows the selected cell's mean ± std. A row (or column) may combine
     several keys, e.g. ``("objective.kind", "trust_region.kind")`` tells IWPG, ESC and PPO apart.
     """
@@ -199,7 +201,7 @@ def mean_ranks(records: Iterable[Record], group_key: str, match_keys: Sequence[s
 
 
 def plot_cdfs(cdfs: dict[str, np.ndarray], out: str | Path, title: str, ranks: dict[str, float] | None = None) -> Path:
-    """Empirical CDFs of final scores per group (seed 001 Exp. C figures); legend shows mean ranks."""
+    """Empirical CDFs of final scores per group (the paper's Exp. C figures); legend shows mean ranks."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=100)
     for name, xs in cdfs.items():

@@ -1,4 +1,5 @@
-"""Turn a finished sweep into the seed-001 tables and figures (``reciperl sweep analyze``)."""
+"""Turn a finished sweep into the tables and figures of *The Successful Ingredients of Policy Gradient
+Algorithms* (``reciperl sweep analyze``)."""
 
 from __future__ import annotations
 

@@ -69,7 +69,7 @@ def write_atomic(path: Path, data: bytes, what: str = "file") -> None:
         os.replace(tmp, path)
         tmp = None
     except OSError as e:
-        raise CheckpointError(f"cannot write the {what} {path}: {e.strerror or e} ({_hint(e)})") from None
+        raise CheckpointError(f"cannot write the {what} {path}: {e.strerror or e} ({os_error_hint(e)})") from None
     finally:
         if tmp is not None:
             try:
@@ -78,7 +78,7 @@ def write_atomic(path: Path, data: bytes, what: str = "file") -> None:
                 pass
 
 
-def _hint(e: OSError) -> str:
+def os_error_hint(e: OSError) -> str:
     import errno
 
     return {errno.ENOSPC: "the disk is full: free space and resume the run",

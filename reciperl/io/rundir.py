@@ -36,6 +36,50 @@ def create_run_dir(name: str, root: str | Path = "runs") -> Path:
     return path
 
 
+class RunDirError(ValueError):
+    """A run directory cannot be used (another process trains it, or it cannot be written)."""
+
+
+class RunLock:
+    """An exclusive lock on a run directory while it trains (``.lock``, an ``flock``; freed by the OS on exit).
+
+    Two ``resume``s of one run would write the same checkpoint and metrics: the second is refused
+    with the first one's process id.
+    """
+
+    def __init__(self, run_dir: str | Path) -> None:
+        self.path = Path(run_dir) / ".lock"
+        self._fd: int | None = None
+
+    def acquire(self) -> "RunLock":
+        import fcntl
+        import os
+
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise RunDirError(f"cannot use the run directory {self.path.parent}: {e.strerror or e}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            other = os.read(fd, 32).decode(errors="replace").strip() or "?"
+            os.close(fd)
+            raise RunDirError(f"run {self.path.parent} is being trained by another process (pid {other}); "
+                              "wait for it to finish or stop it, then resume") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        import os
+
+        if self._fd is not None:
+            os.close(self._fd)  # closing drops the flock
+            self._fd = None
+
+
 def checkpoint_path(run_dir: str | Path) -> Path:
     return Path(run_dir) / CHECKPOINT_DIR / LAST_CHECKPOINT
 

@@ -36,7 +36,7 @@ from reciperl.envs.gym_adapter import GymVecEnv
 from reciperl.envs.vector import VecEnv
 from reciperl.evaluate.evaluation import evaluate_policy
 from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
-from reciperl.io.rundir import checkpoint_path
+from reciperl.io.rundir import RunLock, checkpoint_path
 from reciperl.learn.callbacks import Callback, CallbackList, StepData
 from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
 from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress
@@ -64,22 +64,39 @@ def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cp
 
         return lambda n: make_vec_env(env, n, device=device)
     if isinstance(env, gym.Env):
-        if env.spec is None:
-            raise ValueError(f"{env} has no registration spec; pass a factory (lambda: MyEnv()) so copies can be made")
-        spec = env.spec
+        from reciperl.envs.gym_adapter import make_gym_env
+
+        template = make_gym_env(env) if env.spec is None else None  # a pristine copy, before training steps it
         first = [env]  # the instance itself becomes copy 0 of the training envs
 
         def from_instance(n: int) -> VecEnv:
-            inst = first.pop() if first else gym.make(spec)
+            inst = first.pop() if first else (make_gym_env(template) if template is not None else gym.make(env.spec))
             return GymVecEnv(inst, n, device=device)
 
         return from_instance
     if callable(env):
-        probe = getattr(env, "__reciperl_vec__", False)
-        if probe:
-            return env  # type: ignore[return-value]
+        if getattr(env, "__reciperl_vec__", False) or _takes_num_envs(env):
+            return env  # type: ignore[return-value]  # num_envs -> VecEnv (a batched torch env)
         return lambda n: GymVecEnv(env, n, device=device)  # type: ignore[arg-type]
     raise TypeError(f"cannot make an environment from {env!r}")
+
+
+def _takes_num_envs(fn: Callable[..., Any]) -> bool:
+    """A factory with one required positional parameter is ``num_envs -> VecEnv``; ``() -> gym.Env`` has none.
+
+    A class (a batched env class whose constructor takes ``num_envs``) counts too, unless it is a
+    ``gym.Env`` subclass, whose instances are single envs.
+    """
+    import inspect
+
+    if isinstance(fn, type) and issubclass(fn, gym.Env):
+        return False
+    try:
+        params = list(inspect.signature(fn).parameters.values())
+    except (TypeError, ValueError):
+        return False
+    required = [p for p in params if p.default is p.empty and p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
+    return len(required) == 1
 
 
 class Runner:
@@ -203,6 +220,7 @@ class Runner:
         if total_steps is not None:
             self.total_steps = total_steps
         keep = self.run_dir is not None
+        lock = RunLock(self.run_dir).acquire() if keep else None
         if keep:
             self._take_snapshot()
         restore = self._install_signal_handlers()
@@ -232,6 +250,8 @@ class Runner:
         finally:
             restore()
             self._close_own()
+            if lock is not None:
+                lock.release()
         return {"global_step": self.global_step, "iterations": self.iteration, "wall_time": self.wall_time}
 
     def _take_snapshot(self) -> None:
@@ -340,8 +360,9 @@ class Runner:
 class Trainer(Runner):
     """Trains one recipe on one environment: the runner over one learner, built from a recipe and an env spec.
 
-    ``env`` is a Gymnasium id, a ``gym.Env`` instance, a ``gym.Env`` factory, or a ``num_envs ->
-    VecEnv`` factory marked ``__reciperl_vec__ = True`` (see :mod:`reciperl.envs.vector`).
+    ``env`` is a Gymnasium id, a ``gym.Env`` instance (no registration needed: copies are deep
+    copies), a ``() -> gym.Env`` factory, or a batched torch env: a ``num_envs -> VecEnv`` factory or
+    class (one required argument; see the protocol in :mod:`reciperl.envs.vector`).
     ``progress``: a bar on a terminal, a line every few seconds elsewhere. ``callbacks`` run after
     the trainer's own. It seeds the global RNGs and sets the torch thread count from the recipe
     (``train.torch_threads``), as a whole training process should; the learner does neither.
@@ -430,8 +451,8 @@ class Trainer(Runner):
 def _env_name(env: Any) -> str:
     if isinstance(env, str):
         return env
-    if isinstance(env, gym.Env) and env.spec is not None:
-        return env.spec.id
+    if isinstance(env, gym.Env):
+        return env.spec.id if env.spec is not None else type(env.unwrapped).__name__
     return getattr(env, "__name__", "custom")
 
 

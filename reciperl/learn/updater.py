@@ -57,7 +57,7 @@ class UpdateState:
 
 
 def standardize(x: Tensor, with_mean: bool, eps: float = 1e-8) -> Tensor:
-    """Advantage standardisation (seed 001 section 3.3); optionally divide by std only."""
+    """Advantage standardisation (section 3.3 of *The Successful Ingredients of Policy Gradient Algorithms*); optionally divide by std only."""
     if x.numel() < 2:
         return x - x.mean() if with_mean else x
     std = x.std()

@@ -147,9 +147,32 @@ class ActorCritic(nn.Module):
 
         return sample_discrete
 
+    # -- activations (analysis): module calls, so forward hooks run; the fast paths above skip them --
+    def actor_activations(self, obs: Tensor) -> list[Tensor]:
+        """Every hidden layer's output of the actor, in order, for raw observations ``[B, D]``.
+
+        One entry per hidden layer (after its activation; a CNN encoder's feature vector first when
+        there is one); the head's output is :meth:`dist_params`. Used by analyses such as the
+        Information Plane; training never calls it.
+        """
+        return _trunk_activations(self.actor_trunk, self.normalize(obs))
+
+    def critic_activations(self, obs: Tensor) -> list[Tensor]:
+        """Every hidden layer's output of the critic (the actor's trunk when ``network.shared``)."""
+        return _trunk_activations(self.actor_trunk if self.critic_trunk is None else self.critic_trunk, self.normalize(obs))
+
     def act_deterministic(self, obs: Tensor) -> Tensor:
         """Gaussian mean or categorical argmax: the evaluation and export policy."""
         return self.dist.mode(self.dist_params(obs))
+
+
+def _trunk_activations(trunk: nn.Sequential, x: Tensor) -> list[Tensor]:
+    outs: list[Tensor] = []
+    for m in trunk:
+        x = m(x)
+        if type(m) is not nn.Linear:  # an activation (or the CNN encoder) closes a layer
+            outs.append(x)
+    return outs
 
 
 class DeterministicPolicy(nn.Module):

@@ -6,9 +6,9 @@ whose observation holds an image-like block describes it with two attributes: ``
 ``BatchedNav(obs="lidar")``: ``lidar`` = ``(1, 36, 4)`` (channel, azimuth, elevation);
 ``obs="camera"``: ``camera`` = ``(3, 80, 80)``. With ``network.encoder: cnn`` the trunk starts with a
 :class:`ImageEncoder`: the block is reshaped to its structure and passed through the convolutions;
-the flattened features are concatenated after the rest of the observation (the thesis's "features
-flattened and concatenated with the other modalities, the robot state", seed 002 §4.2), and the MLP
-follows.
+the flattened features are concatenated after the rest of the observation (as in section 4.2 of the
+thesis *Autonomous Drone Control: A Reinforcement Learning Approach*: "features flattened and
+concatenated with the other modalities, the robot state"), and the MLP follows.
 
 Every convolution is zero-padded by ``kernel // 2`` on each side, so a block narrower than a kernel
 (the LiDAR's 4 elevations under the thesis's 4×4 and 3×3 kernels) still gives an output:

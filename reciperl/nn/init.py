@@ -1,4 +1,7 @@
-"""Weight initialisation schemes (seed 001 section 3.4: Kaiming-uniform, Glorot, orthogonal)."""
+"""Weight initialisation schemes: Kaiming-uniform, Glorot, orthogonal.
+
+The schemes of section 3.4 of *The Successful Ingredients of Policy Gradient Algorithms*.
+"""
 
 from __future__ import annotations
 

@@ -104,7 +104,7 @@ class UpdateConfig:
 
 @dataclass(frozen=True)
 class CodeLevelConfig:
-    """The code-level ingredients of seed 001 (section 3.3)."""
+    """The code-level ingredients (section 3.3 of *The Successful Ingredients of Policy Gradient Algorithms*)."""
 
     obs_norm: bool = _f(False, "observation standardisation with running moments inside the model")
     obs_norm_clip: float = _f(0.0, "clip standardised observations to +-value (0 = no clip)")

@@ -71,8 +71,14 @@ def test_gym_instance_is_accepted_and_copied():
     v.step(torch.tensor([0, 1, 0]))
 
 
-def test_instance_without_spec_is_a_clear_error():
+def test_instance_without_spec_is_copied_and_an_uncopyable_one_is_a_clear_error():
+    import threading
+
     from gymnasium.envs.classic_control import CartPoleEnv
 
-    with pytest.raises(EnvError, match="no registration spec"):
-        GymVecEnv(CartPoleEnv(), 2)
+    v = GymVecEnv(CartPoleEnv(), 2)  # unregistered: the other copies are deep copies
+    assert v.envs[0] is not v.envs[1] and v.reset(seed=0).shape == (2, 4)
+    env = CartPoleEnv()
+    env.lock = threading.Lock()  # an attribute deepcopy cannot copy
+    with pytest.raises(EnvError, match="no registration spec and cannot be deep-copied"):
+        GymVecEnv(env, 2)

@@ -1,3 +1,4 @@
+import pytest
 """`reciperl sweep analyze` end to end on a tiny real sweep: Exp. A, B, C and curves."""
 
 import yaml
@@ -19,6 +20,7 @@ STUDY = {
 }
 
 
+@pytest.mark.slow
 def test_analyze_exp_a_b_c_and_curves(tmp_path, capsys):
     f = tmp_path / "study.yaml"
     f.write_text(yaml.safe_dump(STUDY, sort_keys=False))

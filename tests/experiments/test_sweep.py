@@ -38,6 +38,7 @@ def results(db):
         return {r["run_id"]: r for r in s.rows()}
 
 
+@pytest.mark.slow
 def test_tiny_local_sweep_runs_each_run_once(tmp_path, capsys):
     f = write(tmp_path / "tiny.yaml", TINY)
     root = tmp_path / "sweeps"
@@ -79,6 +80,7 @@ KILL = {**TINY, "name": "kill", "grid": None, "seeds": [0, 1, 2, 3, 4, 5], "step
 KILL = {k: v for k, v in KILL.items() if v is not None}
 
 
+@pytest.mark.slow
 def test_kill_driver_then_resume_completes_every_run_once_with_identical_results(tmp_path):
     f = write(tmp_path / "kill.yaml", KILL)
     killed_root, ref_root = tmp_path / "killed", tmp_path / "ref"
@@ -182,6 +184,7 @@ class FakeRay:
         return ref.value
 
 
+@pytest.mark.slow
 def test_ray_backend_path_records_the_same_results(tmp_path, monkeypatch):
     f = write(tmp_path / "tiny.yaml", {**TINY, "seeds": 1})
     fake = FakeRay()
@@ -207,6 +210,7 @@ def test_ray_missing_is_a_clear_error(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "s").exists()
 
 
+@pytest.mark.slow
 def test_real_ray_agrees_with_local(tmp_path):
     pytest.importorskip("ray")
     f = write(tmp_path / "tiny.yaml", {**TINY, "seeds": 1})

@@ -136,6 +136,7 @@ def test_cli_tune(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert "greater than high" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_parallel_workers_share_one_study(tmp_path: Path) -> None:
     space = _write(tmp_path, SPACE)
     db = tmp_path / "par.sqlite"
@@ -147,6 +148,7 @@ def test_parallel_workers_share_one_study(tmp_path: Path) -> None:
         tune("ppo", "CartPole-v1", space, trials=1, storage_path=db, study_name="par", workers=0)
 
 
+@pytest.mark.slow
 def test_ray_backend_runs_the_trials(tmp_path: Path) -> None:
     pytest.importorskip("ray")
     space = _write(tmp_path, SPACE)

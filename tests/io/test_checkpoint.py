@@ -80,3 +80,105 @@ def test_mismatched_training_state_is_clear(tmp_path):
     p = save_checkpoint({"recipe": {}, "env_id": "CartPole-v1", "seed": 0}, tmp_path / "partial.pt")
     with pytest.raises(CheckpointError, match="does not match"):
         Trainer.from_checkpoint(p)
+
+
+# ---------------------------------------------------------------- format 2: checksum, finiteness, migration
+import errno  # noqa: E402
+import hashlib  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+from reciperl.io import checkpoint as ckmod  # noqa: E402
+
+DATA = Path(__file__).resolve().parents[1] / "data"
+
+
+def test_altered_bytes_fail_the_checksum(tmp_path, good):
+    outer = torch.load(good, weights_only=True)
+    payload = outer["payload"].clone()
+    payload[len(payload) // 2] ^= 0x01  # one bit of the serialised state
+    outer["payload"] = payload
+    p = tmp_path / "altered.pt"
+    torch.save(outer, p)
+    with pytest.raises(CheckpointError, match="fails its checksum"):
+        load_checkpoint(p)
+
+
+def test_nan_weights_are_refused(tmp_path, good):
+    sd = load_checkpoint(good)
+    sd["learner"]["model"]["actor_head.weight"][0, 0] = float("nan")
+    p = save_checkpoint(sd, tmp_path / "nan.pt")
+    with pytest.raises(CheckpointError, match="NaN/inf weights"):
+        load_checkpoint(p)
+    from reciperl.policies import load
+
+    with pytest.raises(CheckpointError, match="NaN/inf weights"):
+        load(p)
+
+
+def test_format_1_checkpoint_migrates_and_resumes_bit_for_bit():
+    """A run saved by reciperl before format 2 (tests/data, written by the format-1 code) resumes exactly."""
+    p = DATA / "checkpoint_format1_cartpole_ppo.pt"
+    sd = load_checkpoint(p)
+    assert sd["format_version"] == 2 and sd["runner"]["counters"]["iteration"] == 2 and "generator" in sd["learner"]
+    t = Trainer.from_checkpoint(p)
+    t.learn()
+    digest = hashlib.sha256(b"".join(v.numpy().tobytes() for v in t.model.state_dict().values())).hexdigest()
+    # the weights the format-1 code itself reached after resuming the same run to 192 steps
+    assert digest == "948cf1f73e8976fecd2d32ca0824dcf56237cb64742342ca0d4743774dbce47b"
+    from reciperl.policies import load
+
+    pol = load(p)  # no spec in format 1: a flat policy is rebuilt from its weights
+    assert pol.observation_dim == 4 and pol.action_space.n == 2
+
+
+def _fail_with(code):
+    def fsync(fd):
+        raise OSError(code, os.strerror(code))
+    return fsync
+
+
+@pytest.mark.parametrize("code, words", [(errno.ENOSPC, "disk is full"), (errno.EROFS, "read-only"), (errno.EACCES, "permission denied")])
+def test_write_failures_are_one_clear_error_and_leave_nothing_behind(tmp_path, monkeypatch, good, code, words):
+    target = tmp_path / "last.pt"
+    target.write_bytes(good.read_bytes())  # the previous good checkpoint
+    monkeypatch.setattr(ckmod.os, "fsync", _fail_with(code))
+    with pytest.raises(CheckpointError, match=words):
+        save_checkpoint({"x": torch.ones(3)}, target)
+    assert sorted(os.listdir(tmp_path)) == ["last.pt"]  # no temporary file left
+    monkeypatch.undo()
+    assert load_checkpoint(target)["runner"]["counters"]["global_step"] == 64  # the old one is intact
+
+
+def test_a_path_under_a_file_is_a_clear_error(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    with pytest.raises(CheckpointError, match="is a file, not a folder|cannot write"):
+        save_checkpoint({"x": torch.ones(1)}, tmp_path / "afile" / "sub" / "last.pt")
+
+
+def test_temporary_files_are_unique(tmp_path, monkeypatch):
+    names = []
+    real = os.replace
+
+    def spy(src, dst):
+        names.append(src)
+        return real(src, dst)
+
+    monkeypatch.setattr(ckmod.os, "replace", spy)
+    save_checkpoint({"x": torch.ones(1)}, tmp_path / "a.pt")
+    save_checkpoint({"x": torch.ones(1)}, tmp_path / "a.pt")
+    assert len(set(names)) == 2 and all(Path(n).parent == tmp_path for n in names)
+
+
+def test_a_run_directory_trains_in_one_process_at_a_time(tmp_path):
+    from reciperl.io.rundir import RunDirError, RunLock, create_run_dir
+
+    run = create_run_dir("locked", tmp_path)
+    t = Trainer(load_recipe("ppo", ["rollout.num_envs=2", "rollout.steps_per_env=32", "train.total_steps=64"]), "CartPole-v1", run_dir=run)
+    other = RunLock(run).acquire()  # another resume holds it
+    try:
+        with pytest.raises(RunDirError, match="being trained by another process"):
+            t.learn()
+    finally:
+        other.release()
+    t.learn()
+    assert (run / "checkpoints" / "last.pt").exists()

@@ -4,9 +4,24 @@ import pytest
 
 import reciperl
 
-# (preset, steps, overrides): each reaches a deterministic eval return >= 475 on CartPole-v1 within
-# its budget. PPO's preset learning rate (3e-4) is the MuJoCo default; CartPole wants 1e-3 (measured:
-# 3/3 seeds at 1e-3, 1/3 at 3e-4 within 1e5 steps).
+# Fast learning checks on the batched CartPole twin (reciperl/CartPole-v1: Gymnasium's CartPole-v1
+# step for step, without the per-env Python loop). (preset, steps, overrides): each reaches a
+# deterministic eval return >= 475 at seed 0 within its budget (1.5-3.5 s each on 2 cores). Measured
+# over seeds 0-2 with these settings: 3/3 for reinforce, a2c, esc, npg and trpo; 2/3 for iwpg, ppo and
+# ppo-kl (the slow suite checks the presets' second seeds on Gymnasium's CartPole-v1).
+TWIN = [
+    ("reinforce", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=256", "lr.lr=5e-3"]),
+    ("a2c", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=64"]),
+    ("iwpg", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "update.epochs=5", "lr.lr=2e-3"]),
+    ("esc", 30_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "update.epochs=40"]),
+    ("npg", 50_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "trust_region.delta=0.02"]),
+    ("trpo", 50_000, ["rollout.num_envs=16", "rollout.steps_per_env=128"]),
+    ("ppo", 40_000, ["lr.lr=1e-3", "rollout.num_envs=16", "rollout.steps_per_env=128"]),
+    ("ppo-kl", 40_000, ["lr.lr=1e-3", "objective.kl_target=0.03", "rollout.num_envs=16", "rollout.steps_per_env=128"]),
+]
+
+# The presets as they are on Gymnasium's CartPole-v1 (slow suite). PPO's preset learning rate
+# (3e-4) is the MuJoCo default; CartPole wants 1e-3 (measured: 3/3 seeds at 1e-3, 1/3 at 3e-4 within 1e5 steps).
 CARTPOLE = [
     ("reinforce", 100_000, []),
     ("a2c", 100_000, []),
@@ -19,6 +34,13 @@ CARTPOLE = [
 ]
 
 
+@pytest.mark.parametrize("name, steps, overrides", TWIN)
+def test_reaches_475_on_the_cartpole_twin(name, steps, overrides):
+    res = reciperl.train(name, env="reciperl/CartPole-v1", steps=steps, seed=0, runs_dir=None, eval_episodes=10, overrides=overrides)
+    assert res.eval["mean_return"] >= 475, res.eval
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("name, steps, overrides", CARTPOLE)
 def test_reaches_475_on_cartpole(name, steps, overrides):
     res = reciperl.train(name, env="CartPole-v1", steps=steps, seed=0, runs_dir=None, eval_episodes=10, overrides=overrides)

@@ -1,7 +1,9 @@
 """Drone environments: a batched torch quadrotor (IsaacLab's Crazyflie) and, on top of it, the tasks.
 
 ``dynamics`` holds the rigid-body model and IsaacLab's action map, ``quaternion`` the (w, x, y, z)
-helpers it uses; see ``specs/drones.md``.
+helpers it uses. ``hover`` (Task 0) is IsaacLab's hover task; ``nav`` (Task A) and ``combat`` (Task B)
+are the tasks of chapters 4 and 5 of the thesis *Autonomous Drone Control: A Reinforcement Learning
+Approach*.
 """
 
 from reciperl.envs.drones import quaternion

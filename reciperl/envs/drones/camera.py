@@ -1,4 +1,4 @@
-"""A pinhole RGB camera for the drone tasks (specs/drones.md, Task A), rendered by analytic ray casting.
+"""A pinhole RGB camera for spike navigation (Task A), rendered by analytic ray casting.
 
 Geometry (camera frame = body frame):
 

@@ -1,8 +1,12 @@
-"""Task B: 1-vs-1 drone combat (seed ``002`` chapter 5; specs/drones.md, Task B), batched on torch.
+"""Task B: 1-vs-1 drone combat, batched on torch.
+
+The game of chapter 5 of the thesis *Autonomous Drone Control: A Reinforcement Learning Approach*
+(Hansen); equation numbers below are that chapter's. Radii, arena and spawn distances are ours: the
+thesis gives none.
 
 ``N`` independent combats, agents ``("attacker", "defender")``, both IsaacLab's Crazyflie under the
-same action map (``Box(−1, 1, (4,))`` each: thrust, roll, pitch, yaw moments; seed eq. 6–8). The env
-is a dict of agents (DESIGN section 6, ``reciperl.envs.multiagent.MultiAgentVecEnv``): ``reset`` and
+same action map (``Box(−1, 1, (4,))`` each: thrust, roll, pitch, yaw moments; eq. 6–8). The env
+is a dict of agents (the multi-agent protocol ``reciperl.envs.multiagent.MultiAgentVecEnv``): ``reset`` and
 ``step`` take and return ``{agent: [N, ...]}`` dicts, with **one** episode-level ``terminated`` /
 ``truncated`` per env shared by both agents (IsaacLab's multi-agent envs reset an env only when all its
 agents are done). Both drones are simulated by one ``QuadrotorDynamics.step`` on a stacked ``[2N]``
@@ -32,16 +36,16 @@ attacker against the fixed target.
   counters in [0, 500) so time-outs do not arrive in lockstep (``randomize_episode_start``; off when
   ``evaluation`` is set, so every evaluated episode is a whole one).
 
-Rewards per agent per policy step (seed eq. 9–12; every scale in ``CombatConfig``), in ``TERMS`` order:
+Rewards per agent per policy step (eq. 9–12; every scale in ``CombatConfig``), in ``TERMS`` order:
 
 - ``distance = 15 (1 − tanh(d / c)) · dt``: the defender's ``d = ‖p_d − p_a‖`` with c1 = 2 m, the
   attacker's ``d = ‖p_a − T‖`` with c2 = 3 m (eq. 12 as printed repeats eq. 10's ``‖p_d, p_a‖``; its
-  text, "proximity to the goal", is followed here). The seed leaves c1, c2 and the scale open: Task
+  text, "proximity to the goal", is followed here). The thesis leaves c1, c2 and the scale open: Task
   0's 15 and length scales of the arena's size. Distances at the end of the step;
 - ``lin_vel = −0.05 ‖v_b‖² · dt``, ``ang_vel = −0.01 ‖ω_b‖² · dt`` (Task 0's penalties);
 - ``win = +300`` on the agent's win (interception for the defender, target reached for the attacker,
   or the opponent's lone crash);
-- ``loss = −300`` on the opponent's win *by interception or by reaching the target* only. The seed
+- ``loss = −300`` on the opponent's win *by interception or by reaching the target* only. The thesis
   gives a crash "−10 … and the other drone gains a positive reward as it can be considered a win":
   read here as +300 (``win``) to the other and only the −10 ``crash`` term to the crasher (no −300);
 - ``crash = −10`` on the agent's own crash.
@@ -55,9 +59,9 @@ own body linear velocity ``R(q)ᵀv`` (3), body angular velocity (3), projected 
 (3), own world position (3), opponent position relative to self ``R(q)ᵀ(p_o − p)`` (3), opponent
 velocity relative to self ``R(q)ᵀ(v_o − v)`` (3), target relative to self ``R(q)ᵀ(T − p)`` (3).
 
-Global state (35, ``STATE_LAYOUT``, seed eq. 5 order) for a centralised critic: ``p_d, q_d, p_a, q_a,
+Global state (35, ``STATE_LAYOUT``, eq. 5 order) for a centralised critic: ``p_d, q_d, p_a, q_a,
 p_t, v_d, ω_d, v_a, ω_a, g_d, g_a`` (quaternions (w, x, y, z), body → world; v and ω in each drone's
-body frame as the seed says, g its projected gravity).
+body frame as the thesis says, g its projected gravity).
 
 ``info`` on steps where an episode ended (absent otherwise, as in ``reciperl.envs.vector``):
 ``final_obs`` ({agent: [N, 21]}), ``final_state`` ([N, 35]), ``done``, ``episode_return`` ({agent:
@@ -97,7 +101,7 @@ from reciperl.envs.drones.hover import hover_controller
 
 @dataclass(frozen=True)
 class CombatConfig:
-    """1-vs-1 combat task settings (specs/drones.md, Task B)."""
+    """1-vs-1 combat task settings (Task B)."""
 
     episode_length_s: float = 10.0  # seconds per episode (500 policy steps at 50 Hz); time-out = draw
     arena_xy: float = 6.0  # m, |x| or |y| beyond → crash
@@ -113,8 +117,8 @@ class CombatConfig:
     intercept_radius: float = 0.12  # m, attacker–defender closest approach below it → defender wins
     swept: bool = True  # closest approach over the step's segments; False = end-of-step points only
     distance_reward_scale: float = 15.0  # times 1 − tanh(d / c) (Task 0's 15)
-    defender_distance_scale: float = 2.0  # m, c1 of seed eq. 10 (defender ↔ attacker)
-    attacker_distance_scale: float = 3.0  # m, c2 of seed eq. 12 (attacker ↔ target)
+    defender_distance_scale: float = 2.0  # m, c1 of the thesis's eq. 10 (defender ↔ attacker)
+    attacker_distance_scale: float = 3.0  # m, c2 of the thesis's eq. 12 (attacker ↔ target)
     lin_vel_reward_scale: float = -0.05  # per (m/s)² of body linear velocity (Task 0)
     ang_vel_reward_scale: float = -0.01  # per (rad/s)² of body angular velocity (Task 0)
     win_reward: float = 300.0  # once, to the winner
@@ -319,7 +323,7 @@ class BatchedCombat:
 
     @staticmethod
     def _global_state(pos: Tensor, quat: Tensor, obs: Tensor, target: Tensor) -> Tensor:
-        """Seed eq. 5's 35 values ``[M, 35]`` from the stacked state and its observations."""
+        """The thesis's eq. 5: 35 values ``[M, 35]`` from the stacked state and its observations."""
         m = target.shape[0]
         a, d = slice(0, m), slice(m, 2 * m)
         return torch.cat((pos[d], quat[d], pos[a], quat[a], target, obs[d, 0:6], obs[a, 0:6], obs[d, 6:9], obs[a, 6:9]), -1)

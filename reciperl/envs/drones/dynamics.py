@@ -1,7 +1,7 @@
 """Batched rigid-body quadrotor dynamics on torch tensors: IsaacLab's Crazyflie, N drones at once.
 
 The model is the one IsaacLab's ``Isaac-Quadcopter-Direct-v0`` drives through PhysX (``direct/
-quadcopter/quadcopter_env.py``; project spec ``specs/drones.md``): a single rigid body (Crazyflie 2.x,
+quadcopter/quadcopter_env.py``): a single rigid body (Crazyflie 2.x,
 m = 0.028 kg, J = diag(1.4e-5, 1.4e-5, 2.17e-5) kg·m²) under gravity and a body-frame wrench set
 from the action every physics substep,
 
@@ -16,16 +16,16 @@ Integration of one substep (all of it batched, no host synchronisation):
 
 - actuator lag (optional): ``ẇ = (w_cmd − w)/τ_m`` discretised exactly for a held command; the
   substep applies the lagged wrench's exact average over the substep, so the impulse is exact.
-- translation, semi-implicit Euler (spec): ``v += dt·(R(q)(0, 0, T)/m + F_drag/m − g ẑ)``, then
+- translation, semi-implicit Euler: ``v += dt·(R(q)(0, 0, T)/m + F_drag/m − g ẑ)``, then
   ``p += dt·v``, with ``q`` the attitude at the start of the substep.
 - rotation, integrator ``"exact"`` (default, needs Jxx = Jyy as the Crazyflie has): Strang splitting
   of Euler's equations ``J ω̇ = τ − ω × Jω``: half a torque kick ``ω += ½dt J⁻¹τ``, then the exact
   torque-free flow of the symmetric top for dt, then the other half kick. The torque-free flow rotates
-  (ωx, ωy) by ``(Jzz − Jxx)/Jxx · ωz · dt`` (the spec's exact update) and moves the attitude by two
+  (ωx, ωy) by ``(Jzz − Jxx)/Jxx · ωz · dt`` and moves the attitude by two
   exponential maps, ``q ← q ⊗ exp(dt/2 · Jω/Jxx) ⊗ exp(dt/2 · (1 − Jzz/Jxx) ωz ẑ)`` (precession
   about the conserved angular momentum, then spin about the body axis), which is the exact solution,
   so torque-free spin conserves energy and the world-frame angular momentum to round-off at any dt.
-  Explicit Euler on ``ω`` instead blows up (energy ×6e3 over 10 s at ωz = 20 rad/s, spec).
+  Explicit Euler on ``ω`` instead blows up (energy ×6e3 over 10 s at ωz = 20 rad/s).
   Angular drag, if on, is an exactly solved exponential decay as one more split step.
 - rotation, integrator ``"rk4"`` (any diagonal J): classical RK4 on ``ω̇ = J⁻¹(τ − k_ω ω − ω × Jω)``
   with the wrench held, and the attitude by one exponential map ``q ← q ⊗ exp(dt/2 · ω̄)`` with
@@ -60,7 +60,7 @@ from reciperl.envs.drones.quaternion import (
     quat_rotate_inverse,
 )
 
-#: Crazyflie body-frame linear drag coefficients (N·s/m), the spec's suggested values for the option.
+#: Crazyflie body-frame linear drag coefficients (N·s/m): suggested values for the option.
 CRAZYFLIE_LINEAR_DRAG: tuple[float, float, float] = (5.6e-3, 5.6e-3, 6.2e-3)
 #: Suggested actuator time constant (s) for the motor-lag option.
 CRAZYFLIE_MOTOR_TIME_CONSTANT: float = 0.03
@@ -75,7 +75,7 @@ class QuadrotorParams:
     mass: float = 0.028  # kg; IsaacLab's cf2x asset totals 0.0282, gym-pybullet-drones uses 0.027
     inertia: Vec3 = (1.4e-5, 1.4e-5, 2.17e-5)  # kg·m², principal moments about body x, y, z
     gravity: float = 9.81  # m/s², along world −z
-    thrust_to_weight: float = 1.9  # max collective thrust / weight (IsaacLab cfg, seed §4: "≈ 1.9")
+    thrust_to_weight: float = 1.9  # max collective thrust / weight (IsaacLab cfg; the thesis, §4.1.3: "≈ 1.9")
     moment_scale: float | Vec3 = 0.01  # N·m per unit action on roll, pitch, yaw (one value or per axis)
     dt: float = 0.01  # s, physics substep (IsaacLab sim dt = 1/100)
     decimation: int = 2  # physics substeps per policy step (policy at 1 / (dt · decimation) = 50 Hz)

@@ -1,6 +1,6 @@
 """Task 0: hover to a goal — IsaacLab's ``Isaac-Quadcopter-Direct-v0``, batched on torch.
 
-Reproduced from IsaacLab's ``quadcopter_env.py`` (specs/drones.md, Task 0):
+Reproduced from IsaacLab's ``quadcopter_env.py``:
 
 - observation (12): body linear velocity, body angular velocity, projected gravity ``R(q)ᵀ(0,0,−1)``,
   goal position in the body frame ``R(q)ᵀ(goal − p)``;

@@ -1,4 +1,7 @@
-"""Task A: navigation among spikes (seed ``002`` chapter 4; specs/drones.md, Task A), batched on torch.
+"""Task A: navigation among spikes, batched on torch.
+
+The task of chapter 4 of the thesis *Autonomous Drone Control: A Reinforcement Learning Approach*
+(Hansen). The arena, spike and spawn numbers are ours: the thesis says only "randomly spaced".
 
 Arena per env x ∈ [−5, 5], y ∈ [−3.5, 3.5], z ∈ [0, 2] with ``num_spikes`` vertical infinite cylinders,
 centres U(x ∈ [−2.5, 2.5], y ∈ [−3, 3]), radii U(0.05, 0.15), rejection-sampled so that each spike's
@@ -9,7 +12,7 @@ Frames and observation layouts (``BatchedNav.obs_layout`` gives the slices):
 
 - *base* (15): body linear velocity (3), body angular velocity (3), projected gravity ``R(q)ᵀ(0,0,−1)``
   (3), goal in the body frame ``R(q)ᵀ(goal − p)`` (3) — Task 0's 12 — then the world position ``p`` (3)
-  (seed eq. 4.2 gives the policy ``p_d^w`` and ``p_t^w``; ``p`` plus the relative goal carries both and
+  (the thesis's eq. 4.2 gives the policy ``p_d^w`` and ``p_t^w``; ``p`` plus the relative goal carries both and
   tells it where the ground, ceiling and arena edges are).
 - ``obs="state"`` (privileged): base + the ``obs_spikes`` nearest spikes (by surface distance), each
   ``(dx, dy, r)`` with ``(dx, dy)`` the spike centre relative to the drone in the *body-yaw* frame
@@ -37,7 +40,7 @@ Image-like blocks: ``BatchedNav.obs_shapes[name]`` is the structured shape of ``
 (``{"lidar": (1, 36, 4)}``, ``{"camera": (3, 80, 80)}``, ``{}`` for ``"state"``), so a policy encoder
 takes ``obs[:, obs_layout[name]].reshape(N, *obs_shapes[name])``.
 
-Reward per policy step (seed eq. 4.5–4.6: ``r = r_distance − r_lin_vel − r_ang_vel``; the seed leaves
+Reward per policy step (the thesis's eq. 4.5–4.6: ``r = r_distance − r_lin_vel − r_ang_vel``; it leaves
 the scales open — "c_1 depends on the size of the environment", penalties "from −0.01 to −1" — so
 Task 0's scales are reused): ``[15 (1 − tanh(d / c1)) − 0.05 ‖v_b‖² − 0.01 ‖ω_b‖²] · dt`` with
 ``d = ‖goal − p‖`` and **c1 = 5.0 m**, plus a second, sharp distance term ``15 (1 − tanh(d / 0.8)) · dt``
@@ -52,7 +55,7 @@ success over three seeds at 1e7 steps. Each term's episode sum is in
 ``distance_to_goal``, ``distance_near``, ``crash``, ``success``), with ``episode/success``,
 ``episode/crash`` (0/1) and ``episode/final_distance_to_goal``.
 
-Terminations (the spec's list): z < 0.1, z > 2.0, spike collision ``‖p_xy − c_xy‖ < r + 0.06``,
+Terminations: z < 0.1, z > 2.0, spike collision ``‖p_xy − c_xy‖ < r + 0.06``,
 leaving the arena's xy box, a non-finite state — all crashes, ``episode/crash = 1``. Success,
 ``d < success_radius`` (0.3 m) at any step of the episode without a crash on that step, is recorded
 (``episode/success = 1``) and the flight goes on: the distance reward keeps paying for staying at the
@@ -116,7 +119,7 @@ from reciperl.envs.drones.raycast import (
 
 @dataclass(frozen=True)
 class NavConfig:
-    """Spike-navigation task settings (specs/drones.md, Task A)."""
+    """Spike-navigation task settings (Task A)."""
 
     episode_length_s: float = 10.0  # seconds per episode (500 policy steps at 50 Hz)
     arena_x: tuple[float, float] = (-5.0, 5.0)  # m, leave → crash
@@ -136,11 +139,11 @@ class NavConfig:
     start_goal_z: tuple[float, float] = (0.5, 1.5)  # start and goal z ~ U(lo, hi)
     random_yaw: bool = True  # start heading ~ U(−π, π)
     success_radius: float = 0.3  # m, ‖goal − p‖ below it → success (recorded; terminal only with terminate_on_success)
-    terminate_on_success: bool = False  # end the episode on success (the spec lists no success termination)
+    terminate_on_success: bool = False  # end the episode on success (the thesis defines no success termination)
     lin_vel_reward_scale: float = -0.05  # per (m/s)² of body linear velocity (Task 0)
     ang_vel_reward_scale: float = -0.01  # per (rad/s)² of body angular velocity (Task 0)
     distance_to_goal_reward_scale: float = 15.0  # times 1 − tanh(d / distance_scale) (Task 0)
-    distance_scale: float = 5.0  # m, c1 of seed eq. 4.6 (Task 0 uses 0.8 over a 2 m box; see the docstring)
+    distance_scale: float = 5.0  # m, c1 of the thesis's eq. 4.6 (Task 0 uses 0.8 over a 2 m box; see the docstring)
     near_distance_reward_scale: float = 15.0  # times 1 − tanh(d / near_distance_scale): precision at the goal (0 = off)
     near_distance_scale: float = 0.8  # m, the sharp distance term's length scale (Task 0's)
     crash_penalty: float = -10.0  # once, on the crash step (0 for parity)

@@ -1,4 +1,4 @@
-"""Analytic batched ray casting for the drone tasks' LiDAR (specs/drones.md, Task A).
+"""Analytic batched ray casting for the LiDAR of spike navigation (Task A).
 
 Every function works on broadcastable batches: rays ``origins [..., R, 3]`` (or ``[..., 1, 3]``, one
 origin shared by all of an env's rays) and *unit* ``dirs [..., R, 3]``, primitives ``[..., P, k]``;
@@ -10,7 +10,7 @@ Primitives:
 
 - vertical infinite cylinders (the spikes): centre ``(cx, cy)``, radius ``r``; with ``o`` the origin
   relative to the axis, ``a = dx² + dy²``, ``b = ox·dx + oy·dy``, ``c = ox² + oy² − r²`` and the
-  entry point ``t = (−b − √(b² − ac)) / a`` (the spec's formula). A ray starting inside a cylinder
+  entry point ``t = (−b − √(b² − ac)) / a``. A ray starting inside a cylinder
   (``c ≤ 0``) hits it at ``t = 0``; a vertical ray (``a = 0``) hits none from outside;
 - horizontal planes ``z = h`` (ground ``z = 0``, ceiling ``z = z_max``): ``t = (h − oz) / dz`` for
   ``t ≥ 0``;

@@ -1,4 +1,4 @@
-description: "PPO of seed 003 Table II (SB3 defaults on CartPole): 2048 steps, batch 64, 10 epochs, 32-32 tanh"
+description: "PPO of Table II of Analysis of the Information Plane for Deep Reinforcement Learning Using Proximal Policy Optimization (SB3 defaults on CartPole): 2048 steps, batch 64, 10 epochs, 32-32 tanh"
 objective: {kind: clip, clip_eps: 0.2}
 advantage: {kind: gae, lam: 0.95, truncation: final_obs}
 value: {loss: mse, coef: 0.5, half: false, optimizer: joint}

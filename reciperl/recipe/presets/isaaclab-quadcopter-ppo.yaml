@@ -1,4 +1,4 @@
-description: "IsaacLab Isaac-Quadcopter-Direct-v0 with rsl_rl PPO (specs/drones.md Task 0): 4096 x 24, 5 x 4 minibatches, KL-adaptive lr 5e-4, 64-64 ELU"
+description: "IsaacLab Isaac-Quadcopter-Direct-v0 with rsl_rl PPO: 4096 x 24, 5 x 4 minibatches, KL-adaptive lr 5e-4, 64-64 ELU"
 objective: {kind: clip, clip_eps: 0.2}
 advantage: {kind: gae, lam: 0.95, truncation: current_value}
 value: {loss: clipped, clip_eps: 0.2, coef: 1.0, half: false, optimizer: joint}

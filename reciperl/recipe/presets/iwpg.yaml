@@ -1,4 +1,4 @@
-description: "Importance-weighted policy gradient (seed 001): M full-batch steps on exp(logp - logp_old) A, separate value net"
+description: "Importance-weighted policy gradient (The Successful Ingredients of Policy Gradient Algorithms): M full-batch steps on exp(logp - logp_old) A, separate value net"
 objective: {kind: iwpg}
 advantage: {kind: gae, lam: 0.95}
 value: {optimizer: separate, lr: 1.0e-3, epochs: 5, minibatches: 16}

@@ -1,4 +1,4 @@
-description: "PPO as in the seed-001 paper code (sipga): 32000-sample batches, M=80 full-batch clipped steps, separate value net"
+description: "PPO as in the sipga paper code: 32000-sample batches, M=80 full-batch clipped steps, separate value net"
 objective: {kind: clip, clip_eps: 0.2}
 advantage: {kind: gae, lam: 0.95, truncation: final_obs}
 value: {loss: mse, optimizer: separate, lr: 1.0e-3, epochs: 5, minibatches: 16}

@@ -1,4 +1,4 @@
-description: "Spike navigation with PPO as in the thesis (seed 002 ch. 4, specs/drones.md Task A): LiDAR CNN (32 4x4/2, 64 3x3/2, 64 3x3/2, ReLU) + MLP 512-256-128 ELU, log std 0.5 in [-20, 2], KL-adaptive lr 5e-4 (threshold 0.016), GAE 0.95, clip 0.2, entropy 1e-4, 24 steps x 5 epochs"
+description: "Spike navigation with PPO as in chapter 4 of the thesis Autonomous Drone Control: A Reinforcement Learning Approach (Hansen): LiDAR CNN (32 4x4/2, 64 3x3/2, 64 3x3/2, ReLU) + MLP 512-256-128 ELU, log std 0.5 in [-20, 2], KL-adaptive lr 5e-4 (threshold 0.016), GAE 0.95, clip 0.2, entropy 1e-4, 24 steps x 5 epochs"
 objective: {kind: clip, clip_eps: 0.2}
 advantage: {kind: gae, lam: 0.95}
 value: {loss: clipped, clip_eps: 0.2, coef: 1.0, half: false, optimizer: joint}

@@ -115,7 +115,7 @@ def test_observation_and_state_entries_against_hand_built_states():
     assert torch.allclose(d[L["opponent_pos_b"]], torch.tensor([-1.0, 0.0, -0.5]), atol=1e-6)
     assert torch.allclose(d[L["opponent_vel_b"]], torch.tensor([1.0, -2.0, 0.0]), atol=1e-6)
     assert torch.allclose(d[L["target_b"]], torch.tensor([-2.0, 1.0, -0.5]), atol=1e-6)
-    # global state, seed eq. 5 order
+    # global state, the thesis's eq. 5 order
     s = env.state()[0]
     S = STATE_LAYOUT
     assert torch.allclose(s[S["p_d"]], torch.tensor([2.0, 0.0, 1.5])) and torch.allclose(s[S["p_a"]], torch.tensor([1.0, 0.0, 1.0]))
@@ -436,6 +436,7 @@ def test_render_draws_arena_target_and_both_drones():
 
 
 # ---------------------------------------------------------------------------------------- speed paths
+@pytest.mark.slow
 def test_compiled_step_matches_eager():
     # one torch.compile (a few seconds to ~1 min cold): 20 steps of compiled vs eager, with resets
     n = 16

@@ -160,6 +160,7 @@ def test_observation_matches_the_quaternion_formulas():
     torch.testing.assert_close(env._obs(), ref, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.slow
 def test_compiled_step_matches_eager():
     # one torch.compile (a few seconds to ~1 min cold): 20 steps of compiled vs eager, with resets
     n = 16

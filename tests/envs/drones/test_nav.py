@@ -318,6 +318,7 @@ def test_lidar_fast_path_equals_the_generic_cast():
     assert (ref < 4.0).float().mean() > 0.2
 
 
+@pytest.mark.slow
 def test_ppo_learns_above_a_random_policy_on_lidar_navigation():
     # short version of the nav-lidar-ppo run whose success rates are in BENCHMARKS.md
     res = reciperl.train("nav-lidar-ppo", env="reciperl/NavSpikesLidar-v0", steps=256 * 24 * 20, runs_dir=None,
@@ -369,6 +370,7 @@ def _assert_steps_close(a, b):
     return 0
 
 
+@pytest.mark.slow
 def test_compiled_step_matches_eager():
     # one torch.compile per observation mode (a few seconds to ~1 min cold each): 20 steps of compiled vs
     # eager, with a spike crash, a time-out and a floor crash (same-step resets); LiDAR and state observations

@@ -86,7 +86,7 @@ def test_truncation_at_500_and_auto_reset():
     env = BatchedCartPole(3)
     env.reset(seed=0)
     env.set_state(torch.zeros(3, 4))
-    # the LQR controller of specs/analysis.md balances for the full 500 steps
+    # the LQR controller balances for the full 500 steps
     k = torch.tensor([2.236, 4.333, 40.96, 10.71], dtype=torch.float64)
     for t in range(500):
         obs, rew, term, trunc, info = env.step((env.state @ k > 0).long())
@@ -140,6 +140,7 @@ def test_render_rgb_array():
     assert f.shape == (400, 600, 3) and f.dtype == np.uint8 and f.min() == 0
 
 
+@pytest.mark.slow
 def test_ppo_learns_the_batched_twin():
     res = reciperl.train("ppo", env="reciperl/CartPole-v1", steps=100_000, runs_dir=None, eval_episodes=10,
                          overrides=["lr.lr=1e-3"])

@@ -1,0 +1,114 @@
+"""No lost work: signals, divergence and progress outside a terminal.
+
+Ctrl-C (SIGINT), SIGTERM and SIGHUP may land anywhere (mid-rollout, mid-update, between
+iterations): the checkpoint left behind is the last completed iteration, and resuming it to N
+steps equals an uninterrupted N-step run bit for bit.
+"""
+
+import io
+import os
+import signal
+import subprocess
+import sys
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+from reciperl.io.checkpoint import load_checkpoint
+from reciperl.io.rundir import checkpoint_path, create_run_dir
+from reciperl.learn.callbacks import Callback
+from reciperl.learn.monitors import Progress
+from reciperl.learn.runner import Trainer, TrainingInterrupted
+from reciperl.learn.updater import DivergenceError
+from reciperl.recipe import load_recipe
+
+ENV = "reciperl/CartPole-v1"
+R = ["rollout.num_envs=4", "rollout.steps_per_env=32", "update.epochs=2", "update.minibatches=4", "train.total_steps=768"]
+
+
+def _weights(t):
+    return torch.cat([v.flatten().double() for v in t.model.state_dict().values()])
+
+
+class SignalAt(Callback):
+    """Sends a real signal to this process at one moment of iteration 3 (0-based: the 4th)."""
+
+    def __init__(self, sig, where):
+        self.sig, self.where, self.iters = sig, where, 0
+
+    def on_iteration_end(self, runner, stats):
+        self.iters += 1
+        if self.where == "between" and self.iters == 3:
+            os.kill(os.getpid(), self.sig)
+
+    def on_step(self, runner, step):
+        if self.where == "rollout" and self.iters == 3 and step.t == 11:
+            os.kill(os.getpid(), self.sig)
+
+    def on_optimizer_step(self, event):
+        if self.where == "update" and self.iters == 3 and event.index == 3:
+            os.kill(os.getpid(), self.sig)
+
+
+@pytest.fixture(scope="module")
+def uninterrupted():
+    t = Trainer(load_recipe("ppo", R), ENV, seed=4)
+    t.learn()
+    return t
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP])
+@pytest.mark.parametrize("where", ["rollout", "update", "between"])
+def test_a_signal_anywhere_leaves_the_last_completed_iteration(tmp_path, uninterrupted, sig, where):
+    run = create_run_dir("sig", tmp_path)
+    t = Trainer(load_recipe("ppo", R), ENV, seed=4, run_dir=run, callbacks=[SignalAt(sig, where)])
+    with pytest.raises(KeyboardInterrupt) as info:
+        t.learn()
+    if sig != signal.SIGINT:
+        assert isinstance(info.value, TrainingInterrupted) and info.value.signum == sig
+    sd = load_checkpoint(checkpoint_path(run))
+    assert sd["runner"]["counters"]["iteration"] == 3 and sd["runner"]["counters"]["global_step"] == 3 * 128
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # handlers are restored
+    resumed = Trainer.from_checkpoint(checkpoint_path(run), run_dir=run)
+    resumed.learn()
+    assert torch.equal(_weights(resumed), _weights(uninterrupted)) and resumed.global_step == uninterrupted.global_step
+
+
+class NaNAfter(gym.Wrapper):
+    def __init__(self, env, k):
+        super().__init__(env)
+        self.k, self.n = k, 0
+
+    def step(self, a):
+        o, r, te, tr, i = self.env.step(a)
+        self.n += 1
+        if self.n >= self.k:
+            o = np.full_like(o, np.nan)
+        return o, r, te, tr, i
+
+
+def test_divergence_always_leaves_a_resumable_last_good_state(tmp_path):
+    run = create_run_dir("nan", tmp_path)
+    r = load_recipe("ppo", ["rollout.num_envs=2", "rollout.steps_per_env=64", "update.epochs=2", "update.minibatches=2",
+                            "train.total_steps=640", "train.checkpoint_every=0"])
+    t = Trainer(r, lambda: NaNAfter(gym.make("CartPole-v1"), 200), seed=0, run_dir=run, env_id="nan-cartpole")
+    with pytest.raises(DivergenceError, match="NaN/inf observation"):
+        t.learn()
+    sd = load_checkpoint(checkpoint_path(run))  # finite weights, or load_checkpoint would refuse it
+    assert sd["runner"]["counters"]["iteration"] == 3  # each copy's 200th step falls in iteration 4
+
+
+def test_progress_outside_a_terminal_prints_lines():
+    out = io.StringIO()
+    t = Trainer(load_recipe("ppo", R), ENV, seed=0, callbacks=[Progress(interval=0.0, stream=out, tty=False)])
+    t.learn()
+    lines = out.getvalue().splitlines()
+    assert len(lines) == 6 and all("SPS" in x and "step" in x for x in lines)
+    assert "step 768/768 (100%)" in lines[-1]
+
+
+def test_python_dash_m_reciperl_works():
+    p = subprocess.run([sys.executable, "-m", "reciperl", "recipe", "diff", "ppo", "ppo-kl"], capture_output=True, text=True, timeout=120)
+    assert p.returncode == 0 and "objective.kind" in p.stdout

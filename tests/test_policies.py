@@ -1,0 +1,105 @@
+"""reciperl.load and the Policy protocol: one builder for evaluation, export, opponents and experts."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+import torch
+
+import reciperl
+from reciperl.envs.drones.hover import hover_controller
+from reciperl.envs.multiagent import CheckpointPolicy
+from reciperl.evaluate.evaluation import evaluate_policy
+from reciperl.learn.runner import Trainer, env_factory
+from reciperl.policies import FunctionPolicy, Policy, TrainedPolicy
+from reciperl.recipe import load_recipe
+
+FAST = ["rollout.num_envs=2", "rollout.steps_per_env=32", "update.epochs=1", "update.minibatches=1"]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("runs")
+    cp = reciperl.train("ppo", env="CartPole-v1", steps=64, name="cp", runs_dir=root, eval_episodes=1, overrides=FAST)
+    pe = reciperl.train("ppo", env="Pendulum-v1", steps=64, name="pe", runs_dir=root, eval_episodes=1, overrides=FAST)
+    return root, cp, pe
+
+
+def test_load_by_name_or_path_and_predict_every_kind(runs, monkeypatch):
+    root, cp, _ = runs
+    monkeypatch.chdir(root.parent)
+    for ref in (root / "cp", root / "cp" / "checkpoints" / "last.pt"):
+        pol = reciperl.load(ref)
+        assert isinstance(pol, TrainedPolicy) and isinstance(pol, Policy)
+    pol = reciperl.load("cp", runs_dir=root)  # a run name, resolved as the CLI does
+    obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
+    a = pol.predict(obs)
+    assert isinstance(a, np.ndarray) and a.shape == (5,)
+    one = pol.predict(obs[0])
+    assert isinstance(one, np.ndarray) and one.shape == () and one == a[0]
+    t = pol.predict(torch.as_tensor(obs))
+    assert isinstance(t, torch.Tensor) and t.shape == (5,) and torch.equal(t, torch.as_tensor(a))
+    assert torch.equal(pol(torch.as_tensor(obs)), cp.trainer.model.act_deterministic(torch.as_tensor(obs)))
+    s = pol.predict(obs, deterministic=False)
+    assert s.shape == (5,) and set(np.unique(s)) <= {0, 1}
+    with pytest.raises(ValueError, match="4 values"):
+        pol.predict(np.zeros(3))
+
+
+def test_the_spec_keeps_the_action_bounds(runs):
+    _, _, pe = runs
+    pol = reciperl.load(pe.run_dir)
+    assert isinstance(pol.action_space, gym.spaces.Box) and float(pol.action_space.high[0]) == 2.0
+    assert pol.predict(np.zeros(3, np.float32)).shape == (1,)
+
+
+def test_checkpoint_policy_is_the_same_loader(runs):
+    root, cp, _ = runs
+    pol = CheckpointPolicy(root / "cp")
+    assert isinstance(pol, TrainedPolicy)
+
+
+def test_a_cnn_policy_loads_without_its_env(tmp_path):
+    over = ["rollout.num_envs=2", "rollout.steps_per_env=8", "update.epochs=1", "update.minibatches=1", "train.total_steps=16",
+            "network.hidden=16", "network.cnn_filters=4,4,4"]
+    t = Trainer(load_recipe("thesis-nav-ppo", over), "reciperl/NavSpikesLidar-v0", run_dir=tmp_path)
+    t.learn()
+    pol = reciperl.load(tmp_path)
+    assert pol.image is not None and pol.image.name == "lidar"
+    obs = t.obs[:2]
+    assert torch.equal(pol(obs), t.model.act_deterministic(obs))
+
+
+def test_scripted_controllers_are_policies_and_evaluate():
+    pol = FunctionPolicy(hover_controller, obs_dim=12)
+    assert isinstance(pol, Policy)
+    env = env_factory("reciperl/QuadcopterHover-v0")(2)
+    ev = evaluate_policy(pol, env, episodes=2, seed=0)
+    assert ev["episodes"] == 2 and ev["mean_return"] > 0
+    assert pol.predict(np.zeros(12, np.float32)).shape == (4,)
+
+
+class UnregisteredCartPole(gym.Env):
+    """A custom env nobody registered: any gymnasium.Env instance trains."""
+
+    def __init__(self):
+        from gymnasium.envs.classic_control import CartPoleEnv
+
+        self.inner = CartPoleEnv()
+        self.observation_space, self.action_space = self.inner.observation_space, self.inner.action_space
+
+    def reset(self, *, seed=None, options=None):
+        return self.inner.reset(seed=seed)
+
+    def step(self, a):
+        o, r, te, tr, i = self.inner.step(a)
+        return o, r, te, tr, i
+
+
+def test_custom_env_instance_and_batched_env_class_train():
+    res = reciperl.train("ppo", env=UnregisteredCartPole(), steps=128, runs_dir=None, eval_episodes=2, overrides=FAST)
+    assert res.steps == 128 and res.trainer.env_id == "UnregisteredCartPole" and res.eval["episodes"] == 2
+    from reciperl.envs.native.cartpole import BatchedCartPole
+
+    # a batched torch env class (the VecEnv protocol: num_envs -> env), no marker attribute needed
+    res = reciperl.train("ppo", env=BatchedCartPole, steps=128, runs_dir=None, eval_episodes=2, overrides=FAST)
+    assert res.steps == 128 and res.eval["episodes"] == 2
