@@ -106,7 +106,9 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     sd = load_checkpoint(path)
     policy = policy_from_state(sd, path)
     seed = int(sd.get("seed", 0)) + 1_000_003 if seed is None else seed  # the seed training's evaluations used
-    vec = env_factory(env or sd["env_id"])(min(episodes, 8))
+    from reciperl.recipe.config import env_options
+
+    vec = env_factory(env or sd["env_id"], options=None if env is not None else env_options(policy.recipe))(min(episodes, 8))
     try:
         ev = evaluate_policy(policy.model, vec, episodes, seed)
     finally:

@@ -85,12 +85,14 @@ def space_from_dict(d: dict[str, Any]) -> gym.Space:
     raise ValueError(f"unknown space type {d['type']!r}")
 
 
-def policy_spec(observation_space: gym.Space, action_space: gym.Space, image: ImageBlock | None) -> dict[str, Any]:
-    """What a checkpoint stores to rebuild its policy without the env: spaces and the image block."""
+def policy_spec(observation_space: gym.Space, action_space: gym.Space, image: ImageBlock | None,
+                layout: dict[str, slice] | None = None) -> dict[str, Any]:
+    """What a checkpoint stores to rebuild its policy without the env: spaces, image block, observation groups."""
     return {
         "observation_space": space_to_dict(observation_space),
         "action_space": space_to_dict(action_space),
         "image": None if image is None else {"name": image.name, "start": image.start, "stop": image.stop, "shape": list(image.shape)},
+        "layout": {k: list(v.indices(int(observation_space.shape[0]))[:2]) for k, v in (layout or {}).items()},
     }
 
 
@@ -168,7 +170,8 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
             if spec.get("image"):
                 im = spec["image"]
                 image = ImageBlock(im["name"], int(im["start"]), int(im["stop"]), tuple(im["shape"]))
-        model = build_model(recipe, obs_space, act_space, image)
+        layout = {k: slice(int(a), int(b)) for k, (a, b) in ((spec or {}).get("layout") or {}).items()}
+        model = build_model(recipe, obs_space, act_space, image, layout)
         model.load_state_dict(weights)
     except CheckpointError:
         raise

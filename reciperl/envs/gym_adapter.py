@@ -23,7 +23,7 @@ class EnvError(ValueError):
     """An environment cannot be made or used; the message says why and what to do."""
 
 
-def make_gym_env(env: str | gym.Env | Callable[[], gym.Env], render_mode: str | None = None) -> gym.Env:
+def make_gym_env(env: str | gym.Env | Callable[[], gym.Env], render_mode: str | None = None, **kwargs: Any) -> gym.Env:
     if isinstance(env, gym.Env):
         # an instance: more copies are made from its registration spec (the instance's own
         # wrappers, if any, are part of that spec only when gym.make added them)
@@ -37,7 +37,7 @@ def make_gym_env(env: str | gym.Env | Callable[[], gym.Env], render_mode: str | 
     if callable(env) and not isinstance(env, str):
         return env()
     try:
-        return gym.make(env, render_mode=render_mode) if render_mode else gym.make(env)
+        return gym.make(env, render_mode=render_mode, **kwargs) if render_mode else gym.make(env, **kwargs)
     except gym.error.NameNotFound as e:
         raise EnvError(f"unknown environment '{env}': {e}") from None
     except gym.error.Error as e:
@@ -49,6 +49,16 @@ def make_gym_env(env: str | gym.Env | Callable[[], gym.Env], render_mode: str | 
         ) from None
 
 
+def dict_layout(space: gym.spaces.Dict) -> dict[str, slice]:
+    """The slice of each key in ``gymnasium.spaces.flatten`` order (the key order of the Dict space)."""
+    layout, start = {}, 0
+    for k, sub in space.spaces.items():
+        n = int(gym.spaces.flatdim(sub))
+        layout[k] = slice(start, start + n)
+        start += n
+    return layout
+
+
 class GymVecEnv:
     """N copies of a Gymnasium env with same-step auto-reset and episode statistics."""
 
@@ -58,8 +68,14 @@ class GymVecEnv:
         num_envs: int,
         device: str | torch.device = "cpu",
         dtype: torch.dtype = torch.float32,
+        env_kwargs: dict[str, Any] | None = None,
     ) -> None:
-        if isinstance(env, gym.Env):
+        if env_kwargs and not isinstance(env, str):
+            raise EnvError("env options (a recipe's env: section) need an env id; a factory or instance takes its own arguments")
+        if isinstance(env, str) and env_kwargs:
+            self.env_id = env
+            self.envs = [make_gym_env(env, **env_kwargs) for _ in range(num_envs)]
+        elif isinstance(env, gym.Env):
             self.env_id = env.spec.id if env.spec is not None else type(env).__name__
             self.envs = [env] + [make_gym_env(env) for _ in range(num_envs - 1)]
         else:
@@ -68,12 +84,18 @@ class GymVecEnv:
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.dtype = dtype
+        # a Dict observation becomes one flat Box (storage stays flat tensors); each key is a named
+        # group of obs_layout, which network.actor_obs / network.critic_obs select from
+        self.obs_layout: dict[str, slice] = {}
+        if isinstance(self.envs[0].observation_space, gym.spaces.Dict):
+            self.obs_layout = dict_layout(self.envs[0].observation_space)
+            self.envs = [gym.wrappers.FlattenObservation(e) for e in self.envs]
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space
         obs_space, act_space = self.single_observation_space, self.single_action_space
         if not isinstance(obs_space, gym.spaces.Box):
             raise EnvError(
-                f"{self.env_id}: observation space {obs_space} is not a Box; wrap it (e.g. "
+                f"{self.env_id}: observation space {obs_space} is not a Box (nor a Dict of them); wrap it (e.g. "
                 "gymnasium.wrappers.FlattenObservation) before training"
             )
         if not isinstance(act_space, (gym.spaces.Discrete, gym.spaces.Box)):

@@ -41,7 +41,7 @@ import numpy as np
 import yaml
 
 from reciperl.recipe.config import Recipe, leaves
-from reciperl.recipe.overrides import RecipeError, _nearest, apply_overrides, flatten
+from reciperl.recipe.overrides import RecipeError, _nearest, apply_overrides, flatten, is_recipe_key
 from reciperl.recipe.registry import load_recipe
 
 
@@ -369,12 +369,12 @@ def expand(spec: SweepSpec) -> list[RunSpec]:
     sources = [("overrides", k) for k in spec.overrides] + [("grid axis", k) for k in spec.grid]
     sources += [(f"toggle '{t.name}'", k) for t in spec.toggles for k in t.keys]
     for what, k in sources:
-        if k not in valid:
+        if not is_recipe_key(k, valid):
             raise SweepError(f"{where}: {what}: unknown recipe key '{k}'.{_nearest(k, list(valid))} "
                              "(`reciperl recipe show NAME` lists every key)")
     for t in spec.toggles:
         for k in t.keys:
-            if t.on[k] is True and t.off.get(k) is False and not isinstance(valid[k][0], bool):
+            if k in valid and t.on[k] is True and t.off.get(k) is False and not isinstance(valid[k][0], bool):
                 raise SweepError(
                     f"{where}: toggle '{k}' is not a boolean key (it holds {valid[k][0]!r}); give its values, "
                     f"e.g. {{key: {k}, on: ..., off: {valid[k][0]!r}}}")
@@ -396,12 +396,26 @@ def expand(spec: SweepSpec) -> list[RunSpec]:
                 if raw not in typed:
                     typed[raw] = _validate(base, ov, cell, tog, where)
                 ov = typed[raw]
+                _check_env_options(env, ov, where)
                 cell_t = {k: ov[k] for k in cell}
                 for seed in spec.seeds:
                     rid = run_id(env, seed, spec.base_id, ov, d, spec.steps, spec.eval_episodes)
                     runs.append(RunSpec(rid, env, seed, spec.base_id, ov, cell_t, tog, d, spec.steps,
                                         spec.eval_episodes, spec.checkpoint_every))
     return runs
+
+
+def _check_env_options(env: str, ov: dict[str, Any], where: str) -> None:
+    """A run's ``env.*`` keys against the env's constructor, at plan time (not in a worker)."""
+    opts = {k[4:]: v for k, v in ov.items() if k.startswith("env.")}
+    if not opts:
+        return
+    from reciperl.envs.registry import env_kwargs
+
+    try:
+        env_kwargs(env, opts)
+    except ValueError as e:
+        raise SweepError(f"{where}: {e}") from None
 
 
 def check_env(env: str, where: str = "sweep") -> None:

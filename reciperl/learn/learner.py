@@ -51,13 +51,36 @@ def make_distribution(space: gym.Space) -> Categorical | DiagGaussian:
     raise ValueError(f"unsupported action space {space}; Discrete and 1-D Box are supported")
 
 
+def group_index(groups: tuple[str, ...], layout: dict[str, slice] | None, obs_dim: int, which: str) -> list[int] | None:
+    """Observation dimensions of ``groups`` (in the order named), or None for the whole observation."""
+    if not groups:
+        return None
+    layout = layout or {}
+    missing = [g for g in groups if g not in layout]
+    if missing:
+        have = ", ".join(layout) if layout else "none (it has no obs_layout and no Dict observation)"
+        raise ValueError(f"network.{which}_obs names {', '.join(missing)}, which the observation does not have; its groups: {have}")
+    idx: list[int] = []
+    for g in groups:
+        idx += list(range(*layout[g].indices(obs_dim)))
+    if len(set(idx)) != len(idx):
+        raise ValueError(f"network.{which}_obs={','.join(groups)}: the groups overlap; name each dimension once")
+    return idx
+
+
 def build_model(recipe: Recipe, observation_space: gym.Space, action_space: gym.Space,
-                image: ImageBlock | None = None) -> ActorCritic:
-    """The recipe's actor-critic for these spaces: the one builder of training, loading and export."""
+                image: ImageBlock | None = None, layout: dict[str, slice] | None = None) -> ActorCritic:
+    """The recipe's actor-critic for these spaces: the one builder of training, loading and export.
+
+    ``layout`` names slices of the flat observation (an env's ``obs_layout``, a Dict observation's
+    keys); ``network.actor_obs`` / ``network.critic_obs`` pick the groups each network reads.
+    """
     if not isinstance(observation_space, gym.spaces.Box) or len(observation_space.shape) != 1:
         raise ValueError(f"observations of shape {getattr(observation_space, 'shape', None)} need a flat (1-D) Box for the MLP policy")
-    r = recipe
-    return ActorCritic(observation_space.shape[0], make_distribution(action_space), r.network, r.noise, r.code_level, image)
+    r, d = recipe, observation_space.shape[0]
+    actor = group_index(r.network.actor_obs, layout, d, "actor")
+    critic = group_index(r.network.critic_obs, layout, d, "critic") if r.network.critic_obs else None
+    return ActorCritic(d, make_distribution(action_space), r.network, r.noise, r.code_level, image, actor, critic)
 
 
 class Learner:
@@ -71,19 +94,21 @@ class Learner:
         device: where the model and storage live.
         generator: the learner's own sampling and shuffling RNG; ``seed`` seeds a new one when omitted.
         image: the observation's image block for ``network.encoder=cnn``.
+        layout: named slices of the observation (``network.actor_obs`` / ``critic_obs`` pick from them).
         name: how error messages name the data source (the env id).
     """
 
     def __init__(self, recipe: Recipe, observation_space: gym.Space, action_space: gym.Space, num_envs: int, *,
                  device: str | torch.device = "cpu", generator: torch.Generator | None = None, seed: int = 0,
-                 image: ImageBlock | None = None, name: str = "the environment") -> None:
+                 image: ImageBlock | None = None, layout: dict[str, slice] | None = None,
+                 name: str = "the environment") -> None:
         r = self.recipe = recipe
         self.device = torch.device(device)
         self.name = name
         self.observation_space, self.action_space = observation_space, action_space
         self.num_envs, self.steps_per_env = num_envs, r.rollout.steps_per_env
-        self.image = image
-        self.model = build_model(r, observation_space, action_space, image).to(self.device)
+        self.image, self.layout = image, dict(layout or {})
+        self.model = build_model(r, observation_space, action_space, image, self.layout).to(self.device)
         self.dist = self.model.dist
         self.obs_shape: tuple[int, ...] = tuple(observation_space.shape)
         joint = r.value.optimizer == "joint"
@@ -192,7 +217,7 @@ class Learner:
         params, v = m(flat)
         s.dist_params.copy_(params.reshape(s.dist_params.shape))
         s.logp.copy_(dist.log_prob(params, s.actions.reshape(T * N, *dist.action_shape)).reshape(T, N))
-        s.values.copy_(v.reshape(T, N))
+        s.values.copy_(m.denormalize_value(v).reshape(T, N))
         s.next_values[:-1] = s.values[1:]
         s.next_values[-1] = m.value(last_obs)
         for t, idx in final_idx:

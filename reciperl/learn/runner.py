@@ -43,7 +43,7 @@ from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpo
 from reciperl.learn.storage import Rollout
 from reciperl.learn.updater import DivergenceError
 from reciperl.nn.encoders import image_block
-from reciperl.recipe.config import Recipe
+from reciperl.recipe.config import Recipe, env_options
 from reciperl.recipe.overrides import from_dict, to_dict
 
 EnvFactory = Callable[[int], VecEnv]
@@ -57,12 +57,20 @@ class TrainingInterrupted(KeyboardInterrupt):
         super().__init__(f"training stopped by {signal.Signals(signum).name}")
 
 
-def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cpu") -> EnvFactory:
-    """Normalise an env spec (Gymnasium id, gym.Env, gym.Env factory, or ``num_envs -> VecEnv``) to a factory."""
-    if isinstance(env, str):
-        from reciperl.envs.registry import make_vec_env
+def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cpu",
+                options: dict[str, Any] | None = None) -> EnvFactory:
+    """Normalise an env spec (Gymnasium id, gym.Env, gym.Env factory, or ``num_envs -> VecEnv``) to a factory.
 
-        return lambda n: make_vec_env(env, n, device=device)
+    ``options`` (a recipe's ``env:`` section) are checked against the id's constructor here, once.
+    """
+    if isinstance(env, str):
+        from reciperl.envs.registry import env_kwargs, make_vec_env
+
+        env_kwargs(env, options)  # fail now, with the option named, not inside a worker
+        return lambda n: make_vec_env(env, n, device=device, options=options)
+    if options:
+        raise ValueError(f"the recipe's env: options ({', '.join('env.' + k for k in options)}) need an env id; "
+                         "a factory or instance takes its own arguments")
     if isinstance(env, gym.Env):
         from reciperl.envs.gym_adapter import make_gym_env
 
@@ -313,7 +321,7 @@ class Runner:
             "recipe": to_dict(self.recipe),
             "env_id": self.env_id,
             "seed": self.seed,
-            "policy": policy_spec(learner.observation_space, learner.action_space, learner.image),
+            "policy": policy_spec(learner.observation_space, learner.action_space, learner.image, learner.layout),
             "learner": learner.state_dict(),
             "runner": {
                 "rng": {"torch": torch.get_rng_state(), "numpy": _np_state(), "python": _py_state()},
@@ -382,14 +390,14 @@ class Trainer(Runner):
         torch.set_num_threads(r.train.torch_threads)
         _seed_everything(seed)
         env_id = env_id or _env_name(env)
-        make_env = env_factory(env, device=r.train.device)
+        make_env = env_factory(env, device=r.train.device, options=env_options(r))
         vec = make_env(r.rollout.num_envs)
         obs_space = vec.single_observation_space
         if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
             raise ValueError(f"{env_id}: observations of shape {obs_space.shape} need a flat (1-D) Box for the MLP policy")
         image = image_block(vec, r.network.cnn_block) if r.network.encoder == "cnn" else None
         learner = Learner(r, obs_space, vec.single_action_space, r.rollout.num_envs, device=r.train.device,
-                          seed=seed, image=image, name=env_id)
+                          seed=seed, image=image, layout=getattr(vec, "obs_layout", None), name=env_id)
         own: list[Callback] = [PeriodicEvaluation(r.train.eval_every)]
         self.metric_logging = MetricLogging(run_dir) if run_dir is not None else None
         if self.metric_logging is not None:

@@ -86,6 +86,13 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
     if code.adv_norm == "batch":
         adv = standardize(adv, code.adv_norm_mean)
         batch = dataclasses.replace(batch, advantages=adv)
+    var_y = batch.returns.var()
+    explained_variance = float(1 - (batch.returns - batch.values).var() / var_y) if var_y > 0 else float("nan")
+    if model.value_norm is not None:
+        # value-target normalisation: moments of this batch's returns first, then the critic fits
+        # standardised returns (and value clipping acts in standardised units)
+        model.value_norm.update(batch.returns)
+        batch = dataclasses.replace(batch, returns=model.value_norm(batch.returns), values=model.value_norm(batch.values))
     joint = r.value.optimizer == "joint"
     stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
 
@@ -109,8 +116,7 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
     out = {f"losses/{k}": (sum(v) / len(v)) for k, v in stats.items() if v and k in ("policy", "value", "entropy", "approx_kl", "clipfrac")}
     out["losses/kl"] = full_kl
     out["losses/grad_norm"] = sum(stats["grad_norm"]) / len(stats["grad_norm"]) if stats["grad_norm"] else float("nan")
-    var_y = batch.returns.var()
-    out["losses/explained_variance"] = float(1 - (batch.returns - batch.values).var() / var_y) if var_y > 0 else float("nan")
+    out["losses/explained_variance"] = explained_variance
     for k in ("early_stopped", "epochs_done", "optimizer_steps", "kl_beta"):
         if k in stats:
             out[f"trust_region/{k}"] = float(stats[k][0])  # type: ignore[arg-type]
@@ -294,7 +300,7 @@ def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, 
         perm = torch.randperm(n, generator=st.generator)
         for i in range(0, n, size):
             idx = perm[i : i + size]
-            v = model.value(batch.obs[idx])
+            v = model.value_raw(batch.obs[idx])
             loss = value_loss(vc.loss, v, batch.values[idx], batch.returns[idx], vc.clip_eps, vc.huber_delta, vc.half)
             _check_finite("the value loss", loss)
             st.zero_grad("value")

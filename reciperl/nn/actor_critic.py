@@ -36,22 +36,34 @@ class ActorCritic(nn.Module):
         noise: NoiseConfig,
         code: CodeLevelConfig,
         image: ImageBlock | None = None,
+        actor_index: list[int] | None = None,
+        critic_index: list[int] | None = None,
     ) -> None:
         super().__init__()
         if net.encoder == "cnn" and image is None:
             raise ValueError("network.encoder=cnn needs the observation's image block (the env's obs_layout / obs_shapes)")
+        if net.shared and actor_index != critic_index:
+            raise ValueError("network.shared=true needs actor and critic to read the same observation groups "
+                             "(set network.critic_obs equal to network.actor_obs, or network.shared=false)")
         self.obs_dim = obs_dim
         self.dist = dist
         self.shared = net.shared
+        # one per-dimension normaliser over the whole observation: each input's statistics are those
+        # of its own dimensions, exactly as separate normalisers per input would keep them
         self.obs_norm = RunningMeanStd((obs_dim,), eps=code.obs_norm_eps, clip=code.obs_norm_clip) if code.obs_norm else None
+        # observation groups (network.actor_obs / critic_obs): which dimensions each network reads
+        self.register_buffer("actor_index", None if actor_index is None else torch.as_tensor(actor_index, dtype=torch.long))
+        self.register_buffer("critic_index", None if critic_index is None else torch.as_tensor(critic_index, dtype=torch.long))
         out = dist.dim if isinstance(dist, DiagGaussian) else dist.n
-        self.actor_trunk, d = self._trunk(obs_dim, net, image)
+        self.actor_trunk, d = self._trunk(obs_dim, net, image, actor_index)
         self.actor_head = init_linear(nn.Linear(d, out), net.init, net.policy_head_gain, net.zero_bias)
         if self.shared:
             self.critic_trunk = None
         else:
-            self.critic_trunk, d = self._trunk(obs_dim, net, image)
+            self.critic_trunk, d = self._trunk(obs_dim, net, image, critic_index)
         self.critic_head = init_linear(nn.Linear(d, 1), net.init, net.value_head_gain, net.zero_bias)
+        # value-target normalisation: the head predicts standardised returns; value() maps back
+        self.value_norm = RunningMeanStd(()) if getattr(code, "value_norm", False) else None
         self.std_mode = noise.std_mode
         self.log_std_min, self.log_std_max = noise.log_std_min, noise.log_std_max
         if isinstance(dist, DiagGaussian):
@@ -63,10 +75,14 @@ class ActorCritic(nn.Module):
                 self.register_buffer("log_std", log_std)
 
     @staticmethod
-    def _trunk(obs_dim: int, net: NetworkConfig, image: ImageBlock | None) -> tuple[nn.Sequential, int]:
+    def _trunk(obs_dim: int, net: NetworkConfig, image: ImageBlock | None, index: list[int] | None = None) -> tuple[nn.Sequential, int]:
+        if index is not None:
+            obs_dim = len(index)
+            image = _select_block(image, index) if image is not None else None
         if net.encoder != "cnn":
             return mlp(obs_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
-        assert image is not None
+        if image is None:
+            raise ValueError("network.encoder=cnn: this network's observation groups do not include the image block")
         enc = ImageEncoder(obs_dim, image, net.cnn_filters, net.cnn_kernels, net.cnn_strides, net.cnn_activation,
                            net.init, net.hidden_gain, net.zero_bias)
         body, d = mlp(enc.out_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
@@ -105,24 +121,39 @@ class ActorCritic(nn.Module):
             out = torch.cat([out, log_std.expand_as(out)], -1)
         return out
 
+    def _actor_in(self, x: Tensor) -> Tensor:
+        return x if self.actor_index is None else x.index_select(-1, self.actor_index)
+
+    def _critic_in(self, x: Tensor) -> Tensor:
+        if self.critic_trunk is None:
+            return self._actor_in(x)
+        return x if self.critic_index is None else x.index_select(-1, self.critic_index)
+
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
-        """``(distribution parameters, value)`` for a batch of raw observations."""
+        """``(distribution parameters, raw value)`` for raw observations (see :meth:`value_raw`)."""
         x = self.normalize(obs)
-        h = functional_forward(self.actor_trunk, x)
+        h = functional_forward(self.actor_trunk, self._actor_in(x))
         params = self._dist_params(h)
-        hv = h if self.critic_trunk is None else functional_forward(self.critic_trunk, x)
+        hv = h if self.critic_trunk is None else functional_forward(self.critic_trunk, self._critic_in(x))
         return params, self._value_head(hv)
 
     def _value_head(self, hv: Tensor) -> Tensor:
         return F.linear(hv, self.critic_head.weight, self.critic_head.bias).squeeze(-1)
 
     def dist_params(self, obs: Tensor) -> Tensor:
-        return self._dist_params(functional_forward(self.actor_trunk, self.normalize(obs)))
+        return self._dist_params(functional_forward(self.actor_trunk, self._actor_in(self.normalize(obs))))
+
+    def value_raw(self, obs: Tensor) -> Tensor:
+        """The critic head's output: the value, in standardised units when ``code_level.value_norm``."""
+        trunk = self.actor_trunk if self.critic_trunk is None else self.critic_trunk
+        return self._value_head(functional_forward(trunk, self._critic_in(self.normalize(obs))))
 
     def value(self, obs: Tensor) -> Tensor:
-        x = self.normalize(obs)
-        trunk = self.actor_trunk if self.critic_trunk is None else self.critic_trunk
-        return self._value_head(functional_forward(trunk, x))
+        """V(s) in return units (what bootstrapping and advantage estimation use)."""
+        return self.denormalize_value(self.value_raw(obs))
+
+    def denormalize_value(self, v: Tensor) -> Tensor:
+        return v if self.value_norm is None else self.value_norm.inverse(v)
 
     def rollout_sampler(self, generator: torch.Generator | None = None):  # noqa: ANN201 - a closure
         """A per-step action sampler for collection, with everything constant over a rollout hoisted.
@@ -136,14 +167,14 @@ class ActorCritic(nn.Module):
             std = self.log_std.detach().clamp(self.log_std_min, self.log_std_max).exp()
 
             def sample(obs: Tensor) -> Tensor:
-                mean = F.linear(functional_forward(trunk, self.normalize(obs)), head.weight, head.bias)
+                mean = F.linear(functional_forward(trunk, self._actor_in(self.normalize(obs))), head.weight, head.bias)
                 return mean + std * torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
 
             return sample
         dist = self.dist
 
         def sample_discrete(obs: Tensor) -> Tensor:
-            return dist.sample(F.linear(functional_forward(trunk, self.normalize(obs)), head.weight, head.bias), generator)
+            return dist.sample(F.linear(functional_forward(trunk, self._actor_in(self.normalize(obs))), head.weight, head.bias), generator)
 
         return sample_discrete
 
@@ -155,15 +186,26 @@ class ActorCritic(nn.Module):
         there is one); the head's output is :meth:`dist_params`. Used by analyses such as the
         Information Plane; training never calls it.
         """
-        return _trunk_activations(self.actor_trunk, self.normalize(obs))
+        return _trunk_activations(self.actor_trunk, self._actor_in(self.normalize(obs)))
 
     def critic_activations(self, obs: Tensor) -> list[Tensor]:
         """Every hidden layer's output of the critic (the actor's trunk when ``network.shared``)."""
-        return _trunk_activations(self.actor_trunk if self.critic_trunk is None else self.critic_trunk, self.normalize(obs))
+        return _trunk_activations(self.actor_trunk if self.critic_trunk is None else self.critic_trunk, self._critic_in(self.normalize(obs)))
 
     def act_deterministic(self, obs: Tensor) -> Tensor:
         """Gaussian mean or categorical argmax: the evaluation and export policy."""
         return self.dist.mode(self.dist_params(obs))
+
+
+def _select_block(image: ImageBlock, index: list[int]) -> ImageBlock | None:
+    """The image block's place in a selection of observation dimensions (None when it is not selected)."""
+    pos = {d: i for i, d in enumerate(index)}
+    if image.start not in pos:
+        return None
+    start = pos[image.start]
+    if index[start : start + image.stop - image.start] != list(range(image.start, image.stop)):
+        raise ValueError(f"image block {image.name!r} is only partly in this network's observation groups")
+    return ImageBlock(image.name, start, start + image.stop - image.start, image.shape)
 
 
 def _trunk_activations(trunk: nn.Sequential, x: Tensor) -> list[Tensor]:

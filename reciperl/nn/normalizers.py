@@ -53,6 +53,10 @@ class RunningMeanStd(nn.Module):
             y = y.clamp(-self.clip, self.clip)
         return y
 
+    def inverse(self, y: Tensor) -> Tensor:
+        """``mean + std * y``: back from standardised units (the value normaliser's output side)."""
+        return y * torch.sqrt(self.var + self.eps).to(y.dtype) + self.mean.to(y.dtype)
+
 
 class RewardScaler(nn.Module):
     """Divide rewards by the running std of the discounted return (Engstrom et al. 2020, Alg. 1).

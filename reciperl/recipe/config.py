@@ -11,6 +11,20 @@ from __future__ import annotations
 from dataclasses import dataclass, field, fields, is_dataclass
 from typing import Any
 
+# the choices of every ingredient axis come from that axis's registry: a new ingredient is its
+# module, its registry entry and its test, and the recipe accepts it
+from reciperl.estimators import ESTIMATORS
+from reciperl.estimators.truncation import TRUNCATION_KINDS
+from reciperl.nn.init import INITS
+from reciperl.nn.mlp import ACTIVATIONS
+from reciperl.objectives.policy import POLICY_OBJECTIVES
+from reciperl.objectives.value import VALUE_LOSSES
+from reciperl.optim.factory import OPTIMIZERS
+from reciperl.optim.grad_clip import GRAD_CLIP_SCOPES
+from reciperl.optim.schedules import KL_ADAPTIVE_VARIANTS, LR_SCHEDULES
+from reciperl.trust_region import KL_ESTIMATORS, TRUST_REGIONS
+from reciperl.trust_region.early_stop import EARLY_STOP_SCOPES
+
 
 def _f(default: Any, doc: str, choices: tuple[str, ...] | None = None, **kw: Any) -> Any:
     """A dataclass field with its one-line doc and, for string enums, its valid choices."""
@@ -35,7 +49,7 @@ class RolloutConfig:
 class ObjectiveConfig:
     """The policy loss."""
 
-    kind: str = _f("clip", "policy objective", choices=("vanilla", "iwpg", "clip", "kl_penalty"))
+    kind: str = _f("clip", "policy objective", choices=POLICY_OBJECTIVES)
     clip_eps: float = _f(0.2, "PPO clipping range epsilon (kind=clip)")
     kl_beta: float = _f(1.0, "initial KL penalty coefficient beta (kind=kl_penalty)")
     kl_target: float = _f(0.01, "KL target for the adaptive beta (kind=kl_penalty)")
@@ -46,10 +60,10 @@ class ObjectiveConfig:
 class TrustRegionConfig:
     """How the size of a policy step is controlled."""
 
-    kind: str = _f("none", "trust-region mechanism", choices=("none", "early_stop", "natural", "trpo"))
+    kind: str = _f("none", "trust-region mechanism", choices=TRUST_REGIONS)
     target_kl: float = _f(0.01, "KL target for early stopping (kind=early_stop)")
-    scope: str = _f("step", "where early stopping checks KL", choices=("step", "minibatch", "epoch"))
-    kl_estimator: str = _f("analytic", "KL used by early stopping", choices=("analytic", "k3"))
+    scope: str = _f("step", "where early stopping checks KL", choices=EARLY_STOP_SCOPES)
+    kl_estimator: str = _f("analytic", "KL used by early stopping", choices=KL_ESTIMATORS)
     threshold: float = _f(1.0, "stop when KL > threshold x target_kl (SB3 uses 1.5)")
     delta: float = _f(0.01, "KL radius delta of the natural-gradient / TRPO step")
     cg_iters: int = _f(10, "conjugate-gradient iterations")
@@ -65,7 +79,7 @@ class TrustRegionConfig:
 class AdvantageConfig:
     """The advantage estimator and its parameters."""
 
-    kind: str = _f("gae", "advantage estimator", choices=("mc", "td", "gae", "vtrace"))
+    kind: str = _f("gae", "advantage estimator", choices=tuple(ESTIMATORS))
     lam: float = _f(0.95, "GAE lambda (kind=gae)")
     rho_bar: float = _f(1.0, "V-trace importance-weight clip rho-bar")
     c_bar: float = _f(1.0, "V-trace trace-cutting clip c-bar")
@@ -73,7 +87,7 @@ class AdvantageConfig:
     truncation: str = _f(
         "final_obs",
         "time-limit handling: bootstrap V(final obs) (correct); 'terminal' and 'current_value' are anchor variants",
-        choices=("final_obs", "terminal", "current_value"),
+        choices=TRUNCATION_KINDS,
     )
 
 
@@ -81,7 +95,7 @@ class AdvantageConfig:
 class ValueConfig:
     """The value function's loss and how it is optimised."""
 
-    loss: str = _f("mse", "value loss", choices=("mse", "clipped", "huber"))
+    loss: str = _f("mse", "value loss", choices=VALUE_LOSSES)
     coef: float = _f(0.5, "value-loss coefficient in the joint loss")
     half: bool = _f(False, "multiply the squared error by 1/2 inside the loss (CleanRL)")
     clip_eps: float = _f(0.2, "value clipping range (loss=clipped)")
@@ -111,10 +125,11 @@ class CodeLevelConfig:
     obs_norm_eps: float = _f(1e-8, "epsilon added to the variance of the observation normaliser")
     adv_norm: str = _f("none", "advantage standardisation scope", choices=("none", "batch", "minibatch"))
     adv_norm_mean: bool = _f(True, "subtract the mean when standardising advantages (false = divide by std only)")
+    value_norm: bool = _f(False, "value-target normalisation: the critic predicts returns standardised by their running mean/std (skrl's value preprocessor)")
     reward_scale: bool = _f(False, "divide rewards by the running std of the discounted return")
     reward_clip: float = _f(10.0, "clip scaled rewards to +-value (0 = no clip)")
     grad_clip: float = _f(0.0, "max gradient norm (0 = off)")
-    grad_clip_scope: str = _f("global", "parameters the gradient clip covers", choices=("global", "policy", "per_module"))
+    grad_clip_scope: str = _f("global", "parameters the gradient clip covers", choices=GRAD_CLIP_SCOPES)
     entropy_coef: float = _f(0.0, "entropy bonus coefficient (no effect on a fixed Gaussian std)")
 
 
@@ -134,9 +149,9 @@ class LRConfig:
     """Learning rate of the policy (and joint) optimiser."""
 
     lr: float = _f(3e-4, "initial learning rate")
-    schedule: str = _f("constant", "learning-rate schedule", choices=("constant", "linear", "kl_adaptive"))
+    schedule: str = _f("constant", "learning-rate schedule", choices=LR_SCHEDULES)
     final: float = _f(0.0, "learning rate at the end of training (schedule=linear)")
-    kl_variant: str = _f("rsl_rl", "KL-adaptive parameterisation", choices=("rsl_rl", "skrl"))
+    kl_variant: str = _f("rsl_rl", "KL-adaptive parameterisation", choices=KL_ADAPTIVE_VARIANTS)
     kl_target: float = _f(0.01, "KL target of the adaptive schedule")
     anneal_value: bool = _f(False, "also anneal the separate value optimiser's learning rate")
 
@@ -145,7 +160,7 @@ class LRConfig:
 class OptimizerConfig:
     """The optimiser of the policy (and of the joint loss)."""
 
-    kind: str = _f("adam", "optimiser", choices=("adam", "sgd", "rmsprop"))
+    kind: str = _f("adam", "optimiser", choices=OPTIMIZERS)
     eps: float = _f(1e-8, "Adam / RMSprop epsilon")
     momentum: float = _f(0.0, "SGD / RMSprop momentum")
     alpha: float = _f(0.99, "RMSprop smoothing constant")
@@ -156,19 +171,21 @@ class NetworkConfig:
     """Structural ingredients of the actor-critic."""
 
     hidden: tuple[int, ...] = _f((64, 64), "hidden layer sizes (actor and critic alike)")
-    activation: str = _f("tanh", "hidden activation", choices=("tanh", "relu", "elu", "leaky_relu", "silu"))
-    init: str = _f("orthogonal", "weight init", choices=("kaiming_uniform", "glorot", "orthogonal"))
+    activation: str = _f("tanh", "hidden activation", choices=tuple(ACTIVATIONS))
+    init: str = _f("orthogonal", "weight init", choices=INITS)
     hidden_gain: float = _f(1.4142135623730951, "orthogonal / Glorot gain of hidden layers")
     policy_head_gain: float = _f(0.01, "gain of the policy output layer")
     value_head_gain: float = _f(1.0, "gain of the value output layer")
     zero_bias: bool = _f(True, "initialise biases to zero")
     shared: bool = _f(False, "one trunk with two heads instead of separate actor and critic")
+    actor_obs: tuple[str, ...] = _f((), "observation groups the actor reads (the env's obs_layout names, or a Dict observation's keys; empty = all)")
+    critic_obs: tuple[str, ...] = _f((), "observation groups the critic reads (empty = all; e.g. privileged groups only the critic sees)")
     encoder: str = _f("flat", "observation encoder before the MLP: flat, or a CNN over the env's image block", choices=("flat", "cnn"))
     cnn_block: str = _f("", "image block the CNN reads (env obs_shapes key; empty = the env's only one)")
     cnn_filters: tuple[int, ...] = _f((32, 64, 64), "CNN output channels per layer (thesis LiDAR CNN: 32, 64, 64)")
     cnn_kernels: tuple[int, ...] = _f((4, 3, 3), "CNN square kernel size per layer, zero-padded by kernel // 2")
     cnn_strides: tuple[int, ...] = _f((2, 2, 2), "CNN stride per layer")
-    cnn_activation: str = _f("relu", "CNN activation", choices=("tanh", "relu", "elu", "leaky_relu", "silu"))
+    cnn_activation: str = _f("relu", "CNN activation", choices=tuple(ACTIVATIONS))
 
 
 @dataclass(frozen=True)
@@ -201,6 +218,13 @@ class Recipe:
     optimizer: OptimizerConfig = _f(OptimizerConfig(), "optimiser")
     network: NetworkConfig = _f(NetworkConfig(), "network")
     train: TrainConfig = _f(TrainConfig(), "training budget and runtime")
+    env: tuple[tuple[str, Any], ...] = _f(
+        (), "env constructor options as env.<name>=value (observation mode, config fields, ...), checked against the env when it is built")
+
+
+def env_options(recipe: "Recipe") -> dict[str, Any]:
+    """The recipe's ``env:`` section as a dict (sorted by name)."""
+    return dict(recipe.env)
 
 
 def leaves(obj: Any, prefix: str = "") -> dict[str, tuple[Any, Any]]:
@@ -211,6 +235,12 @@ def leaves(obj: Any, prefix: str = "") -> dict[str, tuple[Any, Any]]:
         key = f"{prefix}{f.name}"
         if is_dataclass(v):
             out.update(leaves(v, key + "."))
+        elif key == ENV_SECTION:  # free-form: one leaf per option the recipe sets
+            out.update({f"{ENV_SECTION}.{k}": (x, f) for k, x in v})
         else:
             out[key] = (v, f)
     return out
+
+
+#: the recipe section whose keys are the env's own constructor options (validated when the env is built)
+ENV_SECTION = "env"

@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from reciperl.recipe.config import Recipe, leaves
+from reciperl.recipe.config import ENV_SECTION, Recipe, leaves
 
 
 class RecipeError(ValueError):
@@ -36,6 +36,10 @@ def to_dict(recipe: Recipe) -> dict[str, Any]:
     """Nested plain-Python dict (tuples become lists) suitable for YAML."""
 
     def conv(v: Any) -> Any:
+        if isinstance(v, Recipe):
+            d = {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+            d[ENV_SECTION] = {k: conv(x) for k, x in v.env}
+            return d
         if dataclasses.is_dataclass(v):
             return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
         if isinstance(v, tuple):
@@ -97,6 +101,10 @@ def _coerce(key: str, value: Any, f: dataclasses.Field, hint: Any) -> Any:
                 value = [v for v in value.replace("[", "").replace("]", "").replace("(", "").replace(")", "").split(",") if v.strip()]
             if isinstance(value, int) and not isinstance(value, bool):
                 value = [value]
+            if typing.get_args(hint)[:1] == (str,):  # names (observation groups)
+                if not all(isinstance(v, str) and v.strip() for v in value):
+                    raise TypeError
+                return tuple(v.strip() for v in value)
             return tuple(int(v) for v in value)
     except RecipeError:
         raise
@@ -130,15 +138,35 @@ def from_dict(d: dict[str, Any] | None, base: Recipe | None = None, check_device
     base = base or Recipe()
     flat = flatten(d or {})
     valid = leaves(base)
-    unknown = [k for k in flat if k not in valid]
+    unknown = [k for k in flat if not is_recipe_key(k, valid)]
     if unknown:
         k = unknown[0]
         raise RecipeError(f"unknown recipe key '{k}'.{_nearest(k, list(valid))} (`reciperl recipe show NAME` lists every key)")
     return validate(_replace(base, flat), check_device_available=check_device_available)
 
 
+def is_recipe_key(key: str, valid: dict[str, Any]) -> bool:
+    """A leaf of the recipe, or an ``env.<option>`` key (checked against the env when it is built)."""
+    return key in valid or (key.startswith(ENV_SECTION + ".") and len(key) > len(ENV_SECTION) + 1)
+
+
+def _env_value(key: str, v: Any) -> Any:
+    if isinstance(v, list):
+        v = tuple(v)
+    if not (v is None or isinstance(v, (str, int, float, bool)) or (isinstance(v, tuple) and all(isinstance(x, (str, int, float, bool)) for x in v))):
+        raise RecipeError(f"{key}={v!r}: env options are scalars or lists of scalars")
+    return v
+
+
 def _replace(obj: Any, flat: dict[str, Any], prefix: str = "") -> Any:
     changes: dict[str, Any] = {}
+    if isinstance(obj, Recipe) and not prefix:
+        env_keys = {k[len(ENV_SECTION) + 1:]: _env_value(k, v) for k, v in flat.items() if k.startswith(ENV_SECTION + ".")}
+        if ENV_SECTION in flat:  # `env: {}` (an empty mapping flattens to nothing; a scalar is an error)
+            raise RecipeError(f"{ENV_SECTION} must be a mapping of env options, e.g. env.obs=lidar")
+        if env_keys:
+            changes[ENV_SECTION] = tuple(sorted({**dict(obj.env), **env_keys}.items()))
+        flat = {k: v for k, v in flat.items() if not k.startswith(ENV_SECTION + ".")}
     hints = _hints(type(obj))
     for f in dataclasses.fields(obj):
         key = f"{prefix}{f.name}"
@@ -262,7 +290,9 @@ def to_yaml(recipe: Recipe) -> str:
 def diff(a: Recipe, b: Recipe) -> list[tuple[str, Any, Any]]:
     """Leaf keys whose values differ: ``[(key, value_in_a, value_in_b)]``."""
     la, lb = leaves(a), leaves(b)
-    return [(k, la[k][0], lb[k][0]) for k in la if la[k][0] != lb[k][0] and k not in ("name", "description")]
+    keys = list(la) + [k for k in lb if k not in la]  # env.* options may be set on one side only
+    get = lambda d, k: d[k][0] if k in d else None  # noqa: E731
+    return [(k, get(la, k), get(lb, k)) for k in keys if get(la, k) != get(lb, k) and k not in ("name", "description")]
 
 
 # The range of every numeric leaf: ``key -> (range, note)``. A range is ``">= a"``, ``"> a"`` or an

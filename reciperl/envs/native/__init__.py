@@ -3,6 +3,14 @@
 ``import reciperl`` registers them: ``gymnasium.make("reciperl/CartPole-v1")`` (single env with
 Gymnasium's TimeLimit), ``gymnasium.make_vec("reciperl/CartPole-v1", num_envs=N)`` (the batched
 numpy VectorEnv), and ``reciperl train ppo --env reciperl/CartPole-v1`` (the torch env directly).
+
+Every id has a ``vector_entry_point``, which ``gymnasium.make_vec`` uses by default (and with
+``vectorization_mode="vector_entry_point"``): one ``vector_view.BatchedVectorEnv`` over the batched
+torch env that ``reciperl.envs.registry`` builds for the id, not a ``SyncVectorEnv`` of single-env
+views. For the drone ids ``make_vec``'s extra kwargs go to that env's constructor, besides ``device``
+(default ``"cpu"``) and ``render_mode`` (``"rgb_array"`` renders env 0), e.g.
+``gym.make_vec("reciperl/NavSpikes-v0", num_envs=64, config=NavConfig(episode_length_s=5.0))``;
+CartPole's takes ``max_episode_steps`` and ``render_mode``.
 """
 
 from __future__ import annotations
@@ -12,16 +20,17 @@ import torch
 
 from reciperl.envs.drones.combat import COMBAT_ATTACKER_ID, COMBAT_DEFENDER_ID
 from reciperl.envs.native.cartpole import BatchedCartPole, CartPoleParams
+from reciperl.envs.native.vector_view import BatchedVectorEnv
 from reciperl.envs.registry import register_native
 
 _ID = "reciperl/CartPole-v1"
 HOVER_ID = "reciperl/QuadcopterHover-v0"
 
 
-def _hover(n: int, device: torch.device):  # noqa: ANN202
+def _hover(n: int, device: torch.device, **kwargs):  # noqa: ANN202
     from reciperl.envs.drones.hover import BatchedHover
 
-    return BatchedHover(n, device=device)
+    return BatchedHover(n, device=device, **kwargs)
 
 
 def make_hover_view(render_mode: str | None = None) -> gym.Env:
@@ -38,10 +47,10 @@ NAV_CAMERA_ID = "reciperl/NavSpikesCamera-v0"
 
 
 def _nav(obs: str):  # noqa: ANN202
-    def make(n: int, device: torch.device):  # noqa: ANN202
+    def make(n: int, device: torch.device, **kwargs):  # noqa: ANN202
         from reciperl.envs.drones.nav import BatchedNav
 
-        return BatchedNav(n, obs=obs, device=device)
+        return BatchedNav(n, obs=obs, device=device, **kwargs)
 
     return make
 
@@ -65,43 +74,101 @@ def make_nav_camera_view(render_mode: str | None = None) -> gym.Env:
 def _combat(side: str):  # noqa: ANN202
     """Task B seen by one side: the other flies its scripted controller (``envs/multiagent.FixedOpponentEnv``)."""
 
-    def make(n: int, device: torch.device):  # noqa: ANN202
+    def make(n: int, device: torch.device, **kwargs):  # noqa: ANN202
         from reciperl.envs.drones import combat
 
-        return (combat.make_combat_defender if side == "defender" else combat.make_combat_attacker)(n, device)
+        return (combat.make_combat_defender if side == "defender" else combat.make_combat_attacker)(n, device, **kwargs)
 
     return make
 
 
+#: the batched torch env of each drone id: factory(num_envs, device, **constructor kwargs); registered
+#: with ``register_native`` and behind each id's Gymnasium ``vector_entry_point``
+_DRONE_FACTORIES = {
+    HOVER_ID: _hover,
+    NAV_ID: _nav("state"),
+    NAV_LIDAR_ID: _nav("lidar"),
+    NAV_CAMERA_ID: _nav("camera"),
+    COMBAT_DEFENDER_ID: _combat("defender"),
+    COMBAT_ATTACKER_ID: _combat("attacker"),
+}
+
+
+def _vector_entry(env_id: str, name: str):  # noqa: ANN202
+    def make(num_envs: int = 1, render_mode: str | None = None, device: str | torch.device = "cpu", **kwargs) -> BatchedVectorEnv:
+        return BatchedVectorEnv(_DRONE_FACTORIES[env_id](num_envs, torch.device(device), **kwargs), render_mode=render_mode)
+
+    make.__name__ = make.__qualname__ = name
+    make.__doc__ = (f"``gymnasium.make_vec({env_id!r}, num_envs=N, **kwargs)``: the batched env as one numpy VectorEnv "
+                    "(kwargs go to its constructor).")
+    return make
+
+
+make_hover_vec = _vector_entry(HOVER_ID, "make_hover_vec")
+make_nav_vec = _vector_entry(NAV_ID, "make_nav_vec")
+make_nav_lidar_vec = _vector_entry(NAV_LIDAR_ID, "make_nav_lidar_vec")
+make_nav_camera_vec = _vector_entry(NAV_CAMERA_ID, "make_nav_camera_vec")
+make_combat_defender_vec = _vector_entry(COMBAT_DEFENDER_ID, "make_combat_defender_vec")
+make_combat_attacker_vec = _vector_entry(COMBAT_ATTACKER_ID, "make_combat_attacker_vec")
+
+#: Gymnasium id -> (entry_point, vector_entry_point, max_episode_steps)
+_GYM_IDS = {
+    _ID: ("reciperl.envs.native.cartpole:CartPoleTwinEnv", "reciperl.envs.native.cartpole:CartPoleTwinVectorEnv", 500),
+    HOVER_ID: ("reciperl.envs.native:make_hover_view", "reciperl.envs.native:make_hover_vec", None),
+    NAV_ID: ("reciperl.envs.native:make_nav_view", "reciperl.envs.native:make_nav_vec", None),
+    NAV_LIDAR_ID: ("reciperl.envs.native:make_nav_lidar_view", "reciperl.envs.native:make_nav_lidar_vec", None),
+    NAV_CAMERA_ID: ("reciperl.envs.native:make_nav_camera_view", "reciperl.envs.native:make_nav_camera_vec", None),
+    COMBAT_DEFENDER_ID: ("reciperl.envs.drones.combat:make_combat_defender_view", "reciperl.envs.native:make_combat_defender_vec", None),
+    COMBAT_ATTACKER_ID: ("reciperl.envs.drones.combat:make_combat_attacker_view", "reciperl.envs.native:make_combat_attacker_vec", None),
+}
+
+
 def register_all() -> None:
-    if _ID not in gym.registry:
-        gym.register(
-            id=_ID,
-            entry_point="reciperl.envs.native.cartpole:CartPoleTwinEnv",
-            vector_entry_point="reciperl.envs.native.cartpole:CartPoleTwinVectorEnv",
-            max_episode_steps=500,
-        )
-    if HOVER_ID not in gym.registry:
-        gym.register(id=HOVER_ID, entry_point="reciperl.envs.native:make_hover_view")
-    register_native(_ID, lambda n, device: BatchedCartPole(n, device=device))
-    register_native(HOVER_ID, _hover)
-    if NAV_ID not in gym.registry:
-        gym.register(id=NAV_ID, entry_point="reciperl.envs.native:make_nav_view")
-    if NAV_LIDAR_ID not in gym.registry:
-        gym.register(id=NAV_LIDAR_ID, entry_point="reciperl.envs.native:make_nav_lidar_view")
-    register_native(NAV_ID, _nav("state"))
-    register_native(NAV_LIDAR_ID, _nav("lidar"))
-    if NAV_CAMERA_ID not in gym.registry:
-        gym.register(id=NAV_CAMERA_ID, entry_point="reciperl.envs.native:make_nav_camera_view")
-    register_native(NAV_CAMERA_ID, _nav("camera"))
-    if COMBAT_DEFENDER_ID not in gym.registry:
-        gym.register(id=COMBAT_DEFENDER_ID, entry_point="reciperl.envs.drones.combat:make_combat_defender_view")
-    if COMBAT_ATTACKER_ID not in gym.registry:
-        gym.register(id=COMBAT_ATTACKER_ID, entry_point="reciperl.envs.drones.combat:make_combat_attacker_view")
-    register_native(COMBAT_DEFENDER_ID, _combat("defender"))
-    register_native(COMBAT_ATTACKER_ID, _combat("attacker"))
+    """Register every native id with Gymnasium and reciperl (idempotent: an id Gymnasium knows already
+    keeps its spec, only gaining the vector entry point if it has none)."""
+    for env_id, (entry, vector_entry, max_steps) in _GYM_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point=entry, vector_entry_point=vector_entry, max_episode_steps=max_steps)
+        elif gym.registry[env_id].vector_entry_point is None:
+            gym.registry[env_id].vector_entry_point = vector_entry
+    register_native(_ID, lambda n, device, **kw: BatchedCartPole(n, device=device, **kw), options=lambda: BatchedCartPole)
+    for env_id, factory in _DRONE_FACTORIES.items():
+        target, fixed = _OPTION_TARGETS[env_id]
+        register_native(env_id, factory, options=target, fixed=fixed)
+
+
+def _hover_cls():  # noqa: ANN202
+    from reciperl.envs.drones.hover import BatchedHover
+
+    return BatchedHover
+
+
+def _nav_cls():  # noqa: ANN202
+    from reciperl.envs.drones.nav import BatchedNav
+
+    return BatchedNav
+
+
+def _combat_fn(side: str):  # noqa: ANN202
+    def get():  # noqa: ANN202
+        from reciperl.envs.drones import combat
+
+        return combat.make_combat_defender if side == "defender" else combat.make_combat_attacker
+
+    return get
+
+
+#: what a recipe's env.* options are checked against per id (constructor, options the id fixes)
+_OPTION_TARGETS = {
+    HOVER_ID: (_hover_cls, frozenset()),
+    NAV_ID: (_nav_cls, frozenset({"obs"})),
+    NAV_LIDAR_ID: (_nav_cls, frozenset({"obs"})),
+    NAV_CAMERA_ID: (_nav_cls, frozenset({"obs"})),
+    COMBAT_DEFENDER_ID: (_combat_fn("defender"), frozenset()),
+    COMBAT_ATTACKER_ID: (_combat_fn("attacker"), frozenset()),
+}
 
 
 register_all()
 
-__all__ = ["BatchedCartPole", "CartPoleParams", "register_all"]
+__all__ = ["BatchedCartPole", "BatchedVectorEnv", "CartPoleParams", "register_all"]

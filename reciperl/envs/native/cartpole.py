@@ -27,6 +27,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from reciperl.envs.native.vector_view import BatchedVectorEnv
+
 
 @dataclass(frozen=True)
 class CartPoleParams:
@@ -192,36 +194,14 @@ class CartPoleTwinEnv(gym.Env):
         return self.core.render(0) if self.render_mode == "rgb_array" else None
 
 
-class CartPoleTwinVectorEnv(gym.vector.VectorEnv):
+class CartPoleTwinVectorEnv(BatchedVectorEnv):
     """numpy VectorEnv view for ``gymnasium.make_vec("reciperl/CartPole-v1", num_envs=N)``.
 
     Autoreset is SAME_STEP: ``infos["final_obs"]`` / ``infos["_final_obs"]`` carry the last
-    observation of episodes that ended in this step.
+    observation of episodes that ended in this step (``envs/native/vector_view.BatchedVectorEnv``,
+    which also passes ``episode_return`` / ``episode_length`` through). ``core`` is the torch env.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 50, "autoreset_mode": gym.vector.AutoresetMode.SAME_STEP}
-
     def __init__(self, num_envs: int = 1, max_episode_steps: int = 500, render_mode: str | None = None) -> None:
-        self.core = BatchedCartPole(num_envs, params=CartPoleParams(max_episode_steps=max_episode_steps))
-        self.num_envs = num_envs
-        self.single_observation_space = self.core.single_observation_space
-        self.single_action_space = self.core.single_action_space
-        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
-        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
-        self.render_mode = render_mode
-
-    def reset(self, *, seed: int | list[int] | None = None, options: dict | None = None) -> tuple[np.ndarray, dict]:
-        if isinstance(seed, list):
-            seed = seed[0]
-        return self.core.reset(seed).numpy(), {}
-
-    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        obs, rew, term, trunc, info = self.core.step(torch.as_tensor(np.asarray(actions)))
-        infos: dict[str, Any] = {}
-        if info:
-            done = info["done"].numpy()
-            infos = {"final_obs": info["final_obs"].numpy(), "_final_obs": done}
-        return obs.numpy(), rew.numpy().astype(np.float64), term.numpy(), trunc.numpy(), infos
-
-    def render(self) -> np.ndarray | None:
-        return self.core.render(0) if self.render_mode == "rgb_array" else None
+        super().__init__(BatchedCartPole(num_envs, params=CartPoleParams(max_episode_steps=max_episode_steps)), render_mode)
+        self.core = self.env

@@ -1,0 +1,74 @@
+"""``reciperl`` command line: train | eval | resume | play | export | recipe | sweep | random-score | tune.
+
+Every anticipated failure (bad recipe keys or values, missing runs, corrupt checkpoints, unknown
+environments, divergence) is reported as one ``error: ...`` line naming the fix, exit status 2.
+
+One module per command group, each with ``add_parser(sub)`` registering its subcommands and the
+``cmd_*`` functions they run: :mod:`~reciperl.cli.train` (train, resume, eval, play, export),
+:mod:`~reciperl.cli.recipe`, :mod:`~reciperl.cli.sweep` (sweep, random-score), :mod:`~reciperl.cli.tune`;
+:mod:`~reciperl.cli.common` holds what they share. Only the standard library is imported at start-up:
+each command imports the heavy modules it needs when it runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from reciperl.cli import recipe as _recipe
+from reciperl.cli import sweep as _sweep
+from reciperl.cli import train as _train
+from reciperl.cli import tune as _tune
+from reciperl.cli.common import SUMMARY_KEYS, print_result, progress, summary
+from reciperl.cli.recipe import cmd_recipe
+from reciperl.cli.sweep import cmd_analyze, cmd_random_score, cmd_sweep
+from reciperl.cli.train import cmd_eval, cmd_export, cmd_play, cmd_resume, cmd_train
+from reciperl.cli.tune import cmd_tune
+
+# the names these helpers had when the command line was one module
+_summary, _print_result, _progress = summary, print_result, progress
+
+__all__ = ["main", "build_parser", "SUMMARY_KEYS", "cmd_train", "cmd_resume", "cmd_eval", "cmd_play", "cmd_export",
+           "cmd_recipe", "cmd_sweep", "cmd_analyze", "cmd_random_score", "cmd_tune"]
+
+# the order of the subcommands in ``reciperl --help``
+_GROUPS = (_train, _recipe, _sweep, _tune)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="reciperl", description="On-policy policy-gradient RL as recipes of ingredients.")
+    sub = p.add_subparsers(dest="command", required=True)
+    for group in _GROUPS:
+        group.add_parser(sub)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    from reciperl.envs.gym_adapter import EnvError
+    from reciperl.io.checkpoint import CheckpointError
+    from reciperl.learn.updater import DivergenceError
+    from reciperl.recipe.overrides import RecipeError
+
+    try:
+        return args.func(args)
+    except (RecipeError, CheckpointError, EnvError, DivergenceError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except BrokenPipeError:  # output piped into `head` and closed
+        return 0
+    except OSError as e:  # disk full, read-only file system, a path under a file, ...
+        from reciperl.io.checkpoint import os_error_hint
+
+        where = f" {e.filename}" if getattr(e, "filename", None) else ""
+        print(f"error: cannot write{where}: {e.strerror or e} ({os_error_hint(e)})", file=sys.stderr)
+        return 2
+    except ImportError as e:
+        print(f"error: a dependency is missing ({e}); install the matching extra, e.g. pip install -e '.[export]'", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt as e:
+        from reciperl.learn.runner import TrainingInterrupted
+
+        what = str(e) if isinstance(e, TrainingInterrupted) else "interrupted"
+        print(f"\n{what}: the last completed iteration was saved; continue with `reciperl resume RUN`", file=sys.stderr)
+        return 128 + e.signum if isinstance(e, TrainingInterrupted) else 130

@@ -1,0 +1,43 @@
+"""Helpers shared by the command modules: the result table and the progress switch.
+
+Only the standard library here: this module is imported by every command at start-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+SUMMARY_KEYS = ("steps", "wall time", "SPS", "eval return")
+
+
+def summary(title: str, rows: list[tuple[str, str]]) -> str:
+    """``title`` over a two-column box table of ``rows`` (keys left-aligned, values right-aligned)."""
+    w = max(len(k) for k, _ in rows)
+    v = max(len(x) for _, x in rows)
+    line = "+" + "-" * (w + 2) + "+" + "-" * (v + 2) + "+"
+    out = [title, line] + [f"| {k:<{w}} | {x:>{v}} |" for k, x in rows] + [line]
+    return "\n".join(out)
+
+
+def print_result(res: Any, what: str) -> None:
+    """Print the summary table of a finished training (``train``, ``resume``)."""
+    ev = res.eval
+    rows = [
+        ("run", str(res.run_dir) if res.run_dir else "-"),
+        ("recipe", res.trainer.recipe.name),
+        ("env", res.trainer.env_id),
+        ("steps", f"{res.steps:,}"),
+        ("wall time", f"{res.wall_time:.1f} s"),
+        ("SPS", f"{res.sps:,.0f}"),
+        ("eval return", f"{ev['mean_return']:.1f} ± {ev['std_return']:.1f} ({ev['episodes']} det. episodes)"),
+    ]
+    if res.run_dir:
+        rows.append(("curve", str(Path(res.run_dir) / "curve.png")))
+    print(summary(what, rows))
+
+
+def progress(a: argparse.Namespace) -> bool:
+    """Progress: a live bar on a terminal, one line every few seconds in logs and CI (``--no-progress``: none)."""
+    return not a.no_progress

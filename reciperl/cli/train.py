@@ -1,0 +1,107 @@
+"""``reciperl train | resume | eval | play | export``: one run, from training to its exported policy."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from reciperl.cli.common import print_result, progress
+
+
+def cmd_train(a: argparse.Namespace) -> int:
+    from reciperl.api import train
+
+    res = train(a.recipe, env=a.env, steps=a.steps, seed=a.seed, name=a.name, overrides=a.set,
+                runs_dir=a.runs_dir, progress=progress(a), eval_episodes=a.eval_episodes)
+    print_result(res, "training finished")
+    return 0
+
+
+def cmd_resume(a: argparse.Namespace) -> int:
+    from reciperl.api import finish
+    from reciperl.io.rundir import checkpoint_path, resolve_run
+    from reciperl.learn.runner import Trainer
+
+    run_dir = resolve_run(a.run, a.runs_dir)
+    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=progress(a))
+    if a.steps is not None and a.steps < trainer.global_step:
+        raise ValueError(f"--steps {a.steps} is below the {trainer.global_step} steps already done")
+    res = finish(trainer, a.eval_episodes, steps=a.steps)
+    print_result(res, "resumed run finished")
+    return 0
+
+
+def cmd_eval(a: argparse.Namespace) -> int:
+    from reciperl.api import evaluate
+
+    ev = evaluate(a.run, episodes=a.episodes, seed=a.seed, env=a.env, runs_dir=a.runs_dir)
+    print(json.dumps({k: v for k, v in ev.items() if k != "returns"}, indent=2))
+    return 0
+
+
+def cmd_play(a: argparse.Namespace) -> int:
+    from reciperl.evaluate.play import play_run
+    from reciperl.io.rundir import resolve_run
+
+    out = play_run(resolve_run(a.run, a.runs_dir), a.gif, episodes=a.episodes, seed=a.seed, env=a.env)
+    print(f"wrote {out['path']} ({out['frames']} frames, returns {out['returns']})")
+    return 0
+
+
+def cmd_export(a: argparse.Namespace) -> int:
+    from reciperl.io.export import export_run
+    from reciperl.io.rundir import resolve_run
+
+    if not (a.onnx or a.torchscript):
+        raise ValueError("choose --onnx and/or --torchscript")
+    for rep in export_run(resolve_run(a.run, a.runs_dir), onnx=a.onnx, torchscript=a.torchscript, out_dir=a.out):
+        print(json.dumps(rep))
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``train``, ``resume``, ``eval``, ``play`` and ``export`` on ``sub``."""
+    t = sub.add_parser("train", help="train a recipe on an environment")
+    t.add_argument("recipe", help="preset name (reciperl recipe list) or a YAML file")
+    t.add_argument("--env", required=True, help="Gymnasium id, e.g. CartPole-v1, Hopper-v5")
+    t.add_argument("--steps", type=int, default=None, help="environment steps (default: the recipe's train.total_steps)")
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--name", default=None, help="run name under --runs-dir (a suffix is added if taken)")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe key, e.g. advantage.lam=0.9")
+    t.add_argument("--eval-episodes", type=int, default=None)
+    t.add_argument("--runs-dir", default="runs")
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(func=cmd_train)
+
+    r = sub.add_parser("resume", help="continue a run from its last checkpoint")
+    r.add_argument("run")
+    r.add_argument("--steps", type=int, default=None, help="new total step budget (extends the schedules' horizon)")
+    r.add_argument("--eval-episodes", type=int, default=None)
+    r.add_argument("--runs-dir", default="runs")
+    r.add_argument("--no-progress", action="store_true")
+    r.set_defaults(func=cmd_resume)
+
+    e = sub.add_parser("eval", help="deterministic evaluation of a run; writes eval.json")
+    e.add_argument("run")
+    e.add_argument("--episodes", type=int, default=10)
+    e.add_argument("--seed", type=int, default=None)
+    e.add_argument("--runs-dir", default="runs")
+    e.add_argument("--env", default=None, help="env id to evaluate on instead of the run's (e.g. module:EnvId-v0)")
+    e.set_defaults(func=cmd_eval)
+
+    pl = sub.add_parser("play", help="record the deterministic policy as a GIF")
+    pl.add_argument("run")
+    pl.add_argument("--gif", required=True)
+    pl.add_argument("--episodes", type=int, default=1)
+    pl.add_argument("--seed", type=int, default=0)
+    pl.add_argument("--runs-dir", default="runs")
+    pl.add_argument("--env", default=None, help="env id to play on instead of the run's (e.g. module:EnvId-v0)")
+    pl.set_defaults(func=cmd_play)
+
+    x = sub.add_parser("export", help="export the deterministic policy (normaliser inside) with a parity check")
+    x.add_argument("run")
+    x.add_argument("--onnx", action="store_true")
+    x.add_argument("--torchscript", action="store_true")
+    x.add_argument("--out", default=None, help="output directory (default: the run directory)")
+    x.add_argument("--runs-dir", default="runs")
+    x.set_defaults(func=cmd_export)

@@ -1,0 +1,125 @@
+"""Env options: a recipe's ``env:`` section checked against the env's own constructor and config.
+
+A recipe names env constructor options as dotted keys (``env.obs_spikes=6``, ``env.lidar_hits=...``),
+so a preset can choose them and a sweep can vary them. The names come from the env itself: the
+parameters of its constructor (``num_envs``, ``device`` and ``dtype`` excluded) and the fields of
+any config dataclass it takes by default (``config: NavConfig = NavConfig()``): a field name
+``env.num_spikes=10`` becomes ``config=replace(NavConfig(), num_spikes=10)``. An unknown name, a
+value of the wrong type or an id-fixed option is one :class:`EnvOptionError` naming the nearest
+valid options.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import inspect
+from typing import Any, Callable
+
+_NOT_OPTIONS = frozenset({"self", "n", "num_envs", "device", "dtype", "render_mode"})
+
+
+class EnvOptionError(ValueError):
+    """An ``env.*`` recipe key the env does not take (or a value it cannot take)."""
+
+
+def _parameters(target: Callable[..., Any]) -> tuple[dict[str, inspect.Parameter], bool]:
+    fn = target.__init__ if isinstance(target, type) else target
+    try:
+        sig = inspect.signature(fn)
+    except (TypeError, ValueError):
+        return {}, True
+    params = {n: p for n, p in sig.parameters.items() if n not in _NOT_OPTIONS and p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)}
+    var_kw = any(p.kind == p.VAR_KEYWORD for p in sig.parameters.values())
+    return params, var_kw
+
+
+def option_names(target: Callable[..., Any], fixed: frozenset[str] = frozenset()) -> list[str]:
+    """Every option ``target`` takes: constructor parameters and the fields of its config dataclasses."""
+    params, _ = _parameters(target)
+    names = []
+    for n, p in params.items():
+        if n in fixed:
+            continue
+        if dataclasses.is_dataclass(p.default) and not isinstance(p.default, type):
+            names += [f.name for f in dataclasses.fields(p.default)]
+        else:
+            names.append(n)
+    return names
+
+
+def _coerce(name: str, value: Any, like: Any, where: str) -> Any:
+    """``value`` as the type of the default ``like`` (YAML and ``--set`` give str/int/float/bool/list)."""
+    if like is None or value is None:
+        return value
+    try:
+        if isinstance(like, bool):
+            if isinstance(value, bool):
+                return value
+            raise TypeError
+        if isinstance(like, int) and not isinstance(like, bool):
+            if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
+                raise TypeError
+            return int(value)
+        if isinstance(like, float):
+            if isinstance(value, bool):
+                raise TypeError
+            return float(value)
+        if isinstance(like, str):
+            if not isinstance(value, str):
+                raise TypeError
+            return value
+        if isinstance(like, tuple):
+            items = value if isinstance(value, (tuple, list)) else (value,)
+            return tuple(_coerce(name, v, like[0], where) for v in items) if like else tuple(items)
+    except (TypeError, ValueError):
+        raise EnvOptionError(f"env.{name}={value!r}: {where} expects {type(like).__name__} (default {like!r})") from None
+    return value
+
+
+def resolve_options(target: Callable[..., Any], options: dict[str, Any], where: str,
+                    fixed: frozenset[str] = frozenset()) -> dict[str, Any]:
+    """Constructor kwargs for ``target`` from a recipe's flat ``env:`` options (config fields folded in)."""
+    if not options:
+        return {}
+    params, var_kw = _parameters(target)
+    configs = {n: p.default for n, p in params.items() if dataclasses.is_dataclass(p.default) and not isinstance(p.default, type)}
+    kwargs: dict[str, Any] = {}
+    fields: dict[str, dict[str, Any]] = {n: {} for n in configs}
+    for k, v in options.items():
+        if k in fixed:
+            raise EnvOptionError(f"env.{k}: {where} fixes {k} by its id; choose the id with that {k} instead")
+        if k in params and k not in configs:
+            p = params[k]
+            kwargs[k] = _coerce(k, v, p.default if p.default is not p.empty else None, where)
+            continue
+        owner = next((n for n, c in configs.items() if k in {f.name for f in dataclasses.fields(c)}), None)
+        if owner is not None:
+            fields[owner][k] = _coerce(k, v, getattr(configs[owner], k), where)
+        elif var_kw:
+            kwargs[k] = v
+        else:
+            valid = option_names(target, fixed)
+            near = difflib.get_close_matches(k, valid, n=3, cutoff=0.5)
+            hint = f" Did you mean: {', '.join(near)}?" if near else ""
+            listed = ", ".join(valid) if len(valid) <= 15 else f"{len(valid)} in all, e.g. {', '.join(valid[:8])}"
+            raise EnvOptionError(f"unknown env option 'env.{k}' for {where}.{hint} (its options: {listed or 'none'})")
+    for n, fs in fields.items():
+        if fs:
+            kwargs[n] = dataclasses.replace(configs[n], **fs)
+    return kwargs
+
+
+def gym_target(env_id: str) -> Callable[..., Any] | None:
+    """The constructor behind a Gymnasium id (to check options against), or None if it cannot be found."""
+    import gymnasium as gym
+
+    try:
+        spec = gym.spec(env_id)
+        entry = spec.entry_point
+        return gym.envs.registration.load_env_creator(entry) if isinstance(entry, str) else entry
+    except Exception:  # noqa: BLE001 - unknown ids are reported by make_vec_env with their own message
+        return None
+
+
+__all__ = ["EnvOptionError", "option_names", "resolve_options", "gym_target"]
