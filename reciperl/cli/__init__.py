@@ -47,12 +47,13 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from reciperl.envs.gym_adapter import EnvError
     from reciperl.io.checkpoint import CheckpointError
+    from reciperl.io.export import ExportError
     from reciperl.learn.updater import DivergenceError
     from reciperl.recipe.overrides import RecipeError
 
     try:
         return args.func(args)
-    except (RecipeError, CheckpointError, EnvError, DivergenceError, FileNotFoundError, ValueError) as e:
+    except (RecipeError, CheckpointError, EnvError, DivergenceError, ExportError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except BrokenPipeError:  # output piped into `head` and closed
@@ -71,4 +72,5 @@ def main(argv: list[str] | None = None) -> int:
 
         what = str(e) if isinstance(e, TrainingInterrupted) else "interrupted"
         print(f"\n{what}: the last completed iteration was saved; continue with `reciperl resume RUN`", file=sys.stderr)
-        return 128 + e.signum if isinstance(e, TrainingInterrupted) else 130
+        signum = getattr(e, "signum", None)
+        return 128 + signum if signum else 130

@@ -25,10 +25,11 @@ def cmd_sweep(a: argparse.Namespace) -> int:
         else:
             res = sweep.resume(a.file, backend=a.backend, workers=a.workers, address=a.address, root=a.sweeps_dir,
                                max_retries=a.max_retries)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         print(f"\ninterrupted: finished runs are recorded and running ones checkpointed; continue with "
               f"`reciperl sweep resume {a.file}`", file=sys.stderr)
-        return 130
+        signum = getattr(e, "signum", None)
+        return 128 + signum if signum else 130
     return 0 if res["done"] == res["total"] else 1
 
 

@@ -6,6 +6,12 @@ results store) and ``runs/<run_id>/`` (each run's directory: recipe, metrics, ch
 crash or ``kill -9`` of the driver and also retries failed runs. Done runs are skipped, interrupted
 runs resume from their checkpoints, and runs still held by a live worker (another driver) are waited
 for, never started twice.
+
+Ctrl-C (SIGINT), SIGTERM or SIGHUP of the driver (or of a worker) stops the sweep cleanly: no new run
+starts, running runs save their last completed iteration and are recorded as interrupted (pending,
+resumable; neither failed nor done), and :func:`run` raises :class:`SweepInterrupted` once every
+worker has answered. ``resume`` continues them; their results equal an uninterrupted sweep's. A
+second interrupt stops at once (as safe as ``kill -9``: the runs are reclaimed on resume).
 """
 
 from __future__ import annotations
@@ -13,17 +19,58 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import signal
+import threading
 import time
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
-from reciperl.experiments.backends import BACKENDS, import_ray, run_local, run_ray
+from reciperl.experiments.backends import (BACKENDS, STOP_SIGNALS, Interrupt, checkpoint_step, import_ray,
+                                           interrupted_note, is_interrupted, mark_interrupted, run_local, run_ray,
+                                           signal_name)
 from reciperl.experiments.spec import (RunSpec, SweepError, SweepSpec, base_recipe, build_recipe, expand, load_spec,
                                        make_check)
 from reciperl.experiments.store import HOST, Heartbeat, Store
 from reciperl.recipe.overrides import to_dict, to_yaml
 
 DB_NAME = "results.sqlite"
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep stopped by Ctrl-C, SIGTERM or SIGHUP: nothing new started, running runs checkpointed.
+
+    ``signum``: the signal; ``summary``: the counts (``done``, ``interrupted``, ``pending``, ...).
+    """
+
+    def __init__(self, signum: int, summary: dict[str, Any]) -> None:
+        self.signum, self.summary = signum, summary
+        super().__init__(f"sweep {summary.get('name')} interrupted by {signal_name(signum)}")
+
+
+@contextmanager
+def _interruptible(intr: Interrupt) -> Iterator[None]:
+    """The driver's SIGINT/SIGTERM/SIGHUP: the first one requests a clean stop, a second one raises at once."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # only the main thread owns signal handlers
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if intr.requested:
+            raise KeyboardInterrupt  # the second interrupt: stop now
+        intr.request(signum)  # nothing else here: the backends poll it and do the work outside the handler
+
+    old: dict[int, Any] = {}
+    for sig in STOP_SIGNALS:
+        try:
+            old[sig] = signal.signal(sig, handler)
+        except (ValueError, OSError):
+            pass
+    try:
+        yield
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
 
 
 def sweep_dir(spec: SweepSpec, root: str | Path = "sweeps") -> Path:
@@ -155,8 +202,10 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
                 log(f"retrying {n} failed run(s)")
         extra = len(store.rows()) - len(ids)
         c = store.counts(ids)
+        n_intr = sum(1 for row in store.rows(ids) if is_interrupted(row) or store.reclaimable(row))
+        resumes = f" ({n_intr} interrupted: they continue from their checkpoints)" if n_intr else ""
         log(f"sweep {spec.name}: {len(ids)} runs ({added} new), {c['done']} done, {c['failed']} failed, "
-            f"{c['running']} running, {c['pending']} pending; backend {backend}, {workers} worker(s); {sdir}")
+            f"{c['running']} running, {c['pending']} pending{resumes}; backend {backend}, {workers} worker(s); {sdir}")
         if extra > 0:
             log(f"note: {extra} run(s) in the store are no longer in the sweep file; they are kept and not run")
         submitted: dict[str, int] = {}
@@ -164,15 +213,20 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
         n_done = [c["done"]]
 
         def on_result(res: dict[str, Any]) -> None:
-            if res["status"] == "skipped":
+            if res["status"] in ("skipped", "cancelled"):
                 return
             rid = res["run_id"]
             r = by_id[rid]
+            if res["status"] == "interrupted" and "note" not in res:  # a cancelled Ray task (it may not have started)
+                res["checkpoint_step"] = step = checkpoint_step(res["run_dir"])
+                res["note"] = interrupted_note(res.get("signum"), step, r.steps) if step is not None else None
             if backend == "ray":  # the driver holds the claim and records the result
                 beat.remove(rid)
                 claim = claims.pop(rid)
                 if res["status"] == "done":
                     res["recorded"] = store.mark_done(rid, claim, res)
+                elif res["status"] == "interrupted":
+                    res["recorded"] = mark_interrupted(store, rid, claim, res["note"], res.get("run_dir"))
                 else:
                     res["recorded"] = store.mark_failed(rid, claim, res["error"], res.get("run_dir"))
             if res["status"] == "done" and res.get("recorded"):
@@ -182,14 +236,18 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
                 resumed = f", resumed from step {res['resumed_from']:,}" if res.get("resumed_from") else ""
                 log(f"[{done}/{total}] done   {rid} {r.env} seed {r.seed}: {res['score_mean']:.2f} ± "
                     f"{res['score_std']:.2f} ({res['wall_time']:.1f} s{resumed})")
+            elif res["status"] == "interrupted":
+                if res["note"] is None:
+                    return  # never trained: plain pending again
+                step = res.get("checkpoint_step")
+                where = f"checkpoint at step {step:,} of {r.steps:,}" if step is not None else "no checkpoint yet"
+                log(f"[{done}/{total}] interrupted {rid} {r.env} seed {r.seed}: {where}")
             else:
                 first = res.get("error", "").strip().splitlines()[0] if res.get("error") else "?"
                 log(f"[{done}/{total}] FAILED {rid} {r.env} seed {r.seed}: {first}")
 
-        claims: dict[str, str] = {}
-        beat = Heartbeat(store.path, interval=10.0) if backend == "ray" else None
-        try:
-            while True:
+        def _loop(intr: Interrupt) -> None:
+            while not intr.requested:  # after an interrupt nothing new is handed out
                 cur = {row["run_id"]: row for row in store.rows(ids)}
                 todo, waiting = [], []
                 for rid in ids:
@@ -207,7 +265,10 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
                 if not todo:
                     if not waiting:
                         break
-                    time.sleep(1.0)  # runs held by live workers of another driver: wait for them
+                    for _ in range(10):  # runs held by live workers of another driver: wait for them
+                        if intr.requested:
+                            break
+                        time.sleep(0.1)
                     continue
                 tasks = []
                 for rid in todo:
@@ -225,14 +286,29 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
                         task["db"] = str(store.path)
                     tasks.append(task)
                 if backend == "ray":
-                    run_ray(tasks, workers, on_result, address=address, max_retries=max_retries)
+                    run_ray(tasks, workers, on_result, address=address, max_retries=max_retries, interrupt=intr, log=log)
                 else:
-                    run_local(tasks, workers, on_result)
+                    run_local(tasks, workers, on_result, interrupt=intr, log=log)
+
+        claims: dict[str, str] = {}
+        beat = Heartbeat(store.path, interval=10.0) if backend == "ray" else None
+        intr = Interrupt()
+        try:
+            with _interruptible(intr):
+                _loop(intr)
         finally:
             if beat is not None:
                 beat.stop()
         c = store.counts(ids)
         summary = {"name": spec.name, "sweep_dir": str(sdir), "total": total, **c, "wall_time": time.time() - t0}
+        if intr.requested and c["done"] < total:  # (an interrupt after the last result changes nothing)
+            rows_now = store.rows(ids)
+            summary["interrupted"] = n_i = sum(1 for row in rows_now if is_interrupted(row))
+            summary["signum"] = intr.signum
+            log(f"sweep {spec.name}: interrupted by {intr.name} after {summary['wall_time']:.1f} s: {c['done']}/{total} done, "
+                f"{n_i} interrupted (checkpointed), {c['pending'] - n_i} not started, {c['failed']} failed; "
+                f"no run was started after the interrupt; continue with `reciperl sweep resume {file}`")
+            raise SweepInterrupted(intr.signum, summary)  # type: ignore[arg-type]
         msg = f"sweep {spec.name}: {c['done']}/{total} done"
         if c["failed"]:
             msg += f", {c['failed']} failed (see `reciperl sweep status {file}`; retry with `reciperl sweep resume {file}`)"
@@ -244,7 +320,8 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
 
 def resume(file: str | Path, backend: str = "local", workers: int | None = None, address: str | None = None,
            root: str | Path = "sweeps", max_retries: int = 2, log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Continue a sweep after a crash: skip done runs, resume interrupted ones, retry failed ones."""
+    """Continue a sweep after a crash or an interrupt: skip done runs, resume interrupted ones from their
+    checkpoints (results equal an uninterrupted sweep's), retry failed ones."""
     spec0 = load_spec(file)
     path = db_path(spec0, root)
     if not path.exists():
@@ -272,8 +349,8 @@ def status(file: str | Path, root: str | Path = "sweeps") -> dict[str, Any]:
         known = {r["run_id"] for r in rows}
         counts = s.counts(ids)
         counts["pending"] += len(ids) - len(known)  # added to the file since the sweep started
-        for r in rows:
-            r["interrupted"] = s.reclaimable(r)
+        for r in rows:  # interrupted: sent back to pending by a signal, or held by a dead worker (kill -9)
+            r["interrupted"] = is_interrupted(r) or s.reclaimable(r)
         extra = len(s.rows()) - len(rows)
     return {"name": spec.name, "started": True, "scale": scale, "total": len(ids), "counts": counts, "rows": rows,
             "not_in_file": extra, "sweep_dir": str(path.parent), "host": HOST}
@@ -286,10 +363,11 @@ def format_status(st: dict[str, Any], show_all: bool = False, limit: int = 40) -
     total = st["total"]
     done = c.get("done", 0)
     rows = st["rows"]
-    interrupted = sum(1 for r in rows if r["interrupted"])
+    held = sum(1 for r in rows if r["interrupted"] and r["status"] == "running")  # their worker died
+    given_back = sum(1 for r in rows if r["interrupted"] and r["status"] == "pending")  # stopped by a signal
     out = [f"sweep {st['name']} ({st['sweep_dir']}, scale {st['scale']:g}): {done}/{total} done ({100 * done / max(1, total):.0f}%), "
-           f"{c.get('running', 0) - interrupted} running, {interrupted} interrupted, {c.get('failed', 0)} failed, "
-           f"{c.get('pending', 0)} pending"]
+           f"{c.get('running', 0) - held} running, {held + given_back} interrupted, {c.get('failed', 0)} failed, "
+           f"{c.get('pending', 0) - given_back} pending"]
     walls = [r["wall_time"] for r in rows if r["status"] == "done" and r["wall_time"]]
     if walls:
         out.append(f"mean wall time per done run {sum(walls) / len(walls):.1f} s")
@@ -308,9 +386,11 @@ def format_status(st: dict[str, Any], show_all: bool = False, limit: int = 40) -
     for r in rows:
         if r["status"] == "failed" and r["error"]:
             out.append(f"failed {r['run_id']}: {r['error'].strip().splitlines()[0]}")
+        elif r["interrupted"] and r["status"] == "pending":
+            out.append(f"{r['run_id']}: {r['error'].strip().splitlines()[0]}")
     if st.get("not_in_file"):
         out.append(f"{st['not_in_file']} run(s) in the store are no longer in the sweep file")
     return "\n".join(out)
 
 
-__all__ = ["plan", "run", "resume", "status", "format_plan", "format_status", "sweep_dir", "db_path"]
+__all__ = ["plan", "run", "resume", "status", "format_plan", "format_status", "sweep_dir", "db_path", "SweepInterrupted"]

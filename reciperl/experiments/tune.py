@@ -271,6 +271,7 @@ def tune(
     workers: int = 1,
     backend: str = "local",
     address: str | None = None,
+    progress: bool = True,
 ) -> dict[str, Any]:
     """Run ``trials`` more Optuna trials of ``recipe`` on ``env`` over the space in ``space_file``.
 
@@ -323,7 +324,7 @@ def tune(
 
     job = {"study_name": study_name, "storage": storage, "space": space, "run_base": to_dict(run_base), "env": env,
            "env_id": env_id, "seed": seed, "eval_every": eval_every, "eval_episodes": eval_episodes,
-           "direction": space["direction"], "verbose": verbose}
+           "direction": space["direction"], "verbose": verbose, "progress": progress}
     if backend not in ("local", "ray"):
         raise TuneError(f"unknown backend '{backend}'; choose local or ray")
     if backend == "ray":
@@ -423,7 +424,21 @@ def _optimize(job: dict[str, Any], n_trials: int, study: Any = None) -> None:
         trial.set_user_attr("steps", trainer.global_step)
         return float(final)
 
-    study.optimize(objective, n_trials=n_trials, gc_after_trial=False)
+    def report(study: Any, trial: Any) -> None:
+        """One progress line per finished trial (every worker prints its own), in logs and terminals alike."""
+        if not job.get("progress", True):
+            return
+        value = "-" if trial.value is None else f"{trial.value:.2f}"
+        why = trial.user_attrs.get("error") or (f"pruned at step {trial.user_attrs['pruned_at_step']:,}" if "pruned_at_step" in trial.user_attrs else "")
+        try:
+            best = f"{study.best_value:.2f}"
+        except ValueError:  # no complete trial yet
+            best = "-"
+        params = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in trial.params.items())
+        print(f"[tune {job['study_name']}] trial {trial.number} {trial.state.name.lower()}: {value} (best {best})"
+              f"{' | ' + why if why else ''} | {params}", flush=True)
+
+    study.optimize(objective, n_trials=n_trials, gc_after_trial=False, callbacks=[report])
 
 
 def write_trials_csv(study: Any, path: str | Path) -> Path:

@@ -143,17 +143,30 @@ def test_kill_driver_then_resume_completes_every_run_once_with_identical_results
 
 
 class _Ref:
-    def __init__(self, value):
-        self.value = value
+    """A task's result, computed when the driver first waits for it (as Ray runs tasks while the driver waits)."""
+
+    def __init__(self, fn, args):
+        self.fn, self.args = fn, args
+        self.state = "pending"  # -> done | cancelled
+        self.value = None
+
+    def resolve(self):
+        if self.state == "pending":
+            self.value, self.state = self.fn(*self.args), "done"
+
+
+class TaskCancelledError(Exception):
+    pass
 
 
 class FakeRay:
-    """Stands in for Ray when it is not installed: runs each task inline, in this process."""
+    """Stands in for Ray when it is not installed: runs each task inline, in this process, one at a time."""
 
     def __init__(self):
         self.initialized = False
         self.init_kwargs = None
         self.options = None
+        self.cancelled = []
 
     def is_initialized(self):
         return self.initialized
@@ -171,16 +184,24 @@ class FakeRay:
             class Remote:
                 @staticmethod
                 def remote(*args):
-                    return _Ref(fn(*args))
+                    return _Ref(fn, args)
 
             return Remote
 
         return wrap
 
-    def wait(self, refs, num_returns=1):
+    def wait(self, refs, num_returns=1, timeout=None):
+        refs[0].resolve()
         return refs[:num_returns], refs[num_returns:]
 
+    def cancel(self, ref):
+        if ref.state == "pending":
+            ref.state = "cancelled"
+            self.cancelled.append(ref)
+
     def get(self, ref):
+        if ref.state == "cancelled":
+            raise TaskCancelledError("cancelled")
         return ref.value
 
 

@@ -11,7 +11,6 @@ import types
 from pathlib import Path
 
 import pytest
-import yaml
 
 from reciperl.experiments import backends, sweep
 from reciperl.experiments.store import Store
@@ -120,7 +119,7 @@ def test_a_stop_requested_by_the_driver_ends_training_and_the_worker_claims_noth
     first = backends.run_task(tasks[0])
     assert first["status"] == "interrupted" and first["signum"] == signal.SIGINT and first["checkpoint_step"] == 256
     second = backends.run_task(tasks[1])  # queued before the interrupt: refused, not claimed
-    assert second == {"run_id": tasks[1]["run"]["run_id"], "status": "cancelled"}
+    assert second == {"run_id": tasks[1]["run"]["run_id"], "status": "cancelled", "worker_stopped": signal.SIGINT}
     rows = results(db)
     a, b = rows[tasks[0]["run"]["run_id"]], rows[tasks[1]["run"]["run_id"]]
     assert a["status"] == "pending" and a["error"].startswith("interrupted by SIGINT: its checkpoint holds step 256")
@@ -156,7 +155,7 @@ def test_driver_signals_first_asks_for_a_clean_stop_then_stops_at_once():
     assert intr.signum == signal.SIGTERM and signal.getsignal(signal.SIGTERM) is before
 
 
-def test_interrupted_then_resumed_sweep_equals_an_uninterrupted_one(tmp_path, monkeypatch, interrupt_mid_iteration, capsys):
+def test_interrupted_then_resumed_sweep_equals_an_uninterrupted_one(tmp_path, monkeypatch, interrupt_mid_iteration):
     """Ctrl-C in the second of three runs (the in-process Ray path): the third never starts, resume finishes all."""
     f = write(tmp_path / "three.yaml", THREE)
     root, ref_root = tmp_path / "intr", tmp_path / "ref"
@@ -206,14 +205,15 @@ SIX = {**ONE, "name": "six", "seeds": [0, 1, 2, 3, 4, 5], "steps": 1536}
 
 
 def _started_sweep(tmp_path, root):
-    """`reciperl sweep run` (2 local workers) in its own process group, as a shell runs a foreground job."""
+    """`reciperl sweep run` (2 local workers) in its own process group, as a shell runs a foreground job;
+    returned once a run is done and the two running ones have a checkpoint, one of them early in training."""
     f = write(tmp_path / "six.yaml", SIX)
     proc = subprocess.Popen([sys.executable, "-m", "reciperl.cli", "sweep", "run", str(f), "--workers", "2",
                              "--sweeps-dir", str(root)], cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     db = root / "six" / "results.sqlite"
     deadline = time.time() + 120
-    while True:  # wait until a run is done and two are mid-run with a checkpoint
+    while True:
         assert time.time() < deadline, "the sweep did not get going"
         assert proc.poll() is None, f"the sweep ended before it could be interrupted: {proc.communicate()}"
         time.sleep(0.02)
@@ -223,10 +223,18 @@ def _started_sweep(tmp_path, root):
             con.close()
         except sqlite3.Error:
             continue
-        running = [r for r in rows if r[1] == "running"]
-        if (any(r[1] == "done" for r in rows) and len(running) == 2
-                and all((db.parent / "runs" / r[0] / "checkpoints" / "last.pt").exists() for r in running)):
-            return f, proc, db, running
+        running = sorted((r for r in rows if r[1] == "running"), key=lambda r: not _early(db.parent / "runs" / r[0]))
+        if (any(r[1] == "done" for r in rows) and len(running) == 2 and _early(db.parent / "runs" / running[0][0])
+                and (db.parent / "runs" / running[1][0] / "checkpoints" / "last.pt").exists()):
+            return f, proc, db, running  # the early one first
+
+
+def _early(run_dir):
+    """A checkpoint, and not past half of the run (so that an interrupt lands in training, not in its evaluation)."""
+    try:
+        return (run_dir / "checkpoints" / "last.pt").exists() and 0 < _metrics_steps(run_dir)[-1] <= 768
+    except (OSError, ValueError, IndexError):
+        return False
 
 
 @pytest.mark.slow
@@ -240,7 +248,7 @@ def test_interrupting_a_local_sweep_starts_nothing_new_and_resume_equals_uninter
     elif how == "sigterm-driver":
         os.kill(proc.pid, signal.SIGTERM)  # only the driver: it tells its workers
     else:
-        os.kill(running[0][2], signal.SIGTERM)  # only one worker: its run stops, and so does the sweep
+        os.kill(running[0][2], signal.SIGTERM)  # only the worker of the early run: it stops, and so does the sweep
     try:
         out, err = proc.communicate(timeout=60)
     finally:
@@ -259,12 +267,12 @@ def test_interrupting_a_local_sweep_starts_nothing_new_and_resume_equals_uninter
     want = {"ctrl-c": "SIGINT", "sigterm-driver": "SIGTERM", "sigterm-worker": "SIGTERM"}[how]
     assert f"sweep six: interrupted by {want}" in out.strip().splitlines()[-1], out
     interrupted = {k: r for k, r in rows.items() if backends.is_interrupted(r)}
-    assert {r[0] for r in running} <= set(interrupted) | {k for k, r in rows.items() if r["status"] == "done"}
-    assert interrupted
+    assert running[0][0] in interrupted  # the early one was training (the other may have been evaluating: done)
+    assert running[1][0] in interrupted or rows[running[1][0]]["status"] == "done"
+    steps = {k: backends.checkpoint_step(r["run_dir"]) for k, r in interrupted.items()}
     for k, r in interrupted.items():  # each checkpoint loads and agrees with the run's metrics: nothing torn
-        step = backends.checkpoint_step(r["run_dir"])
-        assert step is not None and f"holds step {step:,} of 1,536" in r["error"]
-        assert _metrics_steps(r["run_dir"])[-1] == step
+        assert steps[k] is not None and f"holds step {steps[k]:,} of 1,536" in r["error"]
+        assert _metrics_steps(r["run_dir"])[-1] == steps[k]
     done_before = {k: r["finished_at"] for k, r in rows.items() if r["status"] == "done"}
 
     assert sweep.resume(f, workers=2, root=root, log=lambda s: None)["done"] == 6
@@ -273,6 +281,5 @@ def test_interrupting_a_local_sweep_starts_nothing_new_and_resume_equals_uninter
     for k, r in after.items():
         assert r["status"] == "done" and r["completions"] == 1
         assert (r["score_mean"], r["score_std"], r["curve"]) == (ref[k]["score_mean"], ref[k]["score_std"], ref[k]["curve"])
-    for k, r in interrupted.items():
-        assert after[k]["resumed_from"] == backends.checkpoint_step(r["run_dir"]) or after[k]["resumed_from"] > 0
+    assert all(after[k]["resumed_from"] == steps[k] and after[k]["attempts"] == 2 for k in interrupted)
     assert all(after[k]["finished_at"] == t for k, t in done_before.items())

@@ -30,11 +30,13 @@ def _write(tmp_path: Path, text: str, name: str = "space.yaml") -> Path:
     return p
 
 
-def test_tune_best_recipe_and_resume(tmp_path: Path) -> None:
+def test_tune_best_recipe_and_resume(tmp_path: Path, capsys) -> None:
     space = _write(tmp_path, SPACE)
     db = tmp_path / "study.sqlite"
     res = tune("ppo", "CartPole-v1", space, trials=3, storage_path=db, study_name="s", out=tmp_path / "out")
     assert res["n_trials"] == 3 and db.exists()
+    progress = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[tune s] trial ")]
+    assert len(progress) == 3 and all("(best " in ln and "lr.lr=" in ln for ln in progress)  # one line per trial
     best = load_recipe(str(res["best_recipe"]))
     assert best.lr.lr == pytest.approx(res["best_params"]["lr.lr"])
     assert best.update.epochs == res["best_params"]["update.epochs"]

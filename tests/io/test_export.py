@@ -176,3 +176,21 @@ def test_parity_failure_raises_and_removes_the_file(which, request, tmp_path, mo
 def test_directory_path_is_refused(cartpole, tmp_path):
     with pytest.raises(ExportError, match="directory"):
         export_torchscript(cartpole.model, tmp_path)
+
+
+def test_export_failures_are_one_cli_error_line(tmp_path, monkeypatch, capsys):
+    from reciperl.cli import main
+
+    run = tmp_path / "run"
+    _train("CartPole-v1", run_dir=run)
+    # the exporter itself fails
+    monkeypatch.setattr(torch.jit, "trace", lambda *a, **k: (_ for _ in ()).throw(RuntimeError("tracer broke")))
+    assert main(["export", str(run), "--torchscript"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: TorchScript export to") and "tracer broke" in err[0]
+    monkeypatch.undo()
+    # the output folder cannot be made (a path under a file)
+    (tmp_path / "afile").write_text("x")
+    assert main(["export", str(run), "--torchscript", "--out", str(tmp_path / "afile" / "sub")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error: ")
