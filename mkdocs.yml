@@ -78,6 +78,7 @@ nav:
   - Workflows:
       - Recipes: recipes.md
       - Training and runs: training.md
+      - Python API: python-api.md
       - Environments: environments.md
       - Experiments: experiments.md
       - Speed: speed.md

@@ -19,7 +19,7 @@ bit on CPU.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, Iterable
 
 import gymnasium as gym
 import torch
@@ -27,7 +27,7 @@ from torch import Tensor
 
 from reciperl.estimators import estimate
 from reciperl.estimators.truncation import apply_truncation
-from reciperl.learn.callbacks import CallbackList
+from reciperl.learn.callbacks import Callback, CallbackList, as_callback_list
 from reciperl.learn.storage import Batch, Rollout
 from reciperl.learn.updater import DivergenceError, UpdateState, update
 from reciperl.nn.actor_critic import ActorCritic
@@ -243,10 +243,13 @@ class Learner:
             returns=ret.reshape(B),
         )
 
-    def update(self, callbacks: CallbackList | None = None) -> dict[str, float]:
-        """Estimate advantages on the finished rollout and run the recipe's update; returns its statistics."""
+    def update(self, callbacks: CallbackList | Iterable[Callback] | None = None) -> dict[str, float]:
+        """Estimate advantages on the finished rollout and run the recipe's update; returns its statistics.
+
+        ``callbacks`` (a list or a :class:`CallbackList`) get ``on_optimizer_step`` after every optimiser step.
+        """
         self.batch = self.estimate()
-        return update(self.model, self.batch, self.recipe, self.state, callbacks, self)
+        return update(self.model, self.batch, self.recipe, self.state, as_callback_list(callbacks), self)
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
