@@ -30,11 +30,12 @@ venv: $(STAMP)
 demo: $(CORE)
 	$(BIN)/reciperl train ppo --env CartPole-v1 --steps 100000 --name demo --set lr.lr=1e-3 --set train.eval_every=7
 
+# one pytest worker per core (each test process keeps torch at the recipe's thread count)
 test: venv
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto
 
 test-slow: venv
-	$(BIN)/python -m pytest -m slow
+	$(BIN)/python -m pytest -n auto -m slow
 
 # the documentation site (mkdocs-material + mkdocstrings); --strict turns every warning into an error
 docs: venv

@@ -114,7 +114,7 @@ def test_start_up_imports_only_the_standard_library():
     assert not others, others
 
 
-@pytest.mark.parametrize("module", ["reciperl", "reciperl.cli"])
+@pytest.mark.parametrize("module", ["reciperl", pytest.param("reciperl.cli", marks=pytest.mark.slow)])
 def test_python_dash_m(module):
     p = subprocess.run([sys.executable, "-m", module, "recipe", "diff", "ppo", "ppo"], capture_output=True, text=True)
     assert p.returncode == 0 and p.stdout == "ppo and ppo are identical\n", p.stderr

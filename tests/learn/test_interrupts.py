@@ -8,8 +8,6 @@ steps equals an uninterrupted N-step run bit for bit.
 import io
 import os
 import signal
-import subprocess
-import sys
 
 import gymnasium as gym
 import numpy as np
@@ -107,8 +105,3 @@ def test_progress_outside_a_terminal_prints_lines():
     lines = out.getvalue().splitlines()
     assert len(lines) == 6 and all("SPS" in x and "step" in x for x in lines)
     assert "step 768/768 (100%)" in lines[-1]
-
-
-def test_python_dash_m_reciperl_works():
-    p = subprocess.run([sys.executable, "-m", "reciperl", "recipe", "diff", "ppo", "ppo-kl"], capture_output=True, text=True, timeout=120)
-    assert p.returncode == 0 and "objective.kind" in p.stdout

@@ -15,7 +15,7 @@ TWIN = [
     ("iwpg", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "update.epochs=5", "lr.lr=2e-3"]),
     ("esc", 30_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "update.epochs=40"]),
     ("npg", 50_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "trust_region.delta=0.02"]),
-    ("trpo", 50_000, ["rollout.num_envs=16", "rollout.steps_per_env=128"]),
+    ("trpo", 35_000, ["rollout.num_envs=16", "rollout.steps_per_env=128"]),
     ("ppo", 40_000, ["lr.lr=1e-3", "rollout.num_envs=16", "rollout.steps_per_env=128"]),
     ("ppo-kl", 40_000, ["lr.lr=1e-3", "objective.kl_target=0.03", "rollout.num_envs=16", "rollout.steps_per_env=128"]),
 ]
