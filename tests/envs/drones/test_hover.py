@@ -128,8 +128,9 @@ def test_evaluation_runs_whole_episodes():
 
 def test_ppo_learns_above_a_random_policy_on_hover():
     # short version; the full preset run (4096 envs x 200 iterations) is in BENCHMARKS.md
-    res = reciperl.train("isaaclab-quadcopter-ppo", env="reciperl/QuadcopterHover-v0", steps=256 * 24 * 20,
-                         runs_dir=None, eval_episodes=8, overrides=["rollout.num_envs=256"])
+    # 128 envs x 16 iterations: eval -0.3 against the random policy's -7.3 (measured)
+    res = reciperl.train("isaaclab-quadcopter-ppo", env="reciperl/QuadcopterHover-v0", steps=128 * 24 * 16,
+                         runs_dir=None, eval_episodes=8, overrides=["rollout.num_envs=128"])
     random_ret = random_policy_return(BatchedHover(8, config=FIXED))
     assert res.eval["mean_return"] > random_ret + 1.0, (res.eval["mean_return"], random_ret)
 
