@@ -1,8 +1,25 @@
 """Shared hand-made rollouts for the tests (importable: pyproject puts tests/ on pythonpath)."""
 
+import gymnasium as gym
+import numpy as np
 import torch
 
 F64 = torch.float64
+
+
+class NaNAfter(gym.Wrapper):
+    """A Gymnasium env whose observations turn NaN from its ``k``-th step on (a diverging simulator)."""
+
+    def __init__(self, env: gym.Env, k: int) -> None:
+        super().__init__(env)
+        self.k, self.n = k, 0
+
+    def step(self, a):  # noqa: ANN001, ANN201
+        o, r, te, tr, i = self.env.step(a)
+        self.n += 1
+        if self.n >= self.k:
+            o = np.full_like(o, np.nan)
+        return o, r, te, tr, i
 
 
 def estimator_trajectory() -> dict[str, torch.Tensor]:

@@ -120,17 +120,6 @@ def is_interrupted(row: dict[str, Any]) -> bool:
     return row["status"] == "pending" and str(row.get("error") or "").startswith(INTERRUPTED)
 
 
-def mark_interrupted(store: Store, run_id: str, claim: str, note: str | None, run_dir: str | None = None) -> bool:
-    """Give ``run_id`` back: ``pending`` with ``note`` (None: a plain pending run); only from the claim's holder."""
-    with store.transaction() as c:
-        cur = c.execute(
-            "UPDATE runs SET status = 'pending', claim = NULL, heartbeat_at = ?, error = ?, run_dir = COALESCE(?, run_dir) "
-            "WHERE run_id = ? AND claim = ? AND status = 'running'",
-            (time.time(), note, run_dir, run_id, claim),
-        )
-        return cur.rowcount == 1
-
-
 _STOP_CALLBACK: Any = None
 
 
@@ -196,7 +185,7 @@ def _run_task(task: dict[str, Any]) -> dict[str, Any]:
             beat = None
             step = checkpoint_step(run_dir)
             note = interrupted_note(stop.signum, step, run.steps) if step is not None else None
-            mark_interrupted(store, run.run_id, claim, note)  # type: ignore[arg-type]
+            store.mark_interrupted(run.run_id, claim, note)  # type: ignore[arg-type]
             return {"run_id": run.run_id, "status": "cancelled"}
         try:
             result = execute_run(run, task["recipe"], Path(task["sweep_dir"]) / "runs")
@@ -218,7 +207,7 @@ def _run_task(task: dict[str, Any]) -> dict[str, Any]:
             if result["status"] == "done":
                 result["recorded"] = store.mark_done(run.run_id, claim, result)
             elif result["status"] == "interrupted":
-                result["recorded"] = mark_interrupted(store, run.run_id, claim, result["note"], run_dir)
+                result["recorded"] = store.mark_interrupted(run.run_id, claim, result["note"], run_dir)
             else:
                 result["recorded"] = store.mark_failed(run.run_id, claim, result["error"], result.get("run_dir"))
         return result
@@ -486,4 +475,4 @@ BACKENDS = ("local", "ray")
 
 __all__ = ["run_task", "execute_run", "curve_summary", "run_local", "run_ray", "import_ray", "BACKENDS", "HOST",
            "Interrupt", "INTERRUPTED", "STOP_SIGNALS", "checkpoint_step", "interrupted_note", "is_interrupted",
-           "mark_interrupted", "signal_name"]
+           "signal_name"]

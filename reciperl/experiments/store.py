@@ -296,6 +296,19 @@ class Store:
             )
             return cur.rowcount == 1
 
+    def mark_interrupted(self, run_id: str, claim: str, note: str | None, run_dir: str | None = None) -> bool:
+        """Give ``run_id`` back after an interrupt: ``pending`` with ``note`` (None: a plain pending run).
+
+        Only the claim's holder can; the run continues from its checkpoint on ``sweep resume``.
+        """
+        with self.transaction() as c:
+            cur = c.execute(
+                "UPDATE runs SET status = 'pending', claim = NULL, heartbeat_at = ?, error = ?, run_dir = COALESCE(?, run_dir) "
+                "WHERE run_id = ? AND claim = ? AND status = 'running'",
+                (time.time(), note, run_dir, run_id, claim),
+            )
+            return cur.rowcount == 1
+
     def mark_failed(self, run_id: str, claim: str, error: str, run_dir: str | None = None) -> bool:
         with self.transaction() as c:
             cur = c.execute(

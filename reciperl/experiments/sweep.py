@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterator
 
 from reciperl.experiments.backends import (BACKENDS, STOP_SIGNALS, Interrupt, checkpoint_step, import_ray,
-                                           interrupted_note, is_interrupted, mark_interrupted, run_local, run_ray,
+                                           interrupted_note, is_interrupted, run_local, run_ray,
                                            signal_name)
 from reciperl.experiments.spec import (RunSpec, SweepError, SweepSpec, base_recipe, build_recipe, expand, load_spec,
                                        make_check)
@@ -226,7 +226,7 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
                 if res["status"] == "done":
                     res["recorded"] = store.mark_done(rid, claim, res)
                 elif res["status"] == "interrupted":
-                    res["recorded"] = mark_interrupted(store, rid, claim, res["note"], res.get("run_dir"))
+                    res["recorded"] = store.mark_interrupted(rid, claim, res["note"], res.get("run_dir"))
                 else:
                     res["recorded"] = store.mark_failed(rid, claim, res["error"], res.get("run_dir"))
             if res["status"] == "done" and res.get("recorded"):

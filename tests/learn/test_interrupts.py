@@ -10,7 +10,6 @@ import os
 import signal
 
 import gymnasium as gym
-import numpy as np
 import pytest
 import torch
 
@@ -21,6 +20,7 @@ from reciperl.learn.monitors import Progress
 from reciperl.learn.runner import Trainer, TrainingInterrupted
 from reciperl.learn.updater import DivergenceError
 from reciperl.recipe import load_recipe
+from reciperl_test_data import NaNAfter
 
 ENV = "reciperl/CartPole-v1"
 R = ["rollout.num_envs=4", "rollout.steps_per_env=32", "update.epochs=2", "update.minibatches=4", "train.total_steps=768"]
@@ -72,19 +72,6 @@ def test_a_signal_anywhere_leaves_the_last_completed_iteration(tmp_path, uninter
     resumed = Trainer.from_checkpoint(checkpoint_path(run), run_dir=run)
     resumed.learn()
     assert torch.equal(_weights(resumed), _weights(uninterrupted)) and resumed.global_step == uninterrupted.global_step
-
-
-class NaNAfter(gym.Wrapper):
-    def __init__(self, env, k):
-        super().__init__(env)
-        self.k, self.n = k, 0
-
-    def step(self, a):
-        o, r, te, tr, i = self.env.step(a)
-        self.n += 1
-        if self.n >= self.k:
-            o = np.full_like(o, np.nan)
-        return o, r, te, tr, i
 
 
 def test_divergence_always_leaves_a_resumable_last_good_state(tmp_path):

@@ -1,7 +1,6 @@
 """Runner semantics: determinism, bit-exact resume, Ctrl-C checkpoints, divergence detection."""
 
 import gymnasium as gym
-import numpy as np
 import pytest
 import torch
 
@@ -10,6 +9,7 @@ from reciperl.io.rundir import checkpoint_path, create_run_dir
 from reciperl.learn.runner import Trainer
 from reciperl.learn.updater import DivergenceError
 from reciperl.recipe import load_recipe
+from reciperl_test_data import NaNAfter
 
 SMALL = ["rollout.num_envs=2", "rollout.steps_per_env=64", "update.epochs=2", "update.minibatches=2"]
 
@@ -97,19 +97,6 @@ def test_ctrl_c_leaves_resumable_checkpoint(tmp_path):
     resumed = Trainer.from_checkpoint(checkpoint_path(run), run_dir=run)
     resumed.learn()
     assert resumed.iteration == 5
-
-
-class NaNAfter(gym.Wrapper):
-    def __init__(self, env, k):
-        super().__init__(env)
-        self.k, self.n = k, 0
-
-    def step(self, a):
-        o, r, te, tr, i = self.env.step(a)
-        self.n += 1
-        if self.n >= self.k:
-            o = np.full_like(o, np.nan)
-        return o, r, te, tr, i
 
 
 def test_nan_observation_stops_with_clear_message_and_keeps_checkpoint(tmp_path):
