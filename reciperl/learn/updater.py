@@ -19,13 +19,14 @@ import torch
 from torch import Tensor
 
 from reciperl.learn.callbacks import CallbackList, OptimizerStep
+from reciperl.learn.kl_hooks import KLHooks
 from reciperl.learn.storage import Batch
 from reciperl.nn.actor_critic import ActorCritic
 from reciperl.nn.flat import FlatParameters
 from reciperl.objectives.policy import SURROGATES, AdaptiveKLBeta, SurrogateInputs
 from reciperl.objectives.value import value_loss
 from reciperl.optim.grad_clip import clip_gradients
-from reciperl.optim.schedules import KLAdaptiveLR, get_lr, set_lr
+from reciperl.optim.schedules import KLAdaptiveLR
 from reciperl.recipe.config import Recipe
 from reciperl.trust_region.early_stop import KLEarlyStop
 from reciperl.trust_region.kl import k3_kl
@@ -130,23 +131,19 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
                      cbs: CallbackList | None = None, learner: Any = None) -> dict[str, Any]:
     """Epochs over shuffled minibatches of the first-order objectives (REINFORCE, IWPG, PPO, KL-penalty).
 
-    The minibatch-scope KL hooks act on the KL of this minibatch's forward pass, *before* its step,
-    as their anchors do: rsl_rl's adaptive rate sets the rate this step uses, and SB3's early stop
-    skips the step that would exceed the target. Per-minibatch statistics stay tensors until the
-    end of the iteration: converting each to a Python float costs more than the arithmetic on
-    networks this small.
+    The KL-driven ingredients act at their anchors' points (:class:`~reciperl.learn.kl_hooks.KLHooks`):
+    before the step of the minibatch that measured the KL, after a step, or at the end of an epoch.
+    Per-minibatch statistics stay tensors until the end of the iteration: converting each to a
+    Python float costs more than the arithmetic on networks this small.
     """
-    dist, code, obj, tr = model.dist, r.code_level, r.objective, r.trust_region
+    dist, code, obj = model.dist, r.code_level, r.objective
     joint = r.value.optimizer == "joint"
-    surrogate = SURROGATES[obj.kind]
+    surrogate, hooks = SURROGATES[obj.kind], KLHooks(model, batch, r, st)
     n = len(batch)
     size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
-    # the flat buffers when present: one tensor each instead of one per layer
-    clip_policy = [st.policy_flat.param] if st.policy_flat is not None else model.policy_parameters()
-    clip_value = ([st.value_flat.param] if st.value_flat is not None else model.value_parameters()) if joint else None
+    # the flat buffers: one tensor each instead of one per layer
+    clip_policy, clip_value = [st.policy_flat.param], [st.value_flat.param] if joint else None
     clip_modules = model.policy_modules() + (model.value_modules() if joint else [])
-    kl_lr_mb = st.kl_lr is not None and st.kl_lr.scope == "minibatch"
-    stop_mb = st.early_stop is not None and st.early_stop.scope == "minibatch"
     pols, vals, ents, kls, clips, gns = [], [], [], [], [], []
     stopped, epochs_done, steps = False, 0, 0
     perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
@@ -167,11 +164,9 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
                     entropy = dist.entropy(params.detach()).mean()
             with torch.no_grad():
                 approx_kl = k3_kl(mb.logp, logp.detach()).mean()  # SB3/CleanRL's approx_kl, for logs
-                if kl_lr_mb:  # rsl_rl: this minibatch's analytic KL sets the rate of its own step
-                    set_lr(st.optimizer, st.kl_lr.step(float(dist.kl(mb.dist_params, params.detach()).mean()), get_lr(st.optimizer)))
-                if stop_mb and st.early_stop.should_stop(_kl_for_stop(model, mb, params.detach(), approx_kl, tr), "minibatch"):
-                    stopped = True  # SB3: the step that would exceed the target is not taken
-                    break
+            if hooks.before_step(mb, params.detach(), approx_kl):
+                stopped = True
+                break
             pg, clipfrac = surrogate(SurrogateInputs(logp, mb.logp, a, lambda: dist.kl(mb.dist_params, params).mean(),
                                                      obj.clip_eps, st.kl_beta.beta if st.kl_beta is not None else 0.0))
             loss = pg - code.entropy_coef * entropy if code.entropy_coef > 0 else pg
@@ -182,35 +177,25 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
             st.zero_grad("joint")
             loss.backward()
             grads = _gradients(st, joint) if cbs is not None and cbs.wants_gradients else None  # before clipping
-            gn = clip_gradients(code.grad_clip_scope, code.grad_clip, clip_policy, clip_value, clip_modules)
+            gns.append(clip_gradients(code.grad_clip_scope, code.grad_clip, clip_policy, clip_value, clip_modules))
             st.optimizer.step()
-            gns.append(gn)
             epoch_kls.append(approx_kl)
             pols.append(pg.detach())
             ents.append(entropy.detach())
             if clipfrac is not None:
                 clips.append(clipfrac)
             if cbs is not None:
-                step_stats = {"policy": pg.detach(), "entropy": entropy.detach(), "approx_kl": approx_kl, "grad_norm": torch.as_tensor(gn)}
-                if joint:
-                    step_stats["value"] = vals[-1]
-                if clipfrac is not None:
-                    step_stats["clipfrac"] = clipfrac
-                cbs.on_optimizer_step(OptimizerStep(learner, model, mb, "policy", epoch, steps, step_stats, grads))
+                stats = {"policy": pols[-1], "entropy": ents[-1], "approx_kl": approx_kl, "grad_norm": torch.as_tensor(gns[-1]),
+                         **({"value": vals[-1]} if joint else {}), **({"clipfrac": clipfrac} if clipfrac is not None else {})}
+                cbs.on_optimizer_step(OptimizerStep(learner, model, mb, "policy", epoch, steps, stats, grads))
             steps += 1
-            if st.early_stop is not None and st.early_stop.scope == "step":  # sipga's ESC: full-batch KL after the step
-                with torch.no_grad():
-                    stopped = st.early_stop.should_stop(_full_kl(model, batch, tr), "step")
-                if stopped:
-                    break
+            if hooks.after_step():
+                stopped = True
+                break
         kls.extend(epoch_kls)
         epochs_done += 1
-        if epoch_kls and not stopped:
-            if st.kl_lr is not None and st.kl_lr.scope == "epoch":
-                set_lr(st.optimizer, st.kl_lr.step(float(torch.stack(epoch_kls).mean()), get_lr(st.optimizer)))
-            if st.early_stop is not None and st.early_stop.should_stop(float(epoch_kls[-1]), "epoch"):
-                stopped = True
-        if stopped:
+        if stopped or hooks.end_of_epoch(epoch_kls):
+            stopped = True
             break
     # losses are checked once per iteration (a per-minibatch check costs a sync each time); a
     # NaN anywhere poisons the parameters, which update() checks before anything is saved
@@ -230,20 +215,6 @@ def _gradients(st: UpdateState, joint: bool) -> dict[str, Tensor]:
     if st.value_flat is not None:
         out["value"] = st.value_flat.grad.clone()
     return out
-
-
-def _kl_for_stop(model: ActorCritic, mb: Batch, params: Tensor, k3: Tensor, tr: Any) -> float:
-    if tr.kl_estimator == "k3":
-        return float(k3)
-    return float(model.dist.kl(mb.dist_params, params).mean())
-
-
-def _full_kl(model: ActorCritic, batch: Batch, tr: Any) -> float:
-    """KL(pi_old || pi_new) over the whole batch, after a policy step (sipga's ESC check)."""
-    params = model.dist_params(batch.obs)
-    if tr.kl_estimator == "k3":
-        return float(k3_kl(batch.logp, model.dist.log_prob(params, batch.actions)).mean())
-    return float(model.dist.kl(batch.dist_params, params).mean())
 
 
 def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, cbs: CallbackList | None = None,
