@@ -28,7 +28,6 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 import torch
-from torch import Tensor
 
 import gymnasium as gym
 
@@ -41,7 +40,6 @@ from reciperl.learn.callbacks import Callback, CallbackList, StepData
 from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
 from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress
 from reciperl.learn.storage import Rollout
-from reciperl.learn.updater import DivergenceError
 from reciperl.nn.encoders import image_block
 from reciperl.recipe.config import Recipe, env_options
 from reciperl.recipe.overrides import from_dict, to_dict
