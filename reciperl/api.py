@@ -98,7 +98,7 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     from reciperl.evaluate.evaluation import evaluate_policy
     from reciperl.io.checkpoint import load_checkpoint
     from reciperl.io.rundir import checkpoint_path, resolve_run
-    from reciperl.learn.runner import env_factory
+    from reciperl.learn.runner import env_factory, recipe_env_factory
     from reciperl.policies import policy_from_state
 
     run_dir = resolve_run(run, runs_dir)
@@ -106,9 +106,10 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     sd = load_checkpoint(path)
     policy = policy_from_state(sd, path)
     seed = int(sd.get("seed", 0)) + 1_000_003 if seed is None else seed  # the seed training's evaluations used
-    from reciperl.recipe.config import env_options
-
-    vec = env_factory(env or sd["env_id"], options=None if env is not None else env_options(policy.recipe))(min(episodes, 8))
+    if env is None:
+        vec = recipe_env_factory(sd["env_id"], policy.recipe, device="cpu")(min(episodes, 8))
+    else:
+        vec = env_factory(env)(min(episodes, 8))
     try:
         ev = evaluate_policy(policy.model, vec, episodes, seed)
     finally:

@@ -34,14 +34,19 @@ class Policy(Protocol):
     def predict(self, obs: Any, deterministic: bool = True) -> Any: ...
 
 
-def predict_with(fn: Callable[[Tensor], Tensor], obs: Any, obs_dim: int | None = None,
+def predict_with(fn: Callable[[Tensor], Tensor], obs: Any, obs_dim: int | tuple[int, ...] | None = None,
                  device: torch.device | str = "cpu") -> Any:
-    """``fn`` on numpy or torch, one observation or a batch; the answer has the input's kind and batch shape."""
+    """``fn`` on numpy or torch, one observation or a batch; the answer has the input's kind and batch shape.
+
+    ``obs_dim``: the observation size the policy takes (or the sizes: several are accepted).
+    """
     is_numpy = not isinstance(obs, Tensor)
     x = torch.as_tensor(np.asarray(obs) if is_numpy else obs)
-    single = x.dim() == 1 if obs_dim is None else (x.dim() == 1 and x.shape[0] == obs_dim)
-    if obs_dim is not None and x.shape[-1] != obs_dim:
-        raise ValueError(f"predict: observations must have {obs_dim} values, got shape {tuple(x.shape)}")
+    dims = (obs_dim,) if isinstance(obs_dim, int) else obs_dim
+    single = x.dim() == 1
+    if dims is not None and (x.dim() == 0 or x.shape[-1] not in dims):
+        want = " or ".join(str(d) for d in dims)
+        raise ValueError(f"predict: observations must have {want} values, got shape {tuple(x.shape)}")
     xb = x[None] if single else x
     a = fn(xb.to(device, torch.float32))
     a = a[0] if single else a
@@ -109,7 +114,8 @@ class TrainedPolicy:
 
     def __init__(self, model: Any, observation_space: gym.Space, action_space: gym.Space, recipe: Any = None,
                  env_id: str = "", path: Path | None = None, image: ImageBlock | None = None,
-                 device: str | torch.device = "cpu", generator: torch.Generator | None = None) -> None:
+                 device: str | torch.device = "cpu", generator: torch.Generator | None = None,
+                 plain_observation_dim: int | None = None) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         for p in self.model.parameters():
@@ -117,6 +123,12 @@ class TrainedPolicy:
         self.observation_space, self.action_space = observation_space, action_space
         self.observation_dim = int(observation_space.shape[0])
         self.recipe, self.env_id, self.path, self.image = recipe, env_id, path, image
+        # trained with the env's global state appended (the ``state`` group) and an actor that reads none
+        # of it: the policy also acts on the env's plain observation
+        self.accepted_dims: tuple[int, ...] = (self.observation_dim,)
+        idx = getattr(model, "actor_index", None)
+        if plain_observation_dim is not None and idx is not None and int(idx.max()) < plain_observation_dim:
+            self.accepted_dims = (plain_observation_dim, self.observation_dim)
         self.generator = generator if generator is not None else torch.Generator(device=self.device).manual_seed(0)
 
     @torch.no_grad()
@@ -131,7 +143,7 @@ class TrainedPolicy:
         return self.model.dist.sample(self.model.dist_params(obs), self.generator)
 
     def predict(self, obs: Any, deterministic: bool = True) -> Any:
-        return predict_with(lambda x: self._act(x, deterministic), obs, self.observation_dim, self.device)
+        return predict_with(lambda x: self._act(x, deterministic), obs, self.accepted_dims, self.device)
 
     def __repr__(self) -> str:
         name = self.recipe.name if self.recipe is not None else "?"
@@ -177,7 +189,11 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
         raise
     except (KeyError, TypeError, RuntimeError, ValueError) as e:
         raise CheckpointError(f"{where} does not hold a model this reciperl can rebuild ({e})") from None
-    return TrainedPolicy(model, obs_space, act_space, recipe, sd.get("env_id", ""), path, image, device)
+    plain = None
+    if spec is not None and "state" in (spec.get("layout") or {}) and "obs" in spec["layout"]:
+        plain = int(spec["layout"]["obs"][1])  # the env's own observation: [0, D)
+    return TrainedPolicy(model, obs_space, act_space, recipe, sd.get("env_id", ""), path, image, device,
+                         plain_observation_dim=plain)
 
 
 def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Path = "runs") -> TrainedPolicy:

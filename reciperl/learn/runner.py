@@ -87,6 +87,17 @@ def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cp
     raise TypeError(f"cannot make an environment from {env!r}")
 
 
+def recipe_env_factory(env: str | Callable[..., Any], recipe: Recipe, device: str | None = None) -> EnvFactory:
+    """The env factory a recipe trains and evaluates on: its ``env:`` options, and the env's global
+    state appended as the ``state`` group when ``network.actor_obs`` / ``critic_obs`` name it."""
+    make = env_factory(env, device=device or recipe.train.device, options=env_options(recipe))
+    from reciperl.envs.state_obs import WithState, uses_state
+
+    if uses_state(recipe.network.actor_obs, recipe.network.critic_obs):
+        return lambda n: WithState(make(n))
+    return make
+
+
 def _takes_num_envs(fn: Callable[..., Any]) -> bool:
     """A factory with one required positional parameter is ``num_envs -> VecEnv``; ``() -> gym.Env`` has none.
 
@@ -388,7 +399,7 @@ class Trainer(Runner):
         torch.set_num_threads(r.train.torch_threads)
         _seed_everything(seed)
         env_id = env_id or _env_name(env)
-        make_env = env_factory(env, device=r.train.device, options=env_options(r))
+        make_env = recipe_env_factory(env, r)
         vec = make_env(r.rollout.num_envs)
         obs_space = vec.single_observation_space
         if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:

@@ -107,7 +107,18 @@ class ActorCritic(nn.Module):
 
     # -- forward pieces --
     def normalize(self, obs: Tensor) -> Tensor:
-        return obs if self.obs_norm is None else self.obs_norm(obs)
+        """Standardise with the running moments (frozen here). An observation shorter than the model's
+        input (an env's plain observation, when the model was trained with its global state appended
+        as the ``state`` group) is standardised by the moments of its own leading dimensions; the
+        actor then reads it as long as it reads no ``state`` dimension."""
+        if self.obs_norm is None:
+            return obs
+        d = obs.shape[-1]
+        if d == self.obs_dim:
+            return self.obs_norm(obs)
+        n = self.obs_norm
+        y = (obs - n.mean[:d].to(obs.dtype)) / torch.sqrt(n.var[:d] + n.eps).to(obs.dtype)
+        return y.clamp(-n.clip, n.clip) if n.clip > 0 else y
 
     @torch.no_grad()
     def update_normalizer(self, obs: Tensor) -> None:

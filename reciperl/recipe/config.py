@@ -179,7 +179,7 @@ class NetworkConfig:
     zero_bias: bool = _f(True, "initialise biases to zero")
     shared: bool = _f(False, "one trunk with two heads instead of separate actor and critic")
     actor_obs: tuple[str, ...] = _f((), "observation groups the actor reads (the env's obs_layout names, or a Dict observation's keys; empty = all)")
-    critic_obs: tuple[str, ...] = _f((), "observation groups the critic reads (empty = all; e.g. privileged groups only the critic sees)")
+    critic_obs: tuple[str, ...] = _f((), "observation groups the critic reads (empty = all); 'state' = the env's global state() (a centralised critic)")
     encoder: str = _f("flat", "observation encoder before the MLP: flat, or a CNN over the env's image block", choices=("flat", "cnn"))
     cnn_block: str = _f("", "image block the CNN reads (env obs_shapes key; empty = the env's only one)")
     cnn_filters: tuple[int, ...] = _f((32, 64, 64), "CNN output channels per layer (thesis LiDAR CNN: 32, 64, 64)")

@@ -1,0 +1,94 @@
+"""The env's global state as an observation group: ``network.critic_obs: [state]`` (or the actor's).
+
+An env with a global state (``env.state()`` ``[N, S]``, and ``info["final_state"]`` on steps where
+episodes end, as the combat task and its fixed-opponent views give) can feed it to either network:
+:class:`WithState` appends it to the observation, so storage stays one flat tensor and the groups
+are ``obs`` (the env's own observation, ``[0, D)``), ``state`` (``[D, D + S)``) and the env's own
+``obs_layout`` groups. A critic on ``state`` next to an actor on ``obs`` is the centralised critic
+of MAPPO ("The Surprising Effectiveness of PPO in Cooperative Multi-Agent Games", Yu et al. 2022).
+The actor of such a run reads only ``[0, D)``, so its trained policy acts on the env's plain
+observations (see :meth:`reciperl.nn.actor_critic.ActorCritic.normalize`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import Tensor
+
+STATE_GROUP = "state"
+OBS_GROUP = "obs"
+
+
+class WithState:
+    """A batched env (the :class:`~reciperl.envs.vector.VecEnv` protocol) whose observations end with ``state()``."""
+
+    def __init__(self, env: Any) -> None:
+        if not callable(getattr(env, "state", None)):
+            raise ValueError(f"{getattr(env, 'env_id', type(env).__name__)} has no global state (no state() method); "
+                             "network.actor_obs / critic_obs can name 'state' only for envs that have one, e.g. the combat task")
+        self.env = env
+        self.num_envs, self.device = env.num_envs, env.device
+        self.env_id = getattr(env, "env_id", type(env).__name__)
+        self.single_action_space = env.single_action_space
+        self.obs_shapes = dict(getattr(env, "obs_shapes", {}) or {})
+        space = env.single_observation_space
+        D = int(space.shape[0])
+        try:
+            S = int(env.state().shape[-1])
+        except Exception:  # noqa: BLE001 - a state defined only after a reset (the runner resets with its seed next)
+            env.reset(seed=0)
+            S = int(env.state().shape[-1])
+        low = np.concatenate([np.broadcast_to(space.low, (D,)), np.full(S, -np.inf)]).astype(np.float32)
+        high = np.concatenate([np.broadcast_to(space.high, (D,)), np.full(S, np.inf)]).astype(np.float32)
+        self.single_observation_space = gym.spaces.Box(low, high, dtype=np.float32)
+        self.obs_layout = {**dict(getattr(env, "obs_layout", {}) or {}), OBS_GROUP: slice(0, D), STATE_GROUP: slice(D, D + S)}
+
+    @property
+    def evaluation(self) -> bool:
+        return bool(getattr(self.env, "evaluation", False))
+
+    @evaluation.setter
+    def evaluation(self, value: bool) -> None:
+        self.env.evaluation = value
+
+    def _with_state(self, obs: Tensor) -> Tensor:
+        return torch.cat([obs, self.env.state().to(obs.dtype)], -1)
+
+    def reset(self, seed: int | None = None) -> Tensor:
+        return self._with_state(self.env.reset(seed=seed))
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
+        obs, rew, term, trunc, info = self.env.step(actions)
+        if "final_obs" in info:
+            if "final_state" not in info:
+                raise ValueError(f"{self.env_id} reports no info['final_state'] when episodes end; a critic on 'state' "
+                                 "needs it to bootstrap truncated episodes")
+            info = dict(info)
+            info["final_obs"] = torch.cat([info["final_obs"], info["final_state"].to(info["final_obs"].dtype)], -1)
+        return self._with_state(obs), rew, term, trunc, info
+
+    def state(self) -> Tensor:
+        return self.env.state()
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.env.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> bool:
+        return bool(self.env.load_state_dict(state))
+
+    def render(self, index: int = 0) -> np.ndarray:
+        return self.env.render(index)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def uses_state(actor_obs: tuple[str, ...], critic_obs: tuple[str, ...]) -> bool:
+    return STATE_GROUP in actor_obs or STATE_GROUP in critic_obs
+
+
+__all__ = ["OBS_GROUP", "STATE_GROUP", "WithState", "uses_state"]
