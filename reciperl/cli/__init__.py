@@ -71,6 +71,10 @@ def main(argv: list[str] | None = None) -> int:
         from reciperl.learn.runner import TrainingInterrupted
 
         what = str(e) if isinstance(e, TrainingInterrupted) else "interrupted"
-        print(f"\n{what}: the last completed iteration was saved; continue with `reciperl resume RUN`", file=sys.stderr)
+        run = getattr(e, "run_dir", None)
+        if run is not None:
+            print(f"\n{what}: the last completed iteration was saved; continue with `reciperl resume {run}`", file=sys.stderr)
+        else:
+            print(f"\n{what}", file=sys.stderr)
         signum = getattr(e, "signum", None)
         return 128 + signum if signum else 130

@@ -255,13 +255,15 @@ class Runner:
             if keep:
                 self.save()
             self.callbacks.on_training_end(self)
-        except BaseException:
+        except BaseException as e:
             if keep and self._snapshot is not None:
                 self._critical += 1
                 try:
                     path = save_checkpoint(self._snapshot, checkpoint_path(self.run_dir))
                 finally:
                     self._critical -= 1
+                if isinstance(e, KeyboardInterrupt):
+                    e.run_dir = self.run_dir  # type: ignore[attr-defined]  # the CLI names the run to resume
                 self.callbacks.on_checkpoint(self, path)
             raise
         finally:

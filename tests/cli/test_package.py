@@ -80,8 +80,7 @@ def _raise(exc):
      "error: cannot write /runs/x: No space left on device (the disk is full: free space and resume the run)\n"),
     (ImportError("No module named 'onnx'"), 2,
      "error: a dependency is missing (No module named 'onnx'); install the matching extra, e.g. pip install -e '.[export]'\n"),
-    (KeyboardInterrupt(), 130,
-     "\ninterrupted: the last completed iteration was saved; continue with `reciperl resume RUN`\n"),
+    (KeyboardInterrupt(), 130, "\ninterrupted\n"),  # before any run directory held a checkpoint
 ])
 def test_top_level_errors(exc, code, err, monkeypatch, capsys):
     monkeypatch.setattr(cli_recipe, "cmd_recipe", _raise(exc))
@@ -92,10 +91,12 @@ def test_top_level_errors(exc, code, err, monkeypatch, capsys):
 def test_training_interrupted_by_a_signal(monkeypatch, capsys):
     from reciperl.learn.runner import TrainingInterrupted
 
-    monkeypatch.setattr(cli_train, "cmd_eval", _raise(TrainingInterrupted(signal.SIGTERM)))
+    e = TrainingInterrupted(signal.SIGTERM)
+    e.run_dir = "runs/demo"  # the runner names the run whose checkpoint it wrote
+    monkeypatch.setattr(cli_train, "cmd_eval", _raise(e))
     assert main(["eval", "some-run"]) == 128 + signal.SIGTERM
     assert capsys.readouterr().err == ("\ntraining stopped by SIGTERM: the last completed iteration was saved; "
-                                       "continue with `reciperl resume RUN`\n")
+                                       "continue with `reciperl resume runs/demo`\n")
 
 
 def test_recipe_errors_are_one_line(capsys):

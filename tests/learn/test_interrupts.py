@@ -92,3 +92,11 @@ def test_progress_outside_a_terminal_prints_lines():
     lines = out.getvalue().splitlines()
     assert len(lines) == 6 and all("SPS" in x and "step" in x for x in lines)
     assert "step 768/768 (100%)" in lines[-1]
+
+
+def test_the_interruption_names_the_run_to_resume(tmp_path):
+    run = create_run_dir("named", tmp_path)
+    t = Trainer(load_recipe("ppo", R), ENV, seed=4, run_dir=run, callbacks=[SignalAt(signal.SIGTERM, "between")])
+    with pytest.raises(TrainingInterrupted) as info:
+        t.learn()
+    assert info.value.run_dir == run
