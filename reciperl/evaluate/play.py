@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import math
+import os
 from pathlib import Path
 from typing import Any, Callable
 
@@ -122,6 +123,9 @@ def record_gif(
     Image = _require_pil()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # rgb_array frames need no display: SDL's dummy driver keeps pygame from probing for one (and from
+    # printing "XDG_RUNTIME_DIR is invalid" on headless machines); a user's own choice is kept
+    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     env = _make_render_env(env_id)
     space = env.action_space
     if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):

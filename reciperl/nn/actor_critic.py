@@ -113,6 +113,8 @@ class ActorCritic(nn.Module):
         actor then reads it as long as it reads no ``state`` dimension."""
         if self.obs_norm is None:
             return obs
+        if torch.jit.is_tracing():  # export traces the full input (a shape comparison would be baked in)
+            return self.obs_norm(obs)
         d = obs.shape[-1]
         if d == self.obs_dim:
             return self.obs_norm(obs)
