@@ -262,9 +262,9 @@ def test_interrupting_a_local_sweep_starts_nothing_new_and_resume_equals_uninter
         f"runs started after the interrupt: {late}"
     assert not any(r["status"] in ("running", "failed") for r in rows.values()), {k: r["status"] for k, r in rows.items()}
     assert took < 30  # it stopped; it did not finish the queued runs first
-    assert proc.returncode == 130, (out, err)
-    assert err.strip().splitlines()[-1].startswith("interrupted: ") and "sweep resume" in err
     want = {"ctrl-c": "SIGINT", "sigterm-driver": "SIGTERM", "sigterm-worker": "SIGTERM"}[how]
+    assert proc.returncode == 128 + getattr(signal, want), (out, err)  # 130 for Ctrl-C, 143 for SIGTERM
+    assert err.strip().splitlines()[-1].startswith("interrupted: ") and "sweep resume" in err
     assert f"sweep six: interrupted by {want}" in out.strip().splitlines()[-1], out
     interrupted = {k: r for k, r in rows.items() if backends.is_interrupted(r)}
     assert running[0][0] in interrupted  # the early one was training (the other may have been evaluating: done)

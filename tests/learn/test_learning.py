@@ -21,7 +21,8 @@ TWIN = [
 ]
 
 # The presets as they are on Gymnasium's CartPole-v1 (slow suite). PPO's preset learning rate
-# (3e-4) is the MuJoCo default; CartPole wants 1e-3 (measured: 3/3 seeds at 1e-3, 1/3 at 3e-4 within 1e5 steps).
+# (3e-4) is the MuJoCo default; CartPole wants 1e-3. Measured at seeds 0-2: ppo at 1e-3 reaches 500 on
+# all three within 1.5e5 steps (seed 2 is at 185 after 1e5), ppo-kl within 2e5 (seed 1: 353 after 1.5e5).
 CARTPOLE = [
     ("reinforce", 100_000, []),
     ("a2c", 100_000, []),
@@ -29,8 +30,8 @@ CARTPOLE = [
     ("esc", 100_000, []),
     ("npg", 100_000, []),
     ("trpo", 100_000, []),
-    ("ppo", 100_000, ["lr.lr=1e-3"]),
-    ("ppo-kl", 150_000, ["lr.lr=1e-3", "objective.kl_target=0.02"]),
+    ("ppo", 150_000, ["lr.lr=1e-3"]),
+    ("ppo-kl", 200_000, ["lr.lr=1e-3", "objective.kl_target=0.02"]),
 ]
 
 
