@@ -37,6 +37,9 @@ class KLHooks:
         self.kl_lr, self.early_stop = state.kl_lr, state.early_stop  # type: ignore[attr-defined]
         self.scope_lr = self.kl_lr.scope if self.kl_lr is not None else None
         self.scope_stop = self.early_stop.scope if self.early_stop is not None else None
+        # which hooks have work: the loop skips the others (a call per minibatch is not free here)
+        self.has_before = "minibatch" in (self.scope_lr, self.scope_stop)
+        self.has_after = self.scope_stop == "step"
 
     @torch.no_grad()
     def before_step(self, mb: Batch, params: Tensor, approx_kl: Tensor) -> bool:

@@ -160,7 +160,6 @@ class Learner:
         self._lists: tuple[list[Tensor], ...] = ([], [], [], [], [])  # obs, actions, rewards, terminated, truncated
         self._final_idx: list[tuple[int, Tensor]] = []
 
-    @torch.no_grad()
     def act(self, obs: Tensor) -> Tensor:
         """Sample actions for ``obs`` [N, D] (raw); the observation normaliser sees them first.
 
@@ -168,6 +167,9 @@ class Learner:
         computed in one batched forward by :meth:`finish_rollout` (the policy does not change during
         collection, so it is the same quantity).
         """
+        if torch.is_grad_enabled():  # a caller outside a no_grad block (the runner's loop is inside one)
+            with torch.no_grad():
+                return self.act(obs)
         if self._t >= self.steps_per_env:
             raise RuntimeError(f"Learner.act: the rollout already holds {self.steps_per_env} steps; call finish_rollout first")
         m = self.model
@@ -180,9 +182,11 @@ class Learner:
         self._lists[1].append(a)
         return a
 
-    @torch.no_grad()
     def observe(self, rewards: Tensor, terminated: Tensor, truncated: Tensor, final_obs: Tensor | None = None) -> None:
         """Record the env's answer to the last :meth:`act`; ``final_obs`` is the auto-reset's last observation."""
+        if torch.is_grad_enabled():
+            with torch.no_grad():
+                return self.observe(rewards, terminated, truncated, final_obs)
         t = self._t
         if len(self._lists[1]) != t + 1:
             raise RuntimeError("Learner.observe: call act(obs) before each observe(...)")

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
-from reciperl.learn.callbacks import Callback, StepData
+from reciperl.learn.callbacks import Callback
 
 if TYPE_CHECKING:  # pragma: no cover
     from reciperl.learn.runner import Runner
@@ -31,10 +31,8 @@ class EpisodeStats(Callback):
         self.lengths: deque[float] = deque(maxlen=window)
         self.metrics: dict[str, deque[float]] = {}
 
-    def on_step(self, runner: "Runner", step: StepData) -> None:
-        info = step.info
-        if "final_obs" not in info:  # no episode ended at this step
-            return
+    def record(self, info: dict) -> None:
+        """The episodes that ended at this step (the runner calls it only on such steps)."""
         d = info["done"].cpu()
         rets = info["episode_return"].cpu()[d].tolist()
         self.returns.extend(rets)

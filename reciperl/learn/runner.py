@@ -178,14 +178,19 @@ class Runner:
     @torch.no_grad()
     def collect(self) -> Rollout:
         """Step the env for one rollout through the learner; returns the learner's filled storage."""
-        learner, env, cbs = self.learner, self.env, self.callbacks
+        learner, env, cbs, episodes = self.learner, self.env, self.callbacks, self.episode_stats
         cbs.on_rollout_start(self)
+        on_step = cbs.has("on_step")  # the event is built only for someone who listens
         obs = self.obs
         for t in range(learner.steps_per_env):
             a = learner.act(obs)
             nobs, rew, term, trunc, info = env.step(a)
-            learner.observe(rew, term, trunc, info.get("final_obs"))
-            cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info))
+            final = info.get("final_obs")
+            learner.observe(rew, term, trunc, final)
+            if final is not None:  # some episode ended at this step
+                episodes.record(info)
+            if on_step:
+                cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info))
             obs = nobs
         self.obs = obs
         rollout = learner.finish_rollout(obs)

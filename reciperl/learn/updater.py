@@ -164,7 +164,7 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
                     entropy = dist.entropy(params.detach()).mean()
             with torch.no_grad():
                 approx_kl = k3_kl(mb.logp, logp.detach()).mean()  # SB3/CleanRL's approx_kl, for logs
-            if hooks.before_step(mb, params.detach(), approx_kl):
+            if hooks.has_before and hooks.before_step(mb, params.detach(), approx_kl):
                 stopped = True
                 break
             pg, clipfrac = surrogate(SurrogateInputs(logp, mb.logp, a, lambda: dist.kl(mb.dist_params, params).mean(),
@@ -189,7 +189,7 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
                          **({"value": vals[-1]} if joint else {}), **({"clipfrac": clipfrac} if clipfrac is not None else {})}
                 cbs.on_optimizer_step(OptimizerStep(learner, model, mb, "policy", epoch, steps, stats, grads))
             steps += 1
-            if hooks.after_step():
+            if hooks.has_after and hooks.after_step():
                 stopped = True
                 break
         kls.extend(epoch_kls)

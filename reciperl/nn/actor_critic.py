@@ -54,6 +54,7 @@ class ActorCritic(nn.Module):
         # observation groups (network.actor_obs / critic_obs): which dimensions each network reads
         self.register_buffer("actor_index", None if actor_index is None else torch.as_tensor(actor_index, dtype=torch.long))
         self.register_buffer("critic_index", None if critic_index is None else torch.as_tensor(critic_index, dtype=torch.long))
+        self._select_actor, self._select_critic = actor_index is not None, critic_index is not None  # plain flags: the hot path skips buffer lookups
         out = dist.dim if isinstance(dist, DiagGaussian) else dist.n
         self.actor_trunk, d = self._trunk(obs_dim, net, image, actor_index)
         self.actor_head = init_linear(nn.Linear(d, out), net.init, net.policy_head_gain, net.zero_bias)
@@ -135,12 +136,12 @@ class ActorCritic(nn.Module):
         return out
 
     def _actor_in(self, x: Tensor) -> Tensor:
-        return x if self.actor_index is None else x.index_select(-1, self.actor_index)
+        return x.index_select(-1, self.actor_index) if self._select_actor else x
 
     def _critic_in(self, x: Tensor) -> Tensor:
-        if self.critic_trunk is None:
+        if self.shared:
             return self._actor_in(x)
-        return x if self.critic_index is None else x.index_select(-1, self.critic_index)
+        return x.index_select(-1, self.critic_index) if self._select_critic else x
 
     def forward(self, obs: Tensor) -> tuple[Tensor, Tensor]:
         """``(distribution parameters, raw value)`` for raw observations (see :meth:`value_raw`)."""
