@@ -22,10 +22,6 @@ class _CallableActor(torch.nn.Module):
         return self.fn(obs)
 
 
-def _evaluate_callable(fn: Any, env: VecEnv, episodes: int, seed: int, max_steps: int) -> dict[str, Any]:
-    return evaluate_policy(_CallableActor(fn), env, episodes, seed, True, max_steps)
-
-
 @torch.no_grad()
 def evaluate_policy(model: ActorCritic | Any, env: VecEnv, episodes: int, seed: int, deterministic: bool = True,
                     max_steps: int = 1_000_000) -> dict[str, Any]:
@@ -42,7 +38,7 @@ def evaluate_policy(model: ActorCritic | Any, env: VecEnv, episodes: int, seed: 
     if hasattr(model, "model") and hasattr(model.model, "act_deterministic"):
         model = model.model  # a TrainedPolicy: evaluate its actor-critic
     if not hasattr(model, "act_deterministic"):
-        return _evaluate_callable(model, env, episodes, seed, max_steps)
+        return evaluate_policy(_CallableActor(model), env, episodes, seed, True, max_steps)  # its own actions
     n = env.num_envs
     quota = np.array([episodes // n + (1 if i < episodes % n else 0) for i in range(n)])
     counts = np.zeros(n, dtype=int)

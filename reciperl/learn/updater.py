@@ -144,6 +144,7 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
     # the flat buffers: one tensor each instead of one per layer
     clip_policy, clip_value = [st.policy_flat.param], [st.value_flat.param] if joint else None
     clip_modules = model.policy_modules() + (model.value_modules() if joint else [])
+    step_params = ("policy", "value") if joint else ("policy",)  # the flat buffers this optimiser steps
     pols, vals, ents, kls, clips, gns = [], [], [], [], [], []
     stopped, epochs_done, steps = False, 0, 0
     perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
@@ -176,7 +177,7 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
                 vals.append(vl.detach())
             st.zero_grad("joint")
             loss.backward()
-            grads = _gradients(st, joint) if cbs is not None and cbs.wants_gradients else None  # before clipping
+            grads = _gradients(st, *step_params) if cbs is not None and cbs.wants_gradients else None  # before clipping
             gns.append(clip_gradients(code.grad_clip_scope, code.grad_clip, clip_policy, clip_value, clip_modules))
             st.optimizer.step()
             epoch_kls.append(approx_kl)
@@ -209,12 +210,10 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
             "optimizer_steps": [float(steps)]}
 
 
-def _gradients(st: UpdateState, joint: bool) -> dict[str, Tensor]:
-    """Copies of the flat gradients (before clipping), for callbacks that asked for them."""
-    out = {"policy": st.policy_flat.grad.clone()} if st.policy_flat is not None else {}
-    if st.value_flat is not None:
-        out["value"] = st.value_flat.grad.clone()
-    return out
+def _gradients(st: UpdateState, *which: str) -> dict[str, Tensor]:
+    """Copies of the flat gradients the step used (before clipping), for callbacks that asked for them."""
+    flats = {"policy": st.policy_flat, "value": st.value_flat}
+    return {k: flats[k].grad.clone() for k in which}
 
 
 def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, cbs: CallbackList | None = None,
@@ -276,8 +275,7 @@ def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, 
             _check_finite("the value loss", loss)
             st.zero_grad("value")
             loss.backward()
-            grads = _gradients(st, False) if cbs is not None and cbs.wants_gradients else None
-            grads = {"value": grads["value"]} if grads and "value" in grads else grads
+            grads = _gradients(st, "value") if cbs is not None and cbs.wants_gradients else None
             if r.code_level.grad_clip > 0 and r.code_level.grad_clip_scope == "per_module":
                 for m in model.value_modules():
                     torch.nn.utils.clip_grad_norm_(m.parameters(), r.code_level.grad_clip)
