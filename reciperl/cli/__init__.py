@@ -1,11 +1,11 @@
-"""``reciperl`` command line: train | eval | resume | play | export | recipe | sweep | random-score | tune.
+"""``reciperl`` command line: train | eval | resume | play | export | imitate | collect | recipe | sweep | random-score | tune.
 
 Every anticipated failure (bad recipe keys or values, missing runs, corrupt checkpoints, unknown
 environments, divergence) is reported as one ``error: ...`` line naming the fix, exit status 2.
 
 One module per command group, each with ``add_parser(sub)`` registering its subcommands and the
 ``cmd_*`` functions they run: :mod:`~reciperl.cli.train` (train, resume, eval, play, export),
-:mod:`~reciperl.cli.recipe`, :mod:`~reciperl.cli.sweep` (sweep, random-score), :mod:`~reciperl.cli.tune`;
+:mod:`~reciperl.cli.imitate` (imitate, collect), :mod:`~reciperl.cli.recipe`, :mod:`~reciperl.cli.sweep` (sweep, random-score), :mod:`~reciperl.cli.tune`;
 :mod:`~reciperl.cli.common` holds what they share. Only the standard library is imported at start-up:
 each command imports the heavy modules it needs when it runs.
 """
@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from reciperl.cli import imitate as _imitate
 from reciperl.cli import recipe as _recipe
 from reciperl.cli import sweep as _sweep
 from reciperl.cli import train as _train
@@ -32,7 +33,7 @@ __all__ = ["main", "build_parser", "SUMMARY_KEYS", "cmd_train", "cmd_resume", "c
            "cmd_recipe", "cmd_sweep", "cmd_analyze", "cmd_random_score", "cmd_tune"]
 
 # the order of the subcommands in ``reciperl --help``
-_GROUPS = (_train, _recipe, _sweep, _tune)
+_GROUPS = (_train, _imitate, _recipe, _sweep, _tune)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from reciperl.envs.gym_adapter import EnvError
+    from reciperl.imitation.dataset import DatasetError  # noqa: F401  (a ValueError: caught below)
     from reciperl.io.checkpoint import CheckpointError
     from reciperl.io.export import ExportError
     from reciperl.learn.updater import DivergenceError

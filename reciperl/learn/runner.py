@@ -20,8 +20,8 @@ from __future__ import annotations
 import copy
 import math
 import random
-import signal
-import threading
+
+
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -37,6 +37,7 @@ from reciperl.evaluate.evaluation import evaluate_policy
 from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
 from reciperl.io.rundir import RunLock, checkpoint_path
 from reciperl.learn.callbacks import Callback, CallbackList, StepData
+from reciperl.learn.interrupts import SignalGuard, TrainingInterrupted
 from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
 from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress
 from reciperl.learn.storage import Rollout
@@ -45,14 +46,6 @@ from reciperl.recipe.config import Recipe, env_options
 from reciperl.recipe.overrides import from_dict, to_dict
 
 EnvFactory = Callable[[int], VecEnv]
-
-
-class TrainingInterrupted(KeyboardInterrupt):
-    """SIGTERM or SIGHUP arrived; the runner saved the last completed iteration and stopped."""
-
-    def __init__(self, signum: int) -> None:
-        self.signum = signum
-        super().__init__(f"training stopped by {signal.Signals(signum).name}")
 
 
 def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cpu",
@@ -116,7 +109,7 @@ def _takes_num_envs(fn: Callable[..., Any]) -> bool:
     return len(required) == 1
 
 
-class Runner:
+class Runner(SignalGuard):
     """The loop over one vectorised env and one :class:`Learner`, with callbacks at every moment.
 
     Args:
@@ -150,8 +143,7 @@ class Runner:
         self.wall_time = 0.0
         self.last_eval: dict[str, Any] | None = None
         self._snapshot: dict[str, Any] | None = None
-        self._critical = 0  # > 0 while a checkpoint or snapshot is being written: signals wait
-        self._pending_signal: int | None = None
+        SignalGuard.__init__(self)
 
     # ------------------------------------------------------------------ shortcuts to the learner
     @property
@@ -291,41 +283,6 @@ class Runner:
             close = getattr(cb, "close", None)
             if close is not None and not isinstance(cb, MetricLogging):
                 close()
-
-    # ------------------------------------------------------------------ signals
-    def _install_signal_handlers(self) -> Callable[[], None]:
-        """SIGTERM / SIGHUP raise :class:`TrainingInterrupted` (Ctrl-C raises KeyboardInterrupt already).
-
-        While a checkpoint or snapshot is being written the signal waits until it is complete, so
-        nothing on disk or in memory is ever half written. Only the main thread can own handlers.
-        """
-        if threading.current_thread() is not threading.main_thread():
-            return lambda: None
-        old: dict[int, Any] = {}
-
-        def handler(signum: int, frame: Any) -> None:
-            if self._critical:
-                self._pending_signal = signum
-                return
-            raise TrainingInterrupted(signum) if signum != signal.SIGINT else KeyboardInterrupt()
-
-        for sig in (signal.SIGINT, signal.SIGTERM, getattr(signal, "SIGHUP", None)):
-            if sig is None:
-                continue
-            try:
-                old[sig] = signal.signal(sig, handler)
-            except (ValueError, OSError):  # not allowed here (embedded interpreter): keep the default
-                pass
-
-        def restore() -> None:
-            for sig, h in old.items():
-                signal.signal(sig, h)
-        return restore
-
-    def _raise_pending(self) -> None:
-        if self._pending_signal is not None and not self._critical:
-            signum, self._pending_signal = self._pending_signal, None
-            raise TrainingInterrupted(signum) if signum != signal.SIGINT else KeyboardInterrupt()
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

@@ -200,6 +200,36 @@ class TrainConfig:
     device: str = _f("cpu", "torch device")
 
 
+#: DAgger's beta schedules for the rounds i >= 1 (round 0 is the expert's alone)
+BETA_SCHEDULES = ("first", "linear", "exponential", "constant")
+
+
+@dataclass(frozen=True)
+class ImitationConfig:
+    """Imitation learning (``reciperl imitate``): behaviour cloning, DAgger, teacher-student distillation."""
+
+    algorithm: str = _f("dagger", "bc: fit expert episodes once; dagger: rounds of the beta mixture, every visited state labelled by the expert", choices=("bc", "dagger"))
+    loss: str = _f("nll", "negative log-likelihood of the expert's action (discrete or Gaussian), or mse / huber on the Gaussian mean", choices=("nll", "mse", "huber"))
+    entropy_coef: float = _f(0.0, "entropy bonus subtracted from the imitation loss")
+    l2: float = _f(0.0, "L2 penalty on the policy weights (sum of squares times l2)")
+    epochs: int = _f(50, "most passes over the dataset per fit (early stopping may end it sooner)")
+    batch_size: int = _f(256, "minibatch size of the fit")
+    val_fraction: float = _f(0.1, "fraction of the episodes held out for the validation loss (early stopping)")
+    patience: int = _f(5, "stop a fit after this many epochs without a lower validation loss (0 = run all epochs)")
+    rounds: int = _f(10, "DAgger rounds after round 0 (bc: ignored)")
+    episodes_per_round: int = _f(1, "whole episodes every env completes in each round (bc: expert episodes per env)")
+    expert_round: bool = _f(True, "round 0 collects with the expert alone (false: the learner acts from round 0, as distillation does)")
+    beta: str = _f("first", "beta_i of rounds i >= 1: first = 0 (Ross et al.'s beta_1 = 1 then 0), linear = 1 - i/beta_rounds, exponential = beta_p^i, constant = beta_value", choices=BETA_SCHEDULES)
+    beta_p: float = _f(0.5, "base p of the exponential schedule beta_i = p^i")
+    beta_rounds: int = _f(5, "rounds over which the linear schedule ramps beta down to 0")
+    beta_value: float = _f(0.5, "beta of the constant schedule (0 = the learner always acts: distillation)")
+    learner_actions: str = _f("sample", "the learner's action when the mixture picks it: sampled from its distribution, or its mode", choices=("sample", "deterministic"))
+    warm_start: bool = _f(True, "retrain from the previous round's weights (false: from a fresh initialisation every round)")
+    label_budget: int = _f(0, "total expert labels (queries) the run may use; the last round is cut there (0 = unbounded)")
+    expert_obs: str = _f("", "observation group the expert reads (an obs_layout name of the env, e.g. privileged; empty = the whole observation)")
+    eval_episodes: int = _f(10, "deterministic validation episodes after each round; the best round is the run's policy")
+
+
 @dataclass(frozen=True)
 class Recipe:
     """An algorithm as a composition of ingredients."""
@@ -218,6 +248,7 @@ class Recipe:
     optimizer: OptimizerConfig = _f(OptimizerConfig(), "optimiser")
     network: NetworkConfig = _f(NetworkConfig(), "network")
     train: TrainConfig = _f(TrainConfig(), "training budget and runtime")
+    imitation: ImitationConfig = _f(ImitationConfig(), "imitation learning (reciperl imitate): BC, DAgger, distillation")
     env: tuple[tuple[str, Any], ...] = _f(
         (), "env constructor options as env.<name>=value (observation mode, config fields, ...), checked against the env when it is built")
 

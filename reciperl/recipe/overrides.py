@@ -351,6 +351,19 @@ RANGES: dict[str, tuple[str, str]] = {
     "train.eval_episodes": (">= 1", ""),
     "train.checkpoint_every": (">= 0", "0 = only at the end"),
     "train.torch_threads": (">= 1", ""),
+    "imitation.entropy_coef": (">= 0", ""),
+    "imitation.l2": (">= 0", ""),
+    "imitation.epochs": (">= 1", ""),
+    "imitation.batch_size": (">= 1", ""),
+    "imitation.val_fraction": ("in [0, 1)", "0 = no validation split (no early stopping)"),
+    "imitation.patience": (">= 0", "0 = run all imitation.epochs"),
+    "imitation.rounds": (">= 0", ""),
+    "imitation.episodes_per_round": (">= 1", "a round is at least one whole episode per env"),
+    "imitation.beta_p": ("in [0, 1]", ""),
+    "imitation.beta_rounds": (">= 1", ""),
+    "imitation.beta_value": ("in [0, 1]", "the probability that the expert acts"),
+    "imitation.label_budget": (">= 0", "0 = unbounded"),
+    "imitation.eval_episodes": (">= 1", ""),
 }
 # numeric leaves checked only together with another key (finite, and the rule in ``validate``)
 RANGE_BY_COMBINATION = ("noise.log_std_min", "noise.log_std_max")

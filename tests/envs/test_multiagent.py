@@ -22,7 +22,7 @@ FIXED = CombatConfig(randomize_episode_start=False)
 
 
 class Spy:
-    """An opponent that records the observations it is given and plays the scripted attacker."""
+    """An opponent that records the observations it is given (the global state by default) and plays the scripted attacker."""
 
     def __init__(self):
         self.seen = []
@@ -42,22 +42,22 @@ def test_fixed_opponent_env_is_a_vec_env_for_the_learner():
     spy = Spy()
     env = FixedOpponentEnv(BatchedCombat(8, config=FIXED), "defender", spy, env_id="test/defender")
     assert isinstance(env, VecEnv) and env.env_id == "test/defender" and env.num_envs == 8
-    assert env.single_observation_space.shape == (21,) and env.single_action_space.shape == (4,)
+    assert env.single_observation_space.shape == (35,) and env.single_action_space.shape == (4,)
     obs = env.reset(seed=0)
-    assert obs.shape == (8, 21)
+    assert obs.shape == (8, 35)
     inner = env.env
     ended = 0
     g = torch.Generator().manual_seed(0)
     for t in range(120):
-        before = inner._split(inner._obs_buf)
+        before = inner.state().clone()
         obs, r, te, tr, info = env.step(torch.rand(8, 4, generator=g) * 2 - 1)
-        # the opponent acted on its own (defender-free) observation of the previous step
-        assert torch.equal(spy.seen[-1], before["attacker"])
-        assert obs.shape == (8, 21) and r.shape == (8,) and te.shape == tr.shape == (8,)
-        assert torch.equal(obs, inner._split(inner._obs_buf)["defender"])
+        # the opponent acted on its own observation (the global state) of the previous step
+        assert torch.equal(spy.seen[-1], before)
+        assert obs.shape == (8, 35) and r.shape == (8,) and te.shape == tr.shape == (8,)
+        assert torch.equal(obs, inner.state())
         if info:
             assert set(info) >= {"final_obs", "done", "episode_return", "episode_length", "episode_metrics"}
-            assert info["final_obs"].shape == (8, 21) and info["episode_return"].shape == (8,)
+            assert info["final_obs"].shape == (8, 35) and info["episode_return"].shape == (8,)
             assert info["episode_return"].dtype == torch.float64
             assert "reward_terms/defender/distance" in info["episode_metrics"] and "outcome/defender_win" in info["episode_metrics"]
             assert "final_state" in info and "outcome" in info  # passed through
@@ -128,10 +128,10 @@ def test_checkpoint_policy_reproduces_the_trained_models_deterministic_actions(t
                          overrides={"rollout.num_envs": 4, "rollout.steps_per_env": 16, "update.epochs": 1,
                                     "update.minibatches": 1})
     path = res.trainer.save(checkpoint_path(tmp_path))  # a run directory's checkpoints/last.pt
-    obs = make_combat_defender(32).reset(seed=5) + 0.3 * torch.randn(32, 21)
+    obs = make_combat_defender(32).reset(seed=5) + 0.3 * torch.randn(32, 35)
     for source in (tmp_path, path):
         policy = CheckpointPolicy(source)
-        assert policy.env_id == COMBAT_DEFENDER_ID and policy.observation_dim == 21 and policy.action_space.shape == (4,)
+        assert policy.env_id == COMBAT_DEFENDER_ID and policy.observation_dim == 35 and policy.action_space.shape == (4,)
         got = policy(obs)
         assert got.shape == (32, 4) and not got.requires_grad
         assert torch.equal(got, res.model.act_deterministic(obs).detach())

@@ -32,7 +32,7 @@ def test_episode_end_empties_agents_and_reports_the_shared_done():
     obs, infos = env.reset(seed=0)
     assert env.agents == env.possible_agents == ["attacker", "defender"] and set(infos) == set(env.agents)
     for a in env.agents:
-        assert obs[a].dtype == np.float32 and obs[a].shape == (21,) and env.observation_space(a).contains(obs[a])
+        assert obs[a].dtype == np.float32 and obs[a].shape == (35,) and env.observation_space(a).contains(obs[a])
         assert env.observation_space(a) is env.observation_space(a) and env.action_space(a) is env.action_space(a)
     s = env.state()
     assert s.shape == (35,) and s.dtype == np.float32 and env.state_space.shape == (35,)
@@ -50,8 +50,9 @@ def test_episode_end_empties_agents_and_reports_the_shared_done():
         assert OUTCOMES[info["outcome"]] in OUTCOMES and info["episode_length"] == t + 1
         assert "reward_terms/attacker/crash" in info and "outcome/draw" in info
         assert isinstance(info["episode_return"], float)
-    # the last observation and the state are the finished episode's (drones below the crash floor)
-    assert min(obs["attacker"][11], obs["defender"][11]) < 0.1
+    # the last observation (the global state: p_d z at 2, p_a z at 9) and the state are the finished
+    # episode's (drones below the crash floor)
+    assert min(obs["attacker"][2], obs["attacker"][9]) < 0.1 and np.array_equal(obs["attacker"], obs["defender"])
     st = env.state()
     assert min(st[2], st[9]) < 0.1
     img = env.render()

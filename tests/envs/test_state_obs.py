@@ -11,7 +11,8 @@ from reciperl.learn.runner import Trainer
 from reciperl.recipe import load_recipe
 
 FAST = ["rollout.num_envs=4", "rollout.steps_per_env=16", "update.epochs=1", "update.minibatches=2", "train.total_steps=128",
-        "code_level.obs_norm=true", "env.episode_length_s=0.2"]  # 10-step episodes: truncations in every rollout
+        "code_level.obs_norm=true", "env.episode_length_s=0.2",  # 10-step episodes: truncations in every rollout
+        "env.observation=egocentric"]  # the actor's own 21-value view (the default is the 35-value global state)
 MAPPO = ["network.actor_obs=obs", "network.critic_obs=state"]
 
 

@@ -1,8 +1,8 @@
 """Task B: 1-vs-1 drone combat, batched on torch.
 
 The game of chapter 5 of the thesis *Autonomous Drone Control: A Reinforcement Learning Approach*
-(Hansen); equation numbers below are that chapter's. Radii, arena and spawn distances are ours: the
-thesis gives none.
+(Hansen); equation numbers below are that chapter's. Where each constant comes from (the thesis, or
+ours where the thesis gives none, with the reason) is recorded in one place: ``CombatConfig``.
 
 ``N`` independent combats, agents ``("attacker", "defender")``, both IsaacLab's Crazyflie under the
 same action map (``Box(−1, 1, (4,))`` each: thrust, roll, pitch, yaw moments; eq. 6–8). The env
@@ -27,9 +27,10 @@ attacker against the fixed target.
 - interception: attacker–defender closest approach < 0.12 m → the defender wins;
 - target reached: attacker–target closest approach < 0.2 m → the attacker wins; interception wins
   ties (both in one step is an interception);
-- crash of a drone (z < 0.1, z > 3, |x| or |y| > 6, a non-finite state) → −10 for the crasher and a
-  win for the other; both crash in the same step → a draw (both −10). Priority: interception >
-  target reached > crashes (a crash in the step of an interception or a target hit is ignored);
+- crash of a drone (z < 0.1, z > 3, |x| or |y| > 6, a non-finite state) → a win for the other (the
+  thesis: a crash "can be considered a win" for the other drone); both crash in the same step → a
+  draw. Priority: interception > target reached > crashes (a crash in the step of an interception
+  or a target hit is ignored);
 - time-out when the step counter reaches ``max_episode_length`` (10 s = 500 policy steps; unlike
   Task 0's IsaacLab ``max_episode_length − 1``) → a draw, **truncated** (not terminated). Wins, losses
   and crashes are terminations. As in Tasks 0 and A, the first training reset randomises the step
@@ -40,38 +41,55 @@ Rewards per agent per policy step (eq. 9–12; every scale in ``CombatConfig``),
 
 - ``distance = 15 (1 − tanh(d / c)) · dt``: the defender's ``d = ‖p_d − p_a‖`` with c1 = 2 m, the
   attacker's ``d = ‖p_a − T‖`` with c2 = 3 m (eq. 12 as printed repeats eq. 10's ``‖p_d, p_a‖``; its
-  text, "proximity to the goal", is followed here). The thesis leaves c1, c2 and the scale open: Task
-  0's 15 and length scales of the arena's size. Distances at the end of the step;
+  text, "proximity to the goal", is followed here). Distances at the end of the step;
 - ``lin_vel = −0.05 ‖v_b‖² · dt``, ``ang_vel = −0.01 ‖ω_b‖² · dt`` (Task 0's penalties);
 - ``win = +300`` on the agent's win (interception for the defender, target reached for the attacker,
   or the opponent's lone crash);
-- ``loss = −300`` on the opponent's win *by interception or by reaching the target* only. The thesis
-  gives a crash "−10 … and the other drone gains a positive reward as it can be considered a win":
-  read here as +300 (``win``) to the other and only the −10 ``crash`` term to the crasher (no −300);
-- ``crash = −10`` on the agent's own crash.
+- ``loss = −300`` on the opponent's win: by interception or by reaching the target and, with
+  ``crash_counts_as_loss`` (the default), by the agent's own lone crash;
+- ``crash = −10`` on the agent's own crash (a both-crash draw: −10 each and no ``loss``, neither
+  having won).
 
-A non-finite drone gets only its ``crash`` term (its dense terms, and the opponent's terms that
-depend on its position, are zeroed). Episode sums of every term are in
+Terminal (sparse) rewards by outcome, default rule: interception / target reached → winner +300,
+loser −300; a lone crash → the other +300, the crasher −300 − 10 = −310; both crash → −10 each;
+time-out → 0 each. A lone crash is therefore never better for the crasher than losing the game
+(−310 < −300). ``crash_counts_as_loss=False`` is the earlier reading of the thesis's "−10 … and the
+other drone gains a positive reward": the crasher gets only −10, so a side about to lose is paid
+290 to crash instead (measured with scripted attackers: a defender that cuts its thrust collects
+about −10 per episode, one that hovers and loses about −287).
+
+A non-finite drone gets only its ``crash`` (and ``loss``) terms (its dense terms, and the opponent's
+terms that depend on its position, are zeroed). Episode sums of every term are in
 ``info["episode_metrics"]["reward_terms/<agent>/<term>"]``.
 
-Observation per agent (21, ``BatchedCombat.obs_layout``), all from the agent's own point of view:
-own body linear velocity ``R(q)ᵀv`` (3), body angular velocity (3), projected gravity ``R(q)ᵀ(0,0,−1)``
-(3), own world position (3), opponent position relative to self ``R(q)ᵀ(p_o − p)`` (3), opponent
-velocity relative to self ``R(q)ᵀ(v_o − v)`` (3), target relative to self ``R(q)ᵀ(T − p)`` (3).
+Observations (``CombatConfig.observation``):
 
-Global state (35, ``STATE_LAYOUT``, eq. 5 order) for a centralised critic: ``p_d, q_d, p_a, q_a,
-p_t, v_d, ω_d, v_a, ω_a, g_d, g_a`` (quaternions (w, x, y, z), body → world; v and ω in each drone's
-body frame as the thesis says, g its projected gravity).
+- ``"state"`` (default, the thesis): every agent, attacker and defender alike, observes the same
+  35-value global state of eq. 5 (``STATE_LAYOUT``): the thesis's game is fully observable and "the
+  input of each network consists of a flatten state vector", for both actors and both critics.
+  The two agents get equal values in two distinct tensors (one agent's in-place edit cannot reach
+  the other's). ``obs_layout`` is ``STATE_LAYOUT``.
+- ``"egocentric"`` (ours): 21 values (``OBS_LAYOUT``), all from the agent's own point of view:
+  own body linear velocity ``R(q)ᵀv`` (3), body angular velocity (3), projected gravity
+  ``R(q)ᵀ(0,0,−1)`` (3), own world position (3), opponent position relative to self ``R(q)ᵀ(p_o − p)``
+  (3), opponent velocity relative to self ``R(q)ᵀ(v_o − v)`` (3), target relative to self
+  ``R(q)ᵀ(T − p)`` (3). ``egocentric_from_state`` computes it from the global state; in either mode
+  ``BatchedCombat.egocentric(agent)`` returns the current one.
+
+Global state (35, ``STATE_LAYOUT``, eq. 5 order), also ``state()`` in either mode (a centralised
+critic's input): ``p_d, q_d, p_a, q_a, p_t, v_d, ω_d, v_a, ω_a, g_d, g_a`` (quaternions (w, x, y, z),
+body → world; v and ω in each drone's body frame as the thesis says, g its projected gravity).
 
 ``info`` on steps where an episode ended (absent otherwise, as in ``reciperl.envs.vector``):
-``final_obs`` ({agent: [N, 21]}), ``final_state`` ([N, 35]), ``done``, ``episode_return`` ({agent:
-float64 [N]}), ``episode_length``, ``outcome`` (int64 [N], the ``OUTCOME_*`` codes, ``ONGOING`` where
-not done) and ``episode_metrics``: the reward terms, the 0/1 flags ``outcome/attacker_win``,
-``outcome/defender_win``, ``outcome/interception``, ``outcome/target_reached``,
-``outcome/attacker_crash``, ``outcome/defender_crash``, ``outcome/draw`` (crash flags are the crashes
-that counted, after the priority above) and ``episode/final_distance_to_target``,
-``episode/final_separation``. Done envs are auto-reset in the same step with fresh episodes drawn for
-them alone (``index_copy`` as in Task A); the other envs are untouched.
+``final_obs`` ({agent: [N, D]}, the mode's observation), ``final_state`` ([N, 35]), ``done``,
+``episode_return`` ({agent: float64 [N]}), ``episode_length``, ``outcome`` (int64 [N], the
+``OUTCOME_*`` codes, ``ONGOING`` where not done) and ``episode_metrics``: the reward terms, the 0/1
+flags ``outcome/attacker_win``, ``outcome/defender_win``, ``outcome/interception``,
+``outcome/target_reached``, ``outcome/attacker_crash``, ``outcome/defender_crash``, ``outcome/draw``
+(crash flags are the crashes that counted, after the priority above) and
+``episode/final_distance_to_target``, ``episode/final_separation``. Done envs are auto-reset in the
+same step with fresh episodes drawn for them alone (``index_copy`` as in Task A); the other envs are
+untouched.
 
 Speed: the step allocates no constants, has no per-env Python loop and synchronises with the host
 once (``bool(done.any())``); ~370k env-steps/s at 1024 envs on one CPU thread (benchmarks/drone_envs.py).
@@ -79,9 +97,12 @@ Its pure part (dynamics, observations, events, rewards) is one function of tenso
 ``BatchedCombat._step_core``; ``CombatConfig(compile=True)`` runs it through ``torch.compile``
 (``dynamic=False``, per env instance, the first step compiles), the auto-reset stays eager.
 
-``attacker_controller`` / ``defender_controller`` are scripted baselines and fixed opponents on an
-agent's own observation; ``make_combat_defender`` / ``make_combat_attacker`` wrap the env as a
-single-agent ``VecEnv`` for one side against the other side's script (``FixedOpponentEnv``).
+``attacker_controller`` / ``defender_controller`` are scripted baselines and fixed opponents; each
+takes either observation (21 egocentric values, or the 35-value state, which it converts with
+``egocentric_from_state`` for its own side). ``make_combat_defender`` / ``make_combat_attacker`` wrap
+the env as a single-agent ``VecEnv`` for one side against the other side's script
+(``FixedOpponentEnv``). ``benchmarks/combat_balance.py`` measures outcome rates and returns of the
+scripted and random sides against each other.
 """
 
 from __future__ import annotations
@@ -97,37 +118,95 @@ from torch import Tensor
 
 from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState, rotation_matrix_t, to_body_t
 from reciperl.envs.drones.hover import hover_controller
+from reciperl.envs.drones.quaternion import quat_rotate, quat_rotate_inverse
+
+
+OBSERVATIONS: tuple[str, ...] = ("state", "egocentric")
 
 
 @dataclass(frozen=True)
 class CombatConfig:
-    """1-vs-1 combat task settings (Task B)."""
+    """1-vs-1 combat task settings (Task B), and the one record of where each constant comes from.
 
-    episode_length_s: float = 10.0  # seconds per episode (500 policy steps at 50 Hz); time-out = draw
-    arena_xy: float = 6.0  # m, |x| or |y| beyond → crash
-    z_min: float = 0.1  # m, crash below
-    z_max: float = 3.0  # m, crash above
-    target: tuple[float, float, float] = (0.0, 0.0, 1.0)  # m, the defended point T
-    target_xy: float = 0.0  # per episode T's x, y += U(−target_xy, target_xy)
-    attacker_distance: tuple[float, float] = (4.0, 5.0)  # m, horizontal spawn distance from T ~ U(lo, hi)
-    defender_distance: tuple[float, float] = (0.5, 1.5)  # m, horizontal spawn distance from T ~ U(lo, hi)
-    spawn_z: tuple[float, float] = (0.5, 1.5)  # m, spawn altitudes ~ U(lo, hi)
-    random_yaw: bool = True  # spawn headings ~ U(−π, π)
-    target_radius: float = 0.2  # m, attacker's closest approach to T below it → attacker wins
-    intercept_radius: float = 0.12  # m, attacker–defender closest approach below it → defender wins
-    swept: bool = True  # closest approach over the step's segments; False = end-of-step points only
-    distance_reward_scale: float = 15.0  # times 1 − tanh(d / c) (Task 0's 15)
-    defender_distance_scale: float = 2.0  # m, c1 of the thesis's eq. 10 (defender ↔ attacker)
-    attacker_distance_scale: float = 3.0  # m, c2 of the thesis's eq. 12 (attacker ↔ target)
-    lin_vel_reward_scale: float = -0.05  # per (m/s)² of body linear velocity (Task 0)
-    ang_vel_reward_scale: float = -0.01  # per (rad/s)² of body angular velocity (Task 0)
-    win_reward: float = 300.0  # once, to the winner
-    loss_reward: float = -300.0  # once, to the loser of an interception or a target hit
-    crash_reward: float = -10.0  # once, to a drone that crashes
-    randomize_episode_start: bool = True  # first training reset: random step counters in [0, max length)
-    compile: bool = False  # torch.compile the per-step computation (first step compiles, ~30-60 s)
+    Each field's comment tags its value **[thesis]** (given by chapter 5 of "Autonomous Drone
+    Control: A Reinforcement Learning Approach" (Hansen), eq. 5–12 and their text) or **[ours]**
+    (the thesis leaves it open; the reason follows). The drone model, the 50 Hz policy rate and the
+    action map are ``QuadrotorParams`` (IsaacLab's Crazyflie, the thesis's eq. 6–8).
+    """
+
+    # [thesis] "the input of each network consists of a flatten state vector" (eq. 5, 35 values), for
+    # both agents; "egocentric" [ours]: 21 values from the agent's own point of view (OBS_LAYOUT)
+    observation: str = "state"
+    # [ours] the thesis gives no episode length; IsaacLab's quadcopter task's 10 s, as Tasks 0 and A
+    # (500 policy steps at 50 Hz); a time-out is a draw [ours: the thesis names no time-out outcome]
+    episode_length_s: float = 10.0
+    # [ours] the thesis gives no arena; a 12 m square leaves the attacker's 4–5 m run-in room to
+    # swerve around the defender; |x| or |y| beyond it → crash
+    arena_xy: float = 6.0
+    # [ours] the thesis's crash is an "altitude penalty" without a height: IsaacLab's quadcopter task's
+    # z < 0.1 m floor; crash below
+    z_min: float = 0.1
+    # [ours] a ceiling twice the spawn band's top, so climbing is not a free escape; crash above
+    z_max: float = 3.0
+    # [ours] the position: mid spawn altitude at the centre; fixed per env [thesis: "the attacker's
+    # target remains fixed"]
+    target: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    # [ours] off by default (the thesis's fixed target); per episode T's x, y += U(−target_xy, target_xy)
+    target_xy: float = 0.0
+    # [ours] the thesis gives no spawn distances; far enough (> 20 steps at full speed) for the
+    # defender to react; horizontal distance from T ~ U(lo, hi)
+    attacker_distance: tuple[float, float] = (4.0, 5.0)
+    # [ours] the defender starts near what it guards; horizontal distance from T ~ U(lo, hi)
+    defender_distance: tuple[float, float] = (0.5, 1.5)
+    # [ours] Task 0's goal altitude band; spawn altitudes ~ U(lo, hi)
+    spawn_z: tuple[float, float] = (0.5, 1.5)
+    # [ours] spawn headings ~ U(−π, π), so no policy can rely on a fixed heading
+    random_yaw: bool = True
+    # [ours] the thesis gives no radius for "reaches the target point"; about 3 drone radii;
+    # attacker's closest approach to T below it → attacker wins
+    target_radius: float = 0.2
+    # [ours] the thesis's interception is "colliding": two Crazyflie collision radii (2 × 0.06 m)
+    # touching; attacker–defender closest approach below it → defender wins
+    intercept_radius: float = 0.12
+    # [ours] closest approach over the step's segments (at 10 m/s closing, 20 cm per step > 12 cm);
+    # False = end-of-step points only
+    swept: bool = True
+    # [ours] eq. 10 and 12 are r = 1 − tanh(d / c) without a scale; Task 0's (IsaacLab's) 15 per
+    # second of flight (times dt), so a whole episode of dense reward (≤ 150) stays below a win (300)
+    distance_reward_scale: float = 15.0
+    # [ours] c1 of eq. 10 (defender ↔ attacker), "a hyperparameter depending on the size of the
+    # environment": 2 m, about half the attacker's spawn distance
+    defender_distance_scale: float = 2.0
+    # [ours] c2 of eq. 12 (attacker ↔ target), "depending on the distance to the target": 3 m, so the
+    # gradient is still felt at the 4–5 m spawn distance
+    attacker_distance_scale: float = 3.0
+    # [ours, inside the thesis's range] eq. 9/11's velocity penalties are "quite small ranging from
+    # −0.01 to −1"; Task 0's weights, per (m/s)² of body linear velocity (times dt)
+    lin_vel_reward_scale: float = -0.05
+    # [ours, inside the thesis's range] Task 0's weight, per (rad/s)² of body angular velocity (times dt)
+    ang_vel_reward_scale: float = -0.01
+    # [thesis] r_win = +300, once, to the winner
+    win_reward: float = 300.0
+    # [thesis] r_pen = −300, once, to the loser of an interception or a target hit (and of its own
+    # lone crash when crash_counts_as_loss)
+    loss_reward: float = -300.0
+    # [thesis] r_alt_pen = −10, once, to a drone that crashes
+    crash_reward: float = -10.0
+    # [ours, the thesis's reading] a crash "can be considered a win" for the other, so it is a loss
+    # for the crasher: it gets loss_reward + crash_reward (−310), never better than losing (−300).
+    # False: only crash_reward (−10), the literal reading, under which a losing side is paid to crash.
+    # Both crashing in one step is a draw either way (−10 each, no loss: neither won)
+    crash_counts_as_loss: bool = True
+    # [ours] IsaacLab's convention (Tasks 0, A): first training reset: random step counters in
+    # [0, max length) so time-outs do not come in lockstep; off in evaluation
+    randomize_episode_start: bool = True
+    # implementation only: torch.compile the per-step computation (first step compiles, ~30-60 s)
+    compile: bool = False
 
     def __post_init__(self) -> None:
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"CombatConfig.observation must be one of {', '.join(map(repr, OBSERVATIONS))}, "
+                             f"not {self.observation!r}")
         if self.target_xy + self.attacker_distance[1] > self.arena_xy:
             raise ValueError("target_xy + attacker_distance[1] must be <= arena_xy, or spawns leave the arena")
         if not (self.z_min < self.spawn_z[0] <= self.spawn_z[1] < self.z_max):
@@ -203,12 +282,15 @@ class BatchedCombat:
         self.evaluation = False  # VecEnv protocol: evaluation envs skip the random episode start
         self.possible_agents: tuple[str, ...] = AGENTS
         self.agents: tuple[str, ...] = AGENTS  # both always live: an env ends for both at once
-        self.obs_layout = dict(OBS_LAYOUT)
+        self.observation = config.observation
+        self._obs_is_state = config.observation == "state"
+        self.obs_dim = STATE_DIM if self._obs_is_state else OBS_DIM
+        self.obs_layout = dict(STATE_LAYOUT if self._obs_is_state else OBS_LAYOUT)
         self.state_layout = dict(STATE_LAYOUT)
         # one space object per agent, returned by every call (PettingZoo requires the same object and
         # seeds each agent's space on its own)
         self.observation_spaces: dict[str, gym.Space] = {
-            a: gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32) for a in AGENTS}
+            a: gym.spaces.Box(-np.inf, np.inf, (self.obs_dim,), np.float32) for a in AGENTS}
         self.action_spaces: dict[str, gym.Space] = {a: gym.spaces.Box(-1.0, 1.0, (4,), np.float32) for a in AGENTS}
         self.state_space = gym.spaces.Box(-np.inf, np.inf, (STATE_DIM,), np.float32)
         c, n, dev = config, num_envs, self.device
@@ -293,13 +375,24 @@ class BatchedCombat:
         self.ep_ret = torch.zeros_like(self.ep_ret)
         self.term_sums = torch.zeros_like(self.term_sums)
         self._obs_buf = self._observe(self.drones, self.target)[0]
-        return self._split(self._obs_buf)
+        return self._agent_obs(self._obs_buf)
 
     # ------------------------------------------------------------------ sensing
     @staticmethod
     def _split(x: Tensor) -> dict[str, Tensor]:
         n = x.shape[0] // 2
         return {"attacker": x[:n], "defender": x[n:]}
+
+    def _agent_obs(self, ego: Tensor) -> dict[str, Tensor]:
+        """The agents' observations in the configured mode from the stacked egocentric ``[2N, 21]`` of the current drones."""
+        if not self._obs_is_state:
+            return self._split(ego)
+        s = self._global_state(self.drones.pos, self.drones.quat, ego, self.target)
+        return {"attacker": s, "defender": s.clone()}  # equal values, distinct tensors
+
+    def egocentric(self, agent: str) -> Tensor:
+        """``agent``'s egocentric observation ``[N, 21]`` (``OBS_LAYOUT``) of the current step, in either mode."""
+        return self._split(self._obs_buf)[self._check_agent(agent)]
 
     def _observe(self, s: QuadrotorState, target: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor]:
         """Observations of a stacked ``[2M]`` batch with targets ``[M, 3]``, and geometry for the step.
@@ -336,7 +429,7 @@ class BatchedCombat:
     def _step_core(self, pos: Tensor, lin_vel: Tensor, quat: Tensor, ang_vel: Tensor, wrench: Tensor, target: Tensor,
                    act_attacker: Tensor, act_defender: Tensor) -> tuple[Tensor, ...]:
         """The pure part of ``step`` (tensors in, tensors out; no host sync) on the stacked ``[2N]`` drones: their
-        state fields after the step, then ``obs [2N, 21]``, ``terms [6, 2N]``, ``reward [2N]``, ``terminated``,
+        state fields after the step, then the egocentric ``obs [2N, 21]``, ``terms [6, 2N]``, ``reward [2N]``, ``terminated``,
         ``intercept``, ``reached``, ``crash [2N]`` and ``d_end [2N]``."""
         c, n = self.cfg, target.shape[0]
         prev = pos.t()
@@ -360,8 +453,11 @@ class BatchedCombat:
         z = p[2]
         crash = ((z < c.z_min) | (z > c.z_max) | (p[:2].abs().amax(0) > c.arena_xy) | ~own_ok) & ~decided.repeat(2)
         own_event = torch.cat((reached, intercept))  # the agent's decisive win (attackers, defenders)
-        win = own_event | (torch.roll(crash, n, 0) & ~crash)
+        opp_crash = torch.roll(crash, n, 0)
+        win = own_event | (opp_crash & ~crash)  # the opponent's lone crash "can be considered a win"
         loss = torch.roll(own_event, n, 0)
+        if c.crash_counts_as_loss:
+            loss = loss | (crash & ~opp_crash)  # ... so a lone crash is a loss (both crash: a draw, no loss)
         terminated = decided | crash[:n] | crash[n:]
 
         # rewards [term, 2N] (TERMS order)
@@ -373,7 +469,7 @@ class BatchedCombat:
             loss.to(self.dtype) * c.loss_reward,
             crash.to(self.dtype) * c.crash_reward,
         ))
-        terms = torch.nan_to_num(terms, nan=0.0, posinf=0.0, neginf=0.0)  # a non-finite drone: only its crash term
+        terms = torch.nan_to_num(terms, nan=0.0, posinf=0.0, neginf=0.0)  # a non-finite drone: only its crash (and loss) terms
         reward = terms.sum(0)
         return s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, obs, terms, reward, terminated, intercept, reached, crash, d_end
 
@@ -395,7 +491,7 @@ class BatchedCombat:
             info = self._done_info(obs, done, truncated, intercept, reached, crash[:n], crash[n:], d_end)
             obs = self._reset_done(done, obs)
         self._obs_buf = obs
-        return self._split(obs), self._split(reward), terminated, truncated, info
+        return self._agent_obs(obs), self._split(reward), terminated, truncated, info
 
     def _done_info(self, obs: Tensor, done: Tensor, truncated: Tensor, intercept: Tensor, reached: Tensor,
                    crash_a: Tensor, crash_d: Tensor, d_end: Tensor) -> dict[str, Any]:
@@ -419,9 +515,12 @@ class BatchedCombat:
         metrics["episode/final_distance_to_target"] = d[:n]
         metrics["episode/final_separation"] = d[n:]
         s = self.drones
+        final_state = self._global_state(s.pos, s.quat, obs, self.target)
+        final_obs = ({"attacker": final_state.clone(), "defender": final_state.clone()} if self._obs_is_state
+                     else self._split(obs))
         return {
-            "final_obs": self._split(obs),
-            "final_state": self._global_state(s.pos, s.quat, obs, self.target),
+            "final_obs": final_obs,
+            "final_state": final_state,
             "done": done,
             "episode_return": self._split(self.ep_ret),
             "episode_length": self.ep_len,
@@ -483,13 +582,50 @@ class BatchedCombat:
         pass
 
 
+# ---------------------------------------------------------------------------------- egocentric view
+def egocentric_from_state(state: Tensor, agent: str) -> Tensor:
+    """``agent``'s egocentric observation ``[..., 21]`` (``OBS_LAYOUT``) from global states ``[..., 35]`` (``STATE_LAYOUT``).
+
+    Everything the egocentric view holds is in the thesis's eq. 5 state: the own body-frame
+    velocities and projected gravity are copied, the relative vectors rotated into the own body
+    frame, ``R(q)ᵀ(p_o − p)``, ``R(q)ᵀ(R(q_o) v_o,b − R(q) v_b) = R(q)ᵀ R(q_o) v_o,b − v_b`` and
+    ``R(q)ᵀ(T − p)``. Equal to the env's own egocentric observation up to float rounding (the env
+    rotates with a rotation matrix, this with quaternions).
+    """
+    if agent not in _AGENT_SET:
+        raise ValueError(f"unknown agent {agent!r}; the agents are {', '.join(AGENTS)}")
+    if state.shape[-1] != STATE_DIM:
+        raise ValueError(f"egocentric_from_state needs the {STATE_DIM}-value global state (STATE_LAYOUT), "
+                         f"got {state.shape[-1]} values per row")
+    L = STATE_LAYOUT
+    me, other = ("a", "d") if agent == "attacker" else ("d", "a")
+    p, q, v, w, g = (state[..., L[f"{k}_{me}"]] for k in ("p", "q", "v", "w", "g"))
+    p_o, q_o, v_o = (state[..., L[f"{k}_{other}"]] for k in ("p", "q", "v"))
+    opp_vel_b = quat_rotate_inverse(q, quat_rotate(q_o, v_o)) - v
+    return torch.cat((v, w, g, p, quat_rotate_inverse(q, p_o - p), opp_vel_b, quat_rotate_inverse(q, state[..., L["p_t"]] - p)), -1)
+
+
+def _egocentric_input(obs: Tensor, agent: str) -> Tensor:
+    """A scripted side's input: the egocentric observation as given, or computed from the global state."""
+    d = obs.shape[-1]
+    if d == OBS_DIM:
+        return obs
+    if d == STATE_DIM:
+        return egocentric_from_state(obs, agent)
+    raise ValueError(f"the scripted {agent} takes the {OBS_DIM}-value egocentric observation or the {STATE_DIM}-value "
+                     f"global state, got {d} values per row")
+
+
 # ---------------------------------------------------------------------------------- scripted sides
 def attacker_controller(obs: Tensor, params: QuadrotorParams = QuadrotorParams(), max_lateral: float = 6.0) -> Tensor:
     """Fly straight at the target: Task 0's ``hover_controller`` with the target as its goal.
 
-    Its 12-value input ``[v_b, ω_b, g_b, goal_b]`` is the observation's first nine values and
-    ``target_b``; ``max_lateral`` is raised from 4 to 6 m/s² for a faster run in.
+    ``obs`` is the attacker's egocentric observation ``[N, 21]`` or the global state ``[N, 35]``
+    (either observation mode). The 12-value controller input ``[v_b, ω_b, g_b, goal_b]`` is the
+    egocentric observation's first nine values and ``target_b``; ``max_lateral`` is raised from 4 to
+    6 m/s² for a faster run in.
     """
+    obs = _egocentric_input(obs, "attacker")
     return hover_controller(torch.cat((obs[:, 0:9], obs[:, 18:21]), -1), params, max_lateral=max_lateral)
 
 
@@ -501,7 +637,9 @@ def defender_controller(obs: Tensor, params: QuadrotorParams = QuadrotorParams()
     attacker (``−opponent_vel_b``), so the PD law ``kp·e − kd·(v − v_o)`` drives the relative position
     and velocity to zero together: a pursuit that matches a steadily moving attacker's velocity
     instead of lagging behind it. ``max_lateral`` 10 m/s² for aggressive flight (tilt ≈ 45°).
+    ``obs`` is the defender's egocentric observation ``[N, 21]`` or the global state ``[N, 35]``.
     """
+    obs = _egocentric_input(obs, "defender")
     x = torch.cat((-obs[:, 15:18], obs[:, 3:9], obs[:, 12:15]), -1)
     return hover_controller(x, params, kp=kp, kd=kd, max_lateral=max_lateral)
 
@@ -512,7 +650,11 @@ COMBAT_ATTACKER_ID = "reciperl/CombatAttacker-v0"
 
 
 def make_combat_defender(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig()):  # noqa: ANN201
-    """The defender learns against the scripted ``attacker_controller`` (a single-agent ``VecEnv``)."""
+    """The defender learns against the scripted ``attacker_controller`` (a single-agent ``VecEnv``).
+
+    Both observe ``config.observation`` (the 35-value global state by default); the script converts
+    the state to its own egocentric view (``egocentric_from_state``).
+    """
     from reciperl.envs.multiagent import FixedOpponentEnv
 
     return FixedOpponentEnv(BatchedCombat(n, device=device, config=config), "defender", attacker_controller,
@@ -520,7 +662,8 @@ def make_combat_defender(n: int, device: str | torch.device = "cpu", config: Com
 
 
 def make_combat_attacker(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig()):  # noqa: ANN201
-    """The attacker learns against the scripted ``defender_controller`` (a single-agent ``VecEnv``)."""
+    """The attacker learns against the scripted ``defender_controller`` (a single-agent ``VecEnv``; observations as
+    in ``make_combat_defender``)."""
     from reciperl.envs.multiagent import FixedOpponentEnv
 
     return FixedOpponentEnv(BatchedCombat(n, device=device, config=config), "attacker", defender_controller,

@@ -27,7 +27,8 @@ from reciperl.envs.drones.combat import (
 from reciperl.envs.drones.dynamics import QuadrotorParams
 from reciperl.envs.drones.quaternion import quat_from_yaw, quat_rotate_inverse
 
-FIXED = CombatConfig(randomize_episode_start=False)
+FIXED = CombatConfig(randomize_episode_start=False)  # the default observation: the global state (thesis)
+EGO = CombatConfig(randomize_episode_start=False, observation="egocentric")
 HOVER = QuadrotorParams().hover_action
 DT = QuadrotorParams().policy_dt
 
@@ -69,18 +70,20 @@ def _run_outcomes(att, dfn, n=64, seed=0):
 
 
 # ---------------------------------------------------------------------------------------- layouts
-def test_spaces_shapes_and_layouts():
-    env = BatchedCombat(16, config=FIXED)
+@pytest.mark.parametrize("mode, dim, layout", [("state", 35, STATE_LAYOUT), ("egocentric", 21, OBS_LAYOUT)])
+def test_spaces_shapes_and_layouts(mode, dim, layout):
+    env = BatchedCombat(16, config=CombatConfig(randomize_episode_start=False, observation=mode))
     obs = env.reset(seed=0)
     assert env.possible_agents == env.agents == AGENTS == ("attacker", "defender")
+    assert env.obs_dim == dim and env.obs_layout == layout and env.observation == mode
     for a in AGENTS:
-        assert obs[a].shape == (16, 21) and obs[a].dtype == torch.float32
-        assert env.observation_space(a) is env.observation_spaces[a] and env.observation_space(a).shape == (21,)
+        assert obs[a].shape == (16, dim) and obs[a].dtype == torch.float32
+        assert env.observation_space(a) is env.observation_spaces[a] and env.observation_space(a).shape == (dim,)
         assert env.action_space(a) is env.action_spaces[a] and env.action_space(a).shape == (4,)
         assert env.action_space(a).low.min() == -1 and env.action_space(a).high.max() == 1
     assert env.state().shape == (16, 35) and env.state_space.shape == (35,)
     # the layouts tile 0..21 and 0..35 in the documented order
-    assert [s.start for s in OBS_LAYOUT.values()] == list(range(0, 21, 3)) and env.obs_layout == OBS_LAYOUT
+    assert [s.start for s in OBS_LAYOUT.values()] == list(range(0, 21, 3))
     assert list(STATE_LAYOUT) == ["p_d", "q_d", "p_a", "q_a", "p_t", "v_d", "w_d", "v_a", "w_a", "g_d", "g_a"]
     stops = [s.stop for s in STATE_LAYOUT.values()]
     assert stops == [3, 7, 10, 14, 17, 20, 23, 26, 29, 32, 35]
@@ -157,7 +160,7 @@ def test_spawn_ranges_and_target_randomisation():
     assert ra.min() >= 4 - 1e-5 and ra.max() <= 5 + 1e-5 and rd.min() >= 0.5 - 1e-5 and rd.max() <= 1.5 + 1e-5
     assert (s.pos[:, 2] >= 0.5).all() and (s.pos[:, 2] <= 1.5).all()
     assert torch.equal(s.lin_vel, torch.zeros(2 * n, 3)) and torch.equal(s.ang_vel, torch.zeros(2 * n, 3))
-    assert torch.allclose(obs["attacker"][:, 6:9], torch.tensor([0.0, 0.0, -1.0]).expand(n, 3), atol=1e-6)  # level
+    assert torch.allclose(env.egocentric("attacker")[:, 6:9], torch.tensor([0.0, 0.0, -1.0]).expand(n, 3), atol=1e-6)  # level
     bearing = torch.atan2(s.pos[:n, 1], s.pos[:n, 0])
     assert bearing.min() < -3.0 and bearing.max() > 3.0 and s.quat[:, 3].abs().std() > 0.2  # uniform bearing, random yaw
     moved = BatchedCombat(256, config=CombatConfig(randomize_episode_start=False, target_xy=1.0))
@@ -240,8 +243,9 @@ def test_interception_beats_target_reached_in_the_same_step():
     assert m["reward_terms/attacker/win"][0] == 0 and m["reward_terms/defender/loss"][0] == 0
 
 
-def test_crashes_give_minus_10_to_the_crasher_and_a_win_to_the_other():
-    env = BatchedCombat(5, config=FIXED)
+@pytest.mark.parametrize("counts_as_loss", [True, False])
+def test_crashes_are_a_win_for_the_other_and_a_loss_for_a_lone_crasher(counts_as_loss):
+    env = BatchedCombat(5, config=CombatConfig(randomize_episode_start=False, crash_counts_as_loss=counts_as_loss))
     env.reset(seed=0)
     _place(env, (3.0, 0.0, 1.0), (-3.0, 0.0, 1.0))
     s = env.drones
@@ -259,13 +263,16 @@ def test_crashes_give_minus_10_to_the_crasher_and_a_win_to_the_other():
     assert m["reward_terms/defender/crash"][:4].tolist() == [0, -10, -10, 0]
     assert m["reward_terms/defender/win"][:4].tolist() == [300, 0, 0, 300]
     assert m["reward_terms/attacker/win"][:4].tolist() == [0, 300, 0, 0]
-    # a crash is no loss: the crasher gets only its −10
-    assert (m["reward_terms/attacker/loss"][:4] == 0).all() and (m["reward_terms/defender/loss"][:4] == 0).all()
+    # default: a lone crash is also a loss (−300 − 10); a both-crash draw is no loss for either.
+    # crash_counts_as_loss=False: the crasher gets only its −10
+    k = -300 if counts_as_loss else 0
+    assert m["reward_terms/attacker/loss"][:4].tolist() == [k, 0, 0, k]
+    assert m["reward_terms/defender/loss"][:4].tolist() == [0, k, 0, 0]
     assert m["outcome/draw"][:4].tolist() == [0, 0, 1, 0]
     assert m["outcome/attacker_crash"][:4].tolist() == [1, 0, 1, 1] and m["outcome/defender_crash"][:4].tolist() == [0, 1, 1, 0]
     assert m["outcome/defender_win"][:4].tolist() == [1, 0, 0, 1] and m["outcome/attacker_win"][:4].tolist() == [0, 1, 0, 0]
     # the NaN drone's dense terms (and its opponent's, which depend on its position) are zeroed
-    assert r["attacker"][3] == -10 and torch.isfinite(r["defender"]).all() and r["defender"][3] > 299
+    assert r["attacker"][3] == -10 + k and torch.isfinite(r["defender"]).all() and r["defender"][3] > 299
     assert all(torch.isfinite(o).all() for o in obs.values()) and torch.isfinite(env.drones.as_tensor()).all()
 
 
@@ -295,13 +302,14 @@ def test_random_episode_start_only_in_training():
 
 
 # ---------------------------------------------------------------------------------------- resets and rewards
-def test_one_done_per_env_and_same_step_reset_of_only_the_done_envs():
-    env = BatchedCombat(4, config=FIXED)
+@pytest.mark.parametrize("cfg", [FIXED, EGO], ids=["state", "egocentric"])
+def test_one_done_per_env_and_same_step_reset_of_only_the_done_envs(cfg):
+    env = BatchedCombat(4, config=cfg)
     env.reset(seed=0)
     for _ in range(3):
         env.step(_acts(4))
     env.drones.pos[2, 2] = 0.05  # attacker of env 2 crashes
-    twin = BatchedCombat(4, config=FIXED)
+    twin = BatchedCombat(4, config=cfg)
     twin.load_state_dict(env.state_dict())
     twin.drones.pos[2, 2] = 1.0  # the same batch without the crash
     before_target = env.target.clone()
@@ -313,7 +321,7 @@ def test_one_done_per_env_and_same_step_reset_of_only_the_done_envs():
     assert info["episode_length"][2] == 4 and info["episode_return"]["attacker"].dtype == torch.float64
     keep = [0, 1, 3]
     for a in AGENTS:
-        assert obs[a].shape == (4, 21) and info["final_obs"][a].shape == (4, 21)
+        assert obs[a].shape == (4, env.obs_dim) and info["final_obs"][a].shape == (4, env.obs_dim)
         assert torch.equal(obs[a][keep], o2[a][keep]) and torch.equal(info["final_obs"][a][keep], obs[a][keep])
         assert torch.equal(r[a][keep], r2[a][keep])
         assert not torch.equal(info["final_obs"][a][2], obs[a][2])  # env 2 already shows its next episode

@@ -21,8 +21,8 @@ DRONES = {
     NAV_ID: (3, 39, NavConfig),
     NAV_LIDAR_ID: (3, 159, NavConfig),
     NAV_CAMERA_ID: (2, 15 + 3 * 80 * 80, NavConfig),
-    COMBAT_DEFENDER_ID: (3, 21, CombatConfig),
-    COMBAT_ATTACKER_ID: (3, 21, CombatConfig),
+    COMBAT_DEFENDER_ID: (3, 35, CombatConfig),  # the default observation: the global state
+    COMBAT_ATTACKER_ID: (3, 35, CombatConfig),
 }
 IDS = list(DRONES)
 
