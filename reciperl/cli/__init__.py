@@ -21,6 +21,7 @@ from reciperl.cli import sweep as _sweep
 from reciperl.cli import train as _train
 from reciperl.cli import tune as _tune
 from reciperl.cli.common import SUMMARY_KEYS, print_result, progress, summary
+from reciperl.cli.imitate import cmd_collect, cmd_imitate
 from reciperl.cli.recipe import cmd_recipe
 from reciperl.cli.sweep import cmd_analyze, cmd_random_score, cmd_sweep
 from reciperl.cli.train import cmd_eval, cmd_export, cmd_play, cmd_resume, cmd_train
@@ -30,7 +31,7 @@ from reciperl.cli.tune import cmd_tune
 _summary, _print_result, _progress = summary, print_result, progress
 
 __all__ = ["main", "build_parser", "SUMMARY_KEYS", "cmd_train", "cmd_resume", "cmd_eval", "cmd_play", "cmd_export",
-           "cmd_recipe", "cmd_sweep", "cmd_analyze", "cmd_random_score", "cmd_tune"]
+           "cmd_imitate", "cmd_collect", "cmd_recipe", "cmd_sweep", "cmd_analyze", "cmd_random_score", "cmd_tune"]
 
 # the order of the subcommands in ``reciperl --help``
 _GROUPS = (_train, _imitate, _recipe, _sweep, _tune)
