@@ -1,0 +1,179 @@
+r"""Mutual information between a continuous variable and a discrete label, and discrete entropy.
+
+Ross 2014, "Mutual information between discrete and continuous data sets":
+
+.. math::
+    I(X;L) = \psi(N) - \langle \psi(N_{l_i}) \rangle + \langle \psi(k_i) \rangle - \langle \psi(m_i) \rangle
+
+For sample i with label l_i, d_i is the distance to its k-th nearest neighbour *among the samples
+with the same label* (N_{l_i} of them); m_i is the number of samples of *any* label closer than d_i.
+
+**Why plain KSG fails on a label.** KSG's joint max-norm distance is max(|Δx|, |Δy|). A binary label
+y (z-scored: ±1) has marginal distances of only two sizes: ~1e-10 (the tie-breaking noise, same
+class) and the label gap 2 (other class). Two regimes follow, and neither is a meaningful estimate:
+
+* the k-th joint neighbour is nearer than the gap (low-dimensional, well-scaled x): the
+  neighbourhood lies inside one class, n_y(i) is the whole class, and KSG turns into the formula
+  above by accident of scale: change the units of y and the number changes;
+* it is farther than the gap (x of high dimension, e.g. a 32-neuron layer, or x of large scale): the
+  neighbourhood mixes both classes, ε_i is set by x alone, n_x(i) = k and n_y(i) = N, and the
+  estimate is ψ(k) + ψ(N) − ψ(k) − ψ(N) = 0, whatever the dependence.
+
+Without the noise, the ties make the k-th neighbour ill-defined as well. The estimator here never
+measures distances in label space: the label only selects the neighbour set.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from reciperl.analysis.estimate import (
+    DegenerateInputWarning,
+    MIEstimate,
+    finish_flags,
+    to_base,
+)
+from reciperl.analysis.ksg import (
+    CHUNK_ELEMS,
+    F64,
+    INF,
+    _interval,
+    _psi_table,
+    as_2d,
+    own_generator,
+    prepare,
+)
+
+
+def _label_ids(labels: Any) -> Tensor:
+    """Integer ids 0..C−1 for the distinct labels (rows, for 2-D labels), compared exactly."""
+    t = labels.detach() if isinstance(labels, Tensor) else torch.as_tensor(np.asarray(labels))
+    if t.dim() > 1:
+        t = t.reshape(t.shape[0], -1)
+        return torch.unique(t, dim=0, return_inverse=True)[1].cpu()
+    return torch.unique(t, return_inverse=True)[1].cpu()
+
+
+def entropy_discrete(labels: Any, base: float = 2) -> float:
+    """Plug-in (maximum-likelihood) entropy −Σ p log p of discrete labels (rows for 2-D input).
+
+    Biased low for few samples per label (by about (C − 1)/(2N) nats, Miller–Madow); exact for the
+    empirical distribution.
+    """
+    ids = _label_ids(labels)
+    p = torch.bincount(ids).to(F64) / ids.numel()
+    p = p[p > 0]
+    return to_base(float(-(p * p.log()).sum()), base)
+
+
+def _ross_nats(x: Tensor, ids: Tensor, k: int, chunk_elems: int = CHUNK_ELEMS,
+               dist: Tensor | None = None) -> tuple[float, float]:
+    """Ross's estimator (nats) and its ceiling ψ(N) − ⟨ψ(N_l)⟩ on samples whose label repeats.
+
+    Matches scikit-learn's ``_compute_mi_cd``: k_i = min(k, N_{l_i} − 1) per label, the radius
+    ``nextafter(d_i, 0)`` (strictly closer than the k-th same-label neighbour), m_i counted with
+    self included, so m_i ≥ k_i and ψ(k_i) − ψ(m_i) ≤ 0 (hence the ceiling). Unlike scikit-learn the
+    result is not clamped at 0 (a negative value is flagged instead) and x may be multi-dimensional
+    (max-norm, as in KSG). ``dist``: the full ``(N, N)`` distance matrix, when the caller reuses it
+    (the shuffle test permutes only the labels).
+    """
+    n = x.shape[0]
+    counts = torch.bincount(ids)
+    n_label = counts[ids]  # N_{l_i}
+    k_i = torch.clamp(n_label - 1, max=k)
+    kmax = int(k_i.max())
+    dev = x.device
+    ids_d, k_d = ids.to(dev), k_i.to(dev)
+    rows = n if dist is not None else max(1, chunk_elems // n)
+    m_chunks = []
+    for start in range(0, n, rows):
+        stop = min(n, start + rows)
+        d = dist if dist is not None else torch.cdist(x[start:stop], x, p=INF)  # (R, N), self at 0
+        same = ids_d[start:stop, None] == ids_d[None, :]
+        # sorted kmax+1 smallest same-label distances; index k_i is the k_i-th neighbour (self is index 0)
+        near = d.masked_fill(~same, INF).topk(kmax + 1, dim=-1, largest=False, sorted=True).values
+        d_k = near.gather(1, k_d[start:stop, None])
+        radius = torch.nextafter(d_k, torch.zeros_like(d_k))
+        m_chunks.append((d <= radius).sum(-1).cpu())
+    m = torch.cat(m_chunks)
+    table = _psi_table(n)
+    ceiling = _ceiling_nats(ids)
+    value = ceiling + float(table[k_i].mean() - table[m].mean())
+    return value, ceiling
+
+
+def _ceiling_nats(ids: Tensor) -> float:
+    """ψ(N) − ⟨ψ(N_l)⟩: the estimate when every neighbourhood holds only its own label (m_i = k_i)."""
+    n = ids.numel()
+    table = _psi_table(n)
+    return float(table[n] - table[torch.bincount(ids)[ids]].mean())
+
+
+def mi_mixed(x: Any, labels: Any, k: int = 3, base: float = 2, zscore: bool = True,
+             noise: float = 1e-10, generator: torch.Generator | None = None, null: int = 0,
+             estimate: bool = False, *, null_quantiles: tuple[float, float] = (0.05, 0.95),
+             warn: bool = True) -> float | MIEstimate:
+    """I(X; label) for continuous x and a discrete label, Ross 2014 (see the module doc).
+
+    Args:
+        x: ``(N,)`` or ``(N, d)`` continuous samples; z-scored per dimension and noised as in
+            :func:`reciperl.analysis.mi` (noise from ``generator``, None → fresh generator seeded 0).
+        labels: ``(N,)`` discrete labels (any dtype, compared exactly; rows of a 2-D array are labels).
+        k: neighbours within a label (clipped to N_l − 1 for small labels, flag "k_clipped").
+        null: permutations of the labels for a shuffle test (drawn after x's noise).
+
+    Samples whose label occurs once are dropped (flag "dropped_singletons"), as in scikit-learn: they
+    have no same-label neighbour. The ceiling is ψ(N) − ⟨ψ(N_l)⟩, about the label entropy in nats.
+    Returns a float, or an :class:`MIEstimate` when ``estimate`` or ``null > 0``.
+    """
+    gen = own_generator(generator)
+    xt = as_2d(x, "x")
+    ids = _label_ids(labels)
+    if ids.numel() != xt.shape[0]:
+        raise ValueError(f"x has {xt.shape[0]} samples but labels has {ids.numel()}")
+    if k < 1:
+        raise ValueError(f"k must be >= 1, got {k}")
+    flags: list[str] = []
+    counts = torch.bincount(ids)
+    keep = counts[ids] > 1
+    if not bool(keep.all()):
+        flags.append("dropped_singletons")
+        if not bool(keep.any()):
+            raise ValueError("every label occurs once: the labels look continuous; use reciperl.analysis.mi")
+        xt = xt[keep.to(xt.device)]
+        ids = torch.unique(ids[keep], return_inverse=True)[1]
+        counts = torch.bincount(ids)
+    n = int(ids.numel())
+    if counts.numel() > max(10, n // 2) and warn:
+        warnings.warn(f"labels have {counts.numel()} distinct values in N={n}: they look continuous; "
+                      "consider reciperl.analysis.mi", DegenerateInputWarning, stacklevel=2)
+    if bool((counts - 1 < k).any()):
+        flags.append("k_clipped")
+    xt, fx = prepare(xt, "x", zscore=zscore, noise=noise, generator=gen, warn=False, discrete_check=False)
+    flags = fx + flags
+    interval: tuple[float, float] | None = None
+    if counts.numel() == 1 or "constant_x" in flags:
+        if counts.numel() == 1:
+            flags.append("constant_labels")
+        value, ceiling = 0.0, to_base(_ceiling_nats(ids), base)  # one label: the ceiling is 0 too
+        interval = (0.0, 0.0) if null > 0 else None
+    else:
+        nats, ceiling_nats = _ross_nats(xt, ids, k)
+        value, ceiling = to_base(nats, base), to_base(ceiling_nats, base)
+        if null > 0:
+            perms = [torch.randperm(n, generator=gen, device=gen.device).cpu() for _ in range(null)]
+            dist = torch.cdist(xt, xt, p=INF) if n * n <= CHUNK_ELEMS else None  # x is not permuted
+            nulls = torch.tensor([_ross_nats(xt, ids[p], k, dist=dist)[0] for p in perms], dtype=F64)
+            interval = _interval(nulls, base, null_quantiles)
+    if not (estimate or null > 0):
+        return value
+    return MIEstimate(value=value, n=n, k=k, base=base, ceiling=ceiling, null=interval,
+                      flags=finish_flags(value, ceiling, flags))
+
+
+__all__ = ["entropy_discrete", "mi_mixed"]

@@ -1,0 +1,207 @@
+"""KSG estimators: known answers, the reported artefacts, the batched path and the own generator."""
+
+from __future__ import annotations
+
+import math
+import sys
+import warnings
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import torch
+
+from reciperl.analysis import MIEstimate, conditional_mi, entropy, mi, mi_pairs
+from reciperl.analysis.estimate import finish_flags
+from reciperl.analysis.ksg import _pick_method, knn_counts
+
+F64 = torch.float64
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread() -> Iterator[None]:
+    # As the training runs do (train.torch_threads = 1): on a shared 2-core machine, multi-threaded
+    # small ops stall on busy cores and these tests would take seconds instead of tenths.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+try:
+    import scipy.spatial  # noqa: F401
+    HAVE_SCIPY = True
+except ImportError:
+    HAVE_SCIPY = False
+
+
+def gaussian_pair(n: int, rho: float, seed: int) -> tuple[torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    z = torch.randn(n, 2, generator=g, dtype=F64)
+    return z[:, 0], rho * z[:, 0] + math.sqrt(1 - rho**2) * z[:, 1]
+
+
+def ceiling_bits(n: int, k: int) -> float:
+    # ψ(N) − ψ(k+1) = Σ_{j=k+1}^{N−1} 1/j exactly (ψ(n+1) = ψ(n) + 1/n)
+    return sum(1.0 / j for j in range(k + 1, n)) / math.log(2)
+
+
+def test_correlated_gaussian_known_answer() -> None:
+    rho = 0.8
+    truth = -0.5 * math.log2(1 - rho**2)
+    assert truth == pytest.approx(0.737, abs=5e-4)
+    values = [mi(*gaussian_pair(2000, rho, seed)) for seed in range(3)]
+    assert abs(np.mean(values) - truth) < 0.05
+    assert all(abs(v - truth) < 0.07 for v in values)
+
+
+def test_independent_is_near_zero() -> None:
+    x, _ = gaussian_pair(1000, 0.0, 10)
+    _, y = gaussian_pair(1000, 0.0, 11)
+    assert abs(mi(x, y)) < 0.05
+
+
+def test_identity_saturates_at_ceiling() -> None:
+    x = torch.randn(64, generator=torch.Generator().manual_seed(0), dtype=F64)
+    est = mi(x, x, estimate=True)
+    assert isinstance(est, MIEstimate) and (est.n, est.k, est.base) == (64, 3, 2)
+    exact = ceiling_bits(64, 3)
+    assert round(exact, 2) == 4.18
+    assert est.ceiling == pytest.approx(exact, abs=1e-12)
+    # the independent noise puts the k-th neighbour inside exactly one of the two marginal radii
+    assert est.value == pytest.approx(exact, abs=1e-6)
+    assert "saturated" in est.flags and float(est) == est.value
+    # y = f(x) with f affine: z-scoring makes y ≡ ±x, so it saturates just the same
+    assert mi(x, 1 - 2 * x) == pytest.approx(exact, abs=1e-6)
+
+
+def test_zscore_gives_scale_invariance() -> None:
+    x, y = gaussian_pair(500, 0.6, 1)
+    assert mi(1000 * x, y) == pytest.approx(mi(x, y), abs=1e-9)
+    assert mi(1e-6 * x - 5, y) == pytest.approx(mi(x, y), abs=1e-9)
+
+
+def test_scale_mismatch_collapses_without_zscore() -> None:
+    # Reset-like CartPole states (|s| <= 0.05) against a tanh layer spread over (−1, 1): unnormalised,
+    # the joint neighbourhoods are set by the layer alone (n_h = k, n_x = N), so I = 0 exactly.
+    g = torch.Generator().manual_seed(3)
+    x = (torch.rand(64, 4, generator=g, dtype=F64) - 0.5) * 0.1
+    h = torch.tanh(x @ (10 * torch.randn(4, 32, generator=g, dtype=F64)) + torch.randn(32, generator=g, dtype=F64))
+    assert abs(mi(x, h, zscore=False)) < 1e-12
+    assert mi(x, h) > 1.5
+
+
+def test_strict_radius_uses_nextafter() -> None:
+    # Integer grid with spacing 100: every k=1 neighbour is at distance exactly ε = 100, which must be
+    # excluded from n_x. ε − 1e-15 rounds back to ε here, so that radius would count it.
+    assert 100.0 - 1e-15 == 100.0
+    n = 10
+    x = 100.0 * torch.arange(n, dtype=F64)
+    expected = (sum(1.0 / j for j in range(1, n))) / math.log(2)  # ψ(N) − ψ(1): n_x = n_y = 1 (self)
+    for method in ("torch", "kdtree") if HAVE_SCIPY else ("torch",):
+        assert mi(x, x, k=1, zscore=False, noise=0, method=method) == pytest.approx(expected, abs=1e-12)
+
+
+def test_mi_pairs_matches_mi() -> None:
+    g = torch.Generator().manual_seed(5)
+    x = torch.randn(64, 4, generator=g)
+    h1 = torch.tanh(x @ torch.randn(4, 32, generator=g))
+    h2 = torch.tanh(h1 @ torch.randn(32, 32, generator=g) / 4)
+    logits = h2 @ torch.randn(32, 2, generator=g)
+    variables = {"X": x, "h1": h1, "h2": h2, "Yhat": logits}
+    names = list(variables)
+    pairs = [(a, b) for i, a in enumerate(names[:3]) for b in names[i + 1:]]
+    # noise=0 on continuous data without ties: identical numbers for every pair
+    batched = mi_pairs(variables, pairs, noise=0)
+    for a, b in pairs:
+        assert batched[(a, b)] == pytest.approx(mi(variables[a], variables[b], noise=0), abs=1e-12)
+    # with noise: the first two variables draw their noise exactly as mi draws x's then y's
+    first = mi_pairs({"X": x, "h1": h1}, [("X", "h1")], generator=torch.Generator().manual_seed(7))
+    assert first[("X", "h1")] == pytest.approx(mi(x, h1, generator=torch.Generator().manual_seed(7)), abs=1e-12)
+    # default generator: deterministic, and a constant variable gives 0
+    variables["c"] = torch.ones(64)
+    again = mi_pairs(variables, pairs + [("X", "c")])
+    assert again == mi_pairs(variables, pairs + [("X", "c")]) and again[("X", "c")] == 0.0
+
+
+def test_own_generator_leaves_global_rng_alone() -> None:
+    x, y = gaussian_pair(200, 0.5, 2)
+    state = torch.random.get_rng_state()
+    mi(x, y, null=5)
+    mi(x, y, generator=torch.Generator().manual_seed(1), estimate=True)
+    mi_pairs({"x": x, "y": y}, [("x", "y")])
+    conditional_mi(x, y, x + y)
+    entropy(x)
+    assert torch.equal(torch.random.get_rng_state(), state)
+    assert mi(x, y) == mi(x, y)  # fresh generator seeded 0 per call
+
+
+def test_shuffle_null_interval() -> None:
+    x, y = gaussian_pair(300, 0.8, 3)
+    _, indep = gaussian_pair(300, 0.0, 4)
+    dep = mi(x, y, null=30)
+    assert isinstance(dep, MIEstimate) and dep.null is not None
+    assert dep.null[1] < 0.2 < dep.value and dep.significant
+    ind = mi(x, indep, null=30)
+    assert ind.null is not None and ind.null[0] < 0 < ind.null[1]
+    assert ind.null[0] - 0.05 < ind.value < ind.null[1] + 0.05
+
+
+def test_constant_and_discrete_inputs_are_flagged() -> None:
+    x, _ = gaussian_pair(100, 0.0, 6)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # a constant variable is flagged, not warned about
+        est = mi(x, np.full(100, 3.0), estimate=True)
+    assert est.value == 0.0 and "constant_y" in est.flags
+    with pytest.warns(UserWarning, match="mi_mixed"):
+        est = mi((x > 0).to(F64), x, estimate=True)
+    assert "discrete_x" in est.flags
+    assert finish_flags(-0.01, 4.0, ["discrete_y"]) == ("discrete_y", "negative")
+
+
+def test_input_handling() -> None:
+    x, y = gaussian_pair(300, 0.7, 7)
+    assert mi(x.numpy(), y.numpy()) == mi(x[:, None], y)  # numpy accepted; 1-D is a column
+    assert mi(x.float(), y.float()) == pytest.approx(mi(x, y), abs=1e-6)
+    with pytest.raises(ValueError, match="same number"):
+        mi(x, y[:-1])
+    with pytest.raises(ValueError, match="k must"):
+        mi(x[:3], y[:3], k=3)
+
+
+def test_chunked_and_kdtree_paths_agree() -> None:
+    g = torch.Generator().manual_seed(8)
+    x, y = torch.randn(700, 3, generator=g, dtype=F64), torch.randn(700, 2, generator=g, dtype=F64)
+    y = y + x[:, :2]
+    eps_full, counts_full = knn_counts([x, y], [(0,), (1,)], 3, "torch")
+    eps_chunk, counts_chunk = knn_counts([x, y], [(0,), (1,)], 3, "torch", chunk_elems=700 * 37)
+    assert torch.equal(eps_full, eps_chunk) and all(torch.equal(a, b) for a, b in zip(counts_full, counts_chunk))
+    if HAVE_SCIPY:
+        assert mi(x, y, method="kdtree") == pytest.approx(mi(x, y, method="torch"), abs=1e-12)
+        assert _pick_method("auto", 5000, 2) == "kdtree"
+    assert _pick_method("auto", 500, 2) == "torch" and _pick_method("auto", 5000, 64) == "torch"
+
+
+def test_kdtree_without_scipy(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "scipy.spatial", None)  # import now raises ImportError
+    with pytest.raises(ImportError, match="pip install scipy"):
+        mi(np.arange(10.0), np.arange(10.0), method="kdtree")
+    assert _pick_method("auto", 10**6, 2) == "torch"
+
+
+def test_conditional_mi() -> None:
+    g = torch.Generator().manual_seed(9)
+    z = torch.randn(800, generator=g, dtype=F64)
+    x = z + 0.5 * torch.randn(800, generator=g, dtype=F64)
+    y = z + 0.5 * torch.randn(800, generator=g, dtype=F64)
+    assert mi(x, y) > 0.5
+    assert abs(conditional_mi(x, y, z)) < 0.06  # X ⊥ Y | Z
+    w = torch.randn(800, generator=g, dtype=F64)  # independent of everything: I(X;Y|W) ≈ I(X;Y)
+    assert conditional_mi(x, y, w) == pytest.approx(mi(x, y), abs=0.1)
+
+
+def test_entropy_known_answers() -> None:
+    g = torch.Generator().manual_seed(10)
+    assert entropy(2 * torch.rand(1000, generator=g, dtype=F64)) == pytest.approx(1.0, abs=0.1)  # log2(2)
+    gauss = 0.5 * math.log2(2 * math.pi * math.e)
+    assert entropy(torch.randn(1000, generator=g, dtype=F64)) == pytest.approx(gauss, abs=0.1)
