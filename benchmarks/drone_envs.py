@@ -7,7 +7,7 @@ Multi-agent envs (``combat``: attacker and defender, 2N drones simulated) count 
 env and step, with random actions for every agent.
 
 ``--compile`` prints a second table with ``compile=True`` (``torch.compile`` of each env's per-step
-computation) for the hover, nav (state), nav (lidar) and combat cases, right after the eager one in the
+computation) for the hover, nav (privileged), nav (lidar) and combat cases, right after the eager one in the
 same process. The compile happens in a first step outside the timing (a warm-up env per case; the timed
 envs then find the compiled code cached) and is reported in its own column.
 """
@@ -61,7 +61,7 @@ def cases(compile: bool = False) -> dict:
     from reciperl.envs.drones.nav import BatchedNav, NavConfig
 
     h, nv, cb = (replace(c(), compile=compile) for c in (HoverConfig, NavConfig, CombatConfig))
-    out = {"hover": lambda n: BatchedHover(n, config=h), "nav (state)": lambda n: BatchedNav(n, obs="state", config=nv),
+    out = {"hover": lambda n: BatchedHover(n, config=h), "nav (privileged)": lambda n: BatchedNav(n, obs="privileged", config=nv),
            "nav (lidar)": lambda n: BatchedNav(n, obs="lidar", config=nv), "combat": lambda n: BatchedCombat(n, config=cb)}
     if not compile:
         out["nav (camera)"] = lambda n: BatchedNav(n, obs="camera")

@@ -13,7 +13,7 @@ FAST = ["rollout.num_envs=2", "rollout.steps_per_env=8", "update.epochs=1", "upd
 
 def test_config_fields_and_constructor_arguments_reach_the_env():
     t = Trainer(load_recipe("ppo", FAST + ["env.num_spikes=5", "env.obs_spikes=3"]), "reciperl/NavSpikes-v0")
-    assert t.env.cfg.num_spikes == 5 and t.obs.shape == (2, 15 + 3 * 3)
+    assert t.env.cfg.num_spikes == 5 and t.obs.shape == (2, 19 + 3 * 3)
     t = Trainer(load_recipe("ppo", FAST + ["env.max_episode_steps=50"]), "reciperl/CartPole-v1")
     assert t.env.params.max_episode_steps == 50
     t = Trainer(load_recipe("ppo", FAST + ["env.g=5.0"]), "Pendulum-v1")  # a Gymnasium id: gym.make kwargs

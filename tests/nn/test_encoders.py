@@ -62,7 +62,7 @@ def test_image_block_errors_name_the_fix():
 
 
 def test_actor_critic_with_cnn_trunks_trains_the_convolutions():
-    r = load_recipe("thesis-nav-ppo", ["network.encoder=cnn", "network.hidden=[32]"])
+    r = load_recipe("thesis-nav-ppo", ["network.encoder=cnn", "network.hidden=[32]", "network.shared=false"])
     m = ActorCritic(159, DiagGaussian(4), r.network, r.noise, r.code_level, image_block(_lidar_env()))
     assert isinstance(m.actor_trunk[0], ImageEncoder) and isinstance(m.critic_trunk[0], ImageEncoder)
     assert m.actor_trunk[0] is not m.critic_trunk[0]  # separate networks, each with its CNN
@@ -100,9 +100,9 @@ def test_thesis_preset_trains_its_cnn_on_lidar_navigation():
     t = _cnn_trainer()
     enc = t.model.actor_trunk[0]
     assert isinstance(enc, ImageEncoder) and enc.block.name == "lidar" and enc.features == 320
-    fresh = ActorCritic(159, DiagGaussian(4), t.recipe.network, t.recipe.noise, t.recipe.code_level, enc.block)
+    fresh = ActorCritic(163, DiagGaussian(4), t.recipe.network, t.recipe.noise, t.recipe.code_level, enc.block)
     fresh.load_state_dict(t.model.state_dict())  # same architecture: a checkpoint reloads
-    obs = torch.randn(3, 159)
+    obs = torch.randn(3, 163)
     assert torch.equal(fresh.act_deterministic(obs), t.model.act_deterministic(obs))
 
 
@@ -122,4 +122,4 @@ def test_camera_preset_builds_its_cnn_on_the_camera_block():
     t = Trainer(load_recipe("thesis-nav-camera-ppo", over), "reciperl/NavSpikesCamera-v0")
     t.learn()
     enc = t.model.actor_trunk[0]
-    assert enc.block == ImageBlock("camera", 15, 15 + 19200, (3, 80, 80)) and enc.features == 32 * 6 * 6
+    assert enc.block == ImageBlock("camera", 19, 19 + 19200, (3, 80, 80)) and enc.features == 32 * 6 * 6

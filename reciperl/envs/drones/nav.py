@@ -4,41 +4,88 @@ The task of chapter 4 of the thesis *Autonomous Drone Control: A Reinforcement L
 (Hansen). The arena, spike and spawn numbers are ours: the thesis says only "randomly spaced".
 
 Arena per env x ∈ [−5, 5], y ∈ [−3.5, 3.5], z ∈ [0, 2] with ``num_spikes`` vertical infinite cylinders,
-centres U(x ∈ [−2.5, 2.5], y ∈ [−3, 3]), radii U(0.05, 0.15), rejection-sampled so that each spike's
-*surface* is ≥ 0.5 m (horizontally) from the start and the goal, **resampled every episode**. Start
-(−4, U(−2, 2), U(0.5, 1.5)), goal (+4, U(−2, 2), U(0.5, 1.5)), random yaw U(−π, π), level, at rest.
+centres U(x ∈ [−2.5, 2.5], y ∈ [−3, 3]), radii U(0.05, 0.15), rejection-sampled (``spike_tries``
+candidates per spike, the first valid one kept; none valid → parked far outside) so that each spike's
+*surface* is ≥ 0.5 m (horizontally) from the start and the goal. Start (−4, U(−2, 2), U(0.5, 1.5)), goal
+(+4, U(−2, 2), U(0.5, 1.5)), random yaw U(−π, π), level, at rest.
 
-Frames and observation layouts (``BatchedNav.obs_layout`` gives the slices):
+Terrain (``NavConfig.terrain``):
 
-- *base* (15): body linear velocity (3), body angular velocity (3), projected gravity ``R(q)ᵀ(0,0,−1)``
-  (3), goal in the body frame ``R(q)ᵀ(goal − p)`` (3) — Task 0's 12 — then the world position ``p`` (3)
-  (the thesis's eq. 4.2 gives the policy ``p_d^w`` and ``p_t^w``; ``p`` plus the relative goal carries both and
-  tells it where the ground, ceiling and arena edges are).
-- ``obs="state"`` (privileged): base + the ``obs_spikes`` nearest spikes (by surface distance), each
-  ``(dx, dy, r)`` with ``(dx, dy)`` the spike centre relative to the drone in the *body-yaw* frame
-  (world xy rotated by −yaw; x ahead, y left), nearest first: ``15 + 3·obs_spikes`` values.
-- ``obs="lidar"``: base + LiDAR (144): ``15 + 144`` values, flat (the runner's MLP wants one Box).
+- ``"per_episode"`` (default): every reset draws the env a new field, against that episode's start and
+  goal, from the env's generator (``reset(seed)``): every episode is an unseen field.
+- ``"fixed"``: each env's field is drawn once, at construction, and kept by every reset (OmniDrones
+  builds its terrain once); starts, goals and headings are still drawn per episode. Env ``i``'s field
+  depends only on ``(terrain_seed, i)`` (a CPU generator seeded by ``SeedSequence([terrain_seed, i])``:
+  the same on every device and for every env count, so an evaluation copy with fewer envs flies the
+  first fields of training); the reset seed does not change it. Since the start and goal of later
+  episodes are not known when the field is drawn, each spike keeps the clearance from the whole start
+  segment ``{start_x} × start_goal_y`` and goal segment ``{goal_x} × start_goal_y`` (its surface ≥ 0.5 m
+  from the nearest point of each), so every start and goal drawn later respects the rule; with the
+  default spike box (|x| ≤ 2.5, ≥ 1.35 m from both segments) this rejects nothing. ``terrain_seed``
+  (default 0) picks the fields: another seed gives fields the policy never saw (evaluation on unseen
+  terrain). ``state_dict`` carries the fields (``terrain_xy``, ``terrain_r``), so a resume keeps them
+  exactly, whatever ``terrain_seed`` the resuming env was built with.
+
+Observation (``BatchedNav.obs_layout`` names the slices; ``base`` is the base block, before the sensor):
+
+- ``NavConfig.observation="thesis"`` (default; the thesis's eq. 4.2, ``O = {p_d^w, q_d^w, p_t^w, v_d^w,
+  ω_d^w, g_d^b, o_d}``), 19 values: ``position`` (3, world ``p``), ``quaternion`` (4, ``q`` (w, x, y, z),
+  body → world), ``target`` (3, the goal's world position), ``lin_vel_w`` (3, world linear velocity
+  ``v``), ``ang_vel_w`` (3, world angular velocity ``R(q) ω_b``), ``projected_gravity`` (3, body frame
+  ``R(q)ᵀ(0, 0, −1)``), then the sensor block. The thesis presets train on it.
+- ``"compact"`` (ours, the observation before this one), 15 values in the body frame: ``lin_vel_b``
+  (``R(q)ᵀ v``), ``ang_vel_b`` (``ω_b``), ``projected_gravity``, ``goal_b`` (``R(q)ᵀ(goal − p)``) —
+  Task 0's 12 — then ``position`` (world ``p``: where the ground, ceiling and arena edges are). Projected
+  gravity gives the tilt (roll and pitch), not the yaw, and every other value is body-frame or
+  yaw-free, so the heading is not observed here (at best inferred, from the body-frame goal and the
+  known goal line); the thesis's observation adds the quaternion, which carries it.
+
+The sensor block (``obs``; the env id fixes it):
+
+- ``obs="privileged"`` (``reciperl/NavSpikes-v0``; called ``"state"`` before, renamed because "state" now
+  means the global simulator state alone; ``obs="state"`` is a ``ValueError`` saying so): ``spikes``, the
+  ``obs_spikes`` nearest spikes (by surface distance), each ``(dx, dy, r)`` with ``(dx, dy)`` the spike
+  centre relative to the drone in the *body-yaw* frame (world xy rotated by −yaw; x ahead, y left),
+  nearest first: ``base + 3·obs_spikes`` values.
+- ``obs="lidar"``: ``lidar`` (144): ``base + 144`` values, flat (the runner's MLP wants one Box).
   The LiDAR lives in the body-yaw frame (level, heading with the drone; roll and pitch ignored, like
   IsaacLab's ``attach_yaw_only`` ray caster), origin at the drone's centre. Ray ``(i, j)``: azimuth
   ``az_i = 10°·i`` (i = 0..35) counter-clockwise from the heading (i = 9 points left, body +y), elevation
   ``el_j ∈ (−10°, 0°, 10°, 20°)`` (j = 0..3), positive up. The flat block is **azimuth-major**: element
   ``4·i + j``; ``BatchedNav.lidar_view(obs)`` returns the structured ``[N, 1, 36, 4]`` (channel,
-  azimuth, elevation). Value ``range − distance`` clipped to [0, range] (0 = nothing within 4 m),
-  hits on the spikes (culled to the ``lidar_cull_k`` nearest), the ground z = 0, the ceiling z = z_max
-  (``lidar_ceiling``) and the target, a sphere of radius ``success_radius`` (``lidar_target``).
-- ``obs="camera"``: base + an RGB image (``reciperl.envs.drones.camera``: pinhole, 90° horizontal FOV,
-  looking along body +x, image up = body +z (row 0 the top), column 0 = the left, body +y side;
-  spikes (culled to the ``camera_cull_k`` nearest), checkerboard ground, target sphere, sky, fog; no
-  ceiling) as **float32 in [0, 1], channel-first ``(3, H, W)`` flattened** (element
-  ``15 + c·H·W + i·W + j``): ``15 + 3·80·80`` values in one flat Box (bounded [0, 1] on the image),
-  the uint8 image being ``round(255·x)``. ``camera_stabilised`` (default) keeps
-  the camera level, turning with the heading only like the LiDAR (the fast path); ``False`` mounts it
-  rigidly (roll and pitch tilt the image). ``camera_view(obs)`` → ``[N, 3, H, W]``, ``camera_rgb(i)``
-  → uint8 ``[H, W, 3]``.
+  azimuth, elevation). Value ``range − distance`` clipped to [0, range] (0 = nothing within 4 m).
+  It sees the **terrain only**, the spikes and the ground z = 0, as IsaacLab's ray casters do (they
+  cast against the terrain mesh); options: the ceiling z = z_max (``lidar_ceiling``) and the target, a
+  sphere of radius ``success_radius`` (``lidar_target``), both off by default.
+  Culling (``lidar_cull``): ``"exact"`` (default) casts every spike. A range prefilter (drop the spikes
+  whose surface is farther than the range: a ray travels at most ``range`` horizontally within range,
+  so none can reach them) would be exact too, but with a fixed-shape batch it could only drop the
+  spikes out of range of *every* env, and the spike box's half-diagonal (3.9 m) is under the range, so
+  from its middle every spike is within reach (measured at 1024 envs spread over the arena: 11.3 spikes
+  in range on average, 20 for some env): it saves nothing and is not done. ``"nearest"`` casts the
+  ``lidar_cull_k`` (12) nearest by surface distance only: exact for every ray whose first hit is nearer
+  than the first culled spike, wrong beyond. Measured against the exact cast (terrain-only LiDAR,
+  4096 states per draw, positions uniform in the box, random headings, per-episode fields, mean of 3
+  draws): over the whole arena 1.0 % of the rays differ and 24.7 % of the envs have at least one wrong
+  ray; with the drone among the spikes (x ∈ [−2.5, 2.5]) 1.9 % of the rays, 45.6 % of the envs; wrong
+  rays are off by up to 2.4 m. Speed (1024 envs, one CPU thread, eager ``step``, best of several runs
+  on a shared 2-core machine): 71k–98k env steps/s exact, 106k–113k nearest-12 (the cast of 20
+  spikes is ~1.2× that of 12 plus the sort); the previous default (nearest-12 with the ceiling and the
+  target sphere) 62k–70k.
+- ``obs="camera"``: ``camera``, an RGB image (``reciperl.envs.drones.camera``: pinhole, 90° horizontal
+  FOV, looking along body +x, image up = body +z (row 0 the top), column 0 = the left, body +y side;
+  spikes (culled to the ``camera_cull_k`` nearest, by default all 20), checkerboard ground, target
+  sphere, sky, fog; no ceiling) as **float32 in [0, 1], channel-first ``(3, H, W)`` flattened**
+  (element ``base + c·H·W + i·W + j``): ``base + 3·80·80`` values in one flat Box (bounded [0, 1] on the
+  image), the uint8 image being ``round(255·x)``. ``camera_stabilised`` (default) keeps the camera
+  level, turning with the heading only like the LiDAR (the fast path); ``False`` mounts it rigidly
+  (roll and pitch tilt the image). ``camera_view(obs)`` → ``[N, 3, H, W]``, ``camera_rgb(i)`` → uint8
+  ``[H, W, 3]``.
 
 Image-like blocks: ``BatchedNav.obs_shapes[name]`` is the structured shape of ``obs[:, obs_layout[name]]``
-(``{"lidar": (1, 36, 4)}``, ``{"camera": (3, 80, 80)}``, ``{}`` for ``"state"``), so a policy encoder
-takes ``obs[:, obs_layout[name]].reshape(N, *obs_shapes[name])``.
+(``{"lidar": (1, 36, 4)}``, ``{"camera": (3, 80, 80)}``, ``{}`` for ``"privileged"``), so a policy encoder
+takes ``obs[:, obs_layout[name]].reshape(N, *obs_shapes[name])``. ``BASE_LAYOUTS`` lists the base blocks
+per observation, ``BASE_DIMS`` their sizes (19 and 15), ``BatchedNav.base_dim`` the env's own.
 
 Reward per policy step (the thesis's eq. 4.5–4.6: ``r = r_distance − r_lin_vel − r_ang_vel``; it leaves
 the scales open — "c_1 depends on the size of the environment", penalties "from −0.01 to −1" — so
@@ -50,7 +97,8 @@ crash and ``success_bonus`` (0 default) on the step the goal is first reached. W
 alone the distance term there is < 1 % of its maximum and PPO settles on hovering at the start
 (measured: mean final distance 7.7 m after 2 M steps with 3 m); with 5 m alone it flies across but
 stops ≈ 0.5 m short (5 % success: 1 − tanh(d/5) is nearly flat near the goal); with both, 45–73 %
-success over three seeds at 1e7 steps. Each term's episode sum is in
+success over three seeds at 1e7 steps (all measured with the compact observation, separate actor and
+critic and the previous LiDAR: ceiling, target, nearest-12 culling). Each term's episode sum is in
 ``info["episode_metrics"]["reward_terms/<term>"]`` (terms ``lin_vel``, ``ang_vel``,
 ``distance_to_goal``, ``distance_near``, ``crash``, ``success``), with ``episode/success``,
 ``episode/crash`` (0/1) and ``episode/final_distance_to_goal``.
@@ -66,10 +114,11 @@ IsaacLab (499 of 500 policy steps); the first training reset randomises the step
 (``evaluation`` off).
 
 Auto-reset in the same step (``info["final_obs"]`` etc. as in Task 0). The done envs get fresh
-episodes drawn for them alone (``_fresh(#done)`` then ``index_copy``), not a whole-batch draw blended
+episodes drawn for them alone (``_fresh(done indices)`` then ``index_copy``), not a whole-batch draw blended
 with ``torch.where`` as in Task 0: the spike field's rejection sampling (``num_spikes × spike_tries``
-candidates per env) would otherwise dominate the step at 1024 envs. ``bool(done.any())`` has already
-synchronised, so the data-dependent size costs nothing more on CUDA.
+candidates per env) would otherwise dominate the step at 1024 envs (``terrain="fixed"`` draws no spikes at
+a reset: the envs' own fields are copied back, undoing any change made to ``spike_xy`` meanwhile).
+``bool(done.any())`` has already synchronised, so the data-dependent size costs nothing more on CUDA.
 
 Speed: the pure per-step computation (dynamics, collision checks, observation incl. the LiDAR cast,
 rewards, terminations) is one function of tensors, ``BatchedNav._step_core``, used by both paths;
@@ -117,9 +166,21 @@ from reciperl.envs.drones.raycast import (
 )
 
 
+OBSERVATIONS = ("thesis", "compact")
+TERRAINS = ("per_episode", "fixed")
+LIDAR_CULLS = ("exact", "nearest")
+
+
 @dataclass(frozen=True)
 class NavConfig:
-    """Spike-navigation task settings (Task A)."""
+    """Spike-navigation task settings (Task A).
+
+    Defaults: the thesis's eq. 4.2 observation (``observation="thesis"``; ``"compact"`` is our body-frame
+    one), a new spike field every episode (``terrain="per_episode"``; ``"fixed"`` keeps one per env,
+    chosen by ``terrain_seed``), a terrain-only LiDAR (no ceiling, no target) cast exactly against every
+    spike (``lidar_cull="exact"``; ``"nearest"`` is the approximate k-nearest cull). The module docstring
+    describes each.
+    """
 
     episode_length_s: float = 10.0  # seconds per episode (500 policy steps at 50 Hz)
     arena_x: tuple[float, float] = (-5.0, 5.0)  # m, leave → crash
@@ -148,13 +209,17 @@ class NavConfig:
     near_distance_scale: float = 0.8  # m, the sharp distance term's length scale (Task 0's)
     crash_penalty: float = -10.0  # once, on the crash step (0 for parity)
     success_bonus: float = 0.0  # once, on the step the goal is first reached
-    obs_spikes: int = 8  # obs="state": nearest spikes listed
+    observation: str = "thesis"  # base observation: "thesis" (eq. 4.2, 19 values) or "compact" (body frame, 15)
+    terrain: str = "per_episode"  # spike fields: "per_episode" (drawn at every reset) or "fixed" (one per env, kept)
+    terrain_seed: int = 0  # terrain="fixed": env i's field is drawn from (terrain_seed, i); another seed = unseen fields
+    obs_spikes: int = 8  # obs="privileged": nearest spikes listed
     lidar_azimuths: int = 36  # every 360/36 = 10°, counter-clockwise from the heading
     lidar_elevations: tuple[float, ...] = (-10.0, 0.0, 10.0, 20.0)  # degrees, positive up
     lidar_range: float = 4.0  # m; value = range − distance
-    lidar_cull_k: int = 12  # cast against the k nearest spikes only (≥ num_spikes: all)
-    lidar_ceiling: bool = True  # the ceiling z = z_max is a LiDAR plane
-    lidar_target: bool = True  # the target is a LiDAR sphere of radius success_radius
+    lidar_cull: str = "exact"  # "exact": every spike is cast; "nearest": the lidar_cull_k nearest only (approximate)
+    lidar_cull_k: int = 12  # lidar_cull="nearest": spikes cast (≥ num_spikes: all)
+    lidar_ceiling: bool = False  # the ceiling z = z_max is a LiDAR plane (off: the LiDAR sees terrain only)
+    lidar_target: bool = False  # the target is a LiDAR sphere of radius success_radius (off: terrain only)
     camera_width: int = 80  # pixels
     camera_height: int = 80  # pixels (square pixels: the vertical FOV follows from the aspect ratio)
     camera_hfov: float = 90.0  # degrees, horizontal field of view
@@ -173,11 +238,25 @@ class NavConfig:
     randomize_episode_start: bool = True  # first reset: random step counters in [0, max length)
     compile: bool = False  # torch.compile the per-step computation (first step compiles, ~30-60 s)
 
+    def __post_init__(self) -> None:
+        for name, choices in (("observation", OBSERVATIONS), ("terrain", TERRAINS), ("lidar_cull", LIDAR_CULLS)):
+            if getattr(self, name) not in choices:
+                raise ValueError(f"NavConfig.{name} must be one of {choices}, not {getattr(self, name)!r}")
+        if self.terrain_seed < 0:
+            raise ValueError(f"NavConfig.terrain_seed must be >= 0, not {self.terrain_seed}")
 
-OBS_IDS = {"state": "reciperl/NavSpikes-v0", "lidar": "reciperl/NavSpikesLidar-v0",
+
+OBS_IDS = {"privileged": "reciperl/NavSpikes-v0", "lidar": "reciperl/NavSpikesLidar-v0",
            "camera": "reciperl/NavSpikesCamera-v0"}  # obs mode → env id
 TERMS = ("lin_vel", "ang_vel", "distance_to_goal", "distance_near", "crash", "success")
-BASE = 15
+#: the base observation's blocks (name, size) in order, per ``NavConfig.observation``
+BASE_LAYOUTS: dict[str, tuple[tuple[str, int], ...]] = {
+    "thesis": (("position", 3), ("quaternion", 4), ("target", 3), ("lin_vel_w", 3), ("ang_vel_w", 3),
+               ("projected_gravity", 3)),
+    "compact": (("lin_vel_b", 3), ("ang_vel_b", 3), ("projected_gravity", 3), ("goal_b", 3), ("position", 3)),
+}
+BASE_DIMS = {k: sum(d for _, d in v) for k, v in BASE_LAYOUTS.items()}  # thesis 19, compact 15
+BASE = BASE_DIMS["thesis"]  # the default base's size (``BatchedNav.base_dim`` is the env's own)
 
 
 class BatchedNav:
@@ -186,12 +265,15 @@ class BatchedNav:
     def __init__(
         self,
         num_envs: int,
-        obs: str = "state",
+        obs: str = "privileged",
         device: str | torch.device = "cpu",
         params: QuadrotorParams = QuadrotorParams(),
         config: NavConfig = NavConfig(),
         dtype: torch.dtype = torch.float32,
     ) -> None:
+        if obs == "state":
+            raise ValueError("obs='state' was renamed to obs='privileged' (the base plus the nearest spikes); "
+                             "'state' now means the global simulator state only")
         if obs not in OBS_IDS:
             raise ValueError(f"obs must be one of {tuple(OBS_IDS)}, not {obs!r}")
         self.num_envs, self.obs_mode = num_envs, obs
@@ -205,25 +287,28 @@ class BatchedNav:
         c = config
         self.lidar_shape = (1, c.lidar_azimuths, len(c.lidar_elevations))
         n_lidar = c.lidar_azimuths * len(c.lidar_elevations)
-        self.obs_layout: dict[str, slice] = {
-            "lin_vel_b": slice(0, 3), "ang_vel_b": slice(3, 6), "projected_gravity": slice(6, 9),
-            "goal_b": slice(9, 12), "pos_w": slice(12, 15), "base": slice(0, BASE),
-        }
+        self.obs_layout: dict[str, slice] = {}
+        b = 0
+        for name, size in BASE_LAYOUTS[c.observation]:
+            self.obs_layout[name] = slice(b, b + size)
+            b += size
+        self.base_dim = b
+        self.obs_layout["base"] = slice(0, b)
         self.camera_shape = (3, c.camera_height, c.camera_width)
         self.obs_shapes: dict[str, tuple[int, ...]] = {}  # structure of the image-like blocks of obs_layout
-        if obs == "state":
-            self.obs_layout["spikes"] = slice(BASE, BASE + 3 * min(c.obs_spikes, c.num_spikes))
+        if obs == "privileged":
+            self.obs_layout["spikes"] = slice(b, b + 3 * min(c.obs_spikes, c.num_spikes))
         elif obs == "lidar":
-            self.obs_layout["lidar"] = slice(BASE, BASE + n_lidar)
+            self.obs_layout["lidar"] = slice(b, b + n_lidar)
             self.obs_shapes["lidar"] = self.lidar_shape
         else:
-            self.obs_layout["camera"] = slice(BASE, BASE + math.prod(self.camera_shape))
+            self.obs_layout["camera"] = slice(b, b + math.prod(self.camera_shape))
             self.obs_shapes["camera"] = self.camera_shape
-        block = {"state": "spikes", "lidar": "lidar", "camera": "camera"}[obs]
+        block = {"privileged": "spikes", "lidar": "lidar", "camera": "camera"}[obs]
         dim = self.obs_layout[block].stop
         low, high = np.full(dim, -np.inf, np.float32), np.full(dim, np.inf, np.float32)
         if obs == "camera":
-            low[BASE:], high[BASE:] = 0.0, 1.0
+            low[b:], high[b:] = 0.0, 1.0
         self.single_observation_space = gym.spaces.Box(low, high, (dim,), np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
         az = [360.0 * i / c.lidar_azimuths for i in range(c.lidar_azimuths)]
@@ -255,6 +340,9 @@ class BatchedNav:
         self.goal = torch.zeros(num_envs, 3, device=self.device, dtype=dtype)
         self.spike_xy = torch.zeros(num_envs, c.num_spikes, 2, device=self.device, dtype=dtype)
         self.spike_r = torch.zeros(num_envs, c.num_spikes, device=self.device, dtype=dtype)
+        if c.terrain == "fixed":  # each env's one spike field, drawn now and kept by every reset
+            self.terrain_xy, self.terrain_r = self._fixed_terrain(num_envs)
+            self.spike_xy, self.spike_r = self.terrain_xy.clone(), self.terrain_r.clone()
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.ep_len = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.ep_ret = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
@@ -267,9 +355,50 @@ class BatchedNav:
     def _u(self, *shape: int) -> Tensor:
         return torch.rand(*shape, generator=self.generator, device=self.device, dtype=self.dtype)
 
-    def _fresh(self, n: int) -> tuple[QuadrotorState, Tensor, Tensor, Tensor]:
-        """``n`` new episodes: drone state, goal, spike centres and radii (no Python loop; fixed-try rejection)."""
+    def _first_valid(self, cand: Tensor, r: Tensor, ok: Tensor) -> tuple[Tensor, Tensor]:
+        """The first valid of each spike's candidates, centres ``cand [n, m, tries, 2]`` and radii ``r [n, m, tries]``,
+        by ``ok [n, m, tries]``: centres ``[n, m, 2]`` and radii ``[n, m]``; a spike with no valid candidate is
+        parked far outside."""
+        first = torch.argmax(ok.to(torch.int8), dim=-1)  # first True (0 if none)
+        xy = cand.gather(2, first[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
+        rr = r.gather(2, first[..., None]).squeeze(2)
+        xy = torch.where(ok.any(-1)[..., None], xy, self._far.to(xy.device))  # out of every ray's reach
+        return xy, rr
+
+    def _fixed_terrain(self, n: int) -> tuple[Tensor, Tensor]:
+        """``terrain="fixed"``: the spike fields of envs ``0..n−1``, centres ``[n, M, 2]`` and radii ``[n, M]``.
+
+        Env ``i``'s field depends only on ``(terrain_seed, i)``: its candidates come from a CPU generator
+        seeded by ``numpy.random.SeedSequence([terrain_seed, i])`` (so every device, and every env count,
+        gets the same field for env ``i``). The fields must suit every episode's start and goal, so each
+        spike's surface keeps ``spike_clearance`` from the whole start segment ``(start_x, start_goal_y)``
+        and goal segment ``(goal_x, start_goal_y)`` (horizontal distance to the segment), rejection-sampled
+        like the per-episode fields: every start and goal drawn later respects the clearance rule.
+        """
         c = self.cfg
+        m, tries = c.num_spikes, c.spike_tries
+        g = torch.Generator()
+        u = torch.empty(n, m, tries, 3, dtype=self.dtype)
+        for i in range(n):
+            g.manual_seed(int(np.random.SeedSequence([c.terrain_seed, i]).generate_state(1, np.uint64)[0]))
+            torch.rand(m, tries, 3, generator=g, dtype=self.dtype, out=u[i])
+        lo, span = (t.cpu() for t in self._spike_map)
+        x = lo + span * u  # (x, y, radius) candidates [n, m, tries, 3]
+        ylo, yhi = c.start_goal_y
+
+        def gap(x0: float) -> Tensor:  # surface distance to the segment {x0} × [ylo, yhi]
+            dy = x[..., 1] - x[..., 1].clamp(ylo, yhi)
+            return ((x[..., 0] - x0).square() + dy.square()).sqrt() - x[..., 2]
+
+        ok = (gap(c.start_x) >= c.spike_clearance) & (gap(c.goal_x) >= c.spike_clearance)
+        xy, rr = self._first_valid(x[..., :2].contiguous(), x[..., 2], ok)
+        return xy.to(self.device), rr.to(self.device)
+
+    def _fresh(self, idx: Tensor | None = None) -> tuple[QuadrotorState, Tensor, Tensor, Tensor]:
+        """New episodes for all envs (or the envs ``idx``): drone state, goal, spike centres and radii (no
+        Python loop; fixed-try rejection). ``terrain="fixed"``: the envs' own fields (copies)."""
+        c = self.cfg
+        n = self.num_envs if idx is None else int(idx.numel())
         u = self._u(n, 5)
         # start (start_x, y ~ U, z ~ U) and goal (goal_x, y ~ U, z ~ U) by one affine map lo + span·u of
         # u's columns (span 0 on x: exactly start_x / goal_x); the same float ops as one map per column
@@ -278,6 +407,10 @@ class BatchedNav:
         start, goal = sg[:, 0], sg[:, 1]
         yaw = (2 * u[:, 4] - 1) * math.pi if c.random_yaw else torch.zeros_like(u[:, 4])
         state = self.dyn.reset_state(n, pos=start, quat=quat_from_yaw(yaw), device=self.device, dtype=self.dtype)
+        if c.terrain == "fixed":
+            if idx is None:
+                return state, goal, self.terrain_xy.clone(), self.terrain_r.clone()
+            return state, goal, self.terrain_xy[idx], self.terrain_r[idx]
         # rejection sampling with a fixed number of candidates: first valid candidate per spike
         m, tries = c.num_spikes, c.spike_tries
         lo, span = self._spike_map
@@ -285,18 +418,13 @@ class BatchedNav:
         cand, r = x[..., :2].contiguous(), x[..., 2]  # [n, m, tries, 2], [n, m, tries]
         ds = torch.linalg.vector_norm(cand - start[:, None, None, :2], dim=-1) - r
         dg = torch.linalg.vector_norm(cand - goal[:, None, None, :2], dim=-1) - r
-        ok = (ds >= c.spike_clearance) & (dg >= c.spike_clearance)
-        first = torch.argmax(ok.to(torch.int8), dim=-1)  # first True (0 if none)
-        xy = cand.gather(2, first[..., None, None].expand(-1, -1, 1, 2)).squeeze(2)
-        rr = r.gather(2, first[..., None]).squeeze(2)
-        any_ok = ok.any(-1)
-        xy = torch.where(any_ok[..., None], xy, self._far)  # no valid candidate: parked out of every ray's reach
+        xy, rr = self._first_valid(cand, r, (ds >= c.spike_clearance) & (dg >= c.spike_clearance))
         return state, goal, xy, rr
 
     def reset(self, seed: int | None = None) -> Tensor:
         if seed is not None:
             self.generator.manual_seed(seed)
-        self.state, self.goal, self.spike_xy, self.spike_r = self._fresh(self.num_envs)
+        self.state, self.goal, self.spike_xy, self.spike_r = self._fresh()
         if self.cfg.randomize_episode_start and not self.evaluation:
             self.steps = torch.randint(0, self.max_episode_length, (self.num_envs,), generator=self.generator, device=self.device)
         else:
@@ -316,11 +444,17 @@ class BatchedNav:
 
     def lidar_distances(self, idx: Tensor | None = None) -> Tensor:
         """Distance to the first hit of every ray, ``[N, A·E]`` (azimuth-major), clipped to the range."""
-        c = self.cfg
         s, goal, spike_xy, spike_r = self._subset(idx)
-        if c.lidar_cull_k < c.num_spikes:
-            spike_xy, spike_r = nearest_k_spikes(s.pos[:, :2], spike_xy, spike_r, c.lidar_cull_k)
+        spike_xy, spike_r = self._lidar_spikes(s.pos[:, :2], spike_xy, spike_r)
         return self._cast_lidar(s, goal, spike_xy, spike_r, heading_cos_sin(rotation_matrix_t(s.quat.t())))
+
+    def _lidar_spikes(self, pos_xy: Tensor, spike_xy: Tensor, spike_r: Tensor,
+                      surface: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """The spikes the LiDAR casts: all (``lidar_cull="exact"``) or the ``lidar_cull_k`` nearest (``"nearest"``)."""
+        c = self.cfg
+        if c.lidar_cull == "nearest" and c.lidar_cull_k < c.num_spikes:
+            return nearest_k_spikes(pos_xy, spike_xy, spike_r, c.lidar_cull_k, surface)
+        return spike_xy, spike_r
 
     def _cast_lidar(self, s: QuadrotorState, goal: Tensor, cxy: Tensor, cr: Tensor, heading: tuple[Tensor, Tensor]) -> Tensor:
         """``lidar_distances`` of the state ``s`` against the (already culled) spikes ``cxy``, ``cr``; ``heading``:
@@ -369,24 +503,36 @@ class BatchedNav:
         img = self.camera_image(torch.tensor([index], device=self.device))[0]
         return to_uint8(img).permute(1, 2, 0).cpu().numpy()
 
+    def _base(self, s: QuadrotorState, goal: Tensor) -> tuple[Tensor, Tensor]:
+        """The base observation ``[N, base_dim]`` (``NavConfig.observation``) and ``R(q)`` component-major ``[3, 3, N]``.
+
+        ``"thesis"`` (eq. 4.2): ``p``, ``q``, the target, ``v`` (world), ``R(q) ω_b`` (world), ``R(q)ᵀ(0, 0, −1)``;
+        ``"compact"``: ``body_observation(append_pos=True)``.
+        """
+        if self.cfg.observation == "compact":
+            return body_observation(s, goal, append_pos=True, return_rot=True)
+        rot = rotation_matrix_t(s.quat.t())
+        w = s.ang_vel.t()  # body frame [3, N]
+        ang_w = w[0] * rot[:, 0] + w[1] * rot[:, 1] + w[2] * rot[:, 2]  # R ω: the columns of R weighted by ω_b
+        rows = (s.pos.t(), s.quat.t(), goal.t(), s.lin_vel.t(), ang_w, -rot[2])  # g_b = R(q)ᵀ(0, 0, −1) = −R[2, :]
+        return torch.cat(rows).t().contiguous(), rot
+
     def _observe(self, s: QuadrotorState, goal: Tensor, spike_xy: Tensor, spike_r: Tensor,
                  surface: Tensor | None = None) -> Tensor:
         """The observation of the envs in ``s`` (pure: tensors in, tensors out); ``obs="camera"``: the base
         only (``_with_camera`` renders the image into the full observation). ``surface``: the drones' spike
         surface distances ``[N, M]`` if the caller has them (the step's collision check)."""
-        c = self.cfg
+        base, rot = self._base(s, goal)
         if self.obs_mode == "camera":
-            return body_observation(s, goal, append_pos=True)
-        base, rot = body_observation(s, goal, append_pos=True, return_rot=True)
+            return base
         heading = heading_cos_sin(rot)  # cos, sin of the heading ψ = yaw_from_quat(q)
         p = s.pos
         if self.obs_mode == "lidar":
-            if c.lidar_cull_k < c.num_spikes:
-                spike_xy, spike_r = nearest_k_spikes(p[:, :2], spike_xy, spike_r, c.lidar_cull_k, surface)
+            spike_xy, spike_r = self._lidar_spikes(p[:, :2], spike_xy, spike_r, surface)
             return torch.cat((base, self.cfg.lidar_range - self._cast_lidar(s, goal, spike_xy, spike_r, heading)), -1)
         if surface is None:
             surface = spike_surface_distances(p[:, :2], spike_xy, spike_r)
-        idx = nearest_k_indices(surface, (self.obs_layout["spikes"].stop - BASE) // 3)
+        idx = nearest_k_indices(surface, (self.obs_layout["spikes"].stop - self.base_dim) // 3)
         # the k nearest spikes relative to the drone, in the body-yaw frame, component-wise ([N, k] each)
         dx = spike_xy[..., 0].gather(1, idx) - p[:, 0:1]
         dy = spike_xy[..., 1].gather(1, idx) - p[:, 1:2]
@@ -400,8 +546,8 @@ class BatchedNav:
         """``obs="camera"``: the full observation, the image rendered straight into it (no [N, 3·H·W] concatenation copy)."""
         n = base.shape[0]
         obs = torch.empty(n, self.single_observation_space.shape[0], device=self.device, dtype=self.dtype)
-        obs[:, :BASE] = base
-        self.camera_image(idx, out=obs[:, BASE:].view(n, *self.camera_shape))
+        obs[:, :self.base_dim] = base
+        self.camera_image(idx, out=obs[:, self.base_dim:].view(n, *self.camera_shape))
         return obs
 
     def _obs(self, idx: Tensor | None = None) -> Tensor:
@@ -430,7 +576,8 @@ class BatchedNav:
         terminated = crash | arrived if c.terminate_on_success else crash
         obs = self._observe(s, goal, spike_xy, spike_r, surface)
         terms = torch.stack((
-            *goal_reward_terms(s, dist, c, self.step_dt, obs[:, 0:3]),
+            # ‖v_b‖² = ‖v‖² (a rotation keeps the norm): the compact base has v_b at hand, the thesis base v
+            *goal_reward_terms(s, dist, c, self.step_dt, obs[:, 0:3] if c.observation == "compact" else s.lin_vel),
             (1 - torch.tanh(dist / c.near_distance_scale)) * (c.near_distance_reward_scale * self.step_dt),
             crash.to(self.dtype) * c.crash_penalty,
             arrived.to(self.dtype) * c.success_bonus,
@@ -472,7 +619,7 @@ class BatchedNav:
             # fresh episodes drawn for the done envs only (the spike field's rejection sampling is the
             # costly part of a reset; ``done.any()`` above has synchronised already)
             idx = done.nonzero().squeeze(-1)
-            fresh, goal, sxy, sr = self._fresh(int(idx.numel()))
+            fresh, goal, sxy, sr = self._fresh(idx)
             s = self.state
             self.state = QuadrotorState(*(getattr(s, f.name).index_copy(0, idx, getattr(fresh, f.name)) for f in fields(s)))
             self.goal = self.goal.index_copy(0, idx, goal)
@@ -496,6 +643,8 @@ class BatchedNav:
         t = {"state": self.state.as_tensor(), "goal": self.goal, "spike_xy": self.spike_xy, "spike_r": self.spike_r,
              "steps": self.steps, "ep_len": self.ep_len, "ep_ret": self.ep_ret, "term_sums": self.term_sums,
              "reached": self.reached}
+        if self.cfg.terrain == "fixed":  # the envs' own fields, so that a resume keeps them exactly
+            t.update(terrain_xy=self.terrain_xy, terrain_r=self.terrain_r)
         return {"supported": True, **{k: v.detach().cpu().clone() for k, v in t.items()},
                 "generator": self.generator.get_state()}
 
@@ -504,6 +653,8 @@ class BatchedNav:
         sd = {"reached": torch.zeros_like(sd["steps"], dtype=torch.bool), **sd}  # saved before success was sticky
         for k in ("goal", "spike_xy", "spike_r", "steps", "ep_len", "ep_ret", "term_sums", "reached"):
             setattr(self, k, sd[k].to(self.device).clone())
+        if self.cfg.terrain == "fixed" and "terrain_xy" in sd:
+            self.terrain_xy, self.terrain_r = (sd[k].to(self.device).clone() for k in ("terrain_xy", "terrain_r"))
         self.generator.set_state(sd["generator"])
         return True
 

@@ -12,14 +12,17 @@ Primitives:
   relative to the axis, ``a = dx² + dy²``, ``b = ox·dx + oy·dy``, ``c = ox² + oy² − r²`` and the
   entry point ``t = (−b − √(b² − ac)) / a``. A ray starting inside a cylinder
   (``c ≤ 0``) hits it at ``t = 0``; a vertical ray (``a = 0``) hits none from outside;
-- horizontal planes ``z = h`` (ground ``z = 0``, ceiling ``z = z_max``): ``t = (h − oz) / dz`` for
-  ``t ≥ 0``;
+- horizontal planes ``z = h`` (the ground ``z = 0``; the ceiling ``z = z_max`` where a caller adds it, an
+  option of the nav LiDAR, which by default sees the terrain only): ``t = (h − oz) / dz`` for ``t ≥ 0``;
 - spheres (the target, an opponent): centre ``c``, radius ``r``; ``t = −b − √(b² − c)`` with
   ``b = (o − c)·d``, ``c = ‖o − c‖² − r²``; 0 from inside.
 
 ``nearest_k_spikes`` culls each env's spikes to the ``k`` nearest (by horizontal distance from the
 sensor to the spike's *surface*, ``‖p_xy − c_xy‖ − r``) before casting: exact for every ray whose
-first hit lies within the k-th spike's surface distance, an approximation beyond it. Its two parts are
+first hit is nearer than the first culled spike's surface, an approximation beyond it (the nav LiDAR
+casts every spike by default and offers this cull as ``lidar_cull="nearest"``, its measured error in
+``reciperl.envs.drones.nav``). Dropping only the spikes whose surface is beyond the sensor range is
+exact (a ray's horizontal travel within range is at most the range). Its two parts are
 public so that a caller with the distances at hand (the nav step's collision check) computes them once:
 ``spike_surface_distances`` (x and y handled as separate ``[N, M]`` components, ``√(dx² + dy²) − r``:
 ~5× faster on CPU than ``vector_norm`` over the interleaved ``[N, M, 2]``, round-off apart equal) and

@@ -55,7 +55,7 @@ def _nav(obs: str):  # noqa: ANN202
     return make
 
 
-def make_nav_view(render_mode: str | None = None, obs: str = "state") -> gym.Env:
+def make_nav_view(render_mode: str | None = None, obs: str = "privileged") -> gym.Env:
     """Single-env view of spike navigation (no random episode start: that is for batched training)."""
     from reciperl.envs.drones.nav import BatchedNav, NavConfig
     from reciperl.envs.native.gym_view import SingleEnvView
@@ -86,7 +86,7 @@ def _combat(side: str):  # noqa: ANN202
 #: with ``register_native`` and behind each id's Gymnasium ``vector_entry_point``
 _DRONE_FACTORIES = {
     HOVER_ID: _hover,
-    NAV_ID: _nav("state"),
+    NAV_ID: _nav("privileged"),
     NAV_LIDAR_ID: _nav("lidar"),
     NAV_CAMERA_ID: _nav("camera"),
     COMBAT_DEFENDER_ID: _combat("defender"),

@@ -1,4 +1,6 @@
-"""Task A (spike navigation): layouts, LiDAR order, spikes, terminations, rewards, API, PPO smoke."""
+"""Task A (spike navigation): layouts, LiDAR order, spikes, terminations, rewards, API, PPO smoke.
+
+The terrain and the LiDAR culling have their own file (``test_nav_terrain_lidar.py``)."""
 
 import math
 from dataclasses import replace
@@ -10,11 +12,12 @@ import torch
 
 import reciperl  # noqa: F401  (registers the ids)
 from reciperl.envs.drones.dynamics import QuadrotorParams
-from reciperl.envs.drones.nav import TERMS, BatchedNav, NavConfig
+from reciperl.envs.drones.nav import BASE, TERMS, BatchedNav, NavConfig
 from reciperl.envs.drones.quaternion import quat_from_yaw
 from reciperl_test_data import random_policy_return
 
 FIXED = NavConfig(randomize_episode_start=False)
+COMPACT = NavConfig(randomize_episode_start=False, observation="compact")
 HOVER = QuadrotorParams().hover_action
 
 
@@ -35,7 +38,7 @@ def _no_spikes(env):
 
 
 def test_observation_layouts_and_reset_ranges():
-    s = BatchedNav(256, obs="state", config=FIXED)
+    s = BatchedNav(256, obs="privileged", config=COMPACT)
     o = s.reset(seed=0)
     assert o.shape == (256, 15 + 3 * 8) == (256, s.single_observation_space.shape[0])
     p, g = s.state.pos, s.goal
@@ -49,8 +52,74 @@ def test_observation_layouts_and_reset_ranges():
     assert s.state.quat[:, 3].abs().std() > 0.1  # random yaw
     lid = BatchedNav(4, obs="lidar", config=FIXED)
     o = lid.reset(seed=0)
-    assert o.shape == (4, 15 + 144) and lid.lidar_view(o).shape == (4, 1, 36, 4) == (4, *lid.lidar_shape)
-    assert ((o[:, 15:] >= 0) & (o[:, 15:] <= 4)).all()
+    assert o.shape == (4, 19 + 144) and lid.lidar_view(o).shape == (4, 1, 36, 4) == (4, *lid.lidar_shape)
+    assert ((o[:, 19:] >= 0) & (o[:, 19:] <= 4)).all()
+    assert BatchedNav(4, obs="lidar", config=COMPACT).reset(seed=0).shape == (4, 15 + 144)
+
+
+def _set_state(env, pos, quat, lin_vel, ang_vel_b, goal):
+    n = env.num_envs
+    f = lambda x: torch.tensor(x, dtype=torch.float32).expand(n, len(x))  # noqa: E731
+    env.state = env.dyn.reset_state(n, pos=f(pos), quat=f(quat), lin_vel=f(lin_vel), ang_vel=f(ang_vel_b))
+    env.goal = f(goal).clone()
+
+
+@pytest.mark.parametrize("obs", ["privileged", "lidar", "camera"])
+def test_thesis_observation_is_eq_4_2(obs):
+    # O = {p_d^w, q_d^w, p_t^w, v_d^w, ω_d^w, g_d^b, o_d}: a hand-made state, each slice checked by hand
+    env = BatchedNav(2, obs=obs, config=FIXED)
+    env.reset(seed=0)
+    L = env.obs_layout
+    assert list(L)[:6] == ["position", "quaternion", "target", "lin_vel_w", "ang_vel_w", "projected_gravity"]
+    assert [(L[k].start, L[k].stop) for k in list(L)[:6]] == [(0, 3), (3, 7), (7, 10), (10, 13), (13, 16), (16, 19)]
+    assert L["base"] == slice(0, 19) and env.base_dim == 19 == BASE
+    # roll +90° about world x: body y points up (world +z), body z points to world −y
+    h = math.sqrt(0.5)
+    _set_state(env, (1.0, -2.0, 0.7), (h, h, 0.0, 0.0), (0.5, -0.25, 0.125), (0.0, 3.0, 0.0), (4.0, 1.5, 1.2))
+    o = env._obs()[0]
+    assert torch.equal(o[L["position"]], torch.tensor([1.0, -2.0, 0.7]))
+    assert torch.equal(o[L["quaternion"]], env.state.quat[0])  # (w, x, y, z), body → world
+    torch.testing.assert_close(o[L["quaternion"]], torch.tensor([h, h, 0.0, 0.0]), atol=1e-7, rtol=0)
+    assert torch.equal(o[L["target"]], torch.tensor([4.0, 1.5, 1.2]))
+    assert torch.equal(o[L["lin_vel_w"]], torch.tensor([0.5, -0.25, 0.125]))  # world frame, not rotated
+    torch.testing.assert_close(o[L["ang_vel_w"]], torch.tensor([0.0, 0.0, 3.0]), atol=1e-6, rtol=0)  # ω about body y = world z
+    torch.testing.assert_close(o[L["projected_gravity"]], torch.tensor([0.0, -1.0, 0.0]), atol=1e-6, rtol=0)  # R(q)ᵀ(0, 0, −1)
+    sensor = {"privileged": "spikes", "lidar": "lidar", "camera": "camera"}[obs]
+    assert L[sensor].start == 19 and L[sensor].stop == o.shape[0]
+    # yaw +90°: body x = world y; ω_b about body x is ω about world y; the level drone's gravity is (0, 0, −1)
+    _set_state(env, (0.0, 0.0, 1.0), (h, 0.0, 0.0, h), (0.0, 0.0, 0.0), (2.0, 0.0, 0.0), (4.0, 0.0, 1.0))
+    o = env._obs()[0]
+    torch.testing.assert_close(o[L["ang_vel_w"]], torch.tensor([0.0, 2.0, 0.0]), atol=1e-6, rtol=0)
+    torch.testing.assert_close(o[L["projected_gravity"]], torch.tensor([0.0, 0.0, -1.0]), atol=1e-6, rtol=0)
+    # the step's observation has the same layout (the state after the step)
+    o2 = env.step(_hover(2))[0]
+    s = env.state
+    assert torch.equal(o2[:, L["position"]], s.pos) and torch.equal(o2[:, L["quaternion"]], s.quat)
+    assert torch.equal(o2[:, L["lin_vel_w"]], s.lin_vel) and torch.equal(o2[:, L["target"]], env.goal)
+
+
+def test_compact_observation_lacks_yaw_and_thesis_observes_it():
+    # projected gravity gives tilt, not yaw: two level drones at rest that differ only in yaw, with the goal
+    # straight above (the body-frame goal is yaw-free too), observe the same compact base
+    for cfg, same in ((COMPACT, True), (FIXED, False)):
+        env = BatchedNav(2, obs="privileged", config=cfg)
+        env.reset(seed=0)
+        _no_spikes(env)
+        env.state = env.dyn.reset_state(2, pos=torch.tensor([[0.0, 0.0, 1.0]] * 2), quat=quat_from_yaw(torch.tensor([0.0, 1.0])))
+        env.goal = torch.tensor([[0.0, 0.0, 1.5]] * 2)
+        base = env._obs()[:, env.obs_layout["base"]]
+        assert torch.allclose(base[0], base[1], atol=1e-6) == same
+
+
+def test_obs_state_is_renamed_privileged_and_bad_choices_are_errors():
+    with pytest.raises(ValueError, match="renamed to obs='privileged'"):
+        BatchedNav(1, obs="state")
+    assert BatchedNav(1).obs_mode == "privileged"
+    for field in ("observation", "terrain", "lidar_cull"):
+        with pytest.raises(ValueError, match=f"NavConfig.{field} must be one of"):
+            NavConfig(**{field: "nope"})
+    with pytest.raises(ValueError, match="terrain_seed must be >= 0"):
+        NavConfig(terrain_seed=-1)
 
 
 def test_lidar_order_azimuth_major_ccw_elevation_up():
@@ -72,7 +141,7 @@ def test_lidar_order_azimuth_major_ccw_elevation_up():
     assert v[0, 3] == pytest.approx(4 - 0.9 / math.cos(math.radians(20)), abs=1e-5)
     assert torch.equal(v[1:, 1], torch.zeros(35))
     # flat layout: element 4·i + j
-    assert env._obs()[0, 15 + 4 * 0 + 1] == v[0, 1]
+    assert env._obs()[0, BASE + 4 * 0 + 1] == v[0, 1]
     # the same spike with the drone heading −y (yaw −90°) is on its left: azimuth 90° = index 9
     _place(env, (0.0, 0.0, 1.0), yaw=-math.pi / 2)
     v = env.lidar_view(env._obs())[0, 0]
@@ -80,15 +149,15 @@ def test_lidar_order_azimuth_major_ccw_elevation_up():
     assert (v[:, 1] > 0).sum() == 1
 
 
-def test_state_obs_spikes_in_body_yaw_frame_nearest_first():
-    env = BatchedNav(1, obs="state", config=FIXED)
+def test_privileged_obs_spikes_in_body_yaw_frame_nearest_first():
+    env = BatchedNav(1, obs="privileged", config=FIXED)
     env.reset(seed=0)
     _no_spikes(env)
     env.spike_xy[0, 3] = torch.tensor([0.0, 1.0])
     env.spike_xy[0, 7] = torch.tensor([0.0, 2.0])
     env.spike_r[0, 3] = 0.1
     _place(env, (0.0, 0.0, 1.0), yaw=math.pi / 2)  # facing +y: both spikes straight ahead
-    sp = env._obs()[0, 15:].reshape(8, 3)
+    sp = env._obs()[0, BASE:].reshape(8, 3)
     assert torch.allclose(sp[0], torch.tensor([1.0, 0.0, 0.1]), atol=1e-6)
     assert torch.allclose(sp[1, :2], torch.tensor([2.0, 0.0]), atol=1e-6)
 
@@ -244,22 +313,23 @@ def test_single_env_views_pass_check_env_and_render(env_id):
 def test_native_registry_builds_batched_envs():
     from reciperl.envs.registry import make_vec_env
 
-    assert make_vec_env("reciperl/NavSpikesLidar-v0", 3).single_observation_space.shape == (159,)
-    assert make_vec_env("reciperl/NavSpikes-v0", 3).obs_mode == "state"
-    assert make_vec_env("reciperl/NavSpikesCamera-v0", 3).single_observation_space.shape == (15 + 3 * 80 * 80,)
+    assert make_vec_env("reciperl/NavSpikesLidar-v0", 3).single_observation_space.shape == (163,)
+    assert make_vec_env("reciperl/NavSpikes-v0", 3).obs_mode == "privileged"
+    assert make_vec_env("reciperl/NavSpikesCamera-v0", 3).single_observation_space.shape == (19 + 3 * 80 * 80,)
+    assert make_vec_env("reciperl/NavSpikesLidar-v0", 3, options={"observation": "compact"}).single_observation_space.shape == (159,)
 
 
-@pytest.mark.parametrize("obs,shapes", [("state", {}), ("lidar", {"lidar": (1, 36, 4)}),
+@pytest.mark.parametrize("obs,shapes", [("privileged", {}), ("lidar", {"lidar": (1, 36, 4)}),
                                         ("camera", {"camera": (3, 80, 80)})])
 def test_obs_shapes_describe_the_image_blocks_of_obs_layout(obs, shapes):
     env = BatchedNav(3, obs=obs, config=FIXED)
     o = env.reset(seed=0)
     assert env.obs_shapes == shapes
-    assert env.obs_layout["base"] == slice(0, 15)
+    assert env.obs_layout["base"] == slice(0, 19) == slice(0, env.base_dim)
     assert max(sl.stop for sl in env.obs_layout.values()) == o.shape[1] == env.single_observation_space.shape[0]
     for name, shape in shapes.items():
         sl = env.obs_layout[name]
-        assert sl.stop - sl.start == math.prod(shape) and sl.start == 15
+        assert sl.stop - sl.start == math.prod(shape) and sl.start == 19
         block = o[:, sl].reshape(3, *shape)  # what a policy encoder does
         view = env.lidar_view(o) if name == "lidar" else env.camera_view(o)
         assert torch.equal(view, block)
@@ -267,7 +337,7 @@ def test_obs_shapes_describe_the_image_blocks_of_obs_layout(obs, shapes):
         assert torch.equal(env.lidar_view(o).reshape(3, -1), env.lidar())
     if obs == "camera":
         assert torch.equal(env.camera_view(o), env.camera_image())
-    if obs == "state":
+    if obs == "privileged":
         assert "spikes" in env.obs_layout and "lidar" not in env.obs_layout and "camera" not in env.obs_layout
 
 
@@ -297,23 +367,25 @@ def test_evaluation_runs_whole_episodes():
     assert (env.steps == 0).all()
 
 
-def test_ppo_smoke_on_state_navigation():
+def test_ppo_smoke_on_privileged_navigation():
     res = reciperl.train("ppo", env="reciperl/NavSpikes-v0", steps=256 * 16 * 2, runs_dir=None, eval_episodes=2,
                          overrides=["rollout.num_envs=256", "rollout.steps_per_env=16"])
     assert math.isfinite(res.eval["mean_return"])
 
 
-def test_lidar_fast_path_equals_the_generic_cast():
+@pytest.mark.parametrize("full", [False, True])
+def test_lidar_fast_path_equals_the_generic_cast(full):
     from reciperl.envs.drones.quaternion import yaw_from_quat
     from reciperl.envs.drones.raycast import cast_scene, yaw_rotate
 
-    c = NavConfig(lidar_cull_k=20, randomize_episode_start=False)
+    # default: terrain only (spikes and ground); full: also the ceiling and the target sphere
+    c = NavConfig(randomize_episode_start=False, lidar_ceiling=full, lidar_target=full)
     env = BatchedNav(32, obs="lidar", config=c)
     env.reset(seed=3)
     env.state.pos[:, 0] = torch.linspace(-2.5, 2.5, 32)  # among the spikes
     dirs = yaw_rotate(env.ray_dirs, yaw_from_quat(env.state.quat))
-    ref = cast_scene(env.state.pos[:, None], dirs, 4.0, env.spike_xy, env.spike_r, (0.0, 2.0), env.goal[:, None],
-                     torch.full((32, 1), 0.3))
+    sph = (env.goal[:, None], torch.full((32, 1), 0.3)) if full else (None, None)
+    ref = cast_scene(env.state.pos[:, None], dirs, 4.0, env.spike_xy, env.spike_r, (0.0, 2.0) if full else (0.0,), *sph)
     assert torch.allclose(env.lidar_distances(), ref, atol=2e-4)
     assert (ref < 4.0).float().mean() > 0.2
 
@@ -328,18 +400,22 @@ def test_ppo_learns_above_a_random_policy_on_lidar_navigation():
 
 
 # ---------------------------------------------------------------------------------- speed paths
-def test_step_reuses_one_spike_distance_for_collision_and_observation():
-    from reciperl.envs.drones.quaternion import quat_rotate_inverse, yaw_from_quat
+@pytest.mark.parametrize("observation", ["thesis", "compact"])
+def test_step_reuses_one_spike_distance_for_collision_and_observation(observation):
+    from reciperl.envs.drones.quaternion import quat_rotate, quat_rotate_inverse, yaw_from_quat
 
-    env = BatchedNav(64, obs="state", config=FIXED)
+    env = BatchedNav(64, obs="privileged", config=replace(FIXED, observation=observation))
     env.reset(seed=0)
     g = torch.Generator().manual_seed(0)
     for _ in range(5):
         obs = env.step(torch.rand(64, 4, generator=g) * 0.2 - 0.1 + torch.tensor([HOVER, 0, 0, 0]))[0]
     s = env.state  # (envs reset in the last step observe their fresh state: the same reference holds)
     # the reference: the pre-optimisation observation (quaternion rotations, vector_norm, sorted topk)
-    goal_b = quat_rotate_inverse(s.quat, env.goal - s.pos)
-    base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), goal_b, s.pos), -1)
+    if observation == "compact":
+        goal_b = quat_rotate_inverse(s.quat, env.goal - s.pos)
+        base = torch.cat((s.lin_vel_body(), s.ang_vel, s.projected_gravity(), goal_b, s.pos), -1)
+    else:  # the thesis's eq. 4.2
+        base = torch.cat((s.pos, s.quat, env.goal, s.lin_vel, quat_rotate(s.quat, s.ang_vel), s.projected_gravity()), -1)
     surf = torch.linalg.vector_norm(env.spike_xy - s.pos[:, None, :2], dim=-1) - env.spike_r
     idx = surf.topk(8, largest=False, sorted=True).indices
     rel = env.spike_xy.gather(1, idx[..., None].expand(-1, -1, 2)) - s.pos[:, None, :2]
@@ -354,8 +430,8 @@ def test_step_reuses_one_spike_distance_for_collision_and_observation():
 def _assert_obs_close(b, a):
     # LiDAR ranges amplify round-off (grazing rays: t = (h − z) / d_z, near-tangent cylinders: √disc), so
     # the compiled kernels' float32 rounding moves them by up to ~1e-4 m where the state differs by ~1e-7
-    torch.testing.assert_close(b[:, :15], a[:, :15], rtol=1e-5, atol=1e-5)
-    torch.testing.assert_close(b[:, 15:], a[:, 15:], rtol=1e-5, atol=5e-4 if a.shape[1] == 159 else 1e-5)
+    torch.testing.assert_close(b[:, :BASE], a[:, :BASE], rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(b[:, BASE:], a[:, BASE:], rtol=1e-5, atol=5e-4 if a.shape[1] == BASE + 144 else 1e-5)
 
 
 def _assert_steps_close(a, b):
@@ -373,9 +449,9 @@ def _assert_steps_close(a, b):
 @pytest.mark.slow
 def test_compiled_step_matches_eager():
     # one torch.compile per observation mode (a few seconds to ~1 min cold each): 20 steps of compiled vs
-    # eager, with a spike crash, a time-out and a floor crash (same-step resets); LiDAR and state observations
+    # eager, with a spike crash, a time-out and a floor crash (same-step resets); LiDAR and privileged observations
     n = 16
-    for obs in ("state", "lidar"):
+    for obs in ("privileged", "lidar"):
         eager = BatchedNav(n, obs=obs, config=FIXED)
         comp = BatchedNav(n, obs=obs, config=replace(FIXED, compile=True))
         eager.reset(seed=0)

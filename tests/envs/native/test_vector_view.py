@@ -18,9 +18,9 @@ from reciperl.envs.native.vector_view import BatchedVectorEnv
 # id -> (num_envs, observation size, config class); the camera variant is the slow one: 2 envs
 DRONES = {
     HOVER_ID: (3, 12, HoverConfig),
-    NAV_ID: (3, 39, NavConfig),
-    NAV_LIDAR_ID: (3, 159, NavConfig),
-    NAV_CAMERA_ID: (2, 15 + 3 * 80 * 80, NavConfig),
+    NAV_ID: (3, 43, NavConfig),
+    NAV_LIDAR_ID: (3, 163, NavConfig),
+    NAV_CAMERA_ID: (2, 19 + 3 * 80 * 80, NavConfig),
     COMBAT_DEFENDER_ID: (3, 35, CombatConfig),  # the default observation: the global state
     COMBAT_ATTACKER_ID: (3, 35, CombatConfig),
 }
