@@ -148,4 +148,35 @@ def CheckpointPolicy(path_or_run_dir: str | Path, device: str | torch.device = "
     return load(path_or_run_dir, device=device)
 
 
-__all__ = ["CheckpointPolicy", "FixedOpponentEnv", "MultiAgentVecEnv", "Policy"]
+# ---------------------------------------------------------------------- multi-agent ids
+#: the multi-agent combat game (both sides learn); Gymnasium ids stay single-agent (CombatDefender-v0, ...)
+COMBAT_ID = "reciperl/Combat-v0"
+
+
+def _combat_cls() -> Callable[..., Any]:
+    from reciperl.envs.drones.combat import BatchedCombat
+
+    return BatchedCombat
+
+
+#: multi-agent env id -> the class whose constructor (and config dataclass fields) take its options
+MULTIAGENT_ENVS: dict[str, Callable[[], Callable[..., Any]]] = {COMBAT_ID: _combat_cls}
+
+
+def make_multiagent_env(env_id: str, num_envs: int, device: str | torch.device = "cpu",
+                        options: dict[str, Any] | None = None) -> MultiAgentVecEnv:
+    """A registered multi-agent env (``reciperl/Combat-v0``), with a recipe's ``env:`` options checked."""
+    from reciperl.envs.gym_adapter import EnvError
+    from reciperl.envs.options import resolve_options
+
+    if env_id not in MULTIAGENT_ENVS:
+        raise EnvError(f"{env_id!r} is not a multi-agent env; multi-agent ids: {', '.join(MULTIAGENT_ENVS)} "
+                       "(single-agent views such as reciperl/CombatDefender-v0 train with `reciperl train`)")
+    cls = MULTIAGENT_ENVS[env_id]()
+    env = cls(num_envs, device=torch.device(device), **resolve_options(cls, dict(options or {}), env_id))
+    env.env_id = env_id
+    return env
+
+
+__all__ = ["COMBAT_ID", "CheckpointPolicy", "FixedOpponentEnv", "MULTIAGENT_ENVS", "MultiAgentVecEnv", "Policy",
+           "make_multiagent_env"]

@@ -164,3 +164,17 @@ def test_single_env_gym_view_passes_check_env():
 
 def test_agents_constant():
     assert AGENTS == ("attacker", "defender")
+
+
+def test_the_multiagent_combat_id_takes_checked_env_options():
+    from reciperl.envs.gym_adapter import EnvError
+    from reciperl.envs.multiagent import COMBAT_ID, make_multiagent_env
+    from reciperl.envs.options import EnvOptionError
+
+    env = make_multiagent_env(COMBAT_ID, 3, options={"observation": "egocentric"})
+    assert env.observation_space("defender").shape == (21,) and env.env_id == COMBAT_ID
+    assert make_multiagent_env(COMBAT_ID, 2).observation_space("attacker").shape == (35,)  # thesis: the global state
+    with pytest.raises(EnvOptionError, match="env.nope"):
+        make_multiagent_env(COMBAT_ID, 2, options={"nope": 1})
+    with pytest.raises(EnvError, match="not a multi-agent env"):
+        make_multiagent_env("CartPole-v1", 2)
