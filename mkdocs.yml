@@ -80,6 +80,7 @@ nav:
       - Training and runs: training.md
       - Python API: python-api.md
       - Environments: environments.md
+      - Imitation: imitation.md
       - Experiments: experiments.md
       - Speed: speed.md
   - API reference:
@@ -95,6 +96,7 @@ nav:
       - Networks: api/nn.md
       - Environments: api/envs.md
       - Drones: api/drones.md
+      - Imitation: api/imitation.md
       - Evaluation: api/evaluate.md
       - Checkpoints and export: api/io.md
       - Experiments: api/experiments.md

@@ -47,6 +47,10 @@ The sensor block (``obs``; the env id fixes it):
   ``obs_spikes`` nearest spikes (by surface distance), each ``(dx, dy, r)`` with ``(dx, dy)`` the spike
   centre relative to the drone in the *body-yaw* frame (world xy rotated by −yaw; x ahead, y left),
   nearest first: ``base + 3·obs_spikes`` values.
+- ``obs="privileged_lidar"`` (``reciperl/NavSpikesDistill-v0``): both, for teacher–student
+  distillation: ``spikes`` then ``lidar``, with the group ``privileged`` = base + spikes (exactly the
+  ``obs="privileged"`` observation: a teacher trained there reads it unchanged) and ``base`` + ``lidar``
+  for a LiDAR student (``network.actor_obs: [base, lidar]``, ``imitation.expert_obs: privileged``).
 - ``obs="lidar"``: ``lidar`` (144): ``base + 144`` values, flat (the runner's MLP wants one Box).
   The LiDAR lives in the body-yaw frame (level, heading with the drone; roll and pitch ignored, like
   IsaacLab's ``attach_yaw_only`` ray caster), origin at the drone's centre. Ray ``(i, j)``: azimuth
@@ -247,7 +251,7 @@ class NavConfig:
 
 
 OBS_IDS = {"privileged": "reciperl/NavSpikes-v0", "lidar": "reciperl/NavSpikesLidar-v0",
-           "camera": "reciperl/NavSpikesCamera-v0"}  # obs mode → env id
+           "camera": "reciperl/NavSpikesCamera-v0", "privileged_lidar": "reciperl/NavSpikesDistill-v0"}  # obs mode → env id
 TERMS = ("lin_vel", "ang_vel", "distance_to_goal", "distance_near", "crash", "success")
 #: the base observation's blocks (name, size) in order, per ``NavConfig.observation``
 BASE_LAYOUTS: dict[str, tuple[tuple[str, int], ...]] = {
@@ -298,13 +302,19 @@ class BatchedNav:
         self.obs_shapes: dict[str, tuple[int, ...]] = {}  # structure of the image-like blocks of obs_layout
         if obs == "privileged":
             self.obs_layout["spikes"] = slice(b, b + 3 * min(c.obs_spikes, c.num_spikes))
+        elif obs == "privileged_lidar":  # teacher-student distillation: both sensors, named groups
+            k3 = 3 * min(c.obs_spikes, c.num_spikes)
+            self.obs_layout["spikes"] = slice(b, b + k3)
+            self.obs_layout["privileged"] = slice(0, b + k3)  # exactly obs="privileged"'s observation
+            self.obs_layout["lidar"] = slice(b + k3, b + k3 + n_lidar)
+            self.obs_shapes["lidar"] = self.lidar_shape
         elif obs == "lidar":
             self.obs_layout["lidar"] = slice(b, b + n_lidar)
             self.obs_shapes["lidar"] = self.lidar_shape
         else:
             self.obs_layout["camera"] = slice(b, b + math.prod(self.camera_shape))
             self.obs_shapes["camera"] = self.camera_shape
-        block = {"privileged": "spikes", "lidar": "lidar", "camera": "camera"}[obs]
+        block = {"privileged": "spikes", "lidar": "lidar", "camera": "camera", "privileged_lidar": "lidar"}[obs]
         dim = self.obs_layout[block].stop
         low, high = np.full(dim, -np.inf, np.float32), np.full(dim, np.inf, np.float32)
         if obs == "camera":
@@ -530,9 +540,19 @@ class BatchedNav:
         if self.obs_mode == "lidar":
             spike_xy, spike_r = self._lidar_spikes(p[:, :2], spike_xy, spike_r, surface)
             return torch.cat((base, self.cfg.lidar_range - self._cast_lidar(s, goal, spike_xy, spike_r, heading)), -1)
+        if self.obs_mode == "privileged_lidar":
+            priv = self._nearest_spikes(s, base, spike_xy, spike_r, surface, heading)
+            sxy, sr = self._lidar_spikes(p[:, :2], spike_xy, spike_r, surface)
+            return torch.cat((priv, self.cfg.lidar_range - self._cast_lidar(s, goal, sxy, sr, heading)), -1)
+        return self._nearest_spikes(s, base, spike_xy, spike_r, surface, heading)
+
+    def _nearest_spikes(self, s: QuadrotorState, base: Tensor, spike_xy: Tensor, spike_r: Tensor,
+                        surface: Tensor | None, heading: tuple[Tensor, Tensor]) -> Tensor:
+        """base + the ``obs_spikes`` nearest spikes in the body-yaw frame (the privileged observation)."""
+        p = s.pos
         if surface is None:
             surface = spike_surface_distances(p[:, :2], spike_xy, spike_r)
-        idx = nearest_k_indices(surface, (self.obs_layout["spikes"].stop - self.base_dim) // 3)
+        idx = nearest_k_indices(surface, (self.obs_layout["spikes"].stop - self.obs_layout["spikes"].start) // 3)
         # the k nearest spikes relative to the drone, in the body-yaw frame, component-wise ([N, k] each)
         dx = spike_xy[..., 0].gather(1, idx) - p[:, 0:1]
         dy = spike_xy[..., 1].gather(1, idx) - p[:, 1:2]

@@ -44,6 +44,7 @@ def make_hover_view(render_mode: str | None = None) -> gym.Env:
 NAV_ID = "reciperl/NavSpikes-v0"
 NAV_LIDAR_ID = "reciperl/NavSpikesLidar-v0"
 NAV_CAMERA_ID = "reciperl/NavSpikesCamera-v0"
+NAV_DISTILL_ID = "reciperl/NavSpikesDistill-v0"  # privileged and LiDAR groups in one observation (distillation)
 
 
 def _nav(obs: str):  # noqa: ANN202
@@ -71,6 +72,10 @@ def make_nav_camera_view(render_mode: str | None = None) -> gym.Env:
     return make_nav_view(render_mode, obs="camera")
 
 
+def make_nav_distill_view(render_mode: str | None = None) -> gym.Env:
+    return make_nav_view(render_mode, obs="privileged_lidar")
+
+
 def _combat(side: str):  # noqa: ANN202
     """Task B seen by one side: the other flies its scripted controller (``envs/multiagent.FixedOpponentEnv``)."""
 
@@ -89,6 +94,7 @@ _DRONE_FACTORIES = {
     NAV_ID: _nav("privileged"),
     NAV_LIDAR_ID: _nav("lidar"),
     NAV_CAMERA_ID: _nav("camera"),
+    NAV_DISTILL_ID: _nav("privileged_lidar"),
     COMBAT_DEFENDER_ID: _combat("defender"),
     COMBAT_ATTACKER_ID: _combat("attacker"),
 }
@@ -108,6 +114,7 @@ make_hover_vec = _vector_entry(HOVER_ID, "make_hover_vec")
 make_nav_vec = _vector_entry(NAV_ID, "make_nav_vec")
 make_nav_lidar_vec = _vector_entry(NAV_LIDAR_ID, "make_nav_lidar_vec")
 make_nav_camera_vec = _vector_entry(NAV_CAMERA_ID, "make_nav_camera_vec")
+make_nav_distill_vec = _vector_entry(NAV_DISTILL_ID, "make_nav_distill_vec")
 make_combat_defender_vec = _vector_entry(COMBAT_DEFENDER_ID, "make_combat_defender_vec")
 make_combat_attacker_vec = _vector_entry(COMBAT_ATTACKER_ID, "make_combat_attacker_vec")
 
@@ -118,6 +125,7 @@ _GYM_IDS = {
     NAV_ID: ("reciperl.envs.native:make_nav_view", "reciperl.envs.native:make_nav_vec", None),
     NAV_LIDAR_ID: ("reciperl.envs.native:make_nav_lidar_view", "reciperl.envs.native:make_nav_lidar_vec", None),
     NAV_CAMERA_ID: ("reciperl.envs.native:make_nav_camera_view", "reciperl.envs.native:make_nav_camera_vec", None),
+    NAV_DISTILL_ID: ("reciperl.envs.native:make_nav_distill_view", "reciperl.envs.native:make_nav_distill_vec", None),
     COMBAT_DEFENDER_ID: ("reciperl.envs.drones.combat:make_combat_defender_view", "reciperl.envs.native:make_combat_defender_vec", None),
     COMBAT_ATTACKER_ID: ("reciperl.envs.drones.combat:make_combat_attacker_view", "reciperl.envs.native:make_combat_attacker_vec", None),
 }
@@ -164,6 +172,7 @@ _OPTION_TARGETS = {
     NAV_ID: (_nav_cls, frozenset({"obs"})),
     NAV_LIDAR_ID: (_nav_cls, frozenset({"obs"})),
     NAV_CAMERA_ID: (_nav_cls, frozenset({"obs"})),
+    NAV_DISTILL_ID: (_nav_cls, frozenset({"obs"})),
     COMBAT_DEFENDER_ID: (_combat_fn("defender"), frozenset()),
     COMBAT_ATTACKER_ID: (_combat_fn("attacker"), frozenset()),
 }
