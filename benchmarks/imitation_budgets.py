@@ -72,19 +72,26 @@ def main() -> None:
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out" / "imitation_budgets.json"))
     p.add_argument("--plot", default=str(ROOT / "docs" / "img" / "imitation_budgets.png"))
+    p.add_argument("--replot", default=None, help="redraw the table and figure from a JSON this script wrote")
     a = p.parse_args()
     import torch
 
     torch.set_num_threads(a.threads)
     rows = []
-    for budget in a.budgets:
-        for method in a.methods:
-            for seed in a.seeds:
-                row = run_one(method, a.env, a.eval_env, a.expert, budget, seed, a.eval_episodes, a.set, a.episode_len)
-                rows.append(row)
-                print(json.dumps(row), flush=True)
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(a.out).write_text(json.dumps({"argv": sys.argv, "rows": rows}, indent=2))
+    if a.replot:
+        rows = json.loads(Path(a.replot).read_text())["rows"]
+        a.methods = list(dict.fromkeys(r["method"] for r in rows))
+        a.budgets = sorted({r["budget"] for r in rows})
+        a.seeds = sorted({r["seed"] for r in rows})
+    else:
+        for budget in a.budgets:
+            for method in a.methods:
+                for seed in a.seeds:
+                    row = run_one(method, a.env, a.eval_env, a.expert, budget, seed, a.eval_episodes, a.set, a.episode_len)
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
+        Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.out).write_text(json.dumps({"argv": sys.argv, "rows": rows}, indent=2))
     print(f"\n| labels | {' | '.join(a.methods)} |\n|---|" + "---|" * len(a.methods))
     for budget in a.budgets:
         cells = []
@@ -101,14 +108,15 @@ def main() -> None:
     for method in a.methods:
         ms = [statistics.mean(r["return"] for r in rows if r["budget"] == b and r["method"] == method) for b in a.budgets]
         ss = [statistics.pstdev([r["return"] for r in rows if r["budget"] == b and r["method"] == method]) for b in a.budgets]
-        ax.errorbar(a.budgets, ms, yerr=ss, marker="o", capsize=3, label=method)
+        label = {"bc": "BC", "dagger": "DAgger", "dagger+imitation.expert_round=false": "DAgger, learner acts from round 0"}.get(method, method)
+        ax.errorbar(a.budgets, ms, yerr=ss, marker="o", capsize=3, label=label)
         for b in a.budgets:
             pts = [r["return"] for r in rows if r["budget"] == b and r["method"] == method]
             ax.scatter([b] * len(pts), pts, s=6, alpha=0.4)
     ax.set_xscale("log")
     ax.set_xlabel("expert labels")
     ax.set_ylabel(f"return ({a.eval_episodes} det. episodes)")
-    ax.set_title(f"{', '.join(a.methods)} from {a.expert} on {a.eval_env} ({len(a.seeds)} seeds)")
+    ax.set_title(f"imitation from {Path(a.expert).name} on {a.eval_env} ({len(a.seeds)} seeds)")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()

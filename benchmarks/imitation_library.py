@@ -11,7 +11,8 @@ It does not import reciperl: the LQR gain is computed here with scipy from the s
 (``reciperl.experts.lqr``, variant ``exact``). Budgets are expert labels: BC gets the expert's first
 B states (whole 500-step episodes, the last one cut), DAgger ``total_timesteps = B`` with rounds of
 at least one episode and 1 step (its defaults are 3 episodes and 500 steps per round, which would
-spend small budgets in round 0). Each BC / DAgger fit uses the library's defaults (batch 32, Adam
+spend small budgets in round 0); it collects whole episodes, so it may label more states than the
+budget (the ``labels`` it used are recorded). Each BC / DAgger fit uses the library's defaults (batch 32, Adam
 lr 1e-3, an MLP 32-32 policy) for ``--epochs`` (50) epochs.
 """
 
@@ -139,18 +140,20 @@ def main() -> None:
                                              bc_trainer=trainer, rng=rng)
                 dagger.train(total_timesteps=budget, rollout_round_min_episodes=1, rollout_round_min_timesteps=1,
                              bc_train_kwargs={"n_epochs": a.epochs, "progress_bar": False, "log_interval": 10**9})
+                labels = sum(len(t) for t in dagger._all_demos)  # whole episodes: it may pass the budget
             wall = time.perf_counter() - t0
             rows.append({"method": "imitation SimpleDAgger", "budget": budget, "seed": seed, "return": evaluate(trainer.policy, seed),
-                         "wall_s": wall, "rounds": dagger.round_num})
+                         "wall_s": wall, "rounds": dagger.round_num, "labels": labels})
             print(json.dumps(rows[-1]), flush=True)
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     Path(a.out).write_text(json.dumps({"argv": sys.argv, "rows": rows}, indent=2))
-    print("\n| labels | imitation BC | imitation SimpleDAgger | wall s (BC / DAgger, mean) |\n|---|---|---|---|")
+    print("\n| budget | imitation BC | imitation SimpleDAgger (labels used) | wall s (BC / DAgger, mean) |\n|---|---|---|---|")
     for budget in a.budgets:
         cells, walls = [], []
         for m in ("imitation BC", "imitation SimpleDAgger"):
             rs = [r for r in rows if r["budget"] == budget and r["method"] == m]
-            cells.append(f"{statistics.mean(r['return'] for r in rs):.1f} ± {statistics.pstdev([r['return'] for r in rs]):.1f}")
+            used = f" ({statistics.mean(r['labels'] for r in rs):.0f})" if "labels" in rs[0] else ""
+            cells.append(f"{statistics.mean(r['return'] for r in rs):.1f} ± {statistics.pstdev([r['return'] for r in rs]):.1f}{used}")
             walls.append(f"{statistics.mean(r['wall_s'] for r in rs):.1f}")
         print(f"| {budget} | {cells[0]} | {cells[1]} | {' / '.join(walls)} |")
 

@@ -25,10 +25,15 @@ def cmd_resume(a: argparse.Namespace) -> int:
     run_dir = resolve_run(a.run, a.runs_dir)
     from reciperl.io.checkpoint import load_checkpoint
 
-    if "imitation" in load_checkpoint(checkpoint_path(run_dir)):  # an imitation run continues its rounds
+    sd = load_checkpoint(checkpoint_path(run_dir))
+    if "imitation" in sd:  # an imitation run continues its rounds
         from reciperl.cli.imitate import resume_imitation
 
         return resume_imitation(run_dir, a)
+    if "selfplay" in sd:  # both sides of a self-play run continue
+        from reciperl.cli.selfplay import resume_selfplay
+
+        return resume_selfplay(run_dir, a)
     trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=progress(a))
     if a.steps is not None and a.steps < trainer.global_step:
         raise ValueError(f"--steps {a.steps} is below the {trainer.global_step} steps already done")

@@ -219,15 +219,24 @@ def _run_task(task: dict[str, Any]) -> dict[str, Any]:
 
 
 def execute_run(run: RunSpec, recipe: dict[str, Any], runs_root: Path) -> dict[str, Any]:
-    """Train (or resume) one run in ``runs_root/<run_id>`` and evaluate it deterministically."""
+    """Train (or resume) one run in ``runs_root/<run_id>`` and evaluate it deterministically.
+
+    A multi-agent env id (``reciperl/Combat-v0``) makes it a self-play run: both sides learn
+    (:func:`reciperl.selfplay.runner.execute_selfplay_run`).
+    """
     import json
 
     from reciperl.api import finish
+    from reciperl.envs.multiagent import MULTIAGENT_ENVS
     from reciperl.io.checkpoint import CheckpointError
     from reciperl.io.rundir import checkpoint_path, create_run_dir
     from reciperl.learn.runner import Trainer
     from reciperl.recipe.overrides import from_dict, save_yaml
 
+    if run.env in MULTIAGENT_ENVS:  # both sides learn: a self-play run (reciperl.selfplay.runner)
+        from reciperl.selfplay.runner import execute_selfplay_run
+
+        return execute_selfplay_run(run, recipe, runs_root, callbacks=[_stop_callback()])
     t0 = time.perf_counter()
     run_dir = runs_root / run.run_id
     ckpt = checkpoint_path(run_dir)

@@ -410,10 +410,16 @@ def _check_env_options(env: str, ov: dict[str, Any], where: str) -> None:
     opts = {k[4:]: v for k, v in ov.items() if k.startswith("env.")}
     if not opts:
         return
+    from reciperl.envs.multiagent import MULTIAGENT_ENVS
     from reciperl.envs.registry import env_kwargs
 
     try:
-        env_kwargs(env, opts)
+        if env in MULTIAGENT_ENVS:  # a self-play env: its class takes the options
+            from reciperl.envs.options import resolve_options
+
+            resolve_options(MULTIAGENT_ENVS[env](), opts, env)
+        else:
+            env_kwargs(env, opts)
     except ValueError as e:
         raise SweepError(f"{where}: {e}") from None
 
@@ -424,9 +430,10 @@ def check_env(env: str, where: str = "sweep") -> None:
 
     import gymnasium as gym
 
+    from reciperl.envs.multiagent import MULTIAGENT_ENVS
     from reciperl.envs.registry import NATIVE
 
-    if env in NATIVE:
+    if env in NATIVE or env in MULTIAGENT_ENVS:  # a multi-agent id runs as a self-play run
         return
     try:
         gym.spec(env)
@@ -440,10 +447,11 @@ def check_env(env: str, where: str = "sweep") -> None:
 def make_check(env: str, where: str = "sweep") -> None:
     """Build one copy of ``env`` (catches a missing optional dependency before any run starts)."""
     from reciperl.envs.gym_adapter import EnvError
+    from reciperl.envs.multiagent import MULTIAGENT_ENVS, make_multiagent_env
     from reciperl.envs.registry import make_vec_env
 
     try:
-        make_vec_env(env, 1).close()
+        (make_multiagent_env if env in MULTIAGENT_ENVS else make_vec_env)(env, 1).close()
     except EnvError as e:
         raise SweepError(f"{where}: {e}") from None
 

@@ -230,6 +230,21 @@ class ImitationConfig:
     eval_episodes: int = _f(10, "deterministic validation episodes after each round; the best round is the run's policy")
 
 
+#: which sides train against frozen pools of their opponent's checkpoints
+POOL_SIDES = ("defender", "attacker", "both")
+
+
+@dataclass(frozen=True)
+class MultiAgentConfig:
+    """Self-play (``reciperl selfplay``): one learner per side, training in chunks, frozen-opponent pools."""
+
+    chunk_steps: int = _f(10_000_000, "env steps per chunk (the thesis: 1e7), rounded up to whole iterations of num_envs x steps_per_env; every side's policy joins its population at each chunk end")
+    pool_prob: float = _f(0.0, "S-IPPO: at each chunk end, with this probability a pooled side plays the next chunk against an opponent drawn uniformly from the frozen population (the thesis: 0.2); 0 = IPPO")
+    pool_sides: str = _f("defender", "sides that train against frozen pools: defender (the thesis), attacker, or both (symmetric; one side per pooled chunk)", choices=POOL_SIDES)
+    pool_envs_fraction: float = _f(0.0, "per-env opponent mixing (beyond the thesis): this fraction of the envs of every rollout plays frozen opponents, one batched forward; 0 = off")
+    eval_episodes: int = _f(32, "deterministic episodes of each side against the scripted opponent at every chunk end (an absolute yardstick; 0 = none)")
+
+
 @dataclass(frozen=True)
 class Recipe:
     """An algorithm as a composition of ingredients."""
@@ -249,6 +264,7 @@ class Recipe:
     network: NetworkConfig = _f(NetworkConfig(), "network")
     train: TrainConfig = _f(TrainConfig(), "training budget and runtime")
     imitation: ImitationConfig = _f(ImitationConfig(), "imitation learning (reciperl imitate): BC, DAgger, distillation")
+    multiagent: MultiAgentConfig = _f(MultiAgentConfig(), "self-play (reciperl selfplay): chunks, populations, frozen-opponent pools")
     env: tuple[tuple[str, Any], ...] = _f(
         (), "env constructor options as env.<name>=value (observation mode, config fields, ...), checked against the env when it is built")
 

@@ -364,6 +364,10 @@ RANGES: dict[str, tuple[str, str]] = {
     "imitation.beta_value": ("in [0, 1]", "the probability that the expert acts"),
     "imitation.label_budget": (">= 0", "0 = unbounded"),
     "imitation.eval_episodes": (">= 1", ""),
+    "multiagent.chunk_steps": (">= 1", ""),
+    "multiagent.pool_prob": ("in [0, 1]", "the probability that a chunk is played against a frozen opponent"),
+    "multiagent.pool_envs_fraction": ("in [0, 1)", "at 1 the side whose opponents are all frozen leaves its opponent no env to learn in"),
+    "multiagent.eval_episodes": (">= 0", "0 = no scripted-opponent yardstick"),
 }
 # numeric leaves checked only together with another key (finite, and the rule in ``validate``)
 RANGE_BY_COMBINATION = ("noise.log_std_min", "noise.log_std_max")
@@ -485,6 +489,11 @@ def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
         )
     if r.lr.schedule == "kl_adaptive":
         need(r.trust_region.kind not in ("natural", "trpo"), "lr.schedule=kl_adaptive has no learning rate to adapt under a natural-gradient step; use lr.schedule=constant")
+    if r.imitation.loss != "nll" and r.imitation.algorithm == "dagger":
+        need(r.imitation.learner_actions == "deterministic",
+             f"imitation.loss={r.imitation.loss} trains only the Gaussian's mean (its log std keeps its initial value), so "
+             "sampled learner actions would carry that untrained noise into DAgger's rounds; set "
+             "imitation.learner_actions=deterministic or imitation.loss=nll")
     if r.objective.kind == "vanilla":
         need(
             r.update.epochs == 1 and r.trust_region.kind == "none",

@@ -1,4 +1,7 @@
-"""Self-play evaluation of checkpoint populations: game records, ratings and their plots.
+"""Self-play: learners for both sides (IPPO, MAPPO, S-IPPO), checkpoint populations, game records, ratings, plots.
+
+``runner``: :class:`SelfPlayRunner` (one learner per side, chunks, frozen-opponent pools; ``reciperl selfplay``).
+``population``: a side's chunk checkpoints and scripted members (:class:`Population`).
 
 ``ratings``: :class:`MatchResults` (row vs column game counts), sequential Elo (:func:`elo`, mean ±
 std over shuffled match orders) and Bradley–Terry maximum likelihood (:func:`bradley_terry`).
@@ -6,9 +9,21 @@ std over shuffled match orders) and Bradley–Terry maximum likelihood (:func:`b
 """
 
 from reciperl.selfplay.heatmap import outcome_breakdown, rating_curve, variance_heatmap, win_rate_heatmap
+from reciperl.selfplay.population import Member, Population, PopulationError
 from reciperl.selfplay.ratings import BTRatings, EloRatings, MatchResults, Ratings, bradley_terry, elo, elo_sequence
+from reciperl.selfplay.runner import SelfPlayResult, SelfPlayRunner, StackedActors, draw_member, draw_pool_side, finish_selfplay, selfplay
 
 __all__ = [
+    "Member",
+    "Population",
+    "PopulationError",
+    "SelfPlayResult",
+    "SelfPlayRunner",
+    "StackedActors",
+    "draw_member",
+    "draw_pool_side",
+    "finish_selfplay",
+    "selfplay",
     "BTRatings",
     "EloRatings",
     "MatchResults",

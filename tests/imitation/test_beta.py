@@ -19,3 +19,12 @@ def test_distillation_has_no_expert_round():
     r = load_recipe("distill")
     assert [round_beta(r.imitation, i) for i in range(3)] == [0.0, 0.0, 0.0]
     assert round_beta(load_recipe("dagger").imitation, 0) == 1.0
+
+
+def test_a_regression_loss_with_sampled_learner_actions_is_refused():
+    from reciperl.recipe.overrides import RecipeError
+
+    with pytest.raises(RecipeError, match="imitation.learner_actions=deterministic"):
+        load_recipe("dagger", ["imitation.loss=mse"])
+    load_recipe("dagger", ["imitation.loss=mse", "imitation.learner_actions=deterministic"])
+    load_recipe("bc", ["imitation.loss=mse"])  # BC never lets the learner act

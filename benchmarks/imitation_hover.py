@@ -1,0 +1,57 @@
+"""A hover student cloned from the PD controller: mean final distance and crashes over 256 fresh goals.
+
+    python benchmarks/imitation_hover.py dagger --set imitation.rounds=4 --set imitation.learner_actions=deterministic
+    python benchmarks/imitation_hover.py bc --set code_level.obs_norm=false
+
+Trains ``PRESET`` from the ``hover-pd`` expert on ``reciperl/QuadcopterHover-v0`` (16 envs, MSE on the
+action mean, every ``--set`` applied after those), then evaluates the deterministic student on 256
+episodes (64 envs, seed 2,000,003) and the expert on the same episodes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "benchmarks"]
+sys.path.insert(0, str(ROOT))
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("preset")
+    p.add_argument("--set", action="append", default=[])
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=int, default=256)
+    a = p.parse_args()
+    import torch
+
+    from reciperl.envs.registry import make_vec_env
+    from reciperl.evaluate.evaluation import evaluate_policy
+    from reciperl.experts import builtin_expert
+    from reciperl.imitation import ImitationRun
+    from reciperl.recipe import load_recipe
+
+    torch.set_num_threads(1)
+    env_id = "reciperl/QuadcopterHover-v0"
+    r = load_recipe(a.preset, ["rollout.num_envs=16", "imitation.loss=mse", "imitation.eval_episodes=16", *a.set])
+    t0 = time.perf_counter()
+    run = ImitationRun(r, env_id, builtin_expert("hover-pd"), seed=a.seed, progress=True)
+    out = run.learn()
+    wall = time.perf_counter() - t0
+    res = {"preset": a.preset, "set": a.set, "labels": out["labels"], "rounds": out["rounds"], "wall_s": round(wall, 1)}
+    for name, pol in (("student", run.model), ("expert", builtin_expert("hover-pd"))):
+        ev = evaluate_policy(pol, make_vec_env(env_id, 64), a.episodes, seed=2_000_003)
+        # a hover episode lasts max_episode_length − 1 steps unless it crashes (terminated: z out of range)
+        res[name] = {"mean_final_distance_m": round(ev["metrics"]["episode/final_distance_to_goal"], 4),
+                     "mean_length": ev["mean_length"], "no_crash": ev["mean_length"] == run.env.max_episode_length - 1,
+                     "mean_return": round(ev["mean_return"], 2)}
+    print(json.dumps(res, indent=2))
+
+
+if __name__ == "__main__":
+    main()

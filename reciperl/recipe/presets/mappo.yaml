@@ -1,0 +1,4 @@
+extends: ippo
+description: "MAPPO for the combat task (Yu et al. 2022, The Surprising Effectiveness of PPO in Cooperative Multi-Agent Games): the ippo preset with each side's actor on its 21-value egocentric observation (env observation=egocentric) and its critic on the 35-value global state (network.critic_obs: state, appended to every side's observation as the group state), a centralised critic the thesis Autonomous Drone Control: A Reinforcement Learning Approach (Hansen) leaves to future work; one learner per side, no parameter sharing, every other setting as ippo (IsaacLab's skrl_mappo_cfg.yaml for the same task uses the settings of its skrl_ippo_cfg.yaml). With env observation=state for everyone MAPPO and IPPO coincide"
+network: {actor_obs: [obs], critic_obs: [state]}
+env: {observation: egocentric}
