@@ -85,11 +85,11 @@ def collect_round(env: Any, expert: Callable[[Tensor], Tensor], learner: Callabl
             use = torch.zeros(n, dtype=torch.bool, device=dev) if beta <= 0 else \
                 torch.rand(n, generator=generator, device=generator.device).to(dev) < beta
         a = torch.where(use.view(-1, *([1] * (a_exp.dim() - 1))), a_exp, a_learn.to(a_exp.dtype))
-        for k, v in (("obs", obs), ("expert_actions", a_exp), ("learner_actions", a_learn.to(a_exp.dtype)),
-                     ("expert_acted", use), ("episode_start", start), ("episode", episode), ("env_index", env_index)):
-            cols[k].append(v[:take].to("cpu"))
+        row = (obs, a_exp, a_learn.to(a_exp.dtype), use, start, episode, env_index)
+        for col, v in zip(cols.values(), row):  # kept on the env's device; one copy to the CPU at the end
+            col.append(v if take == n else v[:take])
         labels += take
-        acted += int(use[:take].sum())
+        acted = acted + use[:take].sum()  # a tensor: no host sync per step
         steps += 1
         obs, _, term, trunc, info = env.step(a)
         done = term | trunc
@@ -106,13 +106,14 @@ def collect_round(env: Any, expert: Callable[[Tensor], Tensor], learner: Callabl
         if label_budget is not None and labels >= label_budget and bool((counts < episodes).any()):
             budget_hit = True
             break
-    cat = {k: torch.cat(v) if v else torch.zeros(0) for k, v in cols.items()}
+    cat = {k: torch.cat(v).cpu() if v else torch.zeros(0) for k, v in cols.items()}
     m = int(cat["obs"].shape[0])
     data = Dataset(obs=cat["obs"].float(), expert_actions=cat["expert_actions"], learner_actions=cat["learner_actions"],
                    expert_acted=cat["expert_acted"].bool(), episode_start=cat["episode_start"].bool(),
                    episode=cat["episode"].long(), env_index=cat["env_index"].long(),
                    round=torch.full((m,), round_index, dtype=torch.long), beta=torch.full((m,), float(beta)))
     rets = torch.cat(returns) if returns else torch.zeros(0, dtype=torch.float64)
+    acted = int(acted)
     stats = RoundStats(labels, steps, int(rets.numel()), acted / labels if labels else float("nan"),
                        float(rets.mean()) if rets.numel() else float("nan"), time.perf_counter() - t0, budget_hit)
     return data, stats
