@@ -11,14 +11,23 @@ Barto, Sutton & Anderson 1983 with Florian's 2007 corrected equations, explicit 
 terminated when |x| > 2.4 or |θ| > 12° (strict inequalities, as Gymnasium), reward 1 on every step
 including the terminal one, truncated once 500 steps have elapsed (Gymnasium's TimeLimit: both
 flags can be set on the same step), reset state U(−0.05, 0.05)⁴. The physics runs in float64 like
-Gymnasium's numpy state (``physics_dtype``) and observations are float32. The reset draws come from
-this env's own ``torch.Generator``, so trajectories match Gymnasium's given the same start state and
-actions, not the same seed.
+Gymnasium's numpy state (``physics_dtype``) and observations are float32. The reset draws of
+``reset(seed=int)`` and of the auto-resets come from this env's own ``torch.Generator``, so those
+trajectories match Gymnasium's given the same start state and actions, not the same seed.
+
+``reset(seed=[s_0, ..., s_{N-1}])`` instead draws env i's reset exactly as Gymnasium's CartPole-v1
+draws it for ``env.reset(seed=s_i)`` (``gymnasium.utils.seeding.np_random(s_i)``: a PCG64 generator
+from ``numpy.random.SeedSequence(s_i)``, which takes integers of any size, then
+``uniform(-0.05, 0.05, size=4)``), and env i's later auto-resets continue that generator, as in a
+Gymnasium vector env seeded with the same list. The test stage of "Analysis of the Information Plane
+for Deep Reinforcement Learning Using Proximal Policy Optimization" (seeds 1, 2, 3, 5, 8, ...; the
+100th exceeds 2^64) uses it. :meth:`BatchedCartPole.reset_to` starts every env in a given state.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -71,6 +80,26 @@ def dynamics(state: Tensor, action: Tensor, p: CartPoleParams) -> Tensor:
     return torch.stack((x + p.tau * x_dot, x_dot + p.tau * xacc, theta + p.tau * theta_dot, theta_dot + p.tau * thetaacc), -1)
 
 
+def gymnasium_generators(seeds: Sequence[int]) -> list[np.random.Generator]:
+    """One numpy generator per seed, made exactly as Gymnasium's ``Env.reset(seed=s)`` makes it
+    (:func:`gymnasium.utils.seeding.np_random`; non-negative Python integers of any size)."""
+    from gymnasium.utils import seeding
+
+    out = []
+    for s in seeds:
+        if isinstance(s, (bool, np.bool_)) or not isinstance(s, (int, np.integer)):
+            raise TypeError(f"CartPole seeds must be integers, got {s!r}")
+        out.append(seeding.np_random(int(s))[0])
+    return out
+
+
+def gymnasium_reset_states(seeds: Sequence[int], params: CartPoleParams = CartPoleParams()) -> np.ndarray:
+    """``[len(seeds), 4]`` float64: the state Gymnasium's CartPole-v1 resets to for each seed
+    (``np_random.uniform(low=-0.05, high=0.05, size=(4,))`` right after seeding)."""
+    rngs = gymnasium_generators(seeds)
+    return np.stack([g.uniform(low=params.reset_low, high=params.reset_high, size=(4,)) for g in rngs]) if rngs else np.zeros((0, 4))
+
+
 class BatchedCartPole:
     """N CartPoles behind the torch VecEnv protocol, auto-resetting in the same step."""
 
@@ -96,16 +125,41 @@ class BatchedCartPole:
         self.state = torch.zeros(num_envs, 4, dtype=physics_dtype, device=self.device)
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.ep_ret = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
+        self.np_generators: list[np.random.Generator] | None = None  # per-env Gymnasium streams after reset(seed=[...])
 
     def _draw(self, n: int) -> Tensor:
         p = self.params
         u = torch.rand(n, 4, generator=self.generator, dtype=self.physics_dtype, device=self.device)
         return p.reset_low + (p.reset_high - p.reset_low) * u
 
-    def reset(self, seed: int | None = None) -> Tensor:
+    def _draw_gym(self, rows: Sequence[int]) -> Tensor:
+        p = self.params
+        assert self.np_generators is not None
+        u = np.stack([self.np_generators[i].uniform(low=p.reset_low, high=p.reset_high, size=(4,)) for i in rows])
+        return torch.as_tensor(u, device=self.device).to(self.physics_dtype)
+
+    def reset(self, seed: int | Sequence[int] | None = None) -> Tensor:
+        """Reset every env. ``seed``: an int seeds this env's torch generator (the draws are not
+        Gymnasium's); a sequence of ``num_envs`` integers (any size) gives env i Gymnasium's reset for
+        seed i, and its later auto-resets continue Gymnasium's stream for that seed."""
+        if seed is not None and not isinstance(seed, (int, np.integer)):
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"reset(seed=[...]) needs one seed per env: got {len(seeds)} for {self.num_envs} envs")
+            self.np_generators = gymnasium_generators(seeds)
+            state = self._draw_gym(range(self.num_envs))
+            return self.reset_to(state)
+        self.np_generators = None
         if seed is not None:
-            self.generator.manual_seed(seed)
+            self.generator.manual_seed(int(seed))
         self.state = self._draw(self.num_envs)
+        self.steps.zero_()
+        self.ep_ret.zero_()
+        return self.state.to(self.obs_dtype)
+
+    def reset_to(self, states: Tensor | np.ndarray) -> Tensor:
+        """Start a new episode in every env from ``states`` ``[num_envs, 4]`` (x, ẋ, θ, θ̇); returns the observations."""
+        self.set_state(torch.as_tensor(states))
         self.steps.zero_()
         self.ep_ret.zero_()
         return self.state.to(self.obs_dtype)
@@ -132,22 +186,37 @@ class BatchedCartPole:
         obs = self.state.to(self.obs_dtype)
         if bool(done.any()):
             info = {"final_obs": obs, "done": done, "episode_return": self.ep_ret.clone(), "episode_length": self.steps.clone()}
-            fresh = self._draw(self.num_envs)  # one draw for all rows keeps this branch-free per env
-            self.state = torch.where(done[:, None], fresh, self.state)
+            if self.np_generators is None:
+                fresh = self._draw(self.num_envs)  # one draw for all rows keeps this branch-free per env
+                self.state = torch.where(done[:, None], fresh, self.state)
+            else:  # per-env Gymnasium streams: only the envs that reset draw, in env order
+                rows = done.nonzero().squeeze(-1)
+                self.state = self.state.clone()
+                self.state[rows] = self._draw_gym(rows.tolist())
             self.steps = torch.where(done, 0, self.steps)
             self.ep_ret = torch.where(done, 0.0, self.ep_ret)
             obs = self.state.to(self.obs_dtype)
         return obs, reward, terminated, truncated, info
 
     def state_dict(self) -> dict[str, Any]:
-        return {"supported": True, "state": self.state.cpu().clone(), "steps": self.steps.cpu().clone(), "ep_ret": self.ep_ret.cpu().clone(),
-                "generator": self.generator.get_state()}
+        out = {"supported": True, "state": self.state.cpu().clone(), "steps": self.steps.cpu().clone(), "ep_ret": self.ep_ret.cpu().clone(),
+               "generator": self.generator.get_state()}
+        if self.np_generators is not None:
+            out["np_generators"] = [g.bit_generator.state for g in self.np_generators]
+        return out
 
     def load_state_dict(self, state: dict[str, Any]) -> bool:
         self.state = state["state"].to(self.device)
         self.steps = state["steps"].to(self.device)
         self.ep_ret = state["ep_ret"].to(self.device)
         self.generator.set_state(state["generator"])
+        self.np_generators = None
+        if state.get("np_generators") is not None:
+            self.np_generators = []
+            for st in state["np_generators"]:
+                g = np.random.Generator(np.random.PCG64())
+                g.bit_generator.state = st
+                self.np_generators.append(g)
         return True
 
     def render(self, index: int = 0) -> np.ndarray:
