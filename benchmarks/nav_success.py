@@ -4,7 +4,7 @@
 
 Each run's final checkpoint (``CheckpointPolicy``: the Gaussian mean, frozen normaliser) flies one
 whole episode in each of ``--episodes`` parallel ``reciperl/NavSpikesLidar-v0`` envs (evaluation
-mode: no random episode start; new spikes, start and goal per env). Success = within the success
+mode: no random episode start; new spikes, start and goal per env; the run's own ``env:`` options). Success = within the success
 radius at some step without a crash (``episode/success``). Also prints quantiles of the closest
 approach to the goal, which tell a policy that stops short from one that crashes.
 """
@@ -26,8 +26,16 @@ def evaluate(run: str, episodes: int, seed: int) -> dict[str, float | list[float
     from reciperl.envs.drones.nav import BatchedNav, NavConfig
     from reciperl.envs.multiagent import CheckpointPolicy
 
+    import dataclasses
+
+    from reciperl.envs.registry import env_kwargs
+    from reciperl.recipe.config import env_options
+
     policy = CheckpointPolicy(run)
-    env = BatchedNav(episodes, obs="lidar", config=NavConfig(randomize_episode_start=False))
+    # the run's own env options (observation layout, LiDAR settings, terrain), whole episodes from step 0
+    kw = env_kwargs("reciperl/NavSpikesLidar-v0", env_options(policy.recipe))
+    config = dataclasses.replace(kw.pop("config", NavConfig()), randomize_episode_start=False)
+    env = BatchedNav(episodes, obs="lidar", config=config, **kw)
     env.evaluation = True
     obs = env.reset(seed=seed)
     closest = torch.full((episodes,), float("inf"))
