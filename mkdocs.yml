@@ -97,6 +97,8 @@ nav:
       - Environments: api/envs.md
       - Drones: api/drones.md
       - Imitation: api/imitation.md
+      - Self-play: api/selfplay.md
+      - Information Plane: api/analysis.md
       - Evaluation: api/evaluate.md
       - Checkpoints and export: api/io.md
       - Experiments: api/experiments.md

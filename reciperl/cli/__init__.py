@@ -1,11 +1,12 @@
-"""``reciperl`` command line: train | eval | resume | play | export | imitate | collect | selfplay | tournament | ratings | recipe | sweep | random-score | tune.
+"""``reciperl`` command line: train | eval | resume | play | export | imitate | collect | selfplay | tournament | ratings | infoplane | recipe | sweep | random-score | tune.
 
 Every anticipated failure (bad recipe keys or values, missing runs, corrupt checkpoints, unknown
 environments, divergence) is reported as one ``error: ...`` line naming the fix, exit status 2.
 
 One module per command group, each with ``add_parser(sub)`` registering its subcommands and the
 ``cmd_*`` functions they run: :mod:`~reciperl.cli.train` (train, resume, eval, play, export),
-:mod:`~reciperl.cli.imitate` (imitate, collect), :mod:`~reciperl.cli.selfplay`, :mod:`~reciperl.cli.tournament` (tournament, ratings), :mod:`~reciperl.cli.recipe`, :mod:`~reciperl.cli.sweep` (sweep, random-score), :mod:`~reciperl.cli.tune`;
+:mod:`~reciperl.cli.imitate` (imitate, collect), :mod:`~reciperl.cli.selfplay`, :mod:`~reciperl.cli.tournament` (tournament, ratings),
+:mod:`~reciperl.cli.infoplane`, :mod:`~reciperl.cli.recipe`, :mod:`~reciperl.cli.sweep` (sweep, random-score), :mod:`~reciperl.cli.tune`;
 :mod:`~reciperl.cli.common` holds what they share. Only the standard library is imported at start-up:
 each command imports the heavy modules it needs when it runs.
 """
@@ -16,6 +17,7 @@ import argparse
 import sys
 
 from reciperl.cli import imitate as _imitate
+from reciperl.cli import infoplane as _infoplane
 from reciperl.cli import recipe as _recipe
 from reciperl.cli import selfplay as _selfplay
 from reciperl.cli import tournament as _tournament
@@ -24,6 +26,7 @@ from reciperl.cli import train as _train
 from reciperl.cli import tune as _tune
 from reciperl.cli.common import SUMMARY_KEYS, print_result, progress, summary
 from reciperl.cli.imitate import cmd_collect, cmd_imitate
+from reciperl.cli.infoplane import cmd_infoplane
 from reciperl.cli.recipe import cmd_recipe
 from reciperl.cli.selfplay import cmd_selfplay
 from reciperl.cli.tournament import cmd_ratings, cmd_tournament
@@ -35,10 +38,10 @@ from reciperl.cli.tune import cmd_tune
 _summary, _print_result, _progress = summary, print_result, progress
 
 __all__ = ["main", "build_parser", "SUMMARY_KEYS", "cmd_train", "cmd_resume", "cmd_eval", "cmd_play", "cmd_export",
-           "cmd_imitate", "cmd_collect", "cmd_selfplay", "cmd_tournament", "cmd_ratings", "cmd_recipe", "cmd_sweep", "cmd_analyze", "cmd_random_score", "cmd_tune"]
+           "cmd_imitate", "cmd_collect", "cmd_selfplay", "cmd_tournament", "cmd_ratings", "cmd_infoplane", "cmd_recipe", "cmd_sweep", "cmd_analyze", "cmd_random_score", "cmd_tune"]
 
 # the order of the subcommands in ``reciperl --help``
-_GROUPS = (_train, _imitate, _selfplay, _tournament, _recipe, _sweep, _tune)
+_GROUPS = (_train, _imitate, _selfplay, _tournament, _infoplane, _recipe, _sweep, _tune)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -12,6 +12,7 @@ import pytest
 import reciperl.cli as cli
 from reciperl.cli import build_parser, common, main
 from reciperl.cli import imitate as cli_imitate
+from reciperl.cli import infoplane as cli_infoplane
 from reciperl.cli import recipe as cli_recipe
 from reciperl.cli import selfplay as cli_selfplay
 from reciperl.cli import sweep as cli_sweep
@@ -20,7 +21,8 @@ from reciperl.cli import train as cli_train
 from reciperl.cli import tune as cli_tune
 
 GROUPS = [(cli_train, ["train", "resume", "eval", "play", "export"]), (cli_imitate, ["imitate", "collect"]),
-          (cli_selfplay, ["selfplay"]), (cli_tournament, ["tournament", "ratings"]), (cli_recipe, ["recipe"]),
+          (cli_selfplay, ["selfplay"]), (cli_tournament, ["tournament", "ratings"]),
+          (cli_infoplane, ["infoplane"]), (cli_recipe, ["recipe"]),
           (cli_sweep, ["sweep", "random-score"]), (cli_tune, ["tune"])]
 COMMANDS = [c for _, cs in GROUPS for c in cs]
 

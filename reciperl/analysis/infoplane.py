@@ -1,0 +1,145 @@
+"""The Information Plane protocol as one call (what ``reciperl infoplane`` runs).
+
+"Analysis of the Information Plane for Deep Reinforcement Learning Using Proximal Policy
+Optimization": train the ``infoplane-ppo`` recipe (the paper's Table II: SB3's PPO defaults, 32-32
+tanh, 2048 steps, 10 epochs of 64-sample minibatches) on CartPole-v1, measure the Information Plane
+after every optimiser step (:class:`~reciperl.analysis.recorder.InformationPlaneRecorder`), run the
+Fibonacci-seed test stage before every collection
+(:class:`~reciperl.analysis.test_stage.TestStageRecorder`), and draw the figures
+(:func:`~reciperl.analysis.figures.make_figures`).
+
+Training runs on the env given: Gymnasium's ``CartPole-v1`` by default. With Table II's single env
+it is faster than the batched twin ``reciperl/CartPole-v1`` (measured here, one env: a 2048-step
+collection 0.14 s of CPU against 0.37 s for the twin, whose ~30 tensor operations per step only pay
+off across many envs; four whole iterations 1.9–2.4 s against 2.3–2.8 s), and it is the env the
+paper trained on. ``twin=True`` trains on the twin instead (the same equations step for step, but
+resets from the twin's own generator, so a different run). The test stage runs batched on the twin
+either way: 100 episodes at once, each reset exactly as Gymnasium's ``env.reset(seed=s)``.
+
+The run directory holds what ``reciperl train`` writes (recipe.yaml, metrics.csv, the checkpoint)
+and ``infoplane.csv`` (one row per epoch), ``infoplane.json`` (what the columns mean: pairs,
+estimators, N, k, ceilings, cost), ``test_stage.npz`` and ``figures/*.png``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from reciperl.analysis.recorder import ESTIMATORS, InformationPlaneRecorder
+from reciperl.analysis.test_stage import CARTPOLE_IDS, TestStage, TestStageRecorder
+
+#: the preset of the paper's Table II
+DEFAULT_RECIPE = "infoplane-ppo"
+
+
+@dataclass
+class InfoPlaneResult:
+    """What :func:`run_infoplane` hands back."""
+
+    run_dir: Path | None
+    steps: int
+    wall_time: float  # seconds of the whole training loop (recorder and test stage included)
+    train_env: str
+    recorder: InformationPlaneRecorder | None
+    test_stage: TestStageRecorder | None
+    figures: list[Path] = field(default_factory=list)
+    trainer: Any = None
+
+    @property
+    def rows(self) -> list[dict[str, Any]]:
+        return self.recorder.rows if self.recorder is not None else []
+
+
+def train_env_for(env: str, twin: bool = True) -> str:
+    """The env id training runs on: the batched twin for CartPole-v1 when ``twin`` (see the module doc)."""
+    return "reciperl/CartPole-v1" if twin and env in CARTPOLE_IDS else env
+
+
+def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFAULT_RECIPE, env: str = "CartPole-v1",
+                  runs_dir: str | Path | None = "runs", name: str | None = None, overrides: list[str] | None = None,
+                  test_stage: bool = True, probe: int = 512, estimator: str = "mixed", zscore: bool = True,
+                  critic: bool = False, k: int = 3, null: int = 16, reference: str | None = "auto",
+                  record: bool = True, figures: bool = True, twin: bool = False, progress: bool = False,
+                  trajectory_stages: int | None = 20) -> InfoPlaneResult:
+    """Train with the Information Plane recorder and the test stage; write the run directory.
+
+    Args:
+        steps: environment steps (None: the recipe's ``train.total_steps``); 1e5 = 49 updates,
+            490 epochs, 15,680 optimiser steps with ``infoplane-ppo``.
+        recipe, env, seed, overrides: as ``reciperl train``.
+        runs_dir, name: where the run directory goes (``runs_dir=None``: nothing written).
+        test_stage: run the 100 Fibonacci-seed episodes before every collection.
+        probe: probe-set size (test-stage states; 0: no probe).
+        estimator, zscore, k, null, critic, reference: the recorder's options
+            (:class:`~reciperl.analysis.recorder.InformationPlaneRecorder`); ``reference``: "auto" (LQR
+            on CartPole), an expert name (``reciperl imitate --expert``), or None.
+        record: False trains the same run without the recorder (the overhead baseline).
+        twin: train CartPole-v1 on the batched twin ``reciperl/CartPole-v1`` (see the module doc).
+        trajectory_stages: test stages whose full trajectories are kept (None: all).
+    """
+    from reciperl.io.rundir import create_run_dir, default_name
+    from reciperl.learn.runner import Trainer
+    from reciperl.recipe.overrides import apply_overrides, save_yaml
+    from reciperl.recipe.registry import load_recipe
+
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+    if probe < 0:
+        raise ValueError(f"--probe must be >= 0, got {probe}")
+    r = load_recipe(recipe, overrides or [])
+    if steps is not None:
+        r = apply_overrides(r, {"train.total_steps": int(steps)})
+    train_env = train_env_for(env, twin)
+    run_dir = None
+    if runs_dir is not None:
+        run_dir = create_run_dir(name or default_name(f"infoplane_{r.name}", env, seed), runs_dir)
+        save_yaml(r, run_dir / "recipe.yaml")
+    callbacks: list[Any] = []
+    ts = rec = None
+    if test_stage:
+        ts = TestStageRecorder(TestStage(env if env in CARTPOLE_IDS else train_env, seed=seed), trajectory_stages=trajectory_stages)
+        callbacks.append(ts)
+    if record:
+        ref: Any = reference
+        rec = InformationPlaneRecorder(reference=ref, estimator=estimator, k=k, zscore=zscore, critic=critic, null=null,
+                                       probe=probe or None, test_stage=ts, seed=seed,
+                                       path=run_dir / "infoplane.csv" if run_dir is not None else None)
+        callbacks.append(rec)
+    try:
+        trainer = Trainer(r, train_env, seed=seed, run_dir=run_dir, progress=progress, env_id=train_env, callbacks=callbacks)
+    except Exception:
+        if run_dir is not None:
+            import shutil
+
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    t0 = time.perf_counter()
+    out = trainer.learn()
+    wall = time.perf_counter() - t0
+    trainer.close_logger()
+    trainer.env.close()
+    res = InfoPlaneResult(run_dir, out["global_step"], wall, train_env, rec, ts, trainer=trainer)
+    if run_dir is not None:
+        if ts is not None:
+            ts.save(run_dir / "test_stage.npz")
+        info = {"recipe": r.name, "env": env, "train_env": train_env, "seed": seed, "steps": res.steps,
+                "wall_time_s": wall, "test_stage_s": ts.seconds if ts is not None else 0.0,
+                "test_stage_episodes": ts.stage.episodes if ts is not None and ts.stage is not None else 0}
+        if rec is not None:
+            meta = rec.meta()
+            meta.update(info)
+            (run_dir / "infoplane.json").write_text(json.dumps(meta, indent=2))
+            if figures and rec.rows:
+                from reciperl.analysis.figures import make_figures
+
+                res.figures = make_figures(run_dir, title=f"{r.name}, {env}, seed {seed}, {res.steps:,} steps")
+        else:
+            (run_dir / "infoplane.json").write_text(json.dumps(info, indent=2))
+    return res
+
+
+__all__ = ["DEFAULT_RECIPE", "InfoPlaneResult", "run_infoplane", "train_env_for"]

@@ -1,0 +1,387 @@
+"""The test stage of the Information Plane protocol: 100 episodes from fixed Fibonacci seeds.
+
+"Analysis of the Information Plane for Deep Reinforcement Learning Using Proximal Policy
+Optimization" evaluates the policy before every collection on 100 episodes whose seeds are the
+Fibonacci numbers 1, 2, 3, 5, 8, ... (the 100th, 573147844013817084101, exceeds 2^64), and records
+the states visited, the action distributions and their entropies. Fixed seeds make the stages
+comparable: every stage starts from the same 100 initial states.
+
+On CartPole (``CartPole-v1`` or its batched twin ``reciperl/CartPole-v1``) the 100 episodes run at
+once on the twin (:class:`~reciperl.envs.native.cartpole.BatchedCartPole`), each env reset exactly as
+Gymnasium's ``env.reset(seed=s)`` resets it (``reset(seed=[...])``; tests check the states and whole
+episodes against Gymnasium). Any other Gymnasium id runs in a ``gymnasium.vector.SyncVectorEnv``
+seeded with the same list (slower, but the same draws by construction).
+
+Nothing here touches a random stream of training: actions are the policy's mode or samples from the
+stage's own generator, re-seeded at every stage (so successive stages use common random numbers and
+differ only by the policy), and the envs are fresh copies with their own generators.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from reciperl.learn.callbacks import Callback
+
+if TYPE_CHECKING:  # pragma: no cover
+    from reciperl.learn.runner import Runner
+    from reciperl.nn.actor_critic import ActorCritic
+
+#: the env ids the batched twin runs (Gymnasium's CartPole-v1 and the twin itself)
+CARTPOLE_IDS = ("CartPole-v1", "reciperl/CartPole-v1")
+
+
+def fibonacci_seeds(n: int = 100) -> list[int]:
+    """The first ``n`` distinct Fibonacci numbers from 1: 1, 2, 3, 5, 8, ... (Python ints, any size)."""
+    if n < 0:
+        raise ValueError(f"n must be >= 0, got {n}")
+    out: list[int] = []
+    a, b = 1, 2
+    while len(out) < n:
+        out.append(a)
+        a, b = b, a + b
+    return out
+
+
+@dataclass
+class TestStageResult:
+    """One test stage: ``E`` episodes, padded to the longest (``T`` steps).
+
+    ``states[e, t]`` is the observation the action of step t was chosen on (NaN after the episode
+    ended); ``probs`` the action probabilities (discrete actions) or the distribution parameters
+    (continuous ones) at that state, ``entropies`` the policy's entropy there. Both are None for a
+    plain policy (a reference controller) that has no distribution.
+    """
+
+    __test__ = False  # not a pytest class
+
+    seeds: list[int]
+    returns: np.ndarray  # [E] float64
+    lengths: np.ndarray  # [E] int64
+    states: np.ndarray  # [E, T, D] float32
+    actions: np.ndarray  # [E, T] int64 (-1 after the end) or [E, T, A] float32 (NaN after the end)
+    probs: np.ndarray | None = None  # [E, T, A] float32
+    entropies: np.ndarray | None = None  # [E, T] float32
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def mean_return(self) -> float:
+        return float(self.returns.mean())
+
+    def episode_entropy(self) -> np.ndarray:
+        """Mean entropy over each episode's steps ``[E]`` (NaN without a distribution)."""
+        if self.entropies is None:
+            return np.full(len(self.seeds), np.nan)
+        with np.errstate(invalid="ignore"):
+            return np.nanmean(self.entropies, axis=1)
+
+    def visited_states(self) -> np.ndarray:
+        """Every visited state ``[sum(lengths), D]``, episode by episode."""
+        return np.concatenate([self.states[e, : int(n)] for e, n in enumerate(self.lengths)], 0)
+
+
+class TestStage:
+    """Runs the test episodes of a policy (see the module doc).
+
+    Args:
+        env: a Gymnasium id; the CartPole ids run batched on the twin.
+        episodes: how many episodes (seeds ``fibonacci_seeds(episodes)`` unless ``seeds`` is given).
+        seeds: explicit seeds, one per episode (non-negative integers of any size).
+        deterministic: act by the distribution's mode instead of sampling.
+        seed: the seed of the stage's own action-sampling generator (re-seeded at every run).
+        max_steps: the episode cap (default: the env's time limit, 500 on CartPole; 1000 if it has none).
+        options: keyword arguments of ``gymnasium.make`` for a non-CartPole id.
+    """
+
+    __test__ = False  # not a pytest class
+
+    def __init__(self, env: str = "CartPole-v1", episodes: int = 100, seeds: list[int] | None = None,
+                 deterministic: bool = False, seed: int = 0, max_steps: int | None = None,
+                 options: dict[str, Any] | None = None) -> None:
+        if not isinstance(env, str):
+            raise TypeError(f"the test stage needs a Gymnasium id, got {env!r}")
+        self.env_id = env
+        self.seeds = list(seeds) if seeds is not None else fibonacci_seeds(episodes)
+        if not self.seeds:
+            raise ValueError("the test stage needs at least one episode")
+        self.deterministic, self.seed = deterministic, seed
+        self.options = dict(options or {})
+        self.twin = env in CARTPOLE_IDS and not self.options
+        self.max_steps = max_steps
+        self.generator = torch.Generator()
+
+    @property
+    def episodes(self) -> int:
+        return len(self.seeds)
+
+    # ------------------------------------------------------------------ envs
+    def _twin(self) -> tuple[Any, int]:
+        if getattr(self, "_twin_env", None) is None:
+            self._twin_env = _TwinEpisodes(self.seeds)  # the reset states are the same at every stage
+        return self._twin_env, self.max_steps or 500
+
+    def _gym(self) -> tuple[Any, int]:
+        import gymnasium as gym
+
+        import reciperl  # noqa: F401  (registers the native ids)
+
+        envs = gym.vector.SyncVectorEnv([lambda: gym.make(self.env_id, **self.options) for _ in self.seeds])
+        spec_cap = getattr(envs.envs[0].spec, "max_episode_steps", None)
+        return envs, self.max_steps or spec_cap or 1000
+
+    # ------------------------------------------------------------------ one stage
+    @torch.no_grad()
+    def run(self, model: "ActorCritic | None" = None, policy: Callable[[Tensor], Tensor] | None = None) -> TestStageResult:
+        """Run the episodes with ``model`` (an ActorCritic: distribution recorded) or ``policy``
+        (observations ``[B, D]`` → actions ``[B]``, e.g. :class:`~reciperl.experts.lqr.CartPoleLQR`)."""
+        if (model is None) == (policy is None):
+            raise ValueError("give exactly one of model= or policy=")
+        self.generator.manual_seed(self.seed)
+        env, cap = self._twin() if self.twin else self._gym()
+        try:
+            if self.twin:
+                obs = env.reset()
+            else:
+                obs = torch.as_tensor(env.reset(seed=self.seeds)[0], dtype=torch.float32)
+            device = next(model.parameters()).device if model is not None else torch.device("cpu")
+            states, actions, rewards, dones = [], [], [], []
+            discrete = model.dist.discrete if model is not None else None
+            for t in range(cap):
+                o = obs.to(device=device, dtype=torch.float32)
+                if model is not None:
+                    params = model.dist_params(o)
+                    a = model.dist.mode(params) if self.deterministic else model.dist.sample(params, self._gen(device))
+                else:
+                    a = policy(o)  # type: ignore[misc]
+                    discrete = not torch.is_floating_point(a)
+                a = a.cpu()
+                states.append(o.cpu())
+                actions.append(a)
+                if self.twin:
+                    obs, rew, term, trunc, _ = env.step(a)
+                    done = term | trunc
+                else:
+                    act = a.numpy()
+                    space = env.single_action_space
+                    if hasattr(space, "low") and not discrete:
+                        act = np.clip(act, space.low, space.high)
+                    o_np, r_np, te, tr, _ = env.step(act)
+                    obs = torch.as_tensor(o_np, dtype=torch.float32)
+                    rew, done = torch.as_tensor(r_np), torch.as_tensor(te | tr)
+                rewards.append(rew)
+                dones.append(done)
+                # every env has finished once: stop (checked every 8 steps, a sync each time)
+                if t % 8 == 7 and bool(torch.stack(dones).any(0).all()):
+                    break
+        finally:
+            env.close()
+        done_t = torch.stack(dones, 1)  # [E, T]
+        T = done_t.shape[1]
+        ended = done_t.any(1)
+        first = torch.where(ended, done_t.float().argmax(1), T - 1)  # the step each first episode ended on
+        lengths = first + 1
+        valid = torch.arange(T)[None, :] < lengths[:, None]  # [E, T]
+        cut = int(lengths.max())
+        valid = valid[:, :cut]
+        R = torch.stack(rewards, 1)[:, :cut].to(torch.float64)
+        returns = torch.where(valid, R, 0.0).sum(1)
+        S = torch.stack(states, 1)[:, :cut]  # [E, T, D]
+        A = torch.stack(actions, 1)[:, :cut]
+        vmask = valid.reshape(valid.shape + (1,) * (A.dim() - 2))
+        A = torch.where(vmask, A.long(), -1) if discrete else torch.where(vmask, A.float(), torch.nan)
+        P = H = None
+        if model is not None:  # the distribution at every visited state, in one batched forward
+            params = model.dist_params(S.reshape(-1, S.shape[-1]).to(device)).reshape(S.shape[0], cut, -1)
+            H = torch.where(valid, model.dist.entropy(params).float().cpu(), torch.nan).numpy()
+            P = (torch.softmax(params, -1) if model.dist.discrete else params).float().cpu()
+            P = torch.where(valid[..., None], P, torch.nan).numpy()
+        S = torch.where(valid[..., None], S.float(), torch.nan)
+        return TestStageResult(self.seeds, returns.numpy(), lengths.numpy(), S.numpy(), A.numpy(), P, H)
+
+    def _gen(self, device: torch.device) -> torch.Generator:
+        if device.type == self.generator.device.type:
+            return self.generator
+        if getattr(self, "_dev_gen", None) is None or self._dev_gen.device.type != device.type:
+            self._dev_gen = torch.Generator(device=device)
+        self._dev_gen.manual_seed(self.seed)
+        return self._dev_gen
+
+
+class _TwinEpisodes:
+    """The test episodes on the twin's physics without its auto-reset bookkeeping (the stage needs
+    only each env's first episode): the reset states of ``BatchedCartPole.reset(seed=[...])``, then
+    :func:`~reciperl.envs.native.cartpole.dynamics` and Gymnasium's termination, as the twin steps.
+    An env that has terminated stays frozen."""
+
+    def __init__(self, seeds: list[int]) -> None:
+        from reciperl.envs.native.cartpole import CartPoleParams, gymnasium_reset_states
+
+        self.params = CartPoleParams()
+        self.start = torch.as_tensor(gymnasium_reset_states(seeds, self.params))
+
+    def reset(self) -> Tensor:
+        self.state = self.start.clone()
+        self.alive = torch.ones(self.state.shape[0], dtype=torch.bool)
+        self.t = 0
+        return self.state.to(torch.float32)
+
+    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict]:
+        from reciperl.envs.native.cartpole import dynamics
+
+        p = self.params
+        new = dynamics(self.state, actions.reshape(-1), p)
+        x, theta = new[:, 0], new[:, 2]
+        term = (x < -p.x_threshold) | (x > p.x_threshold) | (theta < -p.theta_threshold) | (theta > p.theta_threshold)
+        self.t += 1
+        trunc = torch.full_like(term, p.max_episode_steps is not None and self.t >= p.max_episode_steps)
+        self.state = torch.where(self.alive[:, None], new, self.state)
+        self.alive = self.alive & ~term
+        return self.state.to(torch.float32), torch.ones(term.shape[0]), term, trunc, {}
+
+    def close(self) -> None:
+        pass
+
+
+def probe_states(stage: TestStage, n: int, model: "ActorCritic | None" = None,
+                 reference: Callable[[Tensor], Tensor] | None = None, seed: int = 0) -> Tensor:
+    """A fixed probe set of ``n`` test-stage states (float32 ``[n, D]``).
+
+    Half comes from the test episodes of ``model`` (the initial policy: the states an untrained
+    policy reaches), half from those of ``reference`` (a controller that balances: the states a
+    good policy keeps visiting); all from ``model`` without a reference. Subsampled without
+    replacement by a generator seeded ``seed`` (never the global one); fewer than ``n`` states when
+    the episodes visit fewer.
+    """
+    if n <= 0:
+        raise ValueError(f"the probe needs n > 0 states, got {n}")
+    sources = []
+    if model is not None:
+        sources.append(stage.run(model=model).visited_states())
+    if reference is not None:
+        sources.append(stage.run(policy=reference).visited_states())
+    if not sources:
+        raise ValueError("probe_states needs a model or a reference policy")
+    g = torch.Generator()
+    g.manual_seed(seed)
+    want = [n // len(sources) + (1 if i < n % len(sources) else 0) for i in range(len(sources))]
+    take = [min(w, len(s)) for w, s in zip(want, sources)]
+    for i, s in enumerate(sources):  # a source with too few states: the others make up the difference
+        extra = min(n - sum(take), len(s) - take[i])
+        take[i] += max(0, extra)
+    picked = [s[torch.randperm(len(s), generator=g)[:t].sort().values.numpy()] for t, s in zip(take, sources)]
+    return torch.as_tensor(np.concatenate(picked, 0), dtype=torch.float32)
+
+
+class TestStageRecorder(Callback):
+    """The test stage as a callback: before every collection (and once after training), with the
+    current policy; per-episode returns, lengths and mean entropies of every stage, and the full
+    trajectories (states, action probabilities, entropies, actions) of ``trajectory_stages`` evenly
+    spaced stages (first and last included; all of them when there are no more).
+
+    Args:
+        stage: the :class:`TestStage` (default: built from the runner's env id at training start).
+        trajectory_stages: how many stages keep their trajectories (0: none; None: all).
+        final: also run a stage after the last update.
+    """
+
+    __test__ = False  # not a pytest class
+
+    def __init__(self, stage: TestStage | None = None, trajectory_stages: int | None = 20, final: bool = True) -> None:
+        self.stage = stage
+        self.trajectory_stages = trajectory_stages
+        self.final = final
+        self.summaries: list[dict[str, Any]] = []
+        self.trajectories: list[tuple[int, TestStageResult]] = []
+        self._keep: set[int] | None = None
+        self.last: TestStageResult | None = None
+        self.seconds = 0.0
+
+    def on_training_start(self, runner: "Runner") -> None:
+        if self.stage is None:
+            self.stage = TestStage(runner.env_id)
+        planned = max(0, runner.num_iterations - runner.iteration) + (1 if self.final else 0)
+        if self.trajectory_stages is None or planned <= self.trajectory_stages:
+            self._keep = None
+        else:
+            self._keep = {int(i) for i in np.unique(np.linspace(0, planned - 1, max(1, self.trajectory_stages)).round())}
+
+    def on_rollout_start(self, runner: "Runner") -> None:
+        self._run(runner, after_training=False)
+
+    def on_training_end(self, runner: "Runner") -> None:
+        if self.final:
+            self._run(runner, after_training=True)
+
+    def _run(self, runner: "Runner", after_training: bool) -> None:
+        import time
+
+        if self.stage is None:
+            self.stage = TestStage(runner.env_id)
+        t0 = time.perf_counter()
+        res = self.stage.run(model=runner.model)
+        self.seconds += time.perf_counter() - t0
+        i = len(self.summaries)
+        self.summaries.append({"stage": i, "iteration": runner.iteration, "global_step": runner.global_step,
+                               "after_training": after_training, "returns": res.returns, "lengths": res.lengths,
+                               "entropy": res.episode_entropy()})
+        if self.trajectory_stages != 0 and (self._keep is None or i in self._keep):
+            self.trajectories.append((i, res))
+        self.last = res
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Everything recorded as arrays (what :meth:`save` writes)."""
+        if not self.summaries:
+            return {}
+        stage = self.stage
+        out: dict[str, np.ndarray] = {
+            "seeds": np.array([str(s) for s in stage.seeds]),  # strings: the largest exceed int64
+            "stage_iteration": np.array([s["iteration"] for s in self.summaries], dtype=np.int64),
+            "stage_global_step": np.array([s["global_step"] for s in self.summaries], dtype=np.int64),
+            "stage_after_training": np.array([s["after_training"] for s in self.summaries]),
+            "returns": np.stack([s["returns"] for s in self.summaries]),
+            "lengths": np.stack([s["lengths"] for s in self.summaries]),
+            "mean_entropy": np.stack([s["entropy"] for s in self.summaries]).astype(np.float32),
+        }
+        if self.trajectories:
+            T = max(r.states.shape[1] for _, r in self.trajectories)
+
+            def pad(a: np.ndarray | None, fill: float) -> np.ndarray:
+                assert a is not None
+                w = [(0, 0)] * a.ndim
+                w[1] = (0, T - a.shape[1])
+                return np.pad(a, w, constant_values=fill)
+
+            out["trajectory_stage"] = np.array([i for i, _ in self.trajectories], dtype=np.int64)
+            out["states"] = np.stack([pad(r.states, np.nan) for _, r in self.trajectories])
+            first = self.trajectories[0][1]
+            out["actions"] = np.stack([pad(r.actions, -1 if r.actions.dtype.kind == "i" else np.nan) for _, r in self.trajectories])
+            if first.probs is not None:
+                out["probs"] = np.stack([pad(r.probs, np.nan) for _, r in self.trajectories])
+                out["entropies"] = np.stack([pad(r.entropies, np.nan) for _, r in self.trajectories])
+        return out
+
+    def save(self, path: str | Path) -> Path:
+        """Write :meth:`arrays` as a compressed ``.npz``."""
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(path, **self.arrays())
+        return path
+
+
+def load_test_stage(path: str | Path) -> dict[str, np.ndarray]:
+    """The arrays of a saved test stage (seeds back as Python ints)."""
+    with np.load(path, allow_pickle=False) as z:
+        out = {k: z[k] for k in z.files}
+    if "seeds" in out:
+        out["seeds"] = [int(s) for s in out["seeds"]]  # type: ignore[assignment]
+    return out
+
+
+__all__ = ["CARTPOLE_IDS", "TestStage", "TestStageRecorder", "TestStageResult", "fibonacci_seeds",
+           "load_test_stage", "probe_states"]
