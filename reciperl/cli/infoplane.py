@@ -1,0 +1,67 @@
+"""``reciperl infoplane``: the Information Plane protocol of "Analysis of the Information Plane for Deep
+Reinforcement Learning Using Proximal Policy Optimization" as one command (see
+:mod:`reciperl.analysis.infoplane`)."""
+
+from __future__ import annotations
+
+import argparse
+
+from reciperl.cli.common import progress, summary
+
+
+def cmd_infoplane(a: argparse.Namespace) -> int:
+    from reciperl.analysis.infoplane import run_infoplane
+
+    res = run_infoplane(steps=a.steps, seed=a.seed, recipe=a.recipe, env=a.env, runs_dir=a.runs_dir, name=a.name,
+                        overrides=a.set, test_stage=not a.no_test_stage, probe=a.probe, estimator=a.estimator,
+                        zscore=not a.no_zscore, critic=a.critic, k=a.k, reference=None if a.reference == "none" else a.reference,
+                        figures=not a.no_figures, twin=a.twin, progress=progress(a))
+    rec, ts = res.recorder, res.test_stage
+    rows = [("run", str(res.run_dir) if res.run_dir else "-"),
+            ("trained on", res.train_env + (" (the batched twin of CartPole-v1)" if res.train_env != a.env else "")),
+            ("steps", f"{res.steps:,}"),
+            ("wall time", f"{res.wall_time:.1f} s")]
+    if rec is not None:
+        m = rec.meta()
+        rows += [("epochs (rows)", f"{len(rec.rows):,}"),
+                 ("optimiser steps measured", f"{m['optimizer_steps_measured']:,}"),
+                 ("recorder", f"{m['recorder_seconds']:.1f} s ({m['ms_per_step']:.2f} ms/step, probe {m['probe_seconds']:.1f} s)"),
+                 ("estimator", f"{m['estimator']} (labels: {m['label_estimator'] or 'none'}), k={m['k']}, "
+                               f"{'z-scored' if m['zscore'] else 'raw scale'}")]
+    if ts is not None and ts.summaries:
+        last = ts.summaries[-1]
+        rows += [("test stage", f"{len(ts.summaries)} stages x {ts.stage.episodes} episodes, {ts.seconds:.1f} s"),
+                 ("final test return", f"{float(last['returns'].mean()):.1f}")]
+    if res.figures:
+        rows.append(("figures", str(res.figures[0].parent)))
+    print(summary("information plane run finished", rows))
+    return 0
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``infoplane`` on ``sub``."""
+    p = sub.add_parser("infoplane", help="train with the Information Plane recorder and the Fibonacci-seed test stage")
+    p.add_argument("--recipe", default="infoplane-ppo", help="preset name or YAML file (default: infoplane-ppo, the paper's Table II)")
+    p.add_argument("--env", default="CartPole-v1", help="Gymnasium id (default CartPole-v1, as in the paper)")
+    p.add_argument("--steps", type=int, default=100_000, help="environment steps (default 100000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--name", default=None, help="run name under --runs-dir")
+    p.add_argument("--runs-dir", default="runs")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe key")
+    p.add_argument("--estimator", choices=("mixed", "ksg", "binning"), default="mixed",
+                   help="mixed: KSG, and Ross's estimator for the discrete label (default); ksg: KSG on every pair "
+                        "(the paper's NPEET); binning: Shwartz-Ziv & Tishby")
+    p.add_argument("--no-zscore", action="store_true", help="KSG on the raw scale (no per-dimension z-scoring)")
+    p.add_argument("--probe", type=int, default=512, help="probe-set size in test-stage states, measured once per update (0: none)")
+    p.add_argument("--no-test-stage", action="store_true", help="skip the 100-episode test stage before each collection")
+    p.add_argument("--k", type=int, default=3, help="KSG neighbours")
+    p.add_argument("--critic", action="store_true", help="also measure the critic's layers")
+    p.add_argument("--reference", default="auto", help="labels Y: auto (LQR on CartPole), an expert name, or none")
+    p.add_argument("--twin", action="store_true", help="train CartPole-v1 on its batched twin reciperl/CartPole-v1 (slower with "
+                   "one env; the test stage always runs on the twin)")
+    p.add_argument("--no-figures", action="store_true")
+    p.add_argument("--no-progress", action="store_true")
+    p.set_defaults(func=cmd_infoplane)
+
+
+__all__ = ["add_parser", "cmd_infoplane"]
