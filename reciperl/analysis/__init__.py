@@ -14,6 +14,9 @@ reference labels Y, measured on every minibatch.
 * :class:`MIEstimate`, :class:`BinnedEstimate`: the value with N, k, the saturation ceiling, a
   shuffle-test interval and flags, because each estimator has artefacts that a bare number hides.
 
+* :class:`InformationPlaneRecorder` (a callback on every optimiser step), :class:`TestStage` (the
+  Fibonacci-seed test episodes), :mod:`.infoplane` (``reciperl infoplane``), :mod:`.figures`.
+
 Not to be confused with :mod:`reciperl.experiments.analysis` (study analyses of ingredient impact).
 """
 
@@ -26,8 +29,16 @@ from reciperl.analysis.binning import (
 from reciperl.analysis.estimate import DegenerateInputWarning, MIEstimate
 from reciperl.analysis.ksg import conditional_mi, entropy, mi, mi_pairs
 from reciperl.analysis.mixed import entropy_discrete, mi_mixed
+from reciperl.analysis.recorder import InformationPlaneRecorder, information_pairs
+from reciperl.analysis.test_stage import TestStage, TestStageRecorder, fibonacci_seeds, probe_states
 
 __all__ = [
+    "InformationPlaneRecorder",
+    "TestStage",
+    "TestStageRecorder",
+    "fibonacci_seeds",
+    "information_pairs",
+    "probe_states",
     "BinnedEstimate",
     "DegenerateInputWarning",
     "MIEstimate",
