@@ -288,12 +288,11 @@ class ImitationRun(SignalGuard):
     def save(self) -> Path:
         """Write the dataset, then the checkpoint (a resume trusts the checkpoint's round count)."""
         assert self.run_dir is not None
-        self._critical += 1
-        try:
+        def write() -> Path:
             self.dataset.save(self.run_dir / DATASET_FILE)
-            out = save_checkpoint(self.state_dict(), checkpoint_path(self.run_dir))
-        finally:
-            self._critical -= 1
+            return save_checkpoint(self.state_dict(), checkpoint_path(self.run_dir))
+
+        out = self._guarded(write)
         self._raise_pending()
         return out
 

@@ -57,6 +57,14 @@ class SignalGuard:
                 signal.signal(sig, h)
         return restore
 
+    def _guarded(self, write: Callable[[], Any]) -> Any:
+        """Run ``write`` (a checkpoint or snapshot) with signals held until it is complete."""
+        self._critical += 1
+        try:
+            return write()
+        finally:
+            self._critical -= 1
+
     def _raise_pending(self) -> None:
         if self._pending_signal is not None and not self._critical:
             signum, self._pending_signal = self._pending_signal, None

@@ -749,11 +749,7 @@ class SelfPlayRunner(SignalGuard):
             if self.run_dir is None:
                 raise ValueError("no run directory: pass a path to save()")
             path = checkpoint_path(self.run_dir)
-        self._critical += 1
-        try:
-            out = save_checkpoint(self.state_dict(), path)
-        finally:
-            self._critical -= 1
+        out = self._guarded(lambda: save_checkpoint(self.state_dict(), path))
         self.callbacks.on_checkpoint(self, out)  # type: ignore[arg-type]
         self._raise_pending()
         return out

@@ -5,7 +5,6 @@ from __future__ import annotations
 import math
 import sys
 import warnings
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -18,14 +17,6 @@ from reciperl.analysis.ksg import _pick_method, knn_counts
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    # As the training runs do (train.torch_threads = 1): on a shared 2-core machine, multi-threaded
-    # small ops stall on busy cores and these tests would take seconds instead of tenths.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 try:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -21,14 +20,6 @@ from reciperl.analysis import (
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    # As the training runs do (train.torch_threads = 1): on a shared 2-core machine, multi-threaded
-    # small ops stall on busy cores and these tests would take seconds instead of tenths.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def layer_and_label(n: int, seed: int, rank: int = 4) -> tuple[torch.Tensor, torch.Tensor]:
