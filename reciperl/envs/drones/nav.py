@@ -170,7 +170,7 @@ from reciperl.envs.drones.raycast import (
 )
 
 
-OBSERVATIONS = ("thesis", "compact")
+OBSERVATIONS = ("thesis", "compact", "thesis_goal")
 TERRAINS = ("per_episode", "fixed")
 LIDAR_CULLS = ("exact", "nearest")
 
@@ -258,6 +258,10 @@ BASE_LAYOUTS: dict[str, tuple[tuple[str, int], ...]] = {
     "thesis": (("position", 3), ("quaternion", 4), ("target", 3), ("lin_vel_w", 3), ("ang_vel_w", 3),
                ("projected_gravity", 3)),
     "compact": (("lin_vel_b", 3), ("ang_vel_b", 3), ("projected_gravity", 3), ("goal_b", 3), ("position", 3)),
+    # eq. 4.2 plus the goal in the body frame R(q)ᵀ(goal − p): a documented departure from the thesis
+    # (with eq. 4.2 alone the policy never left the start in 1e7 steps; BENCHMARKS.md, spike navigation)
+    "thesis_goal": (("position", 3), ("quaternion", 4), ("target", 3), ("lin_vel_w", 3), ("ang_vel_w", 3),
+                    ("projected_gravity", 3), ("goal_b", 3)),
 }
 BASE_DIMS = {k: sum(d for _, d in v) for k, v in BASE_LAYOUTS.items()}  # thesis 19, compact 15
 BASE = BASE_DIMS["thesis"]  # the default base's size (``BatchedNav.base_dim`` is the env's own)
@@ -517,7 +521,7 @@ class BatchedNav:
         """The base observation ``[N, base_dim]`` (``NavConfig.observation``) and ``R(q)`` component-major ``[3, 3, N]``.
 
         ``"thesis"`` (eq. 4.2): ``p``, ``q``, the target, ``v`` (world), ``R(q) ω_b`` (world), ``R(q)ᵀ(0, 0, −1)``;
-        ``"compact"``: ``body_observation(append_pos=True)``.
+        ``"compact"``: ``body_observation(append_pos=True)``; ``"thesis_goal"``: the thesis's plus ``R(q)ᵀ(goal − p)``.
         """
         if self.cfg.observation == "compact":
             return body_observation(s, goal, append_pos=True, return_rot=True)
@@ -525,6 +529,9 @@ class BatchedNav:
         w = s.ang_vel.t()  # body frame [3, N]
         ang_w = w[0] * rot[:, 0] + w[1] * rot[:, 1] + w[2] * rot[:, 2]  # R ω: the columns of R weighted by ω_b
         rows = (s.pos.t(), s.quat.t(), goal.t(), s.lin_vel.t(), ang_w, -rot[2])  # g_b = R(q)ᵀ(0, 0, −1) = −R[2, :]
+        if self.cfg.observation == "thesis_goal":
+            d = (goal - s.pos).t()  # [3, N]
+            rows = rows + (d[0] * rot[0] + d[1] * rot[1] + d[2] * rot[2],)  # R(q)ᵀ d: rows of R weighted by d
         return torch.cat(rows).t().contiguous(), rot
 
     def _observe(self, s: QuadrotorState, goal: Tensor, spike_xy: Tensor, spike_r: Tensor,

@@ -200,3 +200,18 @@ def test_terrain_only_lidar_sees_no_ceiling_and_no_target():
     env.state.pos[:, 2] = 1.95  # just under the ceiling: a ceiling plane would light every up ray
     env.goal = env.state.pos + torch.tensor([0.5, 0.0, 0.0])  # the target next to every drone
     assert torch.equal(env.lidar_distances(), _terrain_reference(env))
+
+
+def test_thesis_goal_observation_adds_the_body_frame_goal_of_the_compact_one():
+    from reciperl.envs.drones.nav import BatchedNav, NavConfig
+
+    a = BatchedNav(4, obs="lidar", config=NavConfig(observation="thesis_goal"))
+    b = BatchedNav(4, obs="lidar", config=NavConfig(observation="compact"))
+    t = BatchedNav(4, obs="lidar", config=NavConfig(observation="thesis"))
+    oa, ob, ot = a.reset(seed=2), b.reset(seed=2), t.reset(seed=2)
+    act = torch.randn(20, 4, 4, generator=torch.Generator().manual_seed(0)).clamp(-1, 1)
+    for k in range(20):
+        oa, ob, ot = a.step(act[k])[0], b.step(act[k])[0], t.step(act[k])[0]
+    assert oa.shape[1] == ot.shape[1] + 3
+    assert torch.equal(oa[:, :19], ot[:, :19])  # eq. 4.2's block unchanged
+    assert torch.allclose(oa[:, a.obs_layout["goal_b"]], ob[:, b.obs_layout["goal_b"]], atol=1e-6)
