@@ -8,6 +8,7 @@ written) a signal waits and is raised by ``_raise_pending()`` once the write is 
 
 from __future__ import annotations
 
+import copy
 import signal
 import threading
 from typing import Any, Callable
@@ -64,6 +65,11 @@ class SignalGuard:
             return write()
         finally:
             self._critical -= 1
+
+    def _take_snapshot(self) -> None:
+        """Keep an in-memory copy of ``state_dict()``: what an interruption writes (the last completed unit)."""
+        self._snapshot = self._guarded(lambda: copy.deepcopy(self.state_dict()))  # type: ignore[attr-defined]
+        self._raise_pending()
 
     def _raise_pending(self) -> None:
         if self._pending_signal is not None and not self._critical:

@@ -17,7 +17,6 @@ resuming it to N steps equals an uninterrupted N-step run bit for bit, wherever 
 
 from __future__ import annotations
 
-import copy
 import math
 import random
 
@@ -254,11 +253,7 @@ class Runner(SignalGuard):
             self.callbacks.on_training_end(self)
         except BaseException as e:
             if keep and self._snapshot is not None:
-                self._critical += 1
-                try:
-                    path = save_checkpoint(self._snapshot, checkpoint_path(self.run_dir))
-                finally:
-                    self._critical -= 1
+                path = self._guarded(lambda: save_checkpoint(self._snapshot, checkpoint_path(self.run_dir)))
                 if isinstance(e, KeyboardInterrupt):
                     e.run_dir = self.run_dir  # type: ignore[attr-defined]  # the CLI names the run to resume
                 self.callbacks.on_checkpoint(self, path)
@@ -269,14 +264,6 @@ class Runner(SignalGuard):
             if lock is not None:
                 lock.release()
         return {"global_step": self.global_step, "iterations": self.iteration, "wall_time": self.wall_time}
-
-    def _take_snapshot(self) -> None:
-        self._critical += 1
-        try:
-            self._snapshot = copy.deepcopy(self.state_dict())
-        finally:
-            self._critical -= 1
-        self._raise_pending()
 
     def _close_own(self) -> None:
         for cb in self.own_callbacks:

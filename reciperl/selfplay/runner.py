@@ -66,7 +66,6 @@ it as ``checkpoints/last.pt``; :meth:`SelfPlayRunner.from_checkpoint` continues 
 
 from __future__ import annotations
 
-import copy
 import json
 import math
 import shutil
@@ -618,11 +617,7 @@ class SelfPlayRunner(SignalGuard):
             self.callbacks.on_training_end(self)  # type: ignore[arg-type]
         except BaseException as e:
             if keep and self._snapshot is not None:
-                self._critical += 1
-                try:
-                    path = save_checkpoint(self._snapshot, checkpoint_path(self.run_dir))
-                finally:
-                    self._critical -= 1
+                path = self._guarded(lambda: save_checkpoint(self._snapshot, checkpoint_path(self.run_dir)))
                 if isinstance(e, KeyboardInterrupt):
                     e.run_dir = self.run_dir  # type: ignore[attr-defined]
                 self.callbacks.on_checkpoint(self, path)  # type: ignore[arg-type]
@@ -673,14 +668,6 @@ class SelfPlayRunner(SignalGuard):
         self._loggers = {}
 
     # ------------------------------------------------------------------ checkpoints
-    def _take_snapshot(self) -> None:
-        self._critical += 1
-        try:
-            self._snapshot = copy.deepcopy(self.state_dict())
-        finally:
-            self._critical -= 1
-        self._raise_pending()
-
     def state_dict(self) -> dict[str, Any]:
         """The whole training state: recipe, both learners, pool state, chunk log, RNG streams, env, counters."""
         from reciperl.policies import policy_spec

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import partial
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 import torch
 import torch.nn.functional as F
@@ -101,12 +101,13 @@ def _adapt(kind: str, obs: Tensor, state: Tensor | None, side: str, env_observat
 
 
 # ---------------------------------------------------------------------------------- groups
-class _Group:
-    members: list[int]  # global member indices, local order
+class _Group(Protocol):
+    """What a group of members provides: its members (global indices, local order), its adapter, ``act``."""
+
+    members: list[int]
     adapter: str
 
-    def act(self, x: Tensor, local: Tensor) -> Tensor:  # x [n, D_in], local [n] -> actions [n, ...]
-        raise NotImplementedError
+    def act(self, x: Tensor, local: Tensor) -> Tensor: ...  # x [n, D_in], local [n] -> actions [n, ...]
 
 
 class _Single(_Group):

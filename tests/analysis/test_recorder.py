@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import math
 import random
-from collections.abc import Iterator
 
 import numpy as np
 import pytest
@@ -24,14 +23,6 @@ from reciperl.recipe.registry import load_recipe
 
 #: infoplane-ppo, small: 2 updates x 2 epochs x 4 minibatches of 64
 SMALL = ["rollout.steps_per_env=256", "update.epochs=2", "train.total_steps=512"]
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _read(path):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import random
-from collections.abc import Iterator
 
 import gymnasium as gym
 import numpy as np
@@ -26,14 +25,6 @@ from reciperl.experts.lqr import CartPoleLQR
 
 FIB = fibonacci_seeds(100)
 BIG = [FIB[92], FIB[99]]  # the first Fibonacci seed above 2**64, and the 100th
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def _gym_state(seed: int) -> tuple[np.ndarray, np.ndarray, gym.Env]:
