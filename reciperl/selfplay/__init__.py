@@ -16,7 +16,7 @@ from reciperl.selfplay.ratings import BTRatings, EloRatings, MatchResults, Ratin
 from reciperl.selfplay.stacked import StackedPolicies
 from reciperl.selfplay.tournament import (Player, TournamentResults, check_players, combine_results, load_results,
                                           play_tournament, resolve_players, save_results)
-from reciperl.selfplay.runner import SelfPlayResult, SelfPlayRunner, StackedActors, draw_member, draw_pool_side, finish_selfplay, selfplay
+from reciperl.selfplay.runner import SelfPlayResult, SelfPlayRunner, draw_member, draw_pool_side, finish_selfplay, selfplay
 
 __all__ = [
     "Player",
@@ -33,7 +33,6 @@ __all__ = [
     "PopulationError",
     "SelfPlayResult",
     "SelfPlayRunner",
-    "StackedActors",
     "draw_member",
     "draw_pool_side",
     "finish_selfplay",

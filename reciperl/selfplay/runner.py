@@ -42,7 +42,8 @@ each chunk was played against is logged in ``<run>/chunks.json`` (and ``chunk/po
 **Per-env opponent mixing** (``multiagent.pool_envs_fraction`` f > 0, beyond the thesis; an alternative
 to chunk pooling, not combined with it): in every rollout a fixed block of ``round(f · num_envs)`` envs
 has the pooled side live against frozen opponents, one member drawn uniformly per env per rollout,
-all frozen members in one batched forward (their stacked weights, :class:`StackedActors`). The live
+all frozen members in one batched forward (their stacked weights,
+:class:`~reciperl.selfplay.stacked.StackedPolicies`, assigned once per rollout). The live
 opponent learns from the other envs only (its learner holds ``num_envs − k`` envs). Until the opponent's
 population has its first member (the end of chunk 0) those envs' opponent is the live opponent's
 deterministic policy (it acts there but does not learn from them). The chunk log counts which members
@@ -88,12 +89,10 @@ from reciperl.learn.interrupts import SignalGuard
 from reciperl.learn.learner import Learner
 from reciperl.learn.monitors import EpisodeStats
 from reciperl.learn.runner import _np_restore, _np_state, _py_restore, _py_state, _seed_everything, _version
-from reciperl.nn.actor_critic import ActorCritic
-from reciperl.nn.distributions import DiagGaussian
-from reciperl.nn.mlp import _FUNCTIONAL
 from reciperl.recipe.config import Recipe, env_options
 from reciperl.recipe.overrides import from_dict, to_dict
 from reciperl.selfplay.population import POPULATION_FILE, Member, Population
+from reciperl.selfplay.stacked import StackedPolicies
 
 #: the scripted opponent each side is measured against at chunk ends (built-in experts)
 SCRIPTED_OPPONENT = {"attacker": "combat-defender", "defender": "combat-attacker"}
@@ -120,91 +119,6 @@ def draw_pool_side(generator: torch.Generator, prob: float, pool_sides: str, sid
 def draw_member(generator: torch.Generator, n: int) -> int:
     """A uniform index into a population of ``n`` members."""
     return int(torch.randint(n, (), generator=generator))
-
-
-# ---------------------------------------------------------------------- frozen opponents
-class StackedActors:
-    """Deterministic actions of frozen actor-critics sharing one MLP architecture, one batched forward.
-
-    The actors' weights are stacked along a member dimension (``[M, in, out]`` per layer, with each
-    member's observation normaliser and observation groups, ``network.actor_obs``). :meth:`assign`
-    says which member plays each row (once per rollout): the rows are sorted by member and the
-    members that play are gathered once; each call then scatters the rows into a zero-padded
-    ``[U, E, D]`` block (``U`` members playing, ``E`` the most rows one of them plays) and runs one
-    ``baddbmm`` per layer for all of them: no Python loop over members, and no per-row copy of weights.
-    """
-
-    def __init__(self, models: list[ActorCritic]) -> None:
-        if not models:
-            raise ValueError("StackedActors needs at least one model")
-        m0 = models[0]
-        if any(type(mod) is not torch.nn.Linear and type(mod) not in _FUNCTIONAL for mod in m0.actor_trunk):
-            raise ValueError("StackedActors stacks MLP actors (network.encoder=flat) only")
-        sig = [_actor_signature(m) for m in models]
-        if any(s != sig[0] for s in sig[1:]):
-            raise ValueError("StackedActors: the frozen policies have different architectures (layer sizes, "
-                             "activations, observation groups); stack only policies of one recipe")
-        self.num_members = len(models)
-        linears = [[mod for mod in m.actor_trunk if type(mod) is torch.nn.Linear] + [m.actor_head] for m in models]
-        self.acts = [_FUNCTIONAL[type(mod)] for mod in m0.actor_trunk if type(mod) is not torch.nn.Linear]
-        self.weights = [torch.stack([ls[i].weight.detach() for ls in linears]).transpose(1, 2).contiguous()
-                        for i in range(len(linears[0]))]  # [M, in, out]
-        self.biases = [torch.stack([ls[i].bias.detach() for ls in linears]).unsqueeze(1) for i in range(len(linears[0]))]  # [M, 1, out]
-        self.actor_index = m0.actor_index
-        self.discrete = not isinstance(m0.dist, DiagGaussian)
-        n0 = m0.obs_norm
-        if n0 is not None:
-            self.mean = torch.stack([m.obs_norm.mean.to(torch.float32) for m in models]).unsqueeze(1)  # [M, 1, D]
-            self.std = torch.stack([torch.sqrt(m.obs_norm.var + m.obs_norm.eps).to(torch.float32) for m in models]).unsqueeze(1)
-            self.clip = n0.clip
-        else:
-            self.mean = self.std = None
-            self.clip = 0.0
-        self._plan: dict[str, Any] | None = None
-
-    def assign(self, members: Tensor) -> None:
-        """Row ``i`` of the next calls plays member ``members[i]`` (a long tensor ``[k]``)."""
-        idx = members.to(self.weights[0].device).long()
-        if idx.numel() and (int(idx.min()) < 0 or int(idx.max()) >= self.num_members):
-            raise ValueError(f"StackedActors.assign: member indices must lie in [0, {self.num_members})")
-        used, local = torch.unique(idx, return_inverse=True)  # the members that play, and each row's place among them
-        order = torch.argsort(local, stable=True)
-        group = local[order]
-        counts = torch.bincount(local, minlength=len(used))
-        slot = torch.arange(len(idx), device=idx.device) - (torch.cumsum(counts, 0) - counts)[group]
-        self._plan = {
-            "order": order, "group": group, "slot": slot, "rows": int(counts.max()) if len(idx) else 0,
-            "w": [w[used] for w in self.weights], "b": [b[used] for b in self.biases],
-            "mean": None if self.mean is None else self.mean[used], "std": None if self.std is None else self.std[used],
-        }
-
-    @torch.no_grad()
-    def __call__(self, obs: Tensor) -> Tensor:
-        p = self._plan
-        if p is None:
-            raise RuntimeError("StackedActors: call assign(members) before acting")
-        x = obs.to(torch.float32)
-        xp = x.new_zeros((len(p["w"][0]), p["rows"], x.shape[-1]))
-        xp[p["group"], p["slot"]] = x[p["order"]]
-        if p["mean"] is not None:
-            xp = (xp - p["mean"]) / p["std"]
-            if self.clip > 0:
-                xp = xp.clamp(-self.clip, self.clip)
-        if self.actor_index is not None:
-            xp = xp.index_select(-1, self.actor_index)
-        for i, (w, b) in enumerate(zip(p["w"], p["b"])):
-            xp = torch.baddbmm(b, xp, w)
-            if i < len(self.acts):
-                xp = self.acts[i](xp)
-        out = torch.empty((x.shape[0], xp.shape[-1]), dtype=xp.dtype, device=xp.device)
-        out[p["order"]] = xp[p["group"], p["slot"]]
-        return out.argmax(-1) if self.discrete else out
-
-
-def _actor_signature(m: ActorCritic) -> tuple:
-    layers = tuple((type(mod).__name__, tuple(mod.weight.shape) if type(mod) is torch.nn.Linear else ()) for mod in m.actor_trunk)
-    idx = None if m.actor_index is None else tuple(m.actor_index.tolist())
-    return layers, tuple(m.actor_head.weight.shape), idx, m.obs_norm is not None, type(m.dist).__name__
 
 
 # ---------------------------------------------------------------------- the runner
@@ -308,7 +222,7 @@ class SelfPlayRunner(SignalGuard):
         self.mixed_counts: dict[str, dict[str, int]] = {s: {} for s in self.sides}
         self.last_eval: dict[str, dict[str, Any]] = {}
         self._frozen: dict[str, Any] = {}  # member name -> TrainedPolicy (loaded once)
-        self._stacked: dict[str, StackedActors | None] = {}  # side -> its frozen members stacked (mixing)
+        self._stacked: dict[str, StackedPolicies | None] = {}  # side -> its frozen members stacked (mixing)
         self._mix_members: dict[str, Tensor] = {}
         self._eval_envs: dict[str, Any] = {}
         self._snapshot: dict[str, Any] | None = None
@@ -363,7 +277,10 @@ class SelfPlayRunner(SignalGuard):
             if self.mix[self.opponent[s]] == 0:
                 continue
             pop = self.populations[s]
-            self._stacked[s] = (StackedActors([self._frozen_policy(s, m.name).model for m in pop.members])
+            # legacy_numerics: baddbmm and F.elu, as the runner's former StackedActors (runs stay bit-identical)
+            self._stacked[s] = (StackedPolicies([self._frozen_policy(s, m.name) for m in pop.members], s,
+                                                names=pop.names, device=self.device, obs_dim=self.learners[s].obs_shape[0],
+                                                one_architecture=True, legacy_numerics=True)
                                 if len(pop) else None)
 
     def _frozen_actions(self, side: str, obs: Tensor) -> Tensor:
@@ -382,11 +299,11 @@ class SelfPlayRunner(SignalGuard):
             st = self._stacked.get(s)
             if k == 0 or st is None:
                 continue
-            idx = torch.randint(st.num_members, (k,), generator=self.pool_generator)
+            idx = torch.randint(len(st), (k,), generator=self.pool_generator)
             st.assign(idx)
             names = self.populations[s].names
             counts = self.mixed_counts[s]
-            for i, c in enumerate(torch.bincount(idx, minlength=st.num_members).tolist()):
+            for i, c in enumerate(torch.bincount(idx, minlength=len(st)).tolist()):
                 if c:
                     counts[names[i]] = counts.get(names[i], 0) + int(c)
 
@@ -907,5 +824,5 @@ def execute_selfplay_run(run: Any, recipe: dict[str, Any], runs_root: Path, call
     }
 
 
-__all__ = ["SCRIPTED_OPPONENT", "SelfPlayResult", "SelfPlayRunner", "StackedActors", "draw_member", "draw_pool_side",
+__all__ = ["SCRIPTED_OPPONENT", "SelfPlayResult", "SelfPlayRunner", "draw_member", "draw_pool_side",
            "execute_selfplay_run", "finish_selfplay", "selfplay"]

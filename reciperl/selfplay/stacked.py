@@ -20,6 +20,10 @@ policy that plays it) without a Python loop over members:
   padding is small.
 - **Single groups.** Scripted controllers (the built-in combat experts) and any other policy
   (another network type, a plain callable) run as their own group: one call on that member's envs.
+- **Fixed assignments.** :meth:`StackedPolicies.assign` fixes which member plays each row for the
+  calls that follow (the self-play runner's per-env opponent mixing: one draw per rollout, then one
+  call per env step): the sort is done once, and a stack that only some of its members play gathers
+  those members' weights once and pads only their blocks.
 
 Observation adapters: every policy is given the observation layout it was trained on. On the combat
 task (:mod:`reciperl.envs.drones.combat`) the env provides either the 35-value global state
@@ -29,8 +33,17 @@ adapter: ``egocentric`` (``egocentric_from_state`` of the side), ``state`` (the 
 ``egocentric+state`` (a 56-value input: the egocentric view with the global state appended). A policy
 whose input none of these provides is refused in one line.
 
+``obs_dim`` (instead of ``env_observation``) feeds every policy the observation as given, in any env
+(the self-play runner: a side's own observation rows, MAPPO's appended ``state`` group included), and
+``one_architecture=True`` refuses policies that do not all stack into one group (a population of one
+recipe).
+
 Outputs equal each policy's own ``act_deterministic`` on its envs up to float rounding (batched and
-plain matmuls sum in different orders; ~1e-7). ``precision="bfloat16"`` runs the stacked layers in
+plain matmuls sum in different orders; ~1e-7). Each layer is ``bmm`` then ``add_`` of the bias, and ELU
+(alpha 1) a faster formula (~1e-8 from ``F.elu``); ``legacy_numerics=True`` computes ``baddbmm`` and
+``F.elu`` instead, the numerics of the self-play runner's former stack (``StackedActors``; they differ
+in the last bits, e.g. for one row per member), so that the runner's per-env mixing reproduces runs of
+earlier versions bit for bit. ``precision="bfloat16"`` runs the stacked layers in
 bfloat16 (about 3× faster matmuls on CPUs with AMX / AVX-512 BF16), an approximation of the
 policies, off by default.
 """
@@ -102,12 +115,15 @@ def _adapt(kind: str, obs: Tensor, state: Tensor | None, side: str, env_observat
 
 # ---------------------------------------------------------------------------------- groups
 class _Group(Protocol):
-    """What a group of members provides: its members (global indices, local order), its adapter, ``act``."""
+    """What a group of members provides: its members (global indices, local order), its adapter, ``act``
+    (``plan`` precomputes what ``act`` needs for a fixed ``local``; ``act`` takes either)."""
 
     members: list[int]
     adapter: str
 
-    def act(self, x: Tensor, local: Tensor) -> Tensor: ...  # x [n, D_in], local [n] -> actions [n, ...]
+    def plan(self, local: Tensor) -> Any: ...
+
+    def act(self, x: Tensor, local: Tensor | None, plan: Any = None) -> Tensor: ...  # x [n, D_in], local [n] -> [n, ...]
 
 
 class _Single(_Group):
@@ -116,7 +132,10 @@ class _Single(_Group):
     def __init__(self, member: int, policy: Callable[[Tensor], Tensor], adapter: str) -> None:
         self.members, self.policy, self.adapter = [member], policy, adapter
 
-    def act(self, x: Tensor, local: Tensor) -> Tensor:
+    def plan(self, local: Tensor) -> Any:
+        return None
+
+    def act(self, x: Tensor, local: Tensor | None, plan: Any = None) -> Tensor:
         return self.policy(x)
 
 
@@ -127,11 +146,26 @@ class _Layer:
     act: Callable[[Tensor], Tensor] | None
 
 
+@dataclass(frozen=True)
+class _Plan:
+    """A fixed assignment of rows to a stack's members: the sort, and the members that play."""
+
+    order: Tensor  # [n] the rows sorted by member (stable)
+    slot: Tensor  # [n] each sorted row's place in the padded [U * e_max] block
+    e_max: int  # the most rows one member plays
+    blocks: int  # U, the padded blocks (the members that play, or all members)
+    used: Tensor | None  # [U] the members that play (their weights gathered), None: all members
+    layers: list[_Layer] | None
+    mean: Tensor | None
+    std: Tensor | None
+
+
 class _StackedMLP(_Group):
     """ActorCritic actors of one architecture: stacked parameters, one ``bmm`` per layer."""
 
-    def __init__(self, members: list[int], models: list[nn.Module], d_in: int, adapter: str, dtype: torch.dtype) -> None:
-        self.members, self.adapter, self.dtype = members, adapter, dtype
+    def __init__(self, members: list[int], models: list[nn.Module], d_in: int, adapter: str, dtype: torch.dtype,
+                 legacy_numerics: bool = False) -> None:
+        self.members, self.adapter, self.dtype, self.legacy = members, adapter, dtype, legacy_numerics
         m0 = models[0]
         dev = m0.actor_head.weight.device
         norms = [m.obs_norm for m in models]
@@ -151,7 +185,7 @@ class _StackedMLP(_Group):
             else:  # an activation closes the previous layer
                 f = _FUNCTIONAL[type(mod)]
                 if type(mod) is nn.ELU:
-                    f = _elu if mod.alpha == 1.0 else partial(F.elu, alpha=mod.alpha)
+                    f = _elu if mod.alpha == 1.0 and not legacy_numerics else partial(F.elu, alpha=mod.alpha)
                 elif type(mod) is nn.LeakyReLU:
                     f = partial(F.leaky_relu, negative_slope=mod.negative_slope)
                 layers[-1] = _Layer(layers[-1].weight, layers[-1].bias, f)
@@ -163,40 +197,66 @@ class _StackedMLP(_Group):
 
         self.categorical = isinstance(m0.dist, Categorical)
 
-    def forward_padded(self, xp: Tensor) -> Tensor:
-        """``[M, E, D_in]`` raw inputs -> ``[M, E, out]`` deterministic actions (mean, or argmax)."""
+    def forward_padded(self, xp: Tensor, plan: _Plan | None = None) -> Tensor:
+        """``[M, E, D_in]`` raw inputs -> ``[M, E, out]`` deterministic actions (mean, or argmax);
+        ``[U, E, D_in]`` with a plan that gathered the ``U`` members that play."""
+        layers, mean, std = self.layers, getattr(self, "mean", None), getattr(self, "std", None)
+        if plan is not None and plan.used is not None:
+            layers, mean, std = plan.layers, plan.mean, plan.std  # type: ignore[assignment]
         h = xp
         if self.normalize:
-            h = (h - self.mean) / self.std
+            h = (h - mean) / std
             if self.clip > 0:
                 h = h.clamp(-self.clip, self.clip)
         if self.index is not None:
             h = h.index_select(-1, self.index)
         h = h.to(self.dtype)
-        for layer in self.layers:
-            h = torch.bmm(h, layer.weight).add_(layer.bias)  # (baddbmm first copies the broadcast bias: slower)
+        for layer in layers:
+            if self.legacy:
+                h = torch.baddbmm(layer.bias, h, layer.weight)
+            else:
+                h = torch.bmm(h, layer.weight).add_(layer.bias)  # (baddbmm first copies the broadcast bias: slower)
             if layer.act is not None:
                 h = layer.act(h)
         h = h.to(torch.float32)
         return h.argmax(-1) if self.categorical else h
 
-    def act(self, x: Tensor, local: Tensor) -> Tensor:
+    def plan(self, local: Tensor, gather: bool = True) -> _Plan | None:
+        """The sort of rows playing members ``local`` (``None``: one member, nothing to sort). ``gather``:
+        when only some members play, their weights are gathered once and only their blocks padded."""
         m = len(self.members)
-        n = x.shape[0]
         if m == 1:
-            return self.forward_padded(x[None])[0]
+            return None
+        used = None
+        if gather:
+            u, inv = torch.unique(local, return_inverse=True)
+            if len(u) < m:
+                used, local = u, inv
+        blocks = m if used is None else len(used)
         order = torch.argsort(local, stable=True)
         ls = local[order]
-        counts = torch.bincount(ls, minlength=m)
-        e_max = int(counts.max())
+        counts = torch.bincount(ls, minlength=blocks)
+        e_max = int(counts.max()) if len(ls) else 0
         starts = torch.cumsum(counts, 0) - counts
-        slot = ls * e_max + (torch.arange(n, device=x.device) - starts[ls])
-        xp = x.new_zeros(m * e_max, x.shape[1])
-        xp[slot] = x[order]
-        y = self.forward_padded(xp.view(m, e_max, -1))
-        y = y.reshape(m * e_max, *y.shape[2:])[slot]
+        slot = ls * e_max + (torch.arange(len(ls), device=local.device) - starts[ls])
+        if used is None:
+            return _Plan(order, slot, e_max, blocks, None, None, None, None)
+        layers = [_Layer(la.weight[used], la.bias[used], la.act) for la in self.layers]
+        mean = self.mean[used] if self.normalize else None
+        std = self.std[used] if self.normalize else None
+        return _Plan(order, slot, e_max, blocks, used, layers, mean, std)
+
+    def act(self, x: Tensor, local: Tensor | None, plan: _Plan | None = None) -> Tensor:
+        if len(self.members) == 1:
+            return self.forward_padded(x[None])[0]
+        p = plan if plan is not None else self.plan(local, gather=False)  # type: ignore[arg-type]
+        assert p is not None
+        xp = x.new_zeros(p.blocks * p.e_max, x.shape[1])
+        xp[p.slot] = x[p.order]
+        y = self.forward_padded(xp.view(p.blocks, p.e_max, -1), p)
+        y = y.reshape(p.blocks * p.e_max, *y.shape[2:])[p.slot]
         out = torch.empty_like(y)
-        out[order] = y
+        out[p.order] = y
         return out
 
 
@@ -252,17 +312,25 @@ class StackedPolicies:
     ``state [E, 35]`` the env's global state (needed only where a member uses the ``state`` or
     ``egocentric+state`` adapter, see :attr:`needs_state`) -> actions ``[E, A]``.
 
+    ``assign(member)`` fixes ``member`` for the calls that follow, ``stack(obs)`` (sorted once; see the
+    module docstring).
+
     ``policies``: :class:`~reciperl.policies.TrainedPolicy` objects (stacked when they share an
     architecture) or any ``obs -> actions`` callables (scripted controllers; each its own group).
     ``side`` is the agent the policies play (``attacker`` / ``defender``; the egocentric adapter needs
-    it) and ``env_observation`` what the env provides (``state`` or ``egocentric``).
+    it) and ``env_observation`` what the env provides (``state`` or ``egocentric``). ``obs_dim``: feed
+    every policy the observation as given (``obs_dim`` values, any env; ``env_observation`` is then
+    unused); a policy that does not take ``obs_dim`` values is refused. ``one_architecture``: refuse
+    policies that do not all stack into one group. ``legacy_numerics``: ``baddbmm`` and ``F.elu`` (the
+    self-play runner's bit-exact numerics; module docstring).
     """
 
     def __init__(self, policies: Sequence[Any], side: str, env_observation: str = "state", action_dim: int = 4,
-                 names: Sequence[str] | None = None, precision: str = "float32", device: str | torch.device = "cpu") -> None:
+                 names: Sequence[str] | None = None, precision: str = "float32", device: str | torch.device = "cpu",
+                 obs_dim: int | None = None, one_architecture: bool = False, legacy_numerics: bool = False) -> None:
         if not policies:
             raise ValueError("StackedPolicies needs at least one policy")
-        if env_observation not in ("state", "egocentric"):
+        if obs_dim is None and env_observation not in ("state", "egocentric"):
             raise ValueError(f"env_observation must be 'state' or 'egocentric', not {env_observation!r}")
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, not {precision!r}")
@@ -276,7 +344,13 @@ class StackedPolicies:
             if not callable(p):
                 raise ValueError(f"{self.names[k]}: a policy must be callable (obs -> actions), got {type(p).__name__}")
             dims = accepted_dims(p)
-            ad = choose_adapter(dims, env_observation)
+            if obs_dim is not None:
+                if dims and obs_dim not in dims:
+                    raise ValueError(f"{self.names[k]} takes {' or '.join(map(str, dims))}-value observations, "
+                                     f"not the {obs_dim}-value observations given")
+                ad: tuple[str, int] | None = ("obs", int(obs_dim))
+            else:
+                ad = choose_adapter(dims, env_observation)
             if ad is None:
                 have = " or ".join(map(str, dims))
                 raise ValueError(f"{self.names[k]} takes {have}-value observations, but the env provides the "
@@ -288,10 +362,17 @@ class StackedPolicies:
                 singles.append(k)
             else:
                 buckets.setdefault(sig, []).append(k)
+        if one_architecture and singles:
+            k = singles[0]
+            raise ValueError(f"{self.names[k]} ({type(policies[k]).__name__}) cannot be stacked: only MLP actor-critics "
+                             "(network.encoder=flat, a Gaussian or categorical head) stack")
+        if one_architecture and len(buckets) > 1:
+            raise ValueError("the policies have different architectures (layer sizes, activations, observation groups, "
+                             "normaliser settings, heads); stack only policies of one recipe")
         dtype = PRECISIONS[precision]
         self.groups: list[_Group] = []
         for sig, members in buckets.items():
-            self.groups.append(_StackedMLP(members, [policies[k].model for k in members], sig[0], sig[1], dtype))
+            self.groups.append(_StackedMLP(members, [policies[k].model for k in members], sig[0], sig[1], dtype, legacy_numerics))
         for k in singles:
             self.groups.append(_Single(k, policies[k], self.adapters[k]))
         n = len(policies)
@@ -304,6 +385,7 @@ class StackedPolicies:
         self._group_of, self._local_of = group_of.to(self.device), local_of.to(self.device)
         self._n = n
         self.needs_state = any(a in ("state", "egocentric+state") for a in self.adapters)
+        self._assigned: tuple[int, list[tuple[int, Tensor | None, Tensor, Any]]] | None = None
 
     def __len__(self) -> int:
         return self._n
@@ -312,29 +394,48 @@ class StackedPolicies:
         kinds = ", ".join(f"{len(g.members)} stacked" if isinstance(g, _StackedMLP) else "1 single" for g in self.groups)
         return f"StackedPolicies({self.side}: {self._n} policies in {len(self.groups)} groups: {kinds})"
 
-    @torch.no_grad()
-    def __call__(self, obs: Tensor, member: Tensor, state: Tensor | None = None) -> Tensor:
-        e = obs.shape[0]
+    def _routes(self, member: Tensor) -> list[tuple[int, Tensor | None, Tensor]]:
+        """``(group, its rows or None: all rows, their local member indices)`` of every group that plays."""
         m = torch.where(member < 0, self._n, member)
+        if len(self.groups) == 1 and bool((member >= 0).all()):
+            return [(0, None, self._local_of[m])]
         gid = self._group_of[m]
+        routes = []
+        for g in range(len(self.groups)):
+            sel = (gid == g).nonzero().squeeze(1)
+            if sel.numel():
+                routes.append((g, sel, self._local_of[m[sel]]))
+        return routes
+
+    def assign(self, member: Tensor) -> None:
+        """Row ``i`` of the calls that follow without ``member`` is played by member ``member[i]`` (``-1``: none)."""
+        member = member.to(self._group_of.device).long()
+        if member.numel() and (int(member.min()) < -1 or int(member.max()) >= self._n):
+            raise ValueError(f"StackedPolicies.assign: member indices must lie in [-1, {self._n})")
+        self._assigned = (member.shape[0], [(g, sel, loc, self.groups[g].plan(loc)) for g, sel, loc in self._routes(member)])
+
+    @torch.no_grad()
+    def __call__(self, obs: Tensor, member: Tensor | None = None, state: Tensor | None = None) -> Tensor:
+        e = obs.shape[0]
+        if member is not None:
+            routes = [(g, sel, loc, None) for g, sel, loc in self._routes(member)]
+        elif self._assigned is None:
+            raise RuntimeError("StackedPolicies: pass member, or call assign(member) first")
+        else:
+            rows, routes = self._assigned
+            if rows != e:
+                raise ValueError(f"StackedPolicies: {e} observation rows, but assign() was given {rows} members")
         out: Tensor | None = None
-        whole = len(self.groups) == 1 and bool((member >= 0).all())
-        for g, grp in enumerate(self.groups):
-            if whole:
-                sel = None
-                x, st, loc = obs, state, self._local_of[m]
-            else:
-                sel = (gid == g).nonzero().squeeze(1)
-                if sel.numel() == 0:
-                    continue
-                x, st, loc = obs[sel], None if state is None else state[sel], self._local_of[m[sel]]
-            a = grp.act(_adapt(grp.adapter, x.to(torch.float32), st, self.side, self.env_observation), loc)
+        for g, sel, loc, plan in routes:
+            grp = self.groups[g]
+            x, st = (obs, state) if sel is None else (obs[sel], None if state is None else state[sel])
+            a = grp.act(_adapt(grp.adapter, x.to(torch.float32), st, self.side, self.env_observation), loc, plan)
+            if sel is None:  # one group plays every row
+                out = a
+                continue
             if out is None:
                 out = torch.zeros((e, *a.shape[1:]), dtype=a.dtype, device=obs.device)
-            if sel is None:
-                out = a
-            else:
-                out[sel] = a.to(out.dtype)
+            out[sel] = a.to(out.dtype)
         if out is None:
             out = torch.zeros(e, self.action_dim, dtype=torch.float32, device=obs.device)
         return out

@@ -10,7 +10,8 @@ from reciperl.envs.gym_adapter import EnvError
 from reciperl.learn.callbacks import Callback
 from reciperl.recipe.registry import load_recipe
 from reciperl.selfplay.population import Population
-from reciperl.selfplay.runner import SelfPlayRunner, StackedActors, draw_member, draw_pool_side
+from reciperl.selfplay.runner import SelfPlayRunner, draw_member, draw_pool_side
+from reciperl.selfplay.stacked import StackedPolicies
 
 # tiny: 4 envs x 8 steps = 32 env steps per iteration, chunks of 2 iterations
 TINY = ["rollout.num_envs=4", "rollout.steps_per_env=8", "multiagent.chunk_steps=64", "network.hidden=16,16",
@@ -116,10 +117,11 @@ def test_populations_get_one_loadable_member_per_chunk(tmp_path):
 
 
 @pytest.mark.parametrize("name", ["ippo", "mappo"])
-def test_stacked_actors_equal_each_members_own_forward(name):
+def test_mixing_stack_equals_each_members_own_forward(name):
     torch.manual_seed(0)
     run = SelfPlayRunner(tiny(name, "code_level.obs_norm_clip=3.0"), seed=0)  # the sides' spaces and layouts
     from reciperl.learn.learner import build_model
+    from reciperl.policies import TrainedPolicy
 
     lr = run.learners["defender"]
     D = lr.obs_shape[0]
@@ -128,17 +130,27 @@ def test_stacked_actors_equal_each_members_own_forward(name):
         m = build_model(run.recipe, lr.observation_space, lr.action_space, layout=lr.layout)
         m.obs_norm.update(torch.randn(50, D) * 3 + 1)
         models.append(m.eval())
-    st = StackedActors(models)
+
+    def stack(ms):  # as the runner stacks a population (SelfPlayRunner._rebuild_stacked)
+        pols = [TrainedPolicy(m, lr.observation_space, lr.action_space, plain_observation_dim=21) for m in ms]
+        return StackedPolicies(pols, "defender", obs_dim=D, one_architecture=True, legacy_numerics=True)
+
+    st = stack(models)
     idx = torch.tensor([2, 0, 1, 2, 0, 2, 2, 1, 0])  # member 3 plays no row
     st.assign(idx)
     obs = torch.randn(len(idx), D) * 2
     want = torch.stack([models[int(i)].act_deterministic(obs[j:j + 1])[0] for j, i in enumerate(idx)])
     torch.testing.assert_close(st(obs), want, rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(st(obs, idx), want, rtol=1e-5, atol=1e-5)  # the same without a fixed assignment
     st.assign(torch.tensor([3, 3]))
     torch.testing.assert_close(st(obs[:2]), models[3].act_deterministic(obs[:2]), rtol=1e-5, atol=1e-5)
+    with pytest.raises(ValueError, match="assign"):
+        st(obs)  # 9 rows, 2 assigned
+    with pytest.raises(ValueError, match=r"in \[-1, 4\)"):
+        st.assign(torch.tensor([0, 4]))
     other = build_model(load_recipe(name, TINY + ["network.hidden=8"]), lr.observation_space, lr.action_space, layout=lr.layout)
-    with pytest.raises(ValueError, match="different architectures"):
-        StackedActors([models[0], other])
+    with pytest.raises(ValueError, match="different architectures.*one recipe"):
+        stack([models[0], other])
 
 
 def test_per_env_mixing_plays_frozen_members_in_a_fixed_block(tmp_path):

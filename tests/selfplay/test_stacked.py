@@ -126,3 +126,30 @@ def test_categorical_argmax_and_bfloat16():
     approx = StackedPolicies(cont, "attacker", precision="bfloat16")(obs, member)
     exact = StackedPolicies(cont, "attacker")(obs, member)
     assert approx.dtype == torch.float32 and (approx - exact).abs().max() < 0.05
+
+
+def test_assigned_rows_obs_dim_and_one_architecture():
+    pols = [_policy(s) for s in range(5)] + [_policy(9, hidden=(12,), activation="tanh"), builtin_expert("combat-defender")]
+    st = StackedPolicies(pols, "defender")
+    obs = _states(17)
+    member = torch.tensor([4, -1, 0, 6, 4, 5, 0, 4, -1, 6, 0, 5, 4, 4, 0, 0, 6])  # members 1-3 play no env
+    st.assign(member)
+    got = st(obs)  # the fixed assignment: the stack gathers members 0 and 4 only
+    torch.testing.assert_close(got, st(obs, member), atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(got, _reference(pols, obs, member), atol=1e-6, rtol=1e-6)
+    assert (got[member < 0] == 0).all()
+    with pytest.raises(RuntimeError, match="assign"):
+        StackedPolicies(pols, "defender")(obs)
+    # obs_dim: the observation as given (no adapter); legacy numerics (baddbmm, F.elu) equal up to rounding
+    ego = [_policy(s, obs_dim=21) for s in range(3)]
+    x = egocentric_from_state(obs, "defender")
+    st21 = StackedPolicies(ego, "defender", obs_dim=21, one_architecture=True, legacy_numerics=True)
+    assert st21.adapters == ["obs"] * 3
+    m = torch.arange(17) % 3
+    torch.testing.assert_close(st21(x, m), _reference(ego, x, m), atol=1e-6, rtol=1e-6)
+    with pytest.raises(ValueError, match="b takes 21-value observations, not the 35-value"):
+        StackedPolicies([pols[0], ego[0]], "defender", obs_dim=35, names=["a", "b"])
+    with pytest.raises(ValueError, match="cannot be stacked"):
+        StackedPolicies(pols[:1] + pols[-1:], "defender", one_architecture=True)
+    with pytest.raises(ValueError, match="different architectures"):
+        StackedPolicies(pols[:1] + pols[5:6], "defender", one_architecture=True)
