@@ -15,6 +15,7 @@ from torch import Tensor, nn
 
 from reciperl.nn.distributions import Categorical, DiagGaussian
 from reciperl.nn.encoders import ImageBlock, ImageEncoder
+from reciperl.nn.flat import zero_grad as _flat_zero_grad
 from reciperl.nn.init import init_linear
 from reciperl.nn.mlp import functional_forward, mlp
 from reciperl.nn.normalizers import RunningMeanStd
@@ -85,9 +86,14 @@ class ActorCritic(nn.Module):
         if image is None:
             raise ValueError("network.encoder=cnn: this network's observation groups do not include the image block")
         enc = ImageEncoder(obs_dim, image, net.cnn_filters, net.cnn_kernels, net.cnn_strides, net.cnn_activation,
-                           net.init, net.hidden_gain, net.zero_bias)
+                           net.init, net.hidden_gain, net.zero_bias, net.cnn_impl)
         body, d = mlp(enc.out_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
         return nn.Sequential(enc, *body), d
+
+    def zero_grad(self, set_to_none: bool = True) -> None:
+        """torch's ``zero_grad``, but gradients that are :class:`~reciperl.nn.flat.FlatParameters` views (a
+        learner's) are zeroed in place: set to None they would silently leave the flat buffer the optimiser steps."""
+        _flat_zero_grad(self, set_to_none)
 
     # -- parameter groups (separate optimisers and gradient-clip scopes need them) --
     def policy_parameters(self) -> list[nn.Parameter]:

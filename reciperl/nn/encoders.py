@@ -13,6 +13,14 @@ concatenated with the other modalities, the robot state"), and the MLP follows.
 Every convolution is zero-padded by ``kernel // 2`` on each side, so a block narrower than a kernel
 (the LiDAR's 4 elevations under the thesis's 4×4 and 3×3 kernels) still gives an output:
 ``(1, 36, 4)`` → 32 × 19 × 3 → 64 × 10 × 2 → 64 × 5 × 1 = 320 features with the thesis's CNN.
+
+``network.cnn_impl`` picks how the convolutions are computed, never what they compute: the
+parameters are the same ``nn.Conv2d`` modules (same names and shapes) under every choice, so a
+checkpoint trained with one loads and runs with another. ``conv2d``: the modules themselves
+(oneDNN / the native kernels); ``channels_last``: ``F.conv2d`` on channels-last input and weights;
+``im2col``: per layer one zero pad, ``Tensor.unfold`` into patches and one matmul with the weight
+viewed ``[out, in·k·k]``, activations kept channel-last between layers (the outputs agree with
+``conv2d`` to float rounding, not bit for bit).
 """
 
 from __future__ import annotations
@@ -20,10 +28,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from reciperl.nn.init import init_linear
-from reciperl.nn.mlp import ACTIVATIONS
+from reciperl.nn.mlp import _FUNCTIONAL, ACTIVATIONS
+
+#: ``network.cnn_impl``: how the encoder computes its convolutions (same parameters under each)
+CNN_IMPLS = ("conv2d", "channels_last", "im2col")
 
 
 @dataclass(frozen=True)
@@ -76,14 +88,19 @@ class ImageEncoder(nn.Module):
         init: str = "kaiming_uniform",
         gain: float = 1.4142135623730951,
         zero_bias: bool = True,
+        impl: str = "conv2d",
     ) -> None:
         super().__init__()
+        if impl not in CNN_IMPLS:
+            raise ValueError(f"network.cnn_impl={impl!r} is not valid; choose one of {', '.join(CNN_IMPLS)}")
         if not (len(filters) == len(kernels) == len(strides)) or not filters:
             raise ValueError(f"network.cnn_filters, cnn_kernels and cnn_strides need one entry per layer, got "
                              f"{len(filters)}, {len(kernels)} and {len(strides)}")
         if block.stop > obs_dim:
             raise ValueError(f"image block {block.name!r} ends at {block.stop}, past the observation's {obs_dim} values")
         self.block = block
+        self.impl = impl
+        self._before, self._after = block.start > 0, block.stop < obs_dim  # which parts of the rest exist
         layers: list[nn.Module] = []
         c, h, w = block.shape
         for f, k, s in zip(filters, kernels, strides):
@@ -97,6 +114,49 @@ class ImageEncoder(nn.Module):
 
     def forward(self, x: Tensor) -> Tensor:
         b = self.block
-        img = x[:, b.start : b.stop].reshape(x.shape[0], *b.shape)
-        rest = torch.cat((x[:, : b.start], x[:, b.stop :]), -1)
-        return torch.cat((rest, self.cnn(img).flatten(1)), -1)
+        img = x[:, b.start : b.stop].reshape(x.shape[0], *b.shape)  # a view: the slice's rows are contiguous
+        feats = self.image_features(img)
+        # one concatenation: the rest of the observation (before and after the block, empty parts
+        # left out) and the features; the result is the same as concatenating the rest first
+        parts = ([x[:, : b.start]] if self._before else []) + ([x[:, b.stop :]] if self._after else [])
+        return torch.cat((*parts, feats), -1)
+
+    def image_features(self, img: Tensor) -> Tensor:
+        """``[N, C, H, W]`` → the flattened CNN features ``[N, features]`` (channel, row, column order)."""
+        if self.impl == "conv2d":
+            return self.cnn(img).flatten(1)
+        if self.impl == "channels_last":
+            return self._channels_last(img)
+        return self._im2col(img)
+
+    def _layers(self) -> list[tuple[nn.Conv2d, nn.Module]]:
+        mods = list(self.cnn)
+        return [(mods[i], mods[i + 1]) for i in range(0, len(mods), 2)]  # type: ignore[misc]
+
+    @staticmethod
+    def _act(act: nn.Module, x: Tensor) -> Tensor:
+        f = _FUNCTIONAL.get(type(act))
+        return f(x) if f is not None else act(x)
+
+    def _channels_last(self, img: Tensor) -> Tensor:
+        cl = torch.channels_last
+        x = img.contiguous(memory_format=cl)
+        for conv, act in self._layers():
+            # the weight is converted per call (a small copy that autograd routes back): the
+            # parameter itself stays a contiguous view of the optimiser's flat buffer
+            x = self._act(act, F.conv2d(x, conv.weight.contiguous(memory_format=cl), conv.bias, conv.stride, conv.padding))
+        return x.flatten(1)
+
+    def _im2col(self, img: Tensor) -> Tensor:
+        n = img.shape[0]
+        x = img.permute(0, 2, 3, 1)  # [N, H, W, C]: channel-last between layers, no transposes
+        for conv, act in self._layers():
+            (k, _), (s, _), (p, _) = conv.kernel_size, conv.stride, conv.padding
+            x = F.pad(x, (0, 0, p, p, p, p))  # zero padding of H and W (also makes the input contiguous)
+            cols = x.unfold(1, k, s).unfold(2, k, s)  # [N, Ho, Wo, C, k, k]: the weight's (in, kh, kw) order
+            ho, wo = cols.shape[1], cols.shape[2]
+            w = conv.weight.reshape(conv.out_channels, -1)  # [out, C·k·k]
+            y = torch.addmm(conv.bias, cols.reshape(n * ho * wo, -1), w.t()) if conv.bias is not None \
+                else cols.reshape(n * ho * wo, -1) @ w.t()
+            x = self._act(act, y).reshape(n, ho, wo, conv.out_channels)
+        return x.permute(0, 3, 1, 2).reshape(n, -1)  # the conv2d path's (C, H, W) flatten order

@@ -15,6 +15,7 @@ from typing import Any
 # module, its registry entry and its test, and the recipe accepts it
 from reciperl.estimators import ESTIMATORS
 from reciperl.estimators.truncation import TRUNCATION_KINDS
+from reciperl.nn.encoders import CNN_IMPLS
 from reciperl.nn.init import INITS
 from reciperl.nn.mlp import ACTIVATIONS
 from reciperl.objectives.policy import POLICY_OBJECTIVES
@@ -186,6 +187,7 @@ class NetworkConfig:
     cnn_kernels: tuple[int, ...] = _f((4, 3, 3), "CNN square kernel size per layer, zero-padded by kernel // 2")
     cnn_strides: tuple[int, ...] = _f((2, 2, 2), "CNN stride per layer")
     cnn_activation: str = _f("relu", "CNN activation", choices=tuple(ACTIVATIONS))
+    cnn_impl: str = _f("conv2d", "how the CNN's convolutions are computed (same parameters and checkpoints under each): nn.Conv2d, channels-last F.conv2d, or im2col (unfold + one matmul per layer)", choices=CNN_IMPLS)
 
 
 @dataclass(frozen=True)

@@ -123,3 +123,83 @@ def test_camera_preset_builds_its_cnn_on_the_camera_block():
     t.learn()
     enc = t.model.actor_trunk[0]
     assert enc.block == ImageBlock("camera", 19, 19 + 19200, (3, 80, 80)) and enc.features == 32 * 6 * 6
+
+
+# -- network.cnn_impl: the same convolutions computed three ways --
+from reciperl.nn.encoders import CNN_IMPLS  # noqa: E402
+
+
+def _twins(obs_dim, block, filters, kernels, strides, impl):
+    torch.manual_seed(0)
+    ref = ImageEncoder(obs_dim, block, filters, kernels, strides)
+    other = ImageEncoder(obs_dim, block, filters, kernels, strides, impl=impl)
+    other.load_state_dict(ref.state_dict())  # the same parameters under both names
+    return ref, other
+
+
+def _grads(enc, x):
+    enc.zero_grad()
+    x = x.clone().requires_grad_(True)
+    out = enc(x)
+    (out * torch.linspace(-1, 1, out.shape[-1])).sum().backward()
+    return out.detach(), x.grad, [p.grad.clone() for p in enc.parameters()]
+
+
+@pytest.mark.parametrize("impl", [i for i in CNN_IMPLS if i != "conv2d"])
+@pytest.mark.parametrize("case", ["lidar", "camera"])
+def test_cnn_impls_match_conv2d_outputs_and_gradients(impl, case):
+    if case == "lidar":  # the thesis layers on the (1, 36, 4) LiDAR block
+        args = (159, image_block(_lidar_env()), (32, 64, 64), (4, 3, 3), (2, 2, 2))
+        x = torch.randn(64, 159)
+    else:  # the camera preset's layers on a (3, 80, 80) block in the middle of the observation
+        args = (15 + 19200 + 4, ImageBlock("camera", 15, 15 + 19200, (3, 80, 80)), (16, 32, 32), (8, 4, 3), (4, 2, 2))
+        x = torch.rand(3, 15 + 19200 + 4)
+    ref, other = _twins(*args, impl)
+    out_r, gx_r, gp_r = _grads(ref, x)
+    out_o, gx_o, gp_o = _grads(other, x)
+    assert out_o.shape == out_r.shape
+    torch.testing.assert_close(out_o, out_r, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(gx_o, gx_r, rtol=1e-4, atol=1e-5)
+    for a, b in zip(gp_o, gp_r):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_cnn_impl_checkpoints_are_interchangeable():
+    r = load_recipe("thesis-nav-ppo", ["network.hidden=[32]"])
+    block = image_block(_lidar_env())
+    torch.manual_seed(1)
+    conv = ActorCritic(159, DiagGaussian(4), r.network, r.noise, r.code_level, block)
+    r2 = load_recipe("thesis-nav-ppo", ["network.hidden=[32]", "network.cnn_impl=im2col"])
+    im2col = ActorCritic(159, DiagGaussian(4), r2.network, r2.noise, r2.code_level, block)
+    sd = conv.state_dict()
+    assert list(im2col.state_dict()) == list(sd)
+    assert all(im2col.state_dict()[k].shape == v.shape for k, v in sd.items())
+    im2col.load_state_dict(sd)
+    assert im2col.actor_trunk[0].impl == "im2col"
+    obs = torch.randn(6, 159)
+    torch.testing.assert_close(im2col.act_deterministic(obs), conv.act_deterministic(obs), rtol=1e-4, atol=1e-5)
+    conv.load_state_dict(im2col.state_dict())  # and back
+
+
+def test_cnn_impl_round_trips_through_the_recipe_and_refuses_bad_values(tmp_path):
+    from reciperl.recipe import from_dict, to_dict, to_yaml
+
+    r = load_recipe("thesis-nav-ppo", ["network.cnn_impl=im2col"])
+    assert r.network.cnn_impl == "im2col" and load_recipe("thesis-nav-ppo").network.cnn_impl == "conv2d"
+    assert from_dict(to_dict(r)) == r
+    p = tmp_path / "r.yaml"
+    p.write_text(to_yaml(r))
+    assert load_recipe(str(p)) == r
+    with pytest.raises(RecipeError, match="network.cnn_impl='im2cool' is not valid; choose one of conv2d, channels_last, im2col"):
+        load_recipe("thesis-nav-ppo", ["network.cnn_impl=im2cool"])
+    with pytest.raises(ValueError, match="cnn_impl='fft'"):
+        ImageEncoder(159, image_block(_lidar_env()), (8,), (3,), (1,), impl="fft")
+
+
+def test_one_concatenation_is_bit_identical_to_the_two_step_one():
+    # the forward concatenates [before, after, features] once; the old two-step cat gave the same bits
+    block = ImageBlock("img", 3, 3 + 36 * 4, (1, 36, 4))
+    enc = ImageEncoder(3 + 144 + 5, block, (8, 8), (4, 3), (2, 2))
+    x = torch.randn(9, 152)
+    old = torch.cat((torch.cat((x[:, :3], x[:, 147:]), -1), enc.cnn(x[:, 3:147].reshape(9, 1, 36, 4)).flatten(1)), -1)
+    assert torch.equal(enc(x), old)

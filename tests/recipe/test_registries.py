@@ -4,6 +4,7 @@ import pytest
 
 from reciperl.estimators import ESTIMATORS
 from reciperl.estimators.truncation import TRUNCATION_KINDS
+from reciperl.nn.encoders import CNN_IMPLS
 from reciperl.nn.init import INITS
 from reciperl.nn.mlp import ACTIVATIONS
 from reciperl.objectives.policy import SURROGATES
@@ -29,6 +30,7 @@ AXES = {
     "optimizer.kind": OPTIMIZERS,
     "network.activation": tuple(ACTIVATIONS),
     "network.cnn_activation": tuple(ACTIVATIONS),
+    "network.cnn_impl": CNN_IMPLS,
     "network.init": INITS,
 }
 
