@@ -1,12 +1,17 @@
 """Deterministic success and crash rates of trained LiDAR-navigation runs on fresh spike fields.
 
-    python benchmarks/nav_success.py RUN [RUN ...] --episodes 256 --seed 12345
+    python benchmarks/nav_success.py RUN [RUN ...] --episodes 256 --seed 12345 [--env-set terrain_seed=7]
 
 Each run's final checkpoint (``CheckpointPolicy``: the Gaussian mean, frozen normaliser) flies one
 whole episode in each of ``--episodes`` parallel ``reciperl/NavSpikesLidar-v0`` envs (evaluation
 mode: no random episode start; new spikes, start and goal per env; the run's own ``env:`` options). Success = within the success
 radius at some step without a crash (``episode/success``). Also prints quantiles of the closest
 approach to the goal, which tell a policy that stops short from one that crashes.
+
+``--env-set KEY=VALUE`` overrides one of the run's env options for the evaluation, e.g. a run trained on
+``terrain=fixed`` flies its own fields as trained (env ``i`` of the evaluation gets training env ``i``'s
+field) and unseen ones with ``--env-set terrain_seed=N`` for another ``N``, or ``--env-set
+terrain=per_episode``.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ sys.path.insert(0, os.path.dirname(_HERE))
 import torch  # noqa: E402
 
 
-def evaluate(run: str, episodes: int, seed: int) -> dict[str, float | list[float]]:
+def evaluate(run: str, episodes: int, seed: int, overrides: dict[str, object] | None = None) -> dict[str, float | list[float]]:
     from reciperl.envs.drones.nav import BatchedNav, NavConfig
     from reciperl.envs.multiagent import CheckpointPolicy
 
@@ -33,7 +38,7 @@ def evaluate(run: str, episodes: int, seed: int) -> dict[str, float | list[float
 
     policy = CheckpointPolicy(run)
     # the run's own env options (observation layout, LiDAR settings, terrain), whole episodes from step 0
-    kw = env_kwargs("reciperl/NavSpikesLidar-v0", env_options(policy.recipe))
+    kw = env_kwargs("reciperl/NavSpikesLidar-v0", {**env_options(policy.recipe), **(overrides or {})})
     config = dataclasses.replace(kw.pop("config", NavConfig()), randomize_episode_start=False)
     env = BatchedNav(episodes, obs="lidar", config=config, **kw)
     env.evaluation = True
@@ -58,11 +63,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("runs", nargs="+")
     p.add_argument("--episodes", type=int, default=256)
     p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--env-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one of the run's env options (YAML value), e.g. terrain_seed=7")
     a = p.parse_args(argv)
+    import yaml
+
+    overrides = {}
+    for item in a.env_set:
+        key, sep, value = item.partition("=")
+        if not sep:
+            p.error(f"--env-set {item!r}: expected KEY=VALUE, e.g. terrain_seed=7")
+        overrides[key.strip()] = yaml.safe_load(value)
     torch.set_num_threads(1)
     print(f"| run | success ({a.episodes} ep.) | crash | closest approach q10 / q25 / q50 / q75 / q90 (m) |\n|---|---|---|---|")
     for run in a.runs:
-        r = evaluate(run, a.episodes, a.seed)
+        r = evaluate(run, a.episodes, a.seed, overrides)
         qs = " / ".join(f"{x:.2f}" for x in r["closest_quantiles"])
         print(f"| {run} | {100 * r['success']:.1f} % | {100 * r['crash']:.1f} % | {qs} |", flush=True)
     return 0

@@ -64,7 +64,7 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
                   test_stage: bool = True, probe: int = 512, estimator: str = "mixed", zscore: bool = True,
                   critic: bool = False, k: int = 3, null: int = 16, reference: str | None = "auto",
                   record: bool = True, figures: bool = True, twin: bool = False, progress: bool = False,
-                  trajectory_stages: int | None = 20) -> InfoPlaneResult:
+                  trajectory_stages: int | None = 20, test_every: int = 1) -> InfoPlaneResult:
     """Train with the Information Plane recorder and the test stage; write the run directory.
 
     Args:
@@ -80,6 +80,8 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
         record: False trains the same run without the recorder (the overhead baseline).
         twin: train CartPole-v1 on the batched twin ``reciperl/CartPole-v1`` (see the module doc).
         trajectory_stages: test stages whose full trajectories are kept (None: all).
+        test_every: run the test stage before every ``test_every``-th collection (1: every one, the
+            paper's protocol; 2 halves its cost, which dominates the recorder's overhead at 1e6 steps).
     """
     from reciperl.io.rundir import create_run_dir, default_name
     from reciperl.learn.runner import Trainer
@@ -101,7 +103,8 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
     callbacks: list[Any] = []
     ts = rec = None
     if test_stage:
-        ts = TestStageRecorder(TestStage(env if env in CARTPOLE_IDS else train_env, seed=seed), trajectory_stages=trajectory_stages)
+        ts = TestStageRecorder(TestStage(env if env in CARTPOLE_IDS else train_env, seed=seed), trajectory_stages=trajectory_stages,
+                               every=test_every)
         callbacks.append(ts)
     if record:
         ref: Any = reference

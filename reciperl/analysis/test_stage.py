@@ -288,12 +288,20 @@ class TestStageRecorder(Callback):
         stage: the :class:`TestStage` (default: built from the runner's env id at training start).
         trajectory_stages: how many stages keep their trajectories (0: none; None: all).
         final: also run a stage after the last update.
+        every: run the stage before every ``every``-th collection only (iterations 0, every, 2·every, …;
+            1: before every collection, the paper's protocol). Over a 1e6-step CartPole run nearly
+            every stage plays 100 whole 500-step episodes, so a stage every second collection halves
+            the test stage's cost; each recorder row then carries the latest stage's return.
     """
 
     __test__ = False  # not a pytest class
 
-    def __init__(self, stage: TestStage | None = None, trajectory_stages: int | None = 20, final: bool = True) -> None:
+    def __init__(self, stage: TestStage | None = None, trajectory_stages: int | None = 20, final: bool = True,
+                 every: int = 1) -> None:
+        if isinstance(every, bool) or not isinstance(every, int) or every < 1:
+            raise ValueError(f"TestStageRecorder: every must be an integer >= 1, not {every!r}")
         self.stage = stage
+        self.every = every
         self.trajectory_stages = trajectory_stages
         self.final = final
         self.summaries: list[dict[str, Any]] = []
@@ -305,14 +313,16 @@ class TestStageRecorder(Callback):
     def on_training_start(self, runner: "Runner") -> None:
         if self.stage is None:
             self.stage = TestStage(runner.env_id)
-        planned = max(0, runner.num_iterations - runner.iteration) + (1 if self.final else 0)
+        todo = range(runner.iteration, max(runner.iteration, runner.num_iterations))
+        planned = sum(1 for i in todo if i % self.every == 0) + (1 if self.final else 0)
         if self.trajectory_stages is None or planned <= self.trajectory_stages:
             self._keep = None
         else:
             self._keep = {int(i) for i in np.unique(np.linspace(0, planned - 1, max(1, self.trajectory_stages)).round())}
 
     def on_rollout_start(self, runner: "Runner") -> None:
-        self._run(runner, after_training=False)
+        if runner.iteration % self.every == 0:
+            self._run(runner, after_training=False)
 
     def on_training_end(self, runner: "Runner") -> None:
         if self.final:

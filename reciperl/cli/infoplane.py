@@ -13,7 +13,7 @@ def cmd_infoplane(a: argparse.Namespace) -> int:
     from reciperl.analysis.infoplane import run_infoplane
 
     res = run_infoplane(steps=a.steps, seed=a.seed, recipe=a.recipe, env=a.env, runs_dir=a.runs_dir, name=a.name,
-                        overrides=a.set, test_stage=not a.no_test_stage, probe=a.probe, estimator=a.estimator,
+                        overrides=a.set, test_stage=not a.no_test_stage, test_every=a.test_every, probe=a.probe, estimator=a.estimator,
                         zscore=not a.no_zscore, critic=a.critic, k=a.k, reference=None if a.reference == "none" else a.reference,
                         figures=not a.no_figures, twin=a.twin, progress=progress(a))
     rec, ts = res.recorder, res.test_stage
@@ -54,6 +54,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--no-zscore", action="store_true", help="KSG on the raw scale (no per-dimension z-scoring)")
     p.add_argument("--probe", type=int, default=512, help="probe-set size in test-stage states, measured once per update (0: none)")
     p.add_argument("--no-test-stage", action="store_true", help="skip the 100-episode test stage before each collection")
+    p.add_argument("--test-every", type=int, default=1, metavar="N",
+                   help="run the test stage before every N-th collection only (default 1: every one, as in the paper)")
     p.add_argument("--k", type=int, default=3, help="KSG neighbours")
     p.add_argument("--critic", action="store_true", help="also measure the critic's layers")
     p.add_argument("--reference", default="auto", help="labels Y: auto (LQR on CartPole), an expert name, or none")

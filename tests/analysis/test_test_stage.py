@@ -138,6 +138,19 @@ def test_recorder_in_a_run_saves_every_stage(tmp_path):
     assert d["trajectory_stage"].tolist() == [0, 2] and d["states"].shape[:2] == (2, 8) and d["probs"].shape[-1] == 2
 
 
+def test_recorder_every_n_runs_the_stage_before_every_nth_collection():
+    from reciperl.learn.runner import Trainer
+    from reciperl.recipe.registry import load_recipe
+
+    r = load_recipe("infoplane-ppo", ["rollout.steps_per_env=64", "update.epochs=1", "train.total_steps=320"])
+    ts = TestStageRecorder(TestStage("CartPole-v1", episodes=2, max_steps=10), trajectory_stages=None, every=2)
+    Trainer(r, "reciperl/CartPole-v1", seed=0, callbacks=[ts]).learn()  # 5 collections: iterations 0..4
+    assert [s["iteration"] for s in ts.summaries] == [0, 2, 4, 5] and ts.summaries[-1]["after_training"]
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(ValueError, match="every must be an integer >= 1"):
+            TestStageRecorder(every=bad)
+
+
 def test_probe_states_mix_the_initial_policy_and_the_reference():
     stage = TestStage(episodes=5)
     p = probe_states(stage, 300, model=_model(), reference=CartPoleLQR())
