@@ -7,7 +7,7 @@ Gymnasium's CartPole-v1 (``--twin``: on the batched twin), 1 torch thread, a run
 (metrics, checkpoint): (1) without the recorder and without the test stage; (2) with the recorder
 (default estimators: KSG + Ross for the LQR label, z-scored, k = 3, a 16-permutation shuffle test
 per update, a 512-state probe per update) and the 100-episode Fibonacci-seed test stage before
-every collection. Figures are not drawn (they are made after training). ``--repeats 2`` runs the
+every collection (``--test-every N``: every N-th). Figures are not drawn (they are made after training). ``--repeats 2`` runs the
 pair twice in ABBA order to cancel drift in the machine's load. Prints both wall times and process
 CPU times (the latter unaffected by other processes on a shared machine), their ratios and the
 recorder's cost per optimiser step, and checks that both runs end with bit-identical weights.
@@ -26,12 +26,13 @@ sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
 sys.path.insert(0, os.path.dirname(_HERE))
 
 
-def _run(record: bool, steps: int, seed: int, root: str, tag: str, probe: int, test_stage: bool, twin: bool = False) -> dict:
+def _run(record: bool, steps: int, seed: int, root: str, tag: str, probe: int, test_stage: bool, twin: bool = False,
+         test_every: int = 1) -> dict:
     from reciperl.analysis.infoplane import run_infoplane
 
     t0, c0 = time.perf_counter(), time.process_time()
     res = run_infoplane(steps=steps, seed=seed, runs_dir=root, name=tag, record=record, test_stage=record and test_stage,
-                        probe=probe, figures=False, twin=twin)
+                        probe=probe, figures=False, twin=twin, test_every=test_every)
     total, cpu = time.perf_counter() - t0, time.process_time() - c0
     out = {"wall": res.wall_time, "total": total, "cpu": cpu, "weights": {k: v.clone() for k, v in res.trainer.model.state_dict().items()}}
     if res.recorder is not None:
@@ -53,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--probe", type=int, default=512)
     p.add_argument("--no-test-stage", action="store_true")
     p.add_argument("--twin", action="store_true", help="train on the batched twin reciperl/CartPole-v1")
+    p.add_argument("--test-every", type=int, default=1, help="test stage before every N-th collection (default 1)")
     a = p.parse_args(argv)
     root = tempfile.mkdtemp(prefix="infoplane_overhead_")
     _run(False, 2048, a.seed, root, "warmup", 0, False)  # imports and first-call costs
@@ -60,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     for i in range(a.repeats):
         order = (False, True) if i % 2 == 0 else (True, False)
         for record in order:
-            r = _run(record, a.steps, a.seed, root, f"{'rec' if record else 'base'}{i}", a.probe, not a.no_test_stage, a.twin)
+            r = _run(record, a.steps, a.seed, root, f"{'rec' if record else 'base'}{i}", a.probe, not a.no_test_stage, a.twin, a.test_every)
             (rec if record else base).append(r)
     same = all(torch.equal(b["weights"][k], r["weights"][k]) for b in base for r in rec for k in b["weights"])
     wb = sum(b["wall"] for b in base) / len(base)
@@ -71,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     except OSError:  # pragma: no cover
         load = (float("nan"),) * 3
     print(f"Command: `python benchmarks/infoplane_overhead.py --steps {a.steps} --seed {a.seed} --repeats {a.repeats}"
-          f"{' --twin' if a.twin else ''}`\n")
+          f"{' --twin' if a.twin else ''}{f' --test-every {a.test_every}' if a.test_every != 1 else ''}`\n")
     print("| run | wall s (training loop) | CPU s of the process (whole run) |\n|---|---|---|")
     for i, b in enumerate(base):
         print(f"| without recorder #{i} | {b['wall']:.1f} | {b['cpu']:.1f} |")
