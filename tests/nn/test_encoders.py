@@ -185,7 +185,7 @@ def test_cnn_impl_round_trips_through_the_recipe_and_refuses_bad_values(tmp_path
     from reciperl.recipe import from_dict, to_dict, to_yaml
 
     r = load_recipe("thesis-nav-ppo", ["network.cnn_impl=im2col"])
-    assert r.network.cnn_impl == "im2col" and load_recipe("thesis-nav-ppo").network.cnn_impl == "conv2d"
+    assert r.network.cnn_impl == "im2col" and load_recipe("thesis-nav-ppo").network.cnn_impl == "channels_last"
     assert from_dict(to_dict(r)) == r
     p = tmp_path / "r.yaml"
     p.write_text(to_yaml(r))
