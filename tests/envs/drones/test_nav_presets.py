@@ -1,4 +1,5 @@
-"""The thesis's navigation presets: one shared trunk with policy and value heads, normalisers, eq. 4.2 observation."""
+"""The thesis's navigation presets: one shared trunk with policy and value heads, normalisers, eq. 4.2 observation;
+the CPU preset nav-lidar-ppo with separate networks."""
 
 import pytest
 import torch
@@ -43,21 +44,30 @@ def test_thesis_nav_ppo_is_one_cnn_trunk_with_two_heads():
     assert m.actor_head.weight.grad is None
 
 
-@pytest.mark.parametrize("preset,env_id,block", [("nav-lidar-ppo", "reciperl/NavSpikesLidar-v0", None),
-                                                 ("thesis-nav-camera-ppo", "reciperl/NavSpikesCamera-v0", "camera")])
-def test_the_derived_presets_share_the_trunk_too(preset, env_id, block):
+def test_the_camera_preset_shares_the_trunk_too():
     over = dict(TINY)
-    if block == "camera":  # the rendering is the costly part: 2 envs
-        over.update({"rollout.num_envs": 2, "train.total_steps": 8, "network.hidden": (16,)})
-    t = Trainer(load_recipe(preset, over), env_id)
+    over.update({"rollout.num_envs": 2, "train.total_steps": 8, "network.hidden": (16,)})  # the rendering is the costly part
+    t = Trainer(load_recipe("thesis-nav-camera-ppo", over), "reciperl/NavSpikesCamera-v0")
     m = t.model
     assert m.shared and m.critic_trunk is None and m.value_norm is not None
     assert t.env.cfg.observation == "thesis"
     first = m.actor_trunk[0]
-    if block is None:  # flat: the MLP reads the 19 + 144 values
-        assert isinstance(first, nn.Linear) and first.in_features == 163
-        assert [x.out_features for x in _linears(m.actor_trunk)] == [256, 128, 64]
-    else:
-        assert isinstance(first, ImageEncoder) and first.block.name == block and first.block.start == 19
+    assert isinstance(first, ImageEncoder) and first.block.name == "camera" and first.block.start == 19
     assert m.critic_head.in_features == m.actor_head.in_features
+    t.learn()
+
+
+def test_the_cpu_preset_has_separate_networks_on_the_thesis_observation():
+    # nav-lidar-ppo departs from the thesis's shared trunk: with it every run settled into hovering
+    # (BENCHMARKS.md, "Longer runs, more ablations"); separate networks, no value normalisation
+    r = load_recipe("nav-lidar-ppo", TINY)
+    assert not r.network.shared and not r.code_level.value_norm and r.code_level.obs_norm
+    t = Trainer(r, "reciperl/NavSpikesLidar-v0")
+    m = t.model
+    assert not m.shared and m.critic_trunk is not None and m.value_norm is None
+    assert t.env.cfg.observation == "thesis"
+    for trunk in (m.actor_trunk, m.critic_trunk):  # flat: each MLP reads the 19 + 144 values
+        assert isinstance(trunk[0], nn.Linear) and trunk[0].in_features == 163
+        assert [x.out_features for x in _linears(trunk)] == [256, 128, 64]
+    assert load_recipe("nav-lidar-ppo").train.total_steps == 20_000_000
     t.learn()
