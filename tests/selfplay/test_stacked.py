@@ -17,13 +17,6 @@ from reciperl.selfplay.stacked import StackedPolicies, choose_adapter
 ACT = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _policy(seed: int, obs_dim: int = 35, hidden=(16, 8), activation: str = "elu", action=ACT) -> TrainedPolicy:
     recipe = load_recipe("ppo", {"network.hidden": hidden, "network.activation": activation})

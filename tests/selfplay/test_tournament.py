@@ -32,14 +32,6 @@ from reciperl.selfplay.tournament import (
 ENV = "reciperl/Combat-v0"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small batches: one intra-op thread (two cost more than they give on a shared 2-core machine)."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _state(seed: int, obs_dim: int = 35, env_id: str = ENV, side: str | None = None) -> dict:
     recipe = load_recipe("ppo", {"network.hidden": (8,), "network.activation": "elu"})

@@ -13,13 +13,6 @@ from reciperl.selfplay.population import Population
 from reciperl.selfplay.tournament import load_results
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
 
 def _run(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="reciperl")
