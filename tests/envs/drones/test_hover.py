@@ -126,6 +126,7 @@ def test_evaluation_runs_whole_episodes():
     assert (env.steps == 0).all()
 
 
+@pytest.mark.slow  # 2.2 s, the slowest default test after the CartPole-twin checks: kept out of the fast suite's budget
 def test_ppo_learns_above_a_random_policy_on_hover():
     # short version; the full preset run (4096 envs x 200 iterations) is in BENCHMARKS.md
     # 128 envs x 16 iterations: eval -0.3 against the random policy's -7.3 (measured)
