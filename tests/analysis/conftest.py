@@ -1,16 +1,8 @@
-"""Shared fixtures of the estimator tests."""
-
-from typing import Iterator
+"""Every analysis test runs with one torch thread (the shared `one_torch_thread` fixture of tests/conftest.py)."""
 
 import pytest
-import torch
 
 
 @pytest.fixture(autouse=True)
-def one_torch_thread() -> Iterator[None]:
-    # As the training runs do (train.torch_threads = 1): on a shared 2-core machine, multi-threaded
-    # small ops stall on busy cores and these tests would take seconds instead of tenths.
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+def _one_thread(one_torch_thread: None) -> None:
+    """Small batches: one intra-op thread (two cost more than they give on a shared 2-core machine)."""
