@@ -3,8 +3,10 @@
     python benchmarks/nav_success.py RUN [RUN ...] --episodes 256 --seed 12345 [--env-set terrain_seed=7]
 
 Each run's final checkpoint (``CheckpointPolicy``: the Gaussian mean, frozen normaliser) flies one
-whole episode in each of ``--episodes`` parallel ``reciperl/NavSpikesLidar-v0`` envs (evaluation
-mode: no random episode start; new spikes, start and goal per env; the run's own ``env:`` options). Success = within the success
+whole episode in each of ``--episodes`` parallel envs of the navigation id it was trained on
+(``reciperl/NavSpikesLidar-v0``, the privileged ``reciperl/NavSpikes-v0`` of a distillation teacher, or
+``reciperl/NavSpikesDistill-v0`` of its LiDAR student; ``--env ID`` flies another one) in evaluation
+mode: no random episode start; new spikes, start and goal per env; the run's own ``env:`` options. Success = within the success
 radius at some step without a crash (``episode/success``). Also prints quantiles of the closest
 approach to the goal, which tell a policy that stops short from one that crashes.
 
@@ -27,8 +29,9 @@ sys.path.insert(0, os.path.dirname(_HERE))
 import torch  # noqa: E402
 
 
-def evaluate(run: str, episodes: int, seed: int, overrides: dict[str, object] | None = None) -> dict[str, float | list[float]]:
-    from reciperl.envs.drones.nav import BatchedNav, NavConfig
+def evaluate(run: str, episodes: int, seed: int, overrides: dict[str, object] | None = None,
+             env_id: str | None = None) -> dict[str, float | list[float]]:
+    from reciperl.envs.drones.nav import OBS_IDS, BatchedNav, NavConfig
     from reciperl.envs.multiagent import CheckpointPolicy
 
     import dataclasses
@@ -38,9 +41,14 @@ def evaluate(run: str, episodes: int, seed: int, overrides: dict[str, object] | 
 
     policy = CheckpointPolicy(run)
     # the run's own env options (observation layout, LiDAR settings, terrain), whole episodes from step 0
-    kw = env_kwargs("reciperl/NavSpikesLidar-v0", {**env_options(policy.recipe), **(overrides or {})})
+    modes = {v: k for k, v in OBS_IDS.items()}  # env id → obs mode
+    env_id = env_id or getattr(policy, "env_id", "") or OBS_IDS["lidar"]
+    if env_id not in modes:
+        raise SystemExit(f"error: {run} was trained on {env_id!r}, not a navigation env ({', '.join(sorted(modes))}); pass --env")
+    kw = env_kwargs(env_id, {**env_options(policy.recipe), **(overrides or {})})
     config = dataclasses.replace(kw.pop("config", NavConfig()), randomize_episode_start=False)
-    env = BatchedNav(episodes, obs="lidar", config=config, **kw)
+    kw.pop("obs", None)
+    env = BatchedNav(episodes, obs=modes[env_id], config=config, **kw)
     env.evaluation = True
     obs = env.reset(seed=seed)
     closest = torch.full((episodes,), float("inf"))
@@ -65,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--env-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one of the run's env options (YAML value), e.g. terrain_seed=7")
+    p.add_argument("--env", default=None, help="navigation env id to fly (default: the one each run was trained on)")
     a = p.parse_args(argv)
     import yaml
 
@@ -77,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     print(f"| run | success ({a.episodes} ep.) | crash | closest approach q10 / q25 / q50 / q75 / q90 (m) |\n|---|---|---|---|")
     for run in a.runs:
-        r = evaluate(run, a.episodes, a.seed, overrides)
+        r = evaluate(run, a.episodes, a.seed, overrides, a.env)
         qs = " / ".join(f"{x:.2f}" for x in r["closest_quantiles"])
         print(f"| {run} | {100 * r['success']:.1f} % | {100 * r['crash']:.1f} % | {qs} |", flush=True)
     return 0

@@ -6,7 +6,8 @@
   (``attacker_controller`` flies at the target, ``defender_controller`` pursues the attacker);
 - ``nav_camera.png``: the camera variant of spike navigation, top view and the 80×80 image;
 - with ``--nav-run RUN`` (a trained LiDAR navigation run, e.g. ``nav-lidar-ppo``): ``nav_lidar.gif``,
-  one deterministic episode of its policy on fresh spikes (every 8th frame, 32 colours, to stay small).
+  one deterministic episode of its policy on fresh spikes (``--nav-seed``; every 8th frame, 32 colours, to
+  stay small).
 """
 
 from __future__ import annotations
@@ -77,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--out", default="docs/img")
     p.add_argument("--nav-run", default=None, help="a trained LiDAR navigation run directory")
+    p.add_argument("--nav-seed", type=int, default=3, help="reset seed of the GIF's episode (its spikes, start and goal)")
     a = p.parse_args(argv)
     torch.set_num_threads(1)
     out = Path(a.out)
@@ -85,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     nav_camera_png(out / "nav_camera.png")
     print("nav_camera.png written")
     if a.nav_run:
-        print("nav_lidar.gif: steps, success =", nav_lidar_gif(a.nav_run, out / "nav_lidar.gif"))
+        print("nav_lidar.gif: steps, success =", nav_lidar_gif(a.nav_run, out / "nav_lidar.gif", a.nav_seed))
     return 0
 
 

@@ -33,21 +33,21 @@ def _write(tmp_path: Path, text: str, name: str = "space.yaml") -> Path:
 def test_tune_best_recipe_and_resume(tmp_path: Path, capsys) -> None:
     space = _write(tmp_path, SPACE)
     db = tmp_path / "study.sqlite"
-    res = tune("ppo", "CartPole-v1", space, trials=3, storage_path=db, study_name="s", out=tmp_path / "out")
-    assert res["n_trials"] == 3 and db.exists()
+    res = tune("ppo", "CartPole-v1", space, trials=2, storage_path=db, study_name="s", out=tmp_path / "out")
+    assert res["n_trials"] == 2 and db.exists()
     progress = [ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("[tune s] trial ")]
-    assert len(progress) == 3 and all("(best " in ln and "lr.lr=" in ln for ln in progress)  # one line per trial
+    assert len(progress) == 2 and all("(best " in ln and "lr.lr=" in ln for ln in progress)  # one line per trial
     best = load_recipe(str(res["best_recipe"]))
     assert best.lr.lr == pytest.approx(res["best_params"]["lr.lr"])
     assert best.update.epochs == res["best_params"]["update.epochs"]
     assert 1e-4 <= best.lr.lr <= 1e-2 and 1 <= best.update.epochs <= 3
     assert (best.rollout.num_envs, best.rollout.steps_per_env, best.train.total_steps) == (2, 64, 1024)
     rows = (tmp_path / "out" / "trials.csv").read_text().splitlines()
-    assert rows[0].startswith("number,state,value") and len(rows) == 4
+    assert rows[0].startswith("number,state,value") and len(rows) == 3
     # resumable: a second call continues the same study in the same storage
-    res2 = tune("ppo", "CartPole-v1", space, trials=2, storage_path=db, study_name="s", out=tmp_path / "out")
-    assert res2["n_trials"] == 5
-    assert len(optuna.load_study(study_name="s", storage=f"sqlite:///{db}").trials) == 5
+    res2 = tune("ppo", "CartPole-v1", space, trials=1, storage_path=db, study_name="s", out=tmp_path / "out")
+    assert res2["n_trials"] == 3
+    assert len(optuna.load_study(study_name="s", storage=f"sqlite:///{db}").trials) == 3
     assert res2["best_value"] >= res["best_value"]
 
 

@@ -38,3 +38,21 @@ def test_a_privileged_teacher_labels_a_lidar_student():
     L = run.env.obs_layout
     assert torch.equal(d.expert_actions, teacher(d.obs[:, L["privileged"]]))
     assert run.model.actor_trunk[0].in_features == 19 + 144  # the student reads the LiDAR and the base only
+
+
+def test_the_nav_distill_preset_is_a_lidar_student_of_the_privileged_group():
+    from reciperl.imitation.run import ImitationRun
+    from reciperl.recipe import load_recipe
+
+    r = load_recipe("nav-distill")
+    assert (r.network.actor_obs, r.imitation.expert_obs) == (("base", "lidar"), "privileged")
+    assert (r.imitation.beta, r.imitation.beta_value, r.imitation.expert_round, r.imitation.loss) == ("constant", 0.0, False, "mse")
+    assert r.network.hidden == (256, 128, 64) and r.network.activation == "elu"  # nav-lidar-ppo's actor
+    w = torch.randn(43, 4, generator=torch.Generator().manual_seed(2)) * 0.01
+    teacher = Expert(lambda x: (x @ w).clamp(-1, 1), "teacher", gym.spaces.Box(-np.inf, np.inf, (43,), np.float32),
+                     gym.spaces.Box(-1, 1, (4,), np.float32))
+    tiny = load_recipe("nav-distill", ["rollout.num_envs=2", "imitation.rounds=0", "imitation.epochs=1",
+                                       "imitation.eval_episodes=1", "imitation.label_budget=32"])
+    run = ImitationRun(tiny, "reciperl/NavSpikesDistill-v0", teacher)
+    run.learn()
+    assert len(run.dataset) == 32 and run.model.actor_trunk[0].in_features == 19 + 144

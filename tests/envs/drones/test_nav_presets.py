@@ -71,3 +71,12 @@ def test_the_cpu_preset_has_separate_networks_on_the_thesis_observation():
         assert [x.out_features for x in _linears(trunk)] == [256, 128, 64]
     assert load_recipe("nav-lidar-ppo").train.total_steps == 20_000_000
     t.learn()
+
+
+def test_the_distillation_teacher_is_the_cpu_preset_on_the_privileged_observation():
+    r, base = load_recipe("nav-teacher-ppo", TINY), load_recipe("nav-lidar-ppo", TINY)
+    assert r.network == base.network and r.code_level == base.code_level and r.lr == base.lr
+    assert load_recipe("nav-teacher-ppo").train.total_steps == 30_000_000
+    t = Trainer(r, "reciperl/NavSpikes-v0")
+    # base + the 8 nearest spikes: exactly the privileged group of reciperl/NavSpikesDistill-v0, which it labels
+    assert t.env.obs_layout["spikes"] == slice(19, 43) and t.model.actor_trunk[0].in_features == 43
