@@ -36,7 +36,11 @@ def cmd_imitate(a: argparse.Namespace) -> int:
 def resume_imitation(run_dir: Path, a: argparse.Namespace) -> int:
     from reciperl.imitation.run import ImitationRun, finish_imitation
 
+    if getattr(a, "steps", None) is not None:
+        raise ValueError(f"{run_dir} is an imitation run, counted in rounds, not steps: extend it with --rounds N")
     run = ImitationRun.from_checkpoint(run_dir, progress=progress(a), runs_dir=a.runs_dir)
+    if getattr(a, "rounds", None) is not None:
+        run.extend(a.rounds)
     print_imitation(finish_imitation(run, a.eval_episodes), run, "resumed imitation finished")
     return 0
 

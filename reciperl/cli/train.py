@@ -30,6 +30,8 @@ def cmd_resume(a: argparse.Namespace) -> int:
         from reciperl.cli.imitate import resume_imitation
 
         return resume_imitation(run_dir, a)
+    if a.rounds is not None:
+        raise ValueError(f"--rounds extends imitation runs; {run_dir} is a training run: give its new total with --steps")
     if "selfplay" in sd:  # both sides of a self-play run continue
         from reciperl.cli.selfplay import resume_selfplay
 
@@ -87,6 +89,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("resume", help="continue a run from its last checkpoint")
     r.add_argument("run")
     r.add_argument("--steps", type=int, default=None, help="new total step budget (extends the schedules' horizon)")
+    r.add_argument("--rounds", type=int, default=None,
+                   help="imitation runs: new total of DAgger rounds after round 0 (continues from the run's policy)")
     r.add_argument("--eval-episodes", type=int, default=None)
     r.add_argument("--runs-dir", default="runs")
     r.add_argument("--no-progress", action="store_true")

@@ -26,6 +26,7 @@ Labels: every visited state costs one expert query; ``imitation.label_budget`` b
 from __future__ import annotations
 
 import copy
+import dataclasses
 
 import time
 from pathlib import Path
@@ -226,6 +227,21 @@ class ImitationRun(SignalGuard):
             return evaluate_policy(self.model, env, n, self.seed + 1_000_003)
         finally:
             env.close()
+
+    def extend(self, rounds: int) -> None:
+        """Raise the run's total to ``rounds`` DAgger rounds after round 0 (``reciperl resume RUN --rounds N``).
+
+        A finished run holds its best round's weights (the returned policy), so its new rounds refit from
+        those; an unfinished one goes on from its last round, as a plain resume does. The recipe saved with
+        the next checkpoint carries the new count.
+        """
+        if self.cfg.algorithm == "bc":
+            raise ValueError("a bc run has round 0 only; --rounds extends DAgger and distillation runs")
+        if rounds <= self.cfg.rounds:
+            raise ValueError(f"--rounds {rounds} does not extend the run: it already has imitation.rounds={self.cfg.rounds}")
+        self.cfg = dataclasses.replace(self.cfg, rounds=rounds)
+        self.recipe = dataclasses.replace(self.recipe, imitation=self.cfg)
+        self.finished = False
 
     # ------------------------------------------------------------------ the loop
     def learn(self) -> dict[str, Any]:

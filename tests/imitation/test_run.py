@@ -97,6 +97,44 @@ def test_ctrl_c_keeps_the_last_round_and_resume_equals_an_uninterrupted_run(tmp_
     assert [h["eval/mean_return"] for h in resumed.history] == [h["eval/mean_return"] for h in full.history]
 
 
+def test_a_finished_run_extended_by_rounds_refits_from_its_policy_and_keeps_its_dataset(tmp_path):
+    over = ["imitation.rounds=1", "imitation.epochs=3", "imitation.eval_episodes=1"]
+    run = _run("dagger", over, run_dir=tmp_path)
+    run.learn()
+    labels, best = run.labels, run.best["model"]
+    more = ImitationRun.from_checkpoint(tmp_path, expert=CartPoleLQR())
+    with pytest.raises(ValueError, match="already has imitation.rounds=1"):
+        more.extend(1)
+    more.extend(3)
+    assert not more.finished and more.num_rounds == 4
+    assert all(torch.equal(v, best[k]) for k, v in more.model.state_dict().items())  # it goes on from the run's policy
+    more.learn()
+    assert [h["imitation/round"] for h in more.history] == [0, 1, 2, 3] and more.labels > labels
+    assert len(more.dataset) == more.labels and more.dataset.labels_per_round()[0] == run.dataset.labels_per_round()[0]
+    sd = load_checkpoint(checkpoint_path(tmp_path))
+    assert sd["recipe"]["imitation"]["rounds"] == 3 and sd["imitation"]["round"] == 4 and sd["imitation"]["finished"]
+    with pytest.raises(ValueError, match="round 0 only"):
+        _run("bc", ["imitation.epochs=1"]).extend(2)
+
+
+def test_resume_rounds_on_the_command_line(tmp_path, capsys):
+    from reciperl.cli import main
+
+    common = ["--env", TWIN, "--runs-dir", str(tmp_path), "--no-progress", "--set", "rollout.num_envs=1"]
+    assert main(["imitate", "dagger", "--expert", "lqr", "--name", "d", "--set", "imitation.rounds=1",
+                 "--set", "imitation.epochs=2", "--set", "imitation.eval_episodes=1", "--eval-episodes", "1", *common]) == 0
+    assert main(["resume", "d", "--rounds", "2", "--runs-dir", str(tmp_path), "--no-progress", "--eval-episodes", "1"]) == 0
+    assert load_checkpoint(checkpoint_path(tmp_path / "d"))["imitation"]["round"] == 3
+    capsys.readouterr()
+    assert main(["resume", "d", "--steps", "100", "--runs-dir", str(tmp_path)]) == 2
+    assert "extend it with --rounds N" in capsys.readouterr().err
+    assert main(["train", "ppo", "--name", "p", "--steps", "64", "--eval-episodes", "1", *common[:-2],
+                 "--set", "rollout.num_envs=1", "--set", "rollout.steps_per_env=64"]) == 0
+    capsys.readouterr()
+    assert main(["resume", "p", "--rounds", "2", "--runs-dir", str(tmp_path)]) == 2
+    assert "--rounds extends imitation runs" in capsys.readouterr().err
+
+
 def test_bc_from_a_recorded_dataset_and_the_expert_check(tmp_path):
     from reciperl.envs.registry import make_vec_env
     from reciperl.experts import ExpertError, builtin_expert
