@@ -13,12 +13,12 @@ cumulative training hours.
 from __future__ import annotations
 
 import argparse
-import csv
 import os
 import sys
 
 _HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path[:] = [p for p in sys.path if os.path.abspath(p or ".") != _HERE]
+sys.path.insert(0, os.path.dirname(_HERE))
 
 PANELS = (("episode/success", "success rate"), ("episode/crash", "crash rate"),
           ("episode/final_distance_to_goal", "final distance to goal (m)"),
@@ -27,22 +27,22 @@ PANELS = (("episode/success", "success rate"), ("episode/crash", "crash rate"),
 
 
 def read(run: str) -> dict[str, list[float]]:
+    from reciperl.io.logging import read_metrics
+
     path = os.path.join(run, "metrics.csv")
     try:
-        with open(path, newline="") as f:
-            rows = list(csv.DictReader(f))
+        rows = read_metrics(path)
     except OSError as e:
         raise SystemExit(f"error: cannot read {path} ({e.strerror}); pass a run directory") from None
     cols: dict[str, list[float]] = {}
     hours = 0.0
     for r in rows:
-        if not r.get("charts/sps"):
+        if "charts/sps" not in r:
             continue  # an evaluation-only row
-        hours += (float(r.get("time/rollout_s") or 0) + float(r.get("time/update_s") or 0)) / 3600
+        hours += (r.get("time/rollout_s", 0.0) + r.get("time/update_s", 0.0)) / 3600
         cols.setdefault("hours", []).append(hours)
         for k in ("global_step",) + tuple(k for k, _ in PANELS):
-            v = r.get(k, "")
-            cols.setdefault(k, []).append(float(v) if v not in ("", None) else float("nan"))
+            cols.setdefault(k, []).append(r.get(k, float("nan")))
     return cols
 
 
