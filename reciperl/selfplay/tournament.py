@@ -249,7 +249,17 @@ def _resolve(spec: Any, side: str, env_id: str, every: int, runs_dir: str | Path
         name = str(getattr(spec, "name", "") or type(spec).__name__)
         return [[Player(name, side, 0, name, name, "object", policy=spec)]]
     if isinstance(spec, Iterable):
-        return [g for s in spec for g in _resolve(s, side, env_id, every, runs_dir)]
+        groups: list[list[Player]] = []
+        given: list[bool] = []  # whether each group is one Player object given as such
+        for s in spec:
+            for g in _resolve(s, side, env_id, every, runs_dir):
+                direct = isinstance(s, Player) and s.kind != "scripted"
+                if direct and given and given[-1] and groups[-1][-1].label == s.label:
+                    groups[-1].extend(g)  # Player objects of one run, given one by one, stay one source
+                    continue
+                groups.append(g)
+                given.append(direct)
+        return groups
     raise PopulationError(f"cannot make {side}s of a {type(spec).__name__}; give a population, a directory or checkpoint "
                           f"path, builtin:{SCRIPTED[side]} or a policy")
 

@@ -129,6 +129,23 @@ def test_subsample_keeps_the_last_and_the_scripted(tmp_path):
     assert [p.name for p in resolve_players(str(d), "defender", every=3)] == ["defender@2000", "defender@5000", "combat-defender"]
 
 
+def test_player_objects_of_one_run_stay_one_source(tmp_path):
+    """Members given one by one as Player objects keep their run's label (one source, prefixed once)."""
+    from reciperl.selfplay.tournament import Player
+
+    a, b = _population(tmp_path / "a", "defender", 2), _population(tmp_path / "b", "defender", 2, seed=7)
+    given = [Player(m.name, "defender", m.step, m.name, run, str(d), checkpoint=str(Population.load(d).checkpoint_of(m)))
+             for run, d in (("run-a", a), ("run-b", b)) for m in Population.load(d).members]
+    got = resolve_players(given + ["builtin:combat-defender"], "defender")
+    assert [p.label for p in got] == ["run-a", "run-a", "run-b", "run-b", "scripted"]
+    assert [p.name for p in got] == ["run-a/defender@1000", "run-a/defender@2000", "run-b/defender@1000",
+                                     "run-b/defender@2000", "combat-defender"]
+    # one run's members alone: a single source, names unchanged
+    alone = resolve_players([Player(p.member, "defender", p.step, p.member, "run-a", p.source, checkpoint=p.checkpoint)
+                             for p in got[:2]], "defender")
+    assert [(p.name, p.label) for p in alone] == [("defender@1000", "run-a"), ("defender@2000", "run-a")]
+
+
 def test_bad_input_is_one_clear_line(tmp_path):
     def line(exc):
         assert "\n" not in str(exc.value)

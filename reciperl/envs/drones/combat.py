@@ -109,7 +109,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
@@ -649,25 +649,70 @@ COMBAT_DEFENDER_ID = "reciperl/CombatDefender-v0"
 COMBAT_ATTACKER_ID = "reciperl/CombatAttacker-v0"
 
 
-def make_combat_defender(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig()):  # noqa: ANN201
-    """The defender learns against the scripted ``attacker_controller`` (a single-agent ``VecEnv``).
+#: the ``opponent`` option's default: the other side's scripted controller
+SCRIPTED_OPPONENT = "scripted"
+
+
+def opponent_policy(spec: str, side: str, env: "BatchedCombat") -> Callable[[Tensor], Tensor]:
+    """The fixed ``side`` player of a single-agent combat view, from the ``opponent`` option.
+
+    ``spec``: ``"scripted"`` (``attacker_controller`` / ``defender_controller``), ``builtin:NAME``, a
+    checkpoint (``.pt``), a run directory, or a population / self-play run directory (its latest
+    member: a self-play run's final ``side`` policy). A policy trained on the other observation layout
+    gets its own (``egocentric_from_state``, or the env's ``state()``), as in tournaments.
+    """
+    if spec == SCRIPTED_OPPONENT:
+        return attacker_controller if side == "attacker" else defender_controller
+    from reciperl.selfplay.population import PopulationError
+    from reciperl.selfplay.stacked import _adapt, accepted_dims, choose_adapter
+    from reciperl.selfplay.tournament import load_players, resolve_players
+
+    try:
+        players = resolve_players(spec, side)
+    except PopulationError as e:
+        raise ValueError(f"env.opponent={spec!r}: {e}") from None
+    trained = [p for p in players if p.kind != "scripted"] or players
+    latest = max(trained, key=lambda p: p.step)  # a population or self-play run: its latest member
+    policy = load_players([latest])[0]
+    obs_kind = env.observation
+    choice = choose_adapter(accepted_dims(policy), obs_kind)
+    if choice is None:
+        raise ValueError(f"env.opponent={spec!r}: the {side} policy takes {accepted_dims(policy)} inputs; the combat game "
+                         f"provides {STATE_DIM} (state) or {OBS_DIM} (egocentric) values")
+    adapter = choice[0]
+    if adapter == "obs":
+        return policy
+
+    def adapted(obs: Tensor) -> Tensor:
+        state = env.state() if "state" in adapter else None  # FixedOpponentEnv acts on the current step's obs
+        return policy(_adapt(adapter, obs, state, side, obs_kind))
+
+    return adapted
+
+
+def make_combat_defender(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig(),
+                         opponent: str = SCRIPTED_OPPONENT):  # noqa: ANN201
+    """The defender learns against a fixed attacker (a single-agent ``VecEnv``): by default the scripted
+    ``attacker_controller``; ``opponent`` names a trained attacker instead (see ``opponent_policy``:
+    e.g. a self-play run, to train a best response to its final attacker).
 
     Both observe ``config.observation`` (the 35-value global state by default); the script converts
     the state to its own egocentric view (``egocentric_from_state``).
     """
     from reciperl.envs.multiagent import FixedOpponentEnv
 
-    return FixedOpponentEnv(BatchedCombat(n, device=device, config=config), "defender", attacker_controller,
-                            env_id=COMBAT_DEFENDER_ID)
+    env = BatchedCombat(n, device=device, config=config)
+    return FixedOpponentEnv(env, "defender", opponent_policy(opponent, "attacker", env), env_id=COMBAT_DEFENDER_ID)
 
 
-def make_combat_attacker(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig()):  # noqa: ANN201
-    """The attacker learns against the scripted ``defender_controller`` (a single-agent ``VecEnv``; observations as
-    in ``make_combat_defender``)."""
+def make_combat_attacker(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig(),
+                         opponent: str = SCRIPTED_OPPONENT):  # noqa: ANN201
+    """The attacker learns against a fixed defender: the scripted ``defender_controller`` by default, or
+    the trained defender ``opponent`` names (a best response to it; observations as in ``make_combat_defender``)."""
     from reciperl.envs.multiagent import FixedOpponentEnv
 
-    return FixedOpponentEnv(BatchedCombat(n, device=device, config=config), "attacker", defender_controller,
-                            env_id=COMBAT_ATTACKER_ID)
+    env = BatchedCombat(n, device=device, config=config)
+    return FixedOpponentEnv(env, "attacker", opponent_policy(opponent, "defender", env), env_id=COMBAT_ATTACKER_ID)
 
 
 # ``reciperl.train(recipe, env=make_combat_defender)`` takes these as VecEnv factories (learn.runner.env_factory)

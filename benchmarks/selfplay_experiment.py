@@ -1,0 +1,538 @@
+"""The reduced self-play experiment of "Autonomous Drone Control: A Reinforcement Learning Approach"
+(Hansen), chapter 5, analysed from a finished sweep of ``studies/thesis-selfplay-reduced.yaml``.
+
+    reciperl sweep run studies/thesis-selfplay-reduced.yaml --workers 2 --sweeps-dir runs/sweeps
+    python benchmarks/selfplay_experiment.py runs/sweeps/thesis-selfplay-reduced --img docs/img \
+        --best-response-steps 1000000
+
+Stages (each tournament's results file is kept under ``--out`` and reused when the script runs again):
+
+1. **Within each run**: every attacker checkpoint against every defender checkpoint (the thesis's
+   heatmaps, ``--matches`` games per pair). Per method: the summed win-rate heatmap over its seeds,
+   the variance heatmap across seeds, and the overfitting signature: a defender's win rate against
+   attackers of earlier, the same and later chunks (all defenders, and the late half of training).
+2. **Joint pool**: every ``--every``-th checkpoint of every run of both methods (counted back from the
+   last, so the final policies are in) plus the scripted controllers, one tournament, rated by
+   sequential Elo over shuffled orders (mean ± std) and Bradley–Terry with bootstrap intervals; final
+   ratings per method and seed, rating versus training step per method and side.
+3. **Cross-play of final defenders** against every run's final attacker and the scripted attacker
+   (``--cross-matches`` games per pair).
+4. **Outcome breakdown** per method, the per-chunk yardstick (each side against the scripted opponent),
+   the S-IPPO pool draws, samples per second and wall time.
+5. **Best responses** (``--best-response-steps N``): a fresh attacker (the ``ippo`` learner settings)
+   trained for N env steps against each run's final defender frozen (``env.opponent``), then played
+   against that defender (``--br-matches`` games): how exploitable each method's defender is.
+
+Everything is printed as Markdown tables and written to ``<out>/report.md`` and ``<out>/summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from reciperl.selfplay.population import Population  # noqa: E402
+from reciperl.selfplay.ratings import MatchResults, bradley_terry, elo  # noqa: E402
+from reciperl.selfplay.tournament import (  # noqa: E402
+    OUTCOMES,
+    SCRIPTED,
+    Player,
+    TournamentResults,
+    load_results,
+    play_tournament,
+    save_results,
+    subsample,
+)
+
+METHODS = ("IPPO", "S-IPPO")
+SIDES = ("attacker", "defender")
+
+
+# ---------------------------------------------------------------------------------- the sweep's runs
+@dataclass
+class Run:
+    run_id: str
+    path: Path
+    method: str
+    seed: int
+    pool_prob: float
+    chunks: list[dict[str, Any]]
+    wall_time: float | None = None
+    started_at: float | None = None
+    finished_at: float | None = None
+    status: str = "?"
+    sps: float = float("nan")
+    populations: dict[str, Population] = field(default_factory=dict)
+
+    @property
+    def tag(self) -> str:
+        return f"{self.method}-s{self.seed}"
+
+
+def discover(sweep: Path) -> list[Run]:
+    db = sweep / "results.sqlite"
+    rows: dict[str, dict[str, Any]] = {}
+    if db.is_file():
+        con = sqlite3.connect(f"file:{db}?mode=ro", uri=True)
+        con.row_factory = sqlite3.Row
+        rows = {r["run_id"]: dict(r) for r in con.execute("select * from runs")}
+        con.close()
+    runs = []
+    for rj in sorted((sweep / "runs").glob("*/run.json")):
+        d = rj.parent
+        info = json.loads(rj.read_text())
+        pool = float(info.get("cell", {}).get("multiagent.pool_prob", info["overrides"].get("multiagent.pool_prob", 0.0)))
+        chunks_file = d / "chunks.json"
+        chunks = json.loads(chunks_file.read_text()) if chunks_file.is_file() else []
+        row = rows.get(info["run_id"], {})
+        r = Run(info["run_id"], d, METHODS[pool > 0], int(info["seed"]), pool, chunks, row.get("wall_time"),
+                row.get("started_at"), row.get("finished_at"), row.get("status", "?"))
+        sps = _column(d / "metrics.csv", "charts/sps")
+        r.sps = float(np.mean(sps)) if sps else float("nan")
+        for s in SIDES:
+            r.populations[s] = Population.load(d / s / "population")
+        runs.append(r)
+    if not runs:
+        raise SystemExit(f"{sweep}: no runs (expected {sweep}/runs/<id>/run.json from `reciperl sweep run`)")
+    return sorted(runs, key=lambda r: (METHODS.index(r.method), r.seed))
+
+
+def _column(csv: Path, name: str) -> list[float]:
+    from reciperl.io.logging import read_metrics
+
+    if not csv.is_file():
+        return []
+    rows = read_metrics(csv)
+    return [float(r[name]) for r in rows if r.get(name) not in (None, "")]
+
+
+def players(run: Run, side: str, every: int = 1, last_only: bool = False) -> list[Player]:
+    pop = run.populations[side]
+    members = [m for m in subsample(pop.members, every) if m.builtin is None]
+    if last_only:
+        members = members[-1:]
+    return [Player(m.name, side, int(m.step), m.name, run.tag, str(pop.directory),
+                   checkpoint=str(pop.checkpoint_of(m))) for m in members]
+
+
+def scripted(side: str) -> Player:
+    name = SCRIPTED[side]
+    return Player(f"scripted-{side}", side, 0, name, "scripted", f"builtin:{name}", builtin=name)
+
+
+def key(p: Player | dict[str, Any]) -> tuple[str, str]:
+    """A player's identity across tournaments: (its run's tag, its member name)."""
+    return (p.label, p.member) if isinstance(p, Player) else (p["label"], p["member"])
+
+
+def index(res: TournamentResults, side: str, p: Player) -> int:
+    """Where ``p`` is among ``side``'s players of ``res`` (tournaments prefix names with the run's label)."""
+    return [key(q) for q in res.side_players(side)].index(key(p))
+
+
+def rated(res: TournamentResults, side: str, p: Player) -> str:
+    """``p``'s name in ``res`` (the key of its rating)."""
+    return res.side_players(side)[index(res, side, p)]["name"]
+
+
+def tournament(path: Path, attackers: list[Player], defenders: list[Player], matches: int, seed: int) -> TournamentResults:
+    """Play (or reuse the kept results of) one tournament."""
+    if path.is_file():
+        res = load_results(path)
+        if [key(q) for q in res.side_players("attacker")] == [key(q) for q in attackers] \
+                and [key(q) for q in res.side_players("defender")] == [key(q) for q in defenders] \
+                and res.meta.get("matches") == matches:
+            return res
+        attackers, defenders = [copy.copy(q) for q in attackers], [copy.copy(q) for q in defenders]
+    t0 = time.perf_counter()
+    res = play_tournament(attackers, defenders, matches=matches, seed=seed)
+    save_results(res, path)
+    print(f"[{path.name}] {len(attackers)} x {len(defenders)} x {matches} = {res.total_games:,} games in "
+          f"{time.perf_counter() - t0:.0f} s", file=sys.stderr, flush=True)
+    return res
+
+
+def ms(x: Sequence[float]) -> str:
+    """mean ± std (sample std over seeds)."""
+    a = np.asarray([v for v in x if np.isfinite(v)], dtype=float)
+    if a.size == 0:
+        return "n/a"
+    return f"{a.mean():.1f} ± {a.std(ddof=1) if a.size > 1 else 0.0:.1f}"
+
+
+def pct(x: Sequence[float]) -> str:
+    out = ms(100 * np.asarray(x, dtype=float))
+    return out if out == "n/a" else out + " %"
+
+
+# ---------------------------------------------------------------------------------- stage 1
+def overfitting_signature(res: TournamentResults, late_from: int) -> dict[str, float]:
+    """A defender's win rate against attackers of earlier / the same / later chunks (rows of the defender view)."""
+    w = res.defender_view().win_rate()
+    n = min(w.shape)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")  # i: defender chunk, j: attacker chunk
+    w = w[:n, :n]
+    out = {}
+    for name, rows in (("all", i >= 0), ("late", i >= late_from)):
+        out[f"{name}/earlier"] = float(np.nanmean(w[rows & (j < i)]))
+        out[f"{name}/same"] = float(np.nanmean(w[rows & (j == i)]))
+        out[f"{name}/later"] = float(np.nanmean(w[rows & (j > i)])) if (rows & (j > i)).any() else float("nan")
+    return out
+
+
+def summed(results: list[TournamentResults], rows: list[str], cols: list[str]) -> MatchResults:
+    return MatchResults(tuple(rows), tuple(cols), sum(r.wins_row for r in results), sum(r.wins_col for r in results),
+                        sum(r.draws for r in results))
+
+
+def within_runs(runs: list[Run], out: Path, img: Path, matches: int, seed: int, report: list[str]) -> dict[str, Any]:
+    from reciperl.selfplay.heatmap import variance_heatmap, win_rate_heatmap
+
+    per_run: dict[str, TournamentResults] = {}
+    sig: dict[str, dict[str, float]] = {}
+    for r in runs:
+        res = tournament(out / f"within_{r.tag}.json", players(r, "attacker"), players(r, "defender"), matches, seed)
+        per_run[r.tag] = res
+        sig[r.tag] = overfitting_signature(res, late_from=len(r.chunks) // 2)
+    report += ["", "### Overfitting signature (defender win rate against its own run's attackers)", "",
+               f"{matches} games per (attacker, defender) pair of the same run; mean ± std over seeds; 'late' = "
+               "defenders of the second half of training.", "",
+               "| method | runs | earlier attackers | same chunk | later attackers | late: earlier | late: same | late: later |",
+               "|---|---|---|---|---|---|---|---|"]
+    for m in METHODS:
+        tags = [r.tag for r in runs if r.method == m]
+        if not tags:
+            continue
+        cells = [pct([sig[t][k] for t in tags]) for k in
+                 ("all/earlier", "all/same", "all/later", "late/earlier", "late/same", "late/later")]
+        report.append(f"| {m} | {len(tags)} | " + " | ".join(cells) + " |")
+    # heatmaps: each method's summed counts (rows = defender chunk, cols = attacker chunk), the variance across seeds
+    figs = {}
+    for m in METHODS:
+        tags = [r.tag for r in runs if r.method == m]
+        if not tags:
+            continue
+        views = [per_run[t].defender_view() for t in tags]
+        n = min(v.shape[0] for v in views), min(v.shape[1] for v in views)
+        steps = [p.step for p in players(next(r for r in runs if r.method == m), "defender")][:n[0]]
+        rows = [f"D@{s / 1e6:.1f}M" for s in steps]
+        cols = [f"A@{s / 1e6:.1f}M" for s in steps[:n[1]]]
+        trimmed = [MatchResults(tuple(rows), tuple(cols), v.wins_row[:n[0], :n[1]], v.wins_col[:n[0], :n[1]],
+                                v.draws[:n[0], :n[1]]) for v in views]
+        slug = m.lower().replace("-", "")
+        p = img / f"selfplay_winrate_{slug}.png"
+        win_rate_heatmap(summed(trimmed, rows, cols), p, title=f"{m}: defender win rate, {len(tags)} seeds summed",
+                         row_label="defender (training step)", col_label="attacker (training step)", annotate_counts=False)
+        figs[f"winrate_{slug}"] = str(p)
+        if len(trimmed) > 1:
+            p = img / f"selfplay_variance_{slug}.png"
+            variance_heatmap(trimmed, p, title=f"{m}: defender win-rate variance across {len(tags)} seeds",
+                             row_label="defender (training step)", col_label="attacker (training step)")
+            figs[f"variance_{slug}"] = str(p)
+    # outcome breakdown per method (all within-run games)
+    counts = {}
+    for m in METHODS:
+        tags = [r.tag for r in runs if r.method == m]
+        if tags:
+            tot = {k: 0 for k in OUTCOMES}
+            for t in tags:
+                for k, v in per_run[t].outcome_totals().items():
+                    tot[k] += v
+            counts[m] = tot
+    report += ["", "### Outcomes of the within-run games", "", "| method | games | " + " | ".join(OUTCOMES) + " |",
+               "|---|---|" + "---|" * len(OUTCOMES)]
+    for m, tot in counts.items():
+        n_games = sum(tot.values())
+        report.append(f"| {m} | {n_games:,} | " + " | ".join(f"{100 * tot[k] / n_games:.1f} %" for k in OUTCOMES) + " |")
+    if counts:
+        from reciperl.selfplay.heatmap import outcome_breakdown
+
+        p = img / "selfplay_outcomes.png"
+        outcome_breakdown(counts, p, title="outcomes of the within-run games", outcomes=list(OUTCOMES))
+        figs["outcomes"] = str(p)
+    return {"signature": sig, "outcomes": counts, "figures": figs}
+
+
+# ---------------------------------------------------------------------------------- stage 2
+def joint_pool(runs: list[Run], out: Path, img: Path, every: int, matches: int, seed: int, permutations: int,
+               bootstrap: int, report: list[str]) -> dict[str, Any]:
+    from reciperl.selfplay.heatmap import rating_curve
+
+    att = [p for r in runs for p in players(r, "attacker", every)] + [scripted("attacker")]
+    dfn = [p for r in runs for p in players(r, "defender", every)] + [scripted("defender")]
+    res = tournament(out / f"joint_every{every}.json", att, dfn, matches, seed)
+    er = elo(res, permutations=permutations, seed=seed)
+    bt = bradley_terry(res, bootstrap=bootstrap, seed=seed)
+    table = {}
+    for k, name in enumerate(res.players):
+        table[name] = {"elo": float(er.rating[k]), "elo_std": float(er.std[k]), "bt": float(bt.rating[k]),
+                       "bt_low": float(bt.ci_low[k]), "bt_high": float(bt.ci_high[k])}
+    report += ["", f"### Ratings in the joint pool (every {every}-th checkpoint of all {len(runs)} runs + the scripts)", "",
+               f"{len(att)} attackers × {len(dfn)} defenders × {matches} games = {res.total_games:,} games; Elo K 32, start "
+               f"1500, mean ± std over {permutations} shuffled match orders; Bradley–Terry with 95 % bootstrap intervals "
+               f"({bootstrap} resamples).", "",
+               "| method | seed | final attacker Elo | final defender Elo | final attacker BT | final defender BT |",
+               "|---|---|---|---|---|---|"]
+    finals: dict[str, dict[str, list[float]]] = {m: {"attacker": [], "defender": [], "attacker_bt": [], "defender_bt": []}
+                                                 for m in METHODS}
+    for r in runs:
+        a = rated(res, "attacker", players(r, "attacker", last_only=True)[0])
+        d = rated(res, "defender", players(r, "defender", last_only=True)[0])
+        ta, td = table[a], table[d]
+        finals[r.method]["attacker"].append(ta["elo"])
+        finals[r.method]["defender"].append(td["elo"])
+        finals[r.method]["attacker_bt"].append(ta["bt"])
+        finals[r.method]["defender_bt"].append(td["bt"])
+        report.append(f"| {r.method} | {r.seed} | {ta['elo']:.0f} ± {ta['elo_std']:.0f} | {td['elo']:.0f} ± {td['elo_std']:.0f} "
+                      f"| {ta['bt']:.0f} [{ta['bt_low']:.0f}, {ta['bt_high']:.0f}] | {td['bt']:.0f} [{td['bt_low']:.0f}, "
+                      f"{td['bt_high']:.0f}] |")
+    for m in METHODS:
+        if finals[m]["attacker"]:
+            f = finals[m]
+            report.append(f"| **{m} mean ± std over seeds** | | {ms(f['attacker'])} | {ms(f['defender'])} | "
+                          f"{ms(f['attacker_bt'])} | {ms(f['defender_bt'])} |")
+    for side in SIDES:
+        t = table[rated(res, side, scripted(side))]
+        report.append(f"| scripted {side} | | {t['elo']:.0f} ± {t['elo_std']:.0f} | | {t['bt']:.0f} "
+                      f"[{t['bt_low']:.0f}, {t['bt_high']:.0f}] | |")
+    # all trained attackers against all trained defenders, per method
+    report += ["", "| method | mean Elo of all its attacker checkpoints | of all its defender checkpoints |", "|---|---|---|"]
+    for m in METHODS:
+        tags = {r.tag for r in runs if r.method == m}
+        if tags:
+            ea = [table[rated(res, "attacker", p)]["elo"] for p in att if p.label in tags]
+            ed = [table[rated(res, "defender", p)]["elo"] for p in dfn if p.label in tags]
+            report.append(f"| {m} | {ms(ea)} | {ms(ed)} |")
+    # rating versus training step, per method and side (mean ± std over seeds)
+    series = {}
+    steps = None
+    for m in METHODS:
+        rs = [r for r in runs if r.method == m]
+        if not rs:
+            continue
+        for side in SIDES:
+            per_seed = [[table[rated(res, side, p)]["elo"] for p in players(r, side, every)] for r in rs]
+            n = min(map(len, per_seed))
+            vals = np.array([s[-n:] for s in per_seed])
+            steps = [p.step for p in players(rs[0], side, every)][-n:]
+            series[f"{m} {side}s"] = (vals.mean(0), vals.std(0, ddof=1) if len(rs) > 1 else np.zeros(n))
+    figs = {}
+    if steps is not None and len(steps) >= 2:
+        p = img / "selfplay_elo_steps.png"
+        rating_curve(steps, series, p, title="Elo versus training step (joint pool, mean ± std over seeds)",
+                     ylabel="Elo")
+        figs["elo_steps"] = str(p)
+    return {"table": table, "finals": finals, "games": res.total_games, "figures": figs}
+
+
+# ---------------------------------------------------------------------------------- stage 3
+def cross_play(runs: list[Run], out: Path, matches: int, seed: int, report: list[str]) -> dict[str, Any]:
+    att = [players(r, "attacker", last_only=True)[0] for r in runs] + [scripted("attacker")]
+    dfn = [players(r, "defender", last_only=True)[0] for r in runs]
+    res = tournament(out / "cross_final.json", att, dfn, matches, seed)
+    w = res.defender_view().win_rate()  # [defender, attacker]
+    tags = [r.tag for r in runs]
+    method = {r.tag: r.method for r in runs}
+    rows = {}
+    for i, t in enumerate(tags):
+        rows[t] = {
+            "own": float(w[i, i]),
+            **{f"vs {m}": float(np.mean([w[i, j] for j, u in enumerate(tags) if method[u] == m and u != t]))
+               if any(method[u] == m and u != t for u in tags) else float("nan") for m in METHODS},
+            "vs scripted": float(w[i, len(tags)]),
+        }
+    report += ["", "### Cross-play of the final defenders", "",
+               f"Each run's final defender against every run's final attacker and the scripted attacker, {matches} games "
+               "per pair; defender win rate, mean ± std over seeds.", "",
+               "| defenders of | vs own run's attacker | vs IPPO attackers (other runs) | vs S-IPPO attackers (other runs) "
+               "| vs scripted attacker |", "|---|---|---|---|---|"]
+    for m in METHODS:
+        ts = [t for t in tags if method[t] == m]
+        if ts:
+            report.append(f"| {m} | {pct([rows[t]['own'] for t in ts])} | {pct([rows[t]['vs IPPO'] for t in ts])} | "
+                          f"{pct([rows[t]['vs S-IPPO'] for t in ts])} | {pct([rows[t]['vs scripted'] for t in ts])} |")
+    outcomes = {m: res.outcome_totals(cols=[i for i, t in enumerate(tags) if method[t] == m]) for m in METHODS
+                if any(method[t] == m for t in tags)}
+    report += ["", "| final defenders of | games | " + " | ".join(OUTCOMES) + " |", "|---|---|" + "---|" * len(OUTCOMES)]
+    for m, tot in outcomes.items():
+        n = sum(tot.values())
+        report.append(f"| {m} | {n:,} | " + " | ".join(f"{100 * tot[k] / n:.1f} %" for k in OUTCOMES) + " |")
+    return {"defenders": rows, "outcomes": outcomes}
+
+
+# ---------------------------------------------------------------------------------- stage 4
+def training_log(runs: list[Run], img: Path, report: list[str]) -> dict[str, Any]:
+    report += ["", "### Training: yardstick, pool draws, speed", "",
+               "Yardstick: each side's deterministic policy against the scripted opponent, 32 episodes per chunk end "
+               "(win rate, mean of the last 5 chunks). Pool draws: chunks the S-IPPO defender spent against a frozen "
+               "attacker (expected p = 0.2 of the chunk ends).", "",
+               "| method | seed | chunks | steps | attacker wins vs script | defender wins vs script | pooled chunks | "
+               "env steps/s (training) | wall time |", "|---|---|---|---|---|---|---|---|---|"]
+    out = {}
+    for r in runs:
+        ya = [c["yardstick"]["attacker"]["win_rate"] for c in r.chunks if "yardstick" in c]
+        yd = [c["yardstick"]["defender"]["win_rate"] for c in r.chunks if "yardstick" in c]
+        pooled = sum(1 for c in r.chunks if c.get("pooled_side"))
+        steps = r.chunks[-1]["end_step"] if r.chunks else 0
+        out[r.tag] = {"yard_att": ya, "yard_def": yd, "pooled": pooled, "chunks": len(r.chunks), "steps": steps,
+                      "sps": r.sps, "wall_time": r.wall_time}
+        wt = f"{r.wall_time / 60:.1f} min" if r.wall_time else "n/a"
+        report.append(f"| {r.method} | {r.seed} | {len(r.chunks)} | {steps:,} | {100 * np.mean(ya[-5:]):.1f} % | "
+                      f"{100 * np.mean(yd[-5:]):.1f} % | {pooled} | {r.sps:,.0f} | {wt} |")
+    starts = [r.started_at for r in runs if r.started_at]
+    ends = [r.finished_at for r in runs if r.finished_at]
+    total_steps = sum(o["steps"] for o in out.values())
+    span = (max(ends) - min(starts)) if starts and ends else float("nan")
+    report += ["", f"All {len(runs)} runs: {total_steps:,} env steps; first start to last finish {span / 3600:.2f} h "
+                   f"(two runs side by side); {total_steps / span:,.0f} env steps/s end to end over the experiment "
+                   "(training, chunk-end checkpoints and yardsticks)." if np.isfinite(span) else ""]
+    # yardstick curves per method
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6), dpi=100, sharey=True)
+    for ax, side, key in ((axes[0], "attacker", "yard_att"), (axes[1], "defender", "yard_def")):
+        for m in METHODS:
+            rs = [r for r in runs if r.method == m]
+            if not rs:
+                continue
+            n = min(len(out[r.tag][key]) for r in rs)
+            if n == 0:
+                continue
+            v = 100 * np.array([out[r.tag][key][:n] for r in rs])
+            x = [c["end_step"] / 1e6 for c in rs[0].chunks[:n]]
+            (line,) = ax.plot(x, v.mean(0), label=f"{m} ({len(rs)} seeds)")
+            ax.fill_between(x, v.min(0), v.max(0), color=line.get_color(), alpha=0.2, linewidth=0)
+        ax.set_title(f"{side} against the scripted {SIDES[1 - SIDES.index(side)]}")
+        ax.set_xlabel("env steps (millions)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("win rate, % (mean; band: min-max over seeds)")
+    fig.tight_layout()
+    p = img / "selfplay_yardstick.png"
+    fig.savefig(p)
+    plt.close(fig)
+    return {"runs": out, "span_s": span, "total_steps": total_steps, "figures": {"yardstick": str(p)}}
+
+
+# ---------------------------------------------------------------------------------- stage 5
+def best_responses(runs: list[Run], out: Path, steps: int, num_envs: int, matches: int, seed: int, workers: int,
+                   report: list[str]) -> dict[str, Any]:
+    br_dir = out / "best_response"
+    br_dir.mkdir(parents=True, exist_ok=True)
+    exe = Path(sys.executable).with_name("reciperl")
+    jobs = []
+    for r in runs:
+        run_dir = br_dir / r.tag
+        if (run_dir / "done").is_file():
+            continue
+        if run_dir.exists():  # an interrupted attempt: start it again under the same name
+            shutil.rmtree(run_dir)
+        cmd = [str(exe), "train", "ippo", "--env", "reciperl/CombatAttacker-v0", "--steps", str(steps), "--seed", str(r.seed),
+               "--set", f"rollout.num_envs={num_envs}", "--set", f"env.opponent={r.path}",
+               "--name", r.tag, "--runs-dir", str(br_dir), "--no-progress"]
+        jobs.append((r, run_dir, cmd))
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    running: list[tuple[Run, Path, subprocess.Popen, float]] = []
+    times: dict[str, float] = {}
+    while jobs or running:
+        while jobs and len(running) < workers:
+            r, d, cmd = jobs.pop(0)
+            log = open(br_dir / f"{r.tag}.log", "w")  # noqa: SIM115 - closed with the process
+            running.append((r, d, subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env), time.time()))
+        time.sleep(2)
+        for item in list(running):
+            r, d, proc, t0 = item
+            if proc.poll() is not None:
+                running.remove(item)
+                if proc.returncode != 0:
+                    raise SystemExit(f"best response {r.tag} failed; see {br_dir / (r.tag + '.log')}")
+                times[r.tag] = time.time() - t0
+                (d / "done").write_text(f"{times[r.tag]:.1f}\n")
+    rows = {}
+    for r in runs:
+        d = br_dir / r.tag
+        brp = Player(f"BR-{r.tag}", "attacker", steps, "last", f"BR-{r.tag}", str(d), checkpoint=str(d / "checkpoints" / "last.pt"))
+        own = players(r, "attacker", last_only=True)[0]
+        res = tournament(out / f"br_{r.tag}.json", [brp, own, scripted("attacker")], players(r, "defender", last_only=True),
+                         matches, seed)
+        w = res.match_results.win_rate()[:, 0]
+        rows[r.tag] = {"br": float(w[0]), "own": float(w[1]), "scripted": float(w[2]),
+                       "wall_s": float((d / "done").read_text()) if (d / "done").is_file() else float("nan"),
+                       "outcomes": res.outcome_totals(rows=[0])}
+    report += ["", f"### Best responses to the final defenders ({steps:,} env steps each, {num_envs} envs)", "",
+               f"A fresh attacker (ippo learner settings) trained against each run's final defender, frozen; then "
+               f"{matches} games against it. Attacker win rate, mean ± std over seeds.", "",
+               "| defender of | best-response attacker | that run's own final attacker | scripted attacker |", "|---|---|---|---|"]
+    for m in METHODS:
+        ts = [r.tag for r in runs if r.method == m]
+        if ts:
+            report.append(f"| {m} | {pct([rows[t]['br'] for t in ts])} | {pct([rows[t]['own'] for t in ts])} | "
+                          f"{pct([rows[t]['scripted'] for t in ts])} |")
+    return rows
+
+
+# ---------------------------------------------------------------------------------- main
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("sweep", type=Path, help="the sweep directory (runs/sweeps/thesis-selfplay-reduced)")
+    p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "selfplay_experiment")
+    p.add_argument("--img", type=Path, default=None, help="where the figures go (default: <out>)")
+    p.add_argument("--matches", type=int, default=5, help="games per pair within a run and in the joint pool (the thesis: 5)")
+    p.add_argument("--every", type=int, default=4, help="joint pool: every K-th checkpoint of each population")
+    p.add_argument("--cross-matches", type=int, default=32, help="games per pair in the cross-play of final policies")
+    p.add_argument("--permutations", type=int, default=100, help="Elo match orders")
+    p.add_argument("--bootstrap", type=int, default=200, help="Bradley-Terry bootstrap resamples")
+    p.add_argument("--best-response-steps", type=int, default=0, help="train best-response attackers for N steps (0: skip)")
+    p.add_argument("--br-envs", type=int, default=256)
+    p.add_argument("--br-matches", type=int, default=256)
+    p.add_argument("--workers", type=int, default=2, help="best-response trainings side by side")
+    p.add_argument("--seed", type=int, default=0, help="tournament spawn seed")
+    a = p.parse_args(argv)
+    torch.set_num_threads(1)
+    a.out.mkdir(parents=True, exist_ok=True)
+    img = a.img or a.out
+    img.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    runs = discover(a.sweep)
+    unfinished = [r.tag for r in runs if r.status != "done"]
+    report = [f"## Reduced self-play experiment: {len(runs)} runs of {a.sweep}",
+              "", f"Command: `python benchmarks/selfplay_experiment.py {' '.join(sys.argv[1:] if argv is None else argv)}`"]
+    if unfinished:
+        report.append(f"\n**Not finished:** {', '.join(unfinished)} (their populations so far are used).")
+    summary: dict[str, Any] = {"runs": {r.tag: {"run_id": r.run_id, "path": str(r.path), "status": r.status} for r in runs}}
+    summary["training"] = training_log(runs, img, report)
+    summary["within"] = within_runs(runs, a.out, img, a.matches, a.seed, report)
+    summary["joint"] = joint_pool(runs, a.out, img, a.every, a.matches, a.seed, a.permutations, a.bootstrap, report)
+    summary["cross"] = cross_play(runs, a.out, a.cross_matches, a.seed, report)
+    if a.best_response_steps:
+        summary["best_response"] = best_responses(runs, a.out, a.best_response_steps, a.br_envs, a.br_matches, a.seed,
+                                                  a.workers, report)
+    report.append(f"\nAnalysis wall time: {time.perf_counter() - t0:.0f} s.")
+    text = "\n".join(report) + "\n"
+    (a.out / "report.md").write_text(text)
+    (a.out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
