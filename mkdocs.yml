@@ -81,6 +81,7 @@ nav:
       - Python API: python-api.md
       - Environments: environments.md
       - Imitation: imitation.md
+      - Self-play: selfplay.md
       - Experiments: experiments.md
       - Speed: speed.md
   - API reference:

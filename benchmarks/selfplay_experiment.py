@@ -49,6 +49,7 @@ sys.path.insert(0, str(ROOT))
 
 from reciperl.selfplay.population import Population  # noqa: E402
 from reciperl.selfplay.ratings import MatchResults, bradley_terry, elo  # noqa: E402
+from reciperl.selfplay.stages import stage_win_rates  # noqa: E402
 from reciperl.selfplay.tournament import (  # noqa: E402
     OUTCOMES,
     SCRIPTED,
@@ -183,16 +184,11 @@ def pct(x: Sequence[float]) -> str:
 
 # ---------------------------------------------------------------------------------- stage 1
 def overfitting_signature(res: TournamentResults, late_from: int) -> dict[str, float]:
-    """A defender's win rate against attackers of earlier / the same / later chunks (rows of the defender view)."""
-    w = res.defender_view().win_rate()
-    n = min(w.shape)
-    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")  # i: defender chunk, j: attacker chunk
-    w = w[:n, :n]
+    """A defender's win rate against attackers of earlier / the same / later chunks, all and late defenders."""
     out = {}
-    for name, rows in (("all", i >= 0), ("late", i >= late_from)):
-        out[f"{name}/earlier"] = float(np.nanmean(w[rows & (j < i)]))
-        out[f"{name}/same"] = float(np.nanmean(w[rows & (j == i)]))
-        out[f"{name}/later"] = float(np.nanmean(w[rows & (j > i)])) if (rows & (j > i)).any() else float("nan")
+    for name, first in (("all", 0), ("late", late_from)):
+        st = stage_win_rates(res.defender_view(), rows_from=first)
+        out.update({f"{name}/earlier": st.earlier, f"{name}/same": st.same, f"{name}/later": st.later})
     return out
 
 

@@ -8,12 +8,15 @@
 ``ratings``: :class:`MatchResults` (row vs column game counts), sequential Elo (:func:`elo`, mean ±
 std over shuffled match orders) and Bradley–Terry maximum likelihood (:func:`bradley_terry`).
 ``heatmap``: win-rate and variance heatmaps, rating curves and outcome breakdowns (matplotlib).
+``stages``: win rates against earlier, same-stage and later opponents (:func:`stage_win_rates`, the
+temporal-overfitting signature).
 """
 
 from reciperl.selfplay.heatmap import outcome_breakdown, rating_curve, variance_heatmap, win_rate_heatmap
 from reciperl.selfplay.population import Member, Population, PopulationError
 from reciperl.selfplay.ratings import BTRatings, EloRatings, MatchResults, Ratings, bradley_terry, elo, elo_sequence
 from reciperl.selfplay.stacked import StackedPolicies
+from reciperl.selfplay.stages import StageWinRates, stage_win_rates
 from reciperl.selfplay.tournament import (Player, TournamentResults, check_players, combine_results, load_results,
                                           play_tournament, resolve_players, save_results)
 from reciperl.selfplay.runner import SelfPlayResult, SelfPlayRunner, draw_member, draw_pool_side, finish_selfplay, selfplay
@@ -21,6 +24,8 @@ from reciperl.selfplay.runner import SelfPlayResult, SelfPlayRunner, draw_member
 __all__ = [
     "Player",
     "StackedPolicies",
+    "StageWinRates",
+    "stage_win_rates",
     "TournamentResults",
     "check_players",
     "combine_results",
