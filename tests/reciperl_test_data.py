@@ -51,3 +51,24 @@ def random_policy_return(env, seed: int = 123) -> float:
         rets += torch.where(done, 0.0, r)
         done |= te | tr
     return float(rets.mean())
+
+
+def combat_policy_state(seed: int, obs_dim: int = 35, env_id: str = "reciperl/Combat-v0", side: str | None = None) -> dict:
+    """A small random combat policy as a checkpoint state (8-unit ELU actor, head weights ~ N(0, 0.3))."""
+    from reciperl.learn.learner import build_model
+    from reciperl.policies import policy_spec
+    from reciperl.recipe.overrides import to_dict
+    from reciperl.recipe.registry import load_recipe
+
+    recipe = load_recipe("ppo", {"network.hidden": (8,), "network.activation": "elu"})
+    obs = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
+    act = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
+    torch.manual_seed(seed)
+    model = build_model(recipe, obs, act)
+    with torch.no_grad():
+        model.actor_head.weight.normal_(0, 0.3)
+    sd = {"recipe": to_dict(recipe), "env_id": env_id, "seed": seed, "policy": policy_spec(obs, act, None),
+          "learner": {"model": model.state_dict()}}
+    if side is not None:
+        sd["side"] = side
+    return sd

@@ -5,15 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from reciperl_test_data import combat_policy_state
 
-from reciperl.learn.learner import build_model
-from reciperl.policies import policy_spec
-from reciperl.recipe.overrides import to_dict
-from reciperl.recipe.registry import load_recipe
 from reciperl.selfplay.population import Population, PopulationError
 from reciperl.selfplay.ratings import MatchResults, elo
 from reciperl.selfplay.tournament import (
@@ -34,18 +30,7 @@ ENV = "reciperl/Combat-v0"
 
 
 def _state(seed: int, obs_dim: int = 35, env_id: str = ENV, side: str | None = None) -> dict:
-    recipe = load_recipe("ppo", {"network.hidden": (8,), "network.activation": "elu"})
-    obs = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
-    act = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
-    torch.manual_seed(seed)
-    model = build_model(recipe, obs, act)
-    with torch.no_grad():
-        model.actor_head.weight.normal_(0, 0.3)
-    sd = {"recipe": to_dict(recipe), "env_id": env_id, "seed": seed, "policy": policy_spec(obs, act, None),
-          "learner": {"model": model.state_dict()}}
-    if side is not None:
-        sd["side"] = side
-    return sd
+    return combat_policy_state(seed, obs_dim, env_id, side)
 
 
 def _population(root: Path, side: str, n: int, seed: int = 0, **kw) -> Path:

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import gymnasium as gym
-import numpy as np
 import pytest
 import torch
+from reciperl_test_data import combat_policy_state
 
 from reciperl.envs.drones.combat import (
     OBS_DIM,
@@ -21,10 +20,7 @@ from reciperl.envs.drones.combat import (
 )
 from reciperl.envs.registry import env_kwargs
 from reciperl.io.checkpoint import save_checkpoint
-from reciperl.learn.learner import build_model
-from reciperl.policies import policy_from_state, policy_spec
-from reciperl.recipe.overrides import to_dict
-from reciperl.recipe.registry import load_recipe
+from reciperl.policies import policy_from_state
 from reciperl.selfplay.population import Population
 
 ENV = "reciperl/Combat-v0"
@@ -36,15 +32,7 @@ def _one_thread(one_torch_thread: None) -> None:
 
 
 def _state(seed: int, obs_dim: int = STATE_DIM, side: str = "defender") -> dict:
-    recipe = load_recipe("ppo", {"network.hidden": (8,), "network.activation": "elu"})
-    obs = gym.spaces.Box(-np.inf, np.inf, (obs_dim,), np.float32)
-    act = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
-    torch.manual_seed(seed)
-    model = build_model(recipe, obs, act)
-    with torch.no_grad():
-        model.actor_head.weight.normal_(0, 0.3)
-    return {"recipe": to_dict(recipe), "env_id": ENV, "seed": seed, "policy": policy_spec(obs, act, None),
-            "learner": {"model": model.state_dict()}, "side": side}
+    return combat_policy_state(seed, obs_dim, ENV, side)
 
 
 def _opponent_actions(env, obs_env) -> torch.Tensor:  # noqa: ANN001
