@@ -47,7 +47,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from reciperl.selfplay.population import Population  # noqa: E402
+from reciperl.selfplay.population import POPULATION_FILE, Population  # noqa: E402
 from reciperl.selfplay.ratings import MatchResults, bradley_terry, elo  # noqa: E402
 from reciperl.selfplay.stages import stage_win_rates  # noqa: E402
 from reciperl.selfplay.tournament import (  # noqa: E402
@@ -80,6 +80,7 @@ class Run:
     status: str = "?"
     sps: float = float("nan")
     populations: dict[str, Population] = field(default_factory=dict)
+    metrics: list[dict[str, float]] = field(default_factory=list)
 
     @property
     def tag(self) -> str:
@@ -106,6 +107,10 @@ def discover(sweep: Path) -> list[Run]:
                 row.get("started_at"), row.get("finished_at"), row.get("status", "?"))
         sps = _column(d / "metrics.csv", "charts/sps")
         r.sps = float(np.mean(sps)) if sps else float("nan")
+        r.metrics = _metrics(d / "metrics.csv")
+        if not all((d / s / "population" / POPULATION_FILE).is_file() for s in SIDES):
+            print(f"skipping {r.tag} ({d}): no checkpoints yet", file=sys.stderr)
+            continue
         for s in SIDES:
             r.populations[s] = Population.load(d / s / "population")
         runs.append(r)
@@ -114,13 +119,23 @@ def discover(sweep: Path) -> list[Run]:
     return sorted(runs, key=lambda r: (METHODS.index(r.method), r.seed))
 
 
-def _column(csv: Path, name: str) -> list[float]:
+def _metrics(csv: Path) -> list[dict[str, float]]:
     from reciperl.io.logging import read_metrics
 
-    if not csv.is_file():
-        return []
-    rows = read_metrics(csv)
-    return [float(r[name]) for r in rows if r.get(name) not in (None, "")]
+    return read_metrics(csv) if csv.is_file() else []
+
+
+def _column(csv: Path, name: str) -> list[float]:
+    return [float(r[name]) for r in _metrics(csv) if name in r]
+
+
+def chunk_mean(run: Run, key: str, chunk: int) -> float:
+    """Mean of metric ``key`` over the iterations of chunk ``chunk`` (negative: from the end)."""
+    if not run.chunks:
+        return float("nan")
+    c = run.chunks[chunk]
+    v = [r[key] for r in run.metrics if c["start_step"] < r["global_step"] <= c["end_step"] and key in r]
+    return float(np.mean(v)) if v else float("nan")
 
 
 def players(run: Run, side: str, every: int = 1, last_only: bool = False) -> list[Player]:
@@ -379,7 +394,8 @@ def training_log(runs: list[Run], img: Path, report: list[str]) -> dict[str, Any
                "(win rate, mean of the last 5 chunks). Pool draws: chunks the S-IPPO defender spent against a frozen "
                "attacker (expected p = 0.2 of the chunk ends).", "",
                "| method | seed | chunks | steps | attacker wins vs script | defender wins vs script | pooled chunks | "
-               "env steps/s (training) | wall time |", "|---|---|---|---|---|---|---|---|---|"]
+               "training games drawn (first → last chunk) | attacker's final distance to target, m (first → last chunk) | "
+               "env steps/s (training) | wall time |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     out = {}
     for r in runs:
         ya = [c["yardstick"]["attacker"]["win_rate"] for c in r.chunks if "yardstick" in c]
@@ -389,8 +405,12 @@ def training_log(runs: list[Run], img: Path, report: list[str]) -> dict[str, Any
         out[r.tag] = {"yard_att": ya, "yard_def": yd, "pooled": pooled, "chunks": len(r.chunks), "steps": steps,
                       "sps": r.sps, "wall_time": r.wall_time}
         wt = f"{r.wall_time / 60:.1f} min" if r.wall_time else "n/a"
+        draw = [chunk_mean(r, "outcome_rate/draw", k) for k in (0, -1)]
+        dist = [chunk_mean(r, "attacker/episode/final_distance_to_target", k) for k in (0, -1)]
+        out[r.tag].update({"draw_first_last": draw, "attacker_distance_first_last": dist})
         report.append(f"| {r.method} | {r.seed} | {len(r.chunks)} | {steps:,} | {100 * np.mean(ya[-5:]):.1f} % | "
-                      f"{100 * np.mean(yd[-5:]):.1f} % | {pooled} | {r.sps:,.0f} | {wt} |")
+                      f"{100 * np.mean(yd[-5:]):.1f} % | {pooled} | {100 * draw[0]:.0f} → {100 * draw[1]:.0f} % | "
+                      f"{dist[0]:.2f} → {dist[1]:.2f} | {r.sps:,.0f} | {wt} |")
     starts = [r.started_at for r in runs if r.started_at]
     ends = [r.finished_at for r in runs if r.finished_at]
     total_steps = sum(o["steps"] for o in out.values())
