@@ -406,7 +406,12 @@ def training_log(runs: list[Run], img: Path, report: list[str]) -> dict[str, Any
                       "sps": r.sps, "wall_time": r.wall_time}
         wt = f"{r.wall_time / 60:.1f} min" if r.wall_time else "n/a"
         draw = [chunk_mean(r, "outcome_rate/draw", k) for k in (0, -1)]
+        # the last chunk the live attacker played (it is paused while the defender plays the frozen pool)
         dist = [chunk_mean(r, "attacker/episode/final_distance_to_target", k) for k in (0, -1)]
+        for k in range(2, len(r.chunks) + 1):
+            if np.isfinite(dist[1]):
+                break
+            dist[1] = chunk_mean(r, "attacker/episode/final_distance_to_target", -k)
         out[r.tag].update({"draw_first_last": draw, "attacker_distance_first_last": dist})
         report.append(f"| {r.method} | {r.seed} | {len(r.chunks)} | {steps:,} | {100 * np.mean(ya[-5:]):.1f} % | "
                       f"{100 * np.mean(yd[-5:]):.1f} % | {pooled} | {100 * draw[0]:.0f} → {100 * draw[1]:.0f} % | "
