@@ -9,15 +9,19 @@ import reciperl
 # deterministic eval return >= 475 at seed 0 within its budget (1.5-3.5 s each on 2 cores). Measured
 # over seeds 0-2 with these settings: 3/3 for reinforce, a2c, esc, npg and trpo; 2/3 for iwpg, ppo and
 # ppo-kl (the slow suite checks the presets' second seeds on Gymnasium's CartPole-v1).
+_SLOW = pytest.mark.slow  # the fast suite keeps a2c and ppo; the others run in make test-slow (suite budget)
 TWIN = [
-    ("reinforce", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=256", "lr.lr=5e-3"]),
+    pytest.param("reinforce", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=256", "lr.lr=5e-3"], marks=_SLOW),
     ("a2c", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=64"]),
-    ("iwpg", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "update.epochs=5", "lr.lr=2e-3"]),
-    ("esc", 30_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "update.epochs=40"]),
-    ("npg", 50_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "trust_region.delta=0.02"]),
-    ("trpo", 35_000, ["rollout.num_envs=16", "rollout.steps_per_env=128"]),
+    pytest.param("iwpg", 40_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "update.epochs=5", "lr.lr=2e-3"],
+                 marks=_SLOW),
+    pytest.param("esc", 30_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "update.epochs=40"], marks=_SLOW),
+    pytest.param("npg", 50_000, ["rollout.num_envs=16", "rollout.steps_per_env=128", "trust_region.delta=0.02"],
+                 marks=_SLOW),
+    pytest.param("trpo", 35_000, ["rollout.num_envs=16", "rollout.steps_per_env=128"], marks=_SLOW),
     ("ppo", 40_000, ["lr.lr=1e-3", "rollout.num_envs=16", "rollout.steps_per_env=128"]),
-    ("ppo-kl", 40_000, ["lr.lr=1e-3", "objective.kl_target=0.03", "rollout.num_envs=16", "rollout.steps_per_env=128"]),
+    pytest.param("ppo-kl", 40_000, ["lr.lr=1e-3", "objective.kl_target=0.03", "rollout.num_envs=16",
+                                    "rollout.steps_per_env=128"], marks=_SLOW),
 ]
 
 # The presets as they are on Gymnasium's CartPole-v1 (slow suite). PPO's preset learning rate
