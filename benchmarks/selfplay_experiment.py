@@ -105,9 +105,9 @@ def discover(sweep: Path) -> list[Run]:
         row = rows.get(info["run_id"], {})
         r = Run(info["run_id"], d, METHODS[pool > 0], int(info["seed"]), pool, chunks, row.get("wall_time"),
                 row.get("started_at"), row.get("finished_at"), row.get("status", "?"))
-        sps = _column(d / "metrics.csv", "charts/sps")
-        r.sps = float(np.mean(sps)) if sps else float("nan")
         r.metrics = _metrics(d / "metrics.csv")
+        sps = [m["charts/sps"] for m in r.metrics if "charts/sps" in m]
+        r.sps = float(np.mean(sps)) if sps else float("nan")
         if not all((d / s / "population" / POPULATION_FILE).is_file() for s in SIDES):
             print(f"skipping {r.tag} ({d}): no checkpoints yet", file=sys.stderr)
             continue
@@ -123,10 +123,6 @@ def _metrics(csv: Path) -> list[dict[str, float]]:
     from reciperl.io.logging import read_metrics
 
     return read_metrics(csv) if csv.is_file() else []
-
-
-def _column(csv: Path, name: str) -> list[float]:
-    return [float(r[name]) for r in _metrics(csv) if name in r]
 
 
 def chunk_mean(run: Run, key: str, chunk: int) -> float:

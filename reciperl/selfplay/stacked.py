@@ -98,7 +98,8 @@ def choose_adapter(dims: Sequence[int], env_observation: str) -> tuple[str, int]
     return None
 
 
-def _adapt(kind: str, obs: Tensor, state: Tensor | None, side: str, env_observation: str) -> Tensor:
+def adapt_input(kind: str, obs: Tensor, state: Tensor | None, side: str, env_observation: str) -> Tensor:
+    """The input adapter ``kind`` (``choose_adapter``) applied: a policy's input from the env's observation and state."""
     if kind == "obs":
         return obs
     from reciperl.envs.drones.combat import egocentric_from_state
@@ -429,7 +430,7 @@ class StackedPolicies:
         for g, sel, loc, plan in routes:
             grp = self.groups[g]
             x, st = (obs, state) if sel is None else (obs[sel], None if state is None else state[sel])
-            a = grp.act(_adapt(grp.adapter, x.to(torch.float32), st, self.side, self.env_observation), loc, plan)
+            a = grp.act(adapt_input(grp.adapter, x.to(torch.float32), st, self.side, self.env_observation), loc, plan)
             if sel is None:  # one group plays every row
                 out = a
                 continue
@@ -441,4 +442,4 @@ class StackedPolicies:
         return out
 
 
-__all__ = ["ADAPTERS", "PRECISIONS", "StackedPolicies", "accepted_dims", "choose_adapter"]
+__all__ = ["ADAPTERS", "PRECISIONS", "StackedPolicies", "accepted_dims", "adapt_input", "choose_adapter"]

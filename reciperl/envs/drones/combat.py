@@ -664,7 +664,7 @@ def opponent_policy(spec: str, side: str, env: "BatchedCombat") -> Callable[[Ten
     if spec == SCRIPTED_OPPONENT:
         return attacker_controller if side == "attacker" else defender_controller
     from reciperl.selfplay.population import PopulationError
-    from reciperl.selfplay.stacked import _adapt, accepted_dims, choose_adapter
+    from reciperl.selfplay.stacked import accepted_dims, adapt_input, choose_adapter
     from reciperl.selfplay.tournament import load_players, resolve_players
 
     try:
@@ -685,7 +685,7 @@ def opponent_policy(spec: str, side: str, env: "BatchedCombat") -> Callable[[Ten
 
     def adapted(obs: Tensor) -> Tensor:
         state = env.state() if "state" in adapter else None  # FixedOpponentEnv acts on the current step's obs
-        return policy(_adapt(adapter, obs, state, side, obs_kind))
+        return policy(adapt_input(adapter, obs, state, side, obs_kind))
 
     return adapted
 
