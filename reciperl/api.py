@@ -56,9 +56,9 @@ def train(
     r = load_recipe(recipe, overrides)
     if steps is not None:
         r = apply_overrides(r, {"train.total_steps": steps})
-    from reciperl.learn.runner import _env_name
+    from reciperl.learn.runner import env_name
 
-    env_id = _env_name(env)
+    env_id = env_name(env)
     run_dir = None
     if runs_dir is not None:
         run_dir = create_run_dir(name or default_name(r.name, env_id, seed), runs_dir)

@@ -283,7 +283,7 @@ def tune(
     join the same study through a shared storage file as well.
     """
     optuna = _import_optuna()
-    from reciperl.learn.runner import _env_name
+    from reciperl.learn.runner import env_name
 
     if trials < 1:
         raise TuneError(f"--trials must be >= 1 (got {trials})")
@@ -297,7 +297,7 @@ def tune(
         if steps < 1:
             raise TuneError(f"steps must be >= 1 (got {steps})")
         base = apply_overrides(base, {"train.total_steps": steps})
-    env_id = _env_name(env)
+    env_id = env_name(env)
     study_name = study_name or _slug(f"{base.name}-{env_id}-{Path(space_file).stem}")
     explicit = storage_path is not None
     storage_path = check_storage(storage_path if explicit else Path(tunes_dir) / f"{study_name}.sqlite", explicit)

@@ -45,7 +45,8 @@ from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
 from reciperl.io.rundir import RunLock, checkpoint_path
 from reciperl.learn.interrupts import SignalGuard
 from reciperl.learn.learner import Learner, build_model
-from reciperl.learn.runner import _env_name, _np_restore, _np_state, _py_restore, _py_state, _seed_everything, recipe_env_factory
+from reciperl.learn.rng import global_rng_state, restore_global_rng_state, seed_everything
+from reciperl.learn.runner import env_name, recipe_env_factory
 from reciperl.nn.encoders import image_block
 from reciperl.optim.factory import make_optimizer
 from reciperl.recipe.config import Recipe
@@ -74,9 +75,9 @@ class ImitationRun(SignalGuard):
         r = self.recipe = recipe
         self.cfg = r.imitation
         torch.set_num_threads(r.train.torch_threads)
-        _seed_everything(seed)
+        seed_everything(seed)
         self.seed, self.progress = seed, progress
-        self.env_id = env_id or _env_name(env)
+        self.env_id = env_id or env_name(env)
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.make_env = recipe_env_factory(env, r)
         self.env = self.make_env(r.rollout.num_envs)
@@ -295,7 +296,7 @@ class ImitationRun(SignalGuard):
                 "optimizer": self.optimizer.state_dict(),
                 "finished": self.finished,
                 "wall_time": self.wall_time,
-                "rng": {"torch": torch.get_rng_state(), "numpy": _np_state(), "python": _py_state()},
+                "rng": global_rng_state(),
             },
             "version": __version__,
         }
@@ -320,9 +321,7 @@ class ImitationRun(SignalGuard):
         self.best = im["best"]
         self.finished = bool(im["finished"])
         self.wall_time = float(im["wall_time"])
-        torch.set_rng_state(im["rng"]["torch"])
-        _np_restore(im["rng"]["numpy"])
-        _py_restore(im["rng"]["python"])
+        restore_global_rng_state(im["rng"])
         if self.run_dir is not None and im["dataset_size"]:
             d = load_dataset(self.run_dir / DATASET_FILE, env_id=self.env_id)
             if len(d) < im["dataset_size"]:

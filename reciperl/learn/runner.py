@@ -18,9 +18,6 @@ resuming it to N steps equals an uninterrupted N-step run bit for bit, wherever 
 from __future__ import annotations
 
 import math
-import random
-
-
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterable
@@ -37,6 +34,7 @@ from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
 from reciperl.io.rundir import RunLock, checkpoint_path
 from reciperl.learn.callbacks import Callback, CallbackList, StepData
 from reciperl.learn.interrupts import SignalGuard, TrainingInterrupted
+from reciperl.learn.rng import global_rng_state, restore_global_rng_state, seed_everything
 from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
 from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress
 from reciperl.learn.storage import Rollout
@@ -284,14 +282,14 @@ class Runner(SignalGuard):
             "policy": policy_spec(learner.observation_space, learner.action_space, learner.image, learner.layout),
             "learner": learner.state_dict(),
             "runner": {
-                "rng": {"torch": torch.get_rng_state(), "numpy": _np_state(), "python": _py_state()},
+                "rng": global_rng_state(),
                 "env": self.env.state_dict(),
                 "obs": self.obs.cpu(),
                 "counters": {"global_step": self.global_step, "iteration": self.iteration,
                              "total_steps": self.total_steps, "wall_time": self.wall_time},
                 "episode_stats": self.episode_stats.state_dict(),
             },
-            "version": _version(),
+            "version": library_version(),
         }
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
@@ -305,9 +303,7 @@ class Runner(SignalGuard):
             self.obs = rs["obs"].to(self.learner.device)
         else:
             self.obs = self.env.reset(seed=self.seed + self.iteration)
-        torch.set_rng_state(rs["rng"]["torch"])
-        _np_restore(rs["rng"]["numpy"])
-        _py_restore(rs["rng"]["python"])
+        restore_global_rng_state(rs["rng"])
 
     def save(self, path: str | Path | None = None) -> Path:
         """Write the current state (``checkpoints/last.pt`` of the run directory by default)."""
@@ -344,8 +340,8 @@ class Trainer(Runner):
     ) -> None:
         r = recipe
         torch.set_num_threads(r.train.torch_threads)
-        _seed_everything(seed)
-        env_id = env_id or _env_name(env)
+        seed_everything(seed)
+        env_id = env_id or env_name(env)
         make_env = recipe_env_factory(env, r)
         vec = make_env(r.rollout.num_envs)
         obs_space = vec.single_observation_space
@@ -412,7 +408,8 @@ class Trainer(Runner):
         return trainer
 
 
-def _env_name(env: Any) -> str:
+def env_name(env: Any) -> str:
+    """How logs, errors and checkpoints name an env spec: its id, its class name, or ``custom``."""
     if isinstance(env, str):
         return env
     if isinstance(env, gym.Env):
@@ -420,31 +417,8 @@ def _env_name(env: Any) -> str:
     return getattr(env, "__name__", "custom")
 
 
-def _seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
-
-
-def _np_state() -> dict[str, Any]:
-    name, keys, pos, has_gauss, cached = np.random.get_state()
-    return {"keys": torch.as_tensor(keys.astype(np.int64)), "pos": int(pos), "has_gauss": int(has_gauss), "cached": float(cached)}
-
-
-def _np_restore(d: dict[str, Any]) -> None:
-    np.random.set_state(("MT19937", d["keys"].numpy().astype(np.uint32), d["pos"], d["has_gauss"], d["cached"]))
-
-
-def _py_state() -> list[int]:
-    v, internal, g = random.getstate()
-    return [v, list(internal), g]  # type: ignore[list-item]
-
-
-def _py_restore(s: list[Any]) -> None:
-    random.setstate((s[0], tuple(s[1]), s[2]))
-
-
-def _version() -> str:
+def library_version() -> str:
+    """This reciperl's version (stored in every checkpoint)."""
     from reciperl import __version__
 
     return __version__

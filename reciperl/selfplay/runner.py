@@ -88,7 +88,8 @@ from reciperl.learn.callbacks import Callback, CallbackList, StepData
 from reciperl.learn.interrupts import SignalGuard
 from reciperl.learn.learner import Learner
 from reciperl.learn.monitors import EpisodeStats
-from reciperl.learn.runner import _np_restore, _np_state, _py_restore, _py_state, _seed_everything, _version
+from reciperl.learn.rng import global_rng_state, restore_global_rng_state, seed_everything
+from reciperl.learn.runner import library_version
 from reciperl.recipe.config import Recipe, env_options
 from reciperl.recipe.overrides import from_dict, to_dict
 from reciperl.selfplay.population import POPULATION_FILE, Member, Population
@@ -143,7 +144,7 @@ class SelfPlayRunner(SignalGuard):
         r = self.recipe = recipe
         ma = r.multiagent
         torch.set_num_threads(r.train.torch_threads)
-        _seed_everything(seed)
+        seed_everything(seed)
         self.seed, self.env_id = seed, env_id
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.device = torch.device(r.train.device)
@@ -420,7 +421,7 @@ class SelfPlayRunner(SignalGuard):
         return {"recipe": to_dict(self.recipe), "env_id": self.env_id, "seed": self.seed,
                 "policy": policy_spec(lr.observation_space, lr.action_space, None, lr.layout),
                 "learner": {"model": lr.model.state_dict()}, "side": side, "step": self.global_step,
-                "version": _version()}
+                "version": library_version()}
 
     def _end_chunk(self, stats: dict[str, float]) -> None:
         entry: dict[str, Any] = {
@@ -607,13 +608,13 @@ class SelfPlayRunner(SignalGuard):
                 "episode_stats": {s: e.state_dict() for s, e in self.episode_stats.items()},
             },
             "runner": {
-                "rng": {"torch": torch.get_rng_state(), "numpy": _np_state(), "python": _py_state()},
+                "rng": global_rng_state(),
                 "env": self.env.state_dict(),
                 "obs": {s: o.detach().cpu().clone() for s, o in self.obs.items()},
                 "counters": {"global_step": self.global_step, "iteration": self.iteration,
                              "total_steps": self.total_steps, "wall_time": self.wall_time},
             },
-            "version": _version(),
+            "version": library_version(),
         }
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
@@ -636,9 +637,7 @@ class SelfPlayRunner(SignalGuard):
         if not self.env.load_state_dict(rs["env"]):
             raise ValueError(f"{self.env_id} cannot restore its state; a self-play run resumes only on an env that can")
         self.obs = {s: o.to(self.device) for s, o in rs["obs"].items()}
-        torch.set_rng_state(rs["rng"]["torch"])
-        _np_restore(rs["rng"]["numpy"])
-        _py_restore(rs["rng"]["python"])
+        restore_global_rng_state(rs["rng"])
         if self.run_dir is not None:
             for s in self.sides:  # members written after the checkpoint (a kill during a chunk end) are dropped
                 self.populations[s] = _open_population(self._side_dir(s) / "population", s, self.env_id,

@@ -53,6 +53,7 @@ from typing import Any, Callable, Iterable, Sequence
 import numpy as np
 import torch
 
+from reciperl import __version__
 from reciperl.selfplay.population import POPULATION_FILE, Member, Population, PopulationError
 from reciperl.selfplay.ratings import MatchResults
 
@@ -75,15 +76,6 @@ DEFAULT_ENVS = 4096
 
 def _one_line(msg: str) -> str:
     return " ".join(str(msg).split())
-
-
-def _version() -> str:
-    try:
-        from reciperl import __version__
-
-        return str(__version__)
-    except ImportError:  # pragma: no cover
-        return "?"
 
 
 # ---------------------------------------------------------------------------------- players
@@ -649,7 +641,7 @@ def play_tournament(attackers: Any, defenders: Any, matches: int = 5, env_id: st
     o = counts.view(n_a, n_d, len(OUTCOMES)).cpu().numpy()
     pid = players_id(env_id, opts, att, dfn)
     meta: dict[str, Any] = {
-        "reciperl_version": _version(), "env_id": env_id, "env_options": opts, "observation": obs_mode,
+        "reciperl_version": __version__, "env_id": env_id, "env_options": opts, "observation": obs_mode,
         "matches": matches, "seed": seed, "num_envs": n_env, "precision": precision, "every": every,
         "players_id": pid,
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
