@@ -6,8 +6,8 @@ list to :func:`reciperl.train`, to :class:`~reciperl.learn.runner.Runner` or to
 
     on_training_start(runner)
     on_rollout_start(runner)
-    on_step(runner, step)                 after every env step (obs, actions, rewards, dones, info)
-    on_rollout_end(runner, rollout)       the filled Rollout, values and bootstraps computed
+    on_step(runner, step)                 after every env step (obs, actions, rewards, dones, info), per learner
+    on_rollout_end(runner, rollout)       the filled Rollout, values and bootstraps computed, per learner
     on_optimizer_step(event)              after every optimiser step of the update (see OptimizerStep)
     on_iteration_end(runner, stats)       stats of the iteration, evaluation included when it ran
     on_evaluation(runner, result)         each deterministic evaluation
@@ -19,6 +19,10 @@ The moment SB3 lacks is :meth:`Callback.on_optimizer_step`: it fires after each 
 natural-gradient / TRPO step, with the minibatch, the model and that step's statistics as tensors
 (never converted to floats on the fast path). A callback that sets ``wants_gradients = True`` also
 gets the gradients as they were before clipping.
+
+Every per-learner event names its learner: ``step.agent``, ``rollout.agent`` and ``event.agent``
+are the learner's key in its runner (``"agent"`` in a single-agent run; ``"attacker"`` /
+``"defender"`` in the combat self-play), so a callback can follow one side of a multi-agent run.
 
 A callback that only observes leaves training bit for bit as it is without it (it must not draw
 from the global RNG or change the tensors it is handed). A callback that raises stops training;
@@ -49,6 +53,7 @@ class StepData:
     terminated: Tensor  # [N] bool
     truncated: Tensor  # [N] bool
     info: dict[str, Any]  # the env's info dict (``final_obs``, episode statistics on done steps)
+    agent: str = "agent"  # the learner's key (multi-agent runs: the fields are that agent's rows)
 
 
 @dataclass
@@ -71,11 +76,30 @@ class OptimizerStep:
     stats: dict[str, Tensor] = field(default_factory=dict)
     gradients: dict[str, Tensor] | None = None
 
+    @property
+    def agent(self) -> str:
+        """The stepping learner's key in its runner (``"agent"`` for a single-agent run)."""
+        return getattr(self.learner, "agent", "agent")
+
 
 class Callback:
-    """Base class: override the moments you need. ``wants_gradients`` asks for pre-clip gradients."""
+    """Base class: override the moments you need. ``wants_gradients`` asks for pre-clip gradients.
+
+    A stateful callback (a recorder, a schedule, a population) sets ``state_key`` and overrides
+    :meth:`state_dict` / :meth:`load_state_dict`: the runner stores that state in every checkpoint
+    under ``callbacks[state_key]`` and hands it back on resume, so the callback continues where the
+    interrupted run left it. A resumed run must be given every stateful callback it was started with.
+    """
 
     wants_gradients: bool = False
+    state_key: str | None = None
+
+    def state_dict(self) -> dict[str, Any]:
+        """The callback's state (tensors and plain containers only: checkpoints load with ``weights_only``)."""
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s output."""
 
     def on_training_start(self, runner: "Runner") -> None:
         """Once, before the first iteration of :meth:`Runner.learn`."""
@@ -179,10 +203,34 @@ class CallbackList:
             f(runner)
 
 
+def callback_states(callbacks: Iterable[Callback]) -> dict[str, Any]:
+    """``{state_key: state_dict()}`` of the stateful callbacks (see :class:`Callback`)."""
+    out: dict[str, Any] = {}
+    for cb in callbacks:
+        key = getattr(cb, "state_key", None)
+        if key is None:
+            continue
+        if key in out:
+            raise ValueError(f"two callbacks share the state_key {key!r}; give each stateful callback its own")
+        out[key] = cb.state_dict()
+    return out
+
+
+def load_callback_states(callbacks: Iterable[Callback], states: dict[str, Any]) -> None:
+    """Hand each stateful callback its saved state; a saved state no callback claims is an error naming it."""
+    by_key = {cb.state_key: cb for cb in callbacks if getattr(cb, "state_key", None) is not None}
+    missing = [k for k in states if k not in by_key]
+    if missing:
+        raise ValueError(f"the checkpoint holds the state of the callback(s) {', '.join(sorted(missing))}, which this run "
+                         "was not given; resume it with the callbacks it was started with")
+    for k, st in states.items():
+        by_key[k].load_state_dict(st)
+
+
 def as_callback_list(callbacks: "CallbackList | Iterable[Callback] | None") -> CallbackList:
     if isinstance(callbacks, CallbackList):
         return callbacks
     return CallbackList(callbacks or ())
 
 
-__all__ = ["Callback", "CallbackList", "OptimizerStep", "StepData", "as_callback_list"]
+__all__ = ["Callback", "CallbackList", "OptimizerStep", "StepData", "as_callback_list", "callback_states", "load_callback_states"]

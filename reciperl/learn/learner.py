@@ -98,6 +98,9 @@ class Learner:
         name: how error messages name the data source (the env id).
     """
 
+    #: the learner's key in the runner that drives it (set by the runner; events carry it)
+    agent: str = "agent"
+
     def __init__(self, recipe: Recipe, observation_space: gym.Space, action_space: gym.Space, num_envs: int, *,
                  device: str | torch.device = "cpu", generator: torch.Generator | None = None, seed: int = 0,
                  image: ImageBlock | None = None, layout: dict[str, slice] | None = None,

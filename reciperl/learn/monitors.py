@@ -103,6 +103,48 @@ class MetricLogging(Callback):
             self.logger = None
 
 
+class AgentMetricLogging(MetricLogging):
+    """A multi-agent run's metrics: ``<run>/metrics.csv`` with every key (``<agent>/...`` prefixed) and one
+    sub-run per agent, ``<run>/<agent>/metrics.csv`` + TensorBoard events, holding that agent's keys
+    without the prefix and the run's shared keys (so TensorBoard overlays the agents)."""
+
+    def __init__(self, run_dir: str | Path, agents: tuple[str, ...]) -> None:
+        super().__init__(run_dir)
+        self.agents = agents
+        self.loggers: dict[str, Any] = {}
+
+    def on_training_start(self, runner: "Runner") -> None:
+        if self.loggers:
+            return
+        from reciperl.io.logging import MetricLogger
+
+        self.loggers[""] = MetricLogger(self.run_dir, tensorboard=False)
+        for a in self.agents:
+            (self.run_dir / a).mkdir(parents=True, exist_ok=True)
+            self.loggers[a] = MetricLogger(self.run_dir / a)
+        for lg in self.loggers.values():
+            lg.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
+        self.logger = self.loggers[""]
+
+    def log(self, step: int, stats: dict[str, float]) -> None:
+        if not self.loggers:
+            return
+        self.loggers[""].log(step, stats)
+        shared = {k: v for k, v in stats.items() if not any(k.startswith(f"{a}/") for a in self.agents)}
+        for a in self.agents:
+            p = f"{a}/"
+            self.loggers[a].log(step, {**{k[len(p):]: v for k, v in stats.items() if k.startswith(p)}, **shared})
+
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        self.log(runner.global_step, stats)
+
+    def close(self) -> None:
+        for lg in self.loggers.values():
+            lg.close()
+        self.loggers = {}
+        self.logger = None
+
+
 class PeriodicCheckpoint(Callback):
     """``checkpoints/last.pt`` every ``every`` iterations (0 = only at the end and on interruption)."""
 
@@ -135,16 +177,18 @@ class Progress(Callback):
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
         ret = stats.get("charts/episodic_return", float("nan"))
+        rets = " | ".join(f"{a} {stats[f'{a}/charts/episodic_return']:.1f}" for a in runner.learners
+                          if f"{a}/charts/episodic_return" in stats) if runner.multi else f"{ret:.1f}"
         if self.bar is not None:
             self.bar.update(runner.batch_size)
-            self.bar.set_postfix(sps=f"{stats['charts/sps']:.0f}", ret=f"{ret:.1f}")
+            self.bar.set_postfix(sps=f"{stats['charts/sps']:.0f}", ret=rets or "-")
             return
         now = time.perf_counter()
         if now - self._last >= self.interval or runner.iteration == runner.num_iterations:
             self._last = now
             total = runner.num_iterations * runner.batch_size
             line = (f"[{runner.env_id}] step {runner.global_step:,}/{total:,} ({100 * runner.global_step / max(1, total):.0f}%)"
-                    f" | {stats['charts/sps']:,.0f} SPS | return {ret:.1f} | {now - self._t0:.0f} s")
+                    f" | {stats['charts/sps']:,.0f} SPS | return {rets or '-'} | {now - self._t0:.0f} s")
             if "eval/mean_return" in stats:
                 line += f" | eval {stats['eval/mean_return']:.1f}"
             print(line, file=self.stream, flush=True)
@@ -155,4 +199,4 @@ class Progress(Callback):
             self.bar = None
 
 
-__all__ = ["EpisodeStats", "MetricLogging", "PeriodicCheckpoint", "PeriodicEvaluation", "Progress"]
+__all__ = ["AgentMetricLogging", "EpisodeStats", "MetricLogging", "PeriodicCheckpoint", "PeriodicEvaluation", "Progress"]

@@ -20,19 +20,19 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
-import torch
-
 import gymnasium as gym
+import torch
+from torch import Tensor
 
 from reciperl.envs.gym_adapter import GymVecEnv
 from reciperl.envs.vector import VecEnv
 from reciperl.evaluate.evaluation import evaluate_policy
 from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
 from reciperl.io.rundir import RunLock, checkpoint_path
-from reciperl.learn.callbacks import Callback, CallbackList, StepData
+from reciperl.learn.callbacks import Callback, CallbackList, StepData, callback_states, load_callback_states
 from reciperl.learn.interrupts import SignalGuard, TrainingInterrupted
 from reciperl.learn.rng import global_rng_state, restore_global_rng_state, seed_everything
 from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
@@ -106,46 +106,147 @@ def _takes_num_envs(fn: Callable[..., Any]) -> bool:
     return len(required) == 1
 
 
+#: the key of a single-agent run's one learner (events carry it as ``agent``)
+SINGLE_AGENT = "agent"
+
+
+class Opponents:
+    """Who acts where no learner does: the rows of each agent that its learner does not play.
+
+    The default plays nothing: every agent has a learner and that learner plays every env row.
+    Self-play supplies its own (frozen population members, S-IPPO's pooled opponent, paused sides;
+    :class:`reciperl.selfplay.opponents.SelfPlayOpponents`); :class:`FixedOpponents` plays agents that
+    have no learner with fixed policies (a scripted controller, a trained checkpoint). The runner asks,
+    per iteration, which learners are :meth:`active` and calls :meth:`begin_rollout` before collecting;
+    per step it calls :meth:`act` for the rows in :meth:`other_rows` (all rows of a non-active agent).
+    """
+
+    def active(self, learners: tuple[str, ...]) -> tuple[str, ...]:
+        """The agents whose learners collect and learn this iteration (the others are played by :meth:`act`)."""
+        return learners
+
+    def learner_rows(self, agent: str, num_envs: int) -> slice:
+        """The env rows ``agent``'s learner plays and learns from (fixed for a run)."""
+        return slice(0, num_envs)
+
+    def other_rows(self, agent: str, num_envs: int) -> slice:
+        """The rows of ``agent`` that :meth:`act` plays while its learner is active (empty by default)."""
+        return slice(0, 0)
+
+    def begin_rollout(self) -> None:
+        """Before each rollout (e.g. a fresh per-env draw of population members)."""
+
+    def act(self, agent: str, obs: Tensor) -> Tensor:
+        """Actions of ``agent`` on ``obs`` (its rows that no learner plays)."""
+        raise ValueError(f"no learner and no opponent policy plays {agent!r}")
+
+
+class FixedOpponents(Opponents):
+    """Agents without a learner played everywhere by fixed policies (``{agent: obs -> actions}``)."""
+
+    def __init__(self, policies: Mapping[str, Callable[[Tensor], Tensor]]) -> None:
+        self.policies = dict(policies)
+
+    def act(self, agent: str, obs: Tensor) -> Tensor:
+        if agent not in self.policies:
+            return super().act(agent, obs)
+        return self.policies[agent](obs)
+
+
 class Runner(SignalGuard):
-    """The loop over one vectorised env and one :class:`Learner`, with callbacks at every moment.
+    """The loop over one vectorised env and its learners, with callbacks at every moment.
+
+    A single-agent env (the :class:`~reciperl.envs.vector.VecEnv` protocol) has one learner (pass it
+    alone, or as ``{name: learner}``). A multi-agent env
+    (:class:`~reciperl.envs.multiagent.MultiAgentVecEnv`: dicts keyed by agent) has a mapping agent ->
+    :class:`Learner`, and ``opponents`` (an :class:`Opponents`) plays every row no learner plays. The
+    run lifecycle (lock, snapshots, signals, checkpoints, evaluation, resume) is this class's alone.
+
+    Callback moments and agents: ``on_step`` and ``on_rollout_end`` fire once per active learner per
+    step / rollout (``step.agent``, ``rollout.agent``: that learner's rows), ``on_optimizer_step`` per
+    optimiser step of each learner (``event.agent``, its own minibatch and gradients); the others
+    (``on_training_start``, ``on_rollout_start``, ``on_iteration_end``, ``on_evaluation``,
+    ``on_checkpoint``, ``on_training_end``) are the run's and fire once. A multi-agent iteration's
+    statistics are prefixed ``<agent>/``.
 
     Args:
-        env: the training env (the :class:`~reciperl.envs.vector.VecEnv` protocol).
-        learner: the learner it feeds (``learner.num_envs == env.num_envs``).
+        env: the training env.
+        learners: a :class:`Learner`, or a mapping agent -> Learner (``learner.num_envs`` equals the
+            number of env rows it plays).
+        opponents: who plays the rows no learner plays (multi-agent envs only).
         make_env: ``num_envs -> VecEnv`` for evaluation copies (None: no evaluation).
         callbacks: run after the runner's own (episode statistics, evaluation, logs, checkpoints, progress).
-        total_steps: the budget; the schedules' horizon.
+        total_steps: the budget (env steps); the schedules' horizon.
         seed: the env reset seed (and the evaluation seed's base).
         run_dir: where checkpoints go; None writes nothing.
         env_id: how logs and errors name the env.
     """
 
-    def __init__(self, env: VecEnv, learner: Learner, *, make_env: EnvFactory | None = None,
-                 callbacks: Iterable[Callback] = (), total_steps: int | None = None, seed: int = 0,
-                 run_dir: str | Path | None = None, env_id: str = "custom", eval_episodes: int = 10,
+    def __init__(self, env: Any, learners: Learner | Mapping[str, Learner], *, opponents: Opponents | None = None,
+                 make_env: EnvFactory | None = None, callbacks: Iterable[Callback] = (), total_steps: int | None = None,
+                 seed: int = 0, run_dir: str | Path | None = None, env_id: str = "custom", eval_episodes: int = 10,
                  own_callbacks: Iterable[Callback] = ()) -> None:
-        if learner.num_envs != env.num_envs:
-            raise ValueError(f"the learner collects from {learner.num_envs} envs but the env has {env.num_envs}")
-        self.env, self.learner, self.make_env = env, learner, make_env
+        self.multi = hasattr(env, "possible_agents")
+        if isinstance(learners, Learner):
+            learners = {SINGLE_AGENT: learners}
+        self.learners: dict[str, Learner] = dict(learners)
+        if not self.learners:
+            raise ValueError("a runner needs at least one learner")
+        self.opponents = opponents if opponents is not None else Opponents()
+        N = env.num_envs
+        if self.multi:
+            agents = tuple(env.possible_agents)
+            unknown = [a for a in self.learners if a not in agents]
+            if unknown:
+                raise ValueError(f"learners for {', '.join(unknown)}, which {env_id} does not have; its agents: {', '.join(agents)}")
+            self.agents: tuple[str, ...] = agents
+        elif len(self.learners) != 1:
+            raise ValueError(f"{env_id} is a single-agent env; it takes one learner, not {len(self.learners)}")
+        else:
+            self.agents = tuple(self.learners)
+        self.rows = {a: self.opponents.learner_rows(a, N) for a in self.learners}
+        self.other_rows = {a: self.opponents.other_rows(a, N) for a in self.learners}
+        for a, lr in self.learners.items():
+            lr.agent = a
+            lr.storage.agent = a
+            n = len(range(*self.rows[a].indices(N)))
+            if lr.num_envs != n:
+                raise ValueError(f"the {a} learner collects from {lr.num_envs} envs but plays {n} rows of the env's {N}")
+        self.env, self.make_env = env, make_env
         self.seed, self.env_id, self.eval_episodes = seed, env_id, eval_episodes
         self.run_dir = Path(run_dir) if run_dir is not None else None
-        self.total_steps = total_steps if total_steps is not None else learner.recipe.train.total_steps
-        self.episode_stats = EpisodeStats()
-        self.own_callbacks: list[Callback] = [self.episode_stats, *own_callbacks]
+        first = next(iter(self.learners.values()))
+        self.total_steps = total_steps if total_steps is not None else first.recipe.train.total_steps
+        self.agent_stats = {a: EpisodeStats() for a in self.learners}
+        self.agent_steps = {a: 0 for a in self.learners}  # env steps each learner has learned from
+        own = list(own_callbacks)
+        self.own_callbacks: list[Callback] = own if self.multi else [self.agent_stats[self.agents[0]], *own]
         self.user_callbacks: list[Callback] = list(callbacks)
         self.callbacks = CallbackList(self.own_callbacks + self.user_callbacks)
+        # the iteration-end snapshot falls between the two: the runner's own work (statistics, chunk ends,
+        # evaluation, the metrics row) belongs to the iteration; a user callback that raises keeps it
+        self._own_list, self._user_list = CallbackList(self.own_callbacks), CallbackList(self.user_callbacks)
         self.obs = env.reset(seed=seed)
         self.global_step = 0
         self.iteration = 0
         self.wall_time = 0.0
         self.last_eval: dict[str, Any] | None = None
         self._snapshot: dict[str, Any] | None = None
+        self._outcomes: dict[str, Tensor] = {}
+        self._outcome_n = 0
         SignalGuard.__init__(self)
 
-    # ------------------------------------------------------------------ shortcuts to the learner
+    # ------------------------------------------------------------------ shortcuts to the learner(s)
+    @property
+    def learner(self) -> Learner:
+        """The one learner of a single-agent run (multi-agent runs: ``runner.learners[agent]``)."""
+        if len(self.learners) != 1:
+            raise AttributeError(f"this run has one learner per agent ({', '.join(self.learners)}); use runner.learners[agent]")
+        return next(iter(self.learners.values()))
+
     @property
     def recipe(self) -> Recipe:
-        return self.learner.recipe
+        return next(iter(self.learners.values())).recipe
 
     @property
     def model(self):  # noqa: ANN201 - the learner's ActorCritic
@@ -153,42 +254,113 @@ class Runner(SignalGuard):
 
     @property
     def batch_size(self) -> int:
-        return self.learner.batch_size
+        """Env steps per iteration (every env row steps once per rollout step)."""
+        return self.env.num_envs * self.recipe.rollout.steps_per_env
 
     @property
     def num_iterations(self) -> int:
         return math.ceil(self.total_steps / self.batch_size)
 
     @property
+    def episode_stats(self) -> EpisodeStats:
+        """The single-agent run's episode statistics (multi-agent runs: ``runner.agent_stats[agent]``)."""
+        return self.agent_stats[next(iter(self.learners))] if not self.multi else self._no_single("episode_stats")
+
+    @property
     def episodes(self) -> int:
-        return self.episode_stats.episodes
+        return sum(e.episodes for e in self.agent_stats.values()) if self.multi else self.episode_stats.episodes
+
+    def _no_single(self, what: str) -> Any:
+        raise AttributeError(f"{what}: this run has one learner per agent ({', '.join(self.learners)}); index it by agent")
 
     # ------------------------------------------------------------------ one iteration
     @torch.no_grad()
-    def collect(self) -> Rollout:
-        """Step the env for one rollout through the learner; returns the learner's filled storage."""
-        learner, env, cbs, episodes = self.learner, self.env, self.callbacks, self.episode_stats
+    def collect(self, active: tuple[str, ...] | None = None) -> dict[str, Rollout] | Rollout:
+        """Step the env for one rollout of every active learner; returns the filled storage (a dict per agent
+        for multi-agent envs)."""
+        cbs = self.callbacks
         cbs.on_rollout_start(self)
-        on_step = cbs.has("on_step")  # the event is built only for someone who listens
+        if not self.multi:
+            learner = self.learner
+            env, episodes, on_step = self.env, self.episode_stats, cbs.has("on_step")
+            obs = self.obs
+            for t in range(learner.steps_per_env):
+                a = learner.act(obs)
+                nobs, rew, term, trunc, info = env.step(a)
+                final = info.get("final_obs")
+                learner.observe(rew, term, trunc, final)
+                if final is not None:  # some episode ended at this step
+                    episodes.record(info)
+                if on_step:
+                    cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info, learner.agent))
+                obs = nobs
+            self.obs = obs
+            rollout = learner.finish_rollout(obs)
+            self.global_step += self.batch_size
+            cbs.on_rollout_end(self, rollout)
+            return rollout
+        return self._collect_agents(self.opponents.active(tuple(self.learners)) if active is None else active)
+
+    def _collect_agents(self, active: tuple[str, ...]) -> dict[str, Rollout]:
+        """One rollout of a multi-agent env: each active learner on its rows, the opponents on the rest."""
+        env, cbs, rows = self.env, self.callbacks, self.rows
+        on_step = cbs.has("on_step")
         obs = self.obs
-        for t in range(learner.steps_per_env):
-            a = learner.act(obs)
-            nobs, rew, term, trunc, info = env.step(a)
+        for t in range(self.recipe.rollout.steps_per_env):
+            actions = self._actions(obs, active)
+            nobs, rew, term, trunc, info = env.step(actions)
             final = info.get("final_obs")
-            learner.observe(rew, term, trunc, final)
-            if final is not None:  # some episode ended at this step
-                episodes.record(info)
+            for s in active:
+                sl = rows[s]
+                self.learners[s].observe(rew[s][sl], term[sl], trunc[sl], None if final is None else final[s][sl])
+            if final is not None:
+                self._record(info, active)
             if on_step:
-                cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info))
+                for s in active:
+                    sl = rows[s]
+                    cbs.on_step(self, StepData(t, obs[s][sl], actions[s][sl], rew[s][sl], term[sl], trunc[sl], info, s))
             obs = nobs
         self.obs = obs
-        rollout = learner.finish_rollout(obs)
+        out = {s: self.learners[s].finish_rollout(obs[s][rows[s]]) for s in active}
         self.global_step += self.batch_size
-        cbs.on_rollout_end(self, rollout)
-        return rollout
+        for s in active:
+            cbs.on_rollout_end(self, out[s])
+        return out
+
+    def _actions(self, obs: dict[str, Tensor], active: tuple[str, ...]) -> dict[str, Tensor]:
+        out: dict[str, Tensor] = {}
+        for s in self.agents:
+            if s not in active:
+                out[s] = self.opponents.act(s, obs[s])
+                continue
+            live = self.learners[s].act(obs[s][self.rows[s]])
+            fr = self.other_rows[s]
+            if fr.stop - fr.start == 0:
+                out[s] = live
+            else:
+                frozen = self.opponents.act(s, obs[s][fr])
+                out[s] = torch.cat((frozen, live) if fr.start == 0 else (live, frozen))
+        return out
+
+    def _record(self, info: dict[str, Any], active: tuple[str, ...]) -> None:
+        """Finished episodes of a multi-agent step: outcome counts over all envs, statistics per active learner."""
+        done = info["done"]
+        metrics = info.get("episode_metrics", {})
+        for k, v in metrics.items():
+            if k.startswith("outcome/"):
+                x = v[done].to(torch.float64).sum()
+                self._outcomes[k] = self._outcomes[k] + x if k in self._outcomes else x
+        self._outcome_n += int(done.sum())
+        for s in active:
+            sl = self.rows[s]
+            self.agent_stats[s].record({"done": done[sl], "episode_return": info["episode_return"][s][sl],
+                                        "episode_length": info["episode_length"][sl],
+                                        "episode_metrics": {k: v[sl] for k, v in metrics.items()}})
 
     def iterate(self) -> dict[str, float]:
-        """One policy iteration (schedules, rollout, update); returns its statistics."""
+        """One policy iteration (schedules, rollout, update of every active learner); returns its statistics."""
+        if self.multi:
+            return self._iterate_agents()
         t0 = time.perf_counter()
         lr = self.learner.apply_schedules(self.iteration / max(1, self.num_iterations))
         self.collect()
@@ -196,6 +368,7 @@ class Runner(SignalGuard):
         stats = self.learner.update(self.callbacks)
         t2 = time.perf_counter()
         self.iteration += 1
+        self.agent_steps[self.learner.agent] += self.batch_size
         self.wall_time += t2 - t0
         stats["charts/learning_rate"] = lr
         stats["charts/sps"] = self.batch_size / (t2 - t0)
@@ -203,6 +376,42 @@ class Runner(SignalGuard):
         stats["time/update_s"] = t2 - t1
         if not self.learner.dist.discrete:
             stats["charts/action_std"] = float(self.model.log_std.detach().exp().mean())
+        return stats
+
+    def _iterate_agents(self) -> dict[str, float]:
+        t0 = time.perf_counter()
+        active = self.opponents.active(tuple(self.learners))
+        progress = self.iteration / max(1, self.num_iterations)
+        lrs = {s: self.learners[s].apply_schedules(progress) for s in active}
+        self.opponents.begin_rollout()
+        self._outcomes, self._outcome_n = {}, 0
+        self.collect(active)
+        t1 = time.perf_counter()
+        upd = {s: self.learners[s].update(self.callbacks) for s in active}
+        t2 = time.perf_counter()
+        self.iteration += 1
+        self.wall_time += t2 - t0
+        stats: dict[str, float] = {}
+        for s in self.learners:
+            if s not in active:
+                stats[f"{s}/charts/paused"] = 1.0
+                continue
+            lr = self.learners[s]
+            self.agent_steps[s] += lr.num_envs * lr.steps_per_env
+            side = dict(upd[s])
+            side["charts/learning_rate"] = lrs[s]
+            side["charts/paused"] = 0.0
+            side["charts/env_steps"] = float(self.agent_steps[s])
+            if not lr.dist.discrete:
+                side["charts/action_std"] = float(lr.model.log_std.detach().exp().mean())
+            self.agent_stats[s].on_iteration_end(self, side)
+            stats.update({f"{s}/{k}": v for k, v in side.items()})
+        if self._outcome_n:
+            stats["outcome_rate/episodes"] = float(self._outcome_n)
+            stats.update({f"outcome_rate/{k[len('outcome/'):]}": float(v) / self._outcome_n for k, v in self._outcomes.items()})
+        stats["charts/sps"] = self.batch_size / (t2 - t0)
+        stats["time/rollout_s"] = t1 - t0
+        stats["time/update_s"] = t2 - t1
         return stats
 
     # ------------------------------------------------------------------ evaluation
@@ -225,27 +434,31 @@ class Runner(SignalGuard):
     def learn(self, total_steps: int | None = None, stop_after_iterations: int | None = None) -> dict[str, Any]:
         """Train until ``total_steps`` (the schedules' horizon) or after ``stop_after_iterations``.
 
-        On Ctrl-C, SIGTERM, SIGHUP, a raising callback or a divergence, the last completed iteration
-        is written to ``checkpoints/last.pt`` (with a run directory) and the exception propagates.
+        The state after the runner's own ``on_iteration_end`` callbacks (the iteration's evaluation and
+        metrics row included) and before the user's is what an interruption keeps: on Ctrl-C, SIGTERM, SIGHUP, a raising callback
+        or a divergence, the last completed iteration is written to ``checkpoints/last.pt`` (with a
+        run directory) and the exception propagates.
         """
         if total_steps is not None:
             self.total_steps = total_steps
         keep = self.run_dir is not None
         lock = RunLock(self.run_dir).acquire() if keep else None
-        if keep:
-            self._take_snapshot()
-        restore = self._install_signal_handlers()
+        restore = lambda: None  # noqa: E731
         done_here = 0
         try:
+            if keep:
+                self._take_snapshot()
+            restore = self._install_signal_handlers()
             self.callbacks.on_training_start(self)
             while self.iteration < self.num_iterations:
                 if stop_after_iterations is not None and done_here >= stop_after_iterations:
                     break
                 stats = self.iterate()
                 done_here += 1
+                self._own_list.on_iteration_end(self, stats)
                 if keep:
-                    self._take_snapshot()  # the iteration is complete: this is what an interruption keeps
-                self.callbacks.on_iteration_end(self, stats)
+                    self._take_snapshot()  # the iteration is complete, its own callbacks included: what an interruption keeps
+                self._user_list.on_iteration_end(self, stats)
             if keep:
                 self.save()
             self.callbacks.on_training_end(self)
@@ -271,39 +484,63 @@ class Runner(SignalGuard):
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
-        """The whole training state (checkpoint format 2): recipe, policy spec, learner, runner."""
+        """The whole training state: recipe, policy spec(s), learner(s), runner, stateful callbacks.
+
+        Single-agent runs keep checkpoint format 2's layout (``policy``, ``learner``); multi-agent runs
+        hold ``agents: {agent: {"policy", "learner"}}``. Callbacks with a ``state_key`` store their
+        :meth:`~reciperl.learn.callbacks.Callback.state_dict` under ``callbacks``.
+        """
         from reciperl.policies import policy_spec
 
-        learner = self.learner
-        return {
-            "recipe": to_dict(self.recipe),
-            "env_id": self.env_id,
-            "seed": self.seed,
-            "policy": policy_spec(learner.observation_space, learner.action_space, learner.image, learner.layout),
-            "learner": learner.state_dict(),
-            "runner": {
-                "rng": global_rng_state(),
-                "env": self.env.state_dict(),
-                "obs": self.obs.cpu(),
-                "counters": {"global_step": self.global_step, "iteration": self.iteration,
-                             "total_steps": self.total_steps, "wall_time": self.wall_time},
-                "episode_stats": self.episode_stats.state_dict(),
-            },
-            "version": library_version(),
-        }
+        counters = {"global_step": self.global_step, "iteration": self.iteration,
+                    "total_steps": self.total_steps, "wall_time": self.wall_time}
+        runner: dict[str, Any] = {"rng": global_rng_state(), "env": self.env.state_dict()}
+        sd: dict[str, Any] = {"recipe": to_dict(self.recipe), "env_id": self.env_id, "seed": self.seed}
+        if self.multi:
+            sd["agents"] = {a: {"policy": policy_spec(lr.observation_space, lr.action_space, lr.image, lr.layout),
+                                "learner": lr.state_dict()} for a, lr in self.learners.items()}
+            runner["obs"] = {a: o.detach().cpu().clone() for a, o in self.obs.items()}
+            runner["counters"] = {**counters, "agent_steps": dict(self.agent_steps)}
+            runner["episode_stats"] = {a: e.state_dict() for a, e in self.agent_stats.items()}
+        else:
+            lr = self.learner
+            sd["policy"] = policy_spec(lr.observation_space, lr.action_space, lr.image, lr.layout)
+            sd["learner"] = lr.state_dict()
+            runner["obs"] = self.obs.cpu()
+            runner["counters"] = counters
+            runner["episode_stats"] = self.episode_stats.state_dict()
+        sd["runner"] = runner
+        states = callback_states(self.callbacks)
+        if states:
+            sd["callbacks"] = states
+        sd["version"] = library_version()
+        return sd
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
-        self.learner.load_state_dict(sd["learner"])
         rs = sd["runner"]
         c = rs["counters"]
+        if self.multi:
+            agents = sd["agents"]
+            if set(agents) != set(self.learners):
+                raise ValueError(f"the checkpoint's agents {sorted(agents)} are not this run's {sorted(self.learners)}")
+            for a, lr in self.learners.items():
+                lr.load_state_dict(agents[a]["learner"])
+                self.agent_stats[a].load_state_dict(rs["episode_stats"][a])
+            self.agent_steps = {a: int(v) for a, v in c["agent_steps"].items()}
+        else:
+            self.learner.load_state_dict(sd["learner"])
+            self.episode_stats.load_state_dict(rs["episode_stats"])
         self.global_step, self.iteration = c["global_step"], c["iteration"]
         self.total_steps, self.wall_time = c["total_steps"], c["wall_time"]
-        self.episode_stats.load_state_dict(rs["episode_stats"])
         if self.env.load_state_dict(rs["env"]):
-            self.obs = rs["obs"].to(self.learner.device)
+            self.obs = ({a: o.to(self.learners[a].device if a in self.learners else o.device) for a, o in rs["obs"].items()}
+                        if self.multi else rs["obs"].to(self.learner.device))
+        elif self.multi:
+            raise ValueError(f"{self.env_id} cannot restore its state; a multi-agent run resumes only on an env that can")
         else:
             self.obs = self.env.reset(seed=self.seed + self.iteration)
         restore_global_rng_state(rs["rng"])
+        load_callback_states(self.callbacks, sd.get("callbacks", {}))
 
     def save(self, path: str | Path | None = None) -> Path:
         """Write the current state (``checkpoints/last.pt`` of the run directory by default)."""

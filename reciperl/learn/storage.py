@@ -20,6 +20,7 @@ class Rollout:
     terminated: Tensor  # [T, N] bool
     truncated: Tensor  # [T, N] bool
     final_obs: Tensor  # [T, N, obs_dim] last observation of episodes that ended at t (valid where done)
+    agent: str = "agent"  # the learner's key in its runner (one side of a multi-agent run)
 
     @classmethod
     def allocate(
