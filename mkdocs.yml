@@ -82,8 +82,10 @@ nav:
       - Environments: environments.md
       - Imitation: imitation.md
       - Self-play: selfplay.md
+      - Information Plane: infoplane.md
       - Experiments: experiments.md
       - Speed: speed.md
+      - Development: development.md
   - API reference:
       - Overview: api/index.md
       - reciperl.api: api/api.md
