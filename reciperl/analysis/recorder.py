@@ -433,6 +433,8 @@ class InformationPlaneRecorder(Callback):
         path: the CSV file, appended at the end of every iteration (None: keep rows in memory).
         seed: seed of the recorder's own generator (noise, permutations, the probe subsample).
         env_id: the env id when the recorder runs without a runner (``reference="auto"`` uses it).
+        agent: the learner to record in a multi-agent run (e.g. ``"defender"`` of a self-play run);
+            None records the one learner of a single-agent run.
     """
 
     wants_gradients = True
@@ -441,7 +443,7 @@ class InformationPlaneRecorder(Callback):
                  k: int = 3, zscore: bool = True, critic: bool = False, null: int = 16,
                  probe: Tensor | int | None = 512, probe_every: int | None = None,
                  test_stage: "TestStageRecorder | None" = None, path: str | Path | None = None, seed: int = 0,
-                 noise: float = 1e-10, env_id: str | None = None) -> None:
+                 noise: float = 1e-10, env_id: str | None = None, agent: str | None = None) -> None:
         if estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
         if k < 1:
@@ -449,7 +451,7 @@ class InformationPlaneRecorder(Callback):
         self.reference_spec, self.estimator, self.k, self.zscore, self.critic = reference, estimator, k, zscore, critic
         self.null, self.probe_spec, self.probe_every, self.test_stage = null, probe, probe_every, test_stage
         self.path = Path(path) if path is not None else None
-        self.seed, self.noise, self.env_id = seed, noise, env_id
+        self.seed, self.noise, self.env_id, self.agent = seed, noise, env_id, agent
         self.generator = torch.Generator()
         self.generator.manual_seed(seed)
         self.reference: Callable[[Tensor], Tensor] | None = None
@@ -472,9 +474,12 @@ class InformationPlaneRecorder(Callback):
     def on_training_start(self, runner: "Runner") -> None:
         self.env_id = self.env_id or runner.env_id
         self._iteration = runner.iteration
-        self._setup(runner.model)
+        if self.agent is not None and self.agent not in runner.learners:
+            raise ValueError(f"InformationPlaneRecorder(agent={self.agent!r}): this run's learners are {', '.join(runner.learners)}")
+        model = runner.learners[self.agent].model if self.agent is not None else runner.model
+        self._setup(model)
         if isinstance(self.probe_spec, int) and self.probe is None and self.probe_spec > 0:
-            self.probe = self._draw_probe(runner.model, self.probe_spec)
+            self.probe = self._draw_probe(model, self.probe_spec)
 
     def _draw_probe(self, model: "ActorCritic", n: int) -> Tensor | None:
         """Test-stage states (the initial policy's and the reference's); None when the env id cannot
@@ -535,6 +540,8 @@ class InformationPlaneRecorder(Callback):
 
     # ------------------------------------------------------------------ per iteration
     def on_rollout_end(self, runner: "Runner", rollout: "Rollout") -> None:
+        if self.agent is not None and rollout.agent != self.agent:
+            return
         self._global_step = runner.global_step
         n = self.probe_spec
         if self.probe is None and isinstance(n, int) and not isinstance(n, bool) and n > 0:
@@ -576,6 +583,8 @@ class InformationPlaneRecorder(Callback):
         return v, labels
 
     def on_optimizer_step(self, event: OptimizerStep) -> None:
+        if self.agent is not None and event.agent != self.agent:
+            return
         t0 = time.perf_counter()
         model = event.model
         self._setup(model)
