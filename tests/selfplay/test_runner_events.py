@@ -77,12 +77,12 @@ def test_the_information_plane_recorder_records_one_side_of_a_selfplay_run():
     r = load_recipe("ippo", TINY)
     plain = SelfPlayRunner(r, seed=1)
     plain.learn()
-    rec = InformationPlaneRecorder(reference=None, agent="defender", probe=64, null=0)
+    rec = InformationPlaneRecorder(reference=None, agent="defender", probe=16, null=0)
     run = SelfPlayRunner(r, seed=1, callbacks=[rec])
     run.learn()
     assert len(rec.rows) == 4 * 2  # one row per update epoch of the defender alone
     assert {row["iteration"] for row in rec.rows} == {0, 1, 2, 3}
-    assert all(row["mi_X_h1"] == row["mi_X_h1"] and row["probe_N"] == 64 for row in rec.rows)  # measured, on the probe too
+    assert all(row["mi_X_h1"] == row["mi_X_h1"] and row["probe_N"] == 16 for row in rec.rows)  # measured, on the probe too
     a, b = _weights(plain), _weights(run)
     assert all(torch.equal(a[s][k], b[s][k]) for s in a for k in a[s])  # recording changes no weight
 
