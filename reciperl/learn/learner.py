@@ -185,8 +185,32 @@ class Learner:
         self._lists[1].append(a)
         return a
 
-    def observe(self, rewards: Tensor, terminated: Tensor, truncated: Tensor, final_obs: Tensor | None = None) -> None:
-        """Record the env's answer to the last :meth:`act`; ``final_obs`` is the auto-reset's last observation."""
+    # ------------------------------------------------------------------ the runner's protocol
+    def planned_iterations(self, total_steps: int) -> int:
+        """Iterations (rollouts) a budget of ``total_steps`` env steps takes."""
+        return math.ceil(total_steps / self.batch_size)
+
+    def begin_rollout(self) -> int | None:
+        """Before a rollout: a seed to reset the env with, or None to go on from the last observation (always None here)."""
+        return None
+
+    @property
+    def rollout_full(self) -> bool:
+        """Whether the rollout holds its ``steps_per_env`` steps (the runner then calls :meth:`finish_rollout`)."""
+        return self._t >= self.steps_per_env
+
+    @property
+    def collected(self) -> int:
+        """Env steps of the last finished rollout (the runner's step counter advances by it)."""
+        return self.batch_size
+
+    def end_training(self) -> None:
+        """After the last iteration of a run's budget (a policy-gradient learner has nothing to do)."""
+
+    def observe(self, rewards: Tensor, terminated: Tensor, truncated: Tensor, final_obs: Tensor | None = None,
+                info: dict[str, Any] | None = None) -> None:
+        """Record the env's answer to the last :meth:`act`; ``final_obs`` is the auto-reset's last observation
+        (``info``, the env's info dict, is for learners that need more of it)."""
         if torch.is_grad_enabled():
             with torch.no_grad():
                 return self.observe(rewards, terminated, truncated, final_obs)
@@ -211,6 +235,7 @@ class Learner:
         if self._t != T:
             raise RuntimeError(f"Learner.finish_rollout after {self._t} of {T} steps")
         s, m, dist = self.storage, self.model, self.dist
+        s.agent = self.agent
         for buf, xs in zip((s.obs, s.actions, s.rewards, s.terminated, s.truncated), self._lists):
             torch.stack(xs, out=buf)  # one copy per field per rollout instead of an indexed write per step
         final_idx = self._final_idx

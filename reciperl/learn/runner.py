@@ -208,7 +208,6 @@ class Runner(SignalGuard):
         self.other_rows = {a: self.opponents.other_rows(a, N) for a in self.learners}
         for a, lr in self.learners.items():
             lr.agent = a
-            lr.storage.agent = a
             n = len(range(*self.rows[a].indices(N)))
             if lr.num_envs != n:
                 raise ValueError(f"the {a} learner collects from {lr.num_envs} envs but plays {n} rows of the env's {N}")
@@ -255,10 +254,15 @@ class Runner(SignalGuard):
     @property
     def batch_size(self) -> int:
         """Env steps per iteration (every env row steps once per rollout step)."""
-        return self.env.num_envs * self.recipe.rollout.steps_per_env
+        if not self.multi:
+            return self.learner.batch_size
+        return self.env.num_envs * next(iter(self.learners.values())).steps_per_env
 
     @property
     def num_iterations(self) -> int:
+        """Iterations to the budget (a learner that counts in rounds, imitation's, says how many)."""
+        if not self.multi:
+            return self.learner.planned_iterations(self.total_steps)
         return math.ceil(self.total_steps / self.batch_size)
 
     @property
@@ -283,20 +287,24 @@ class Runner(SignalGuard):
         if not self.multi:
             learner = self.learner
             env, episodes, on_step = self.env, self.episode_stats, cbs.has("on_step")
-            obs = self.obs
-            for t in range(learner.steps_per_env):
+            reset_seed = learner.begin_rollout()  # a learner that collects whole episodes asks for a fresh reset
+            if reset_seed is not None:
+                self.obs = env.reset(seed=reset_seed)
+            obs, t = self.obs, 0
+            while not learner.rollout_full:
                 a = learner.act(obs)
                 nobs, rew, term, trunc, info = env.step(a)
                 final = info.get("final_obs")
-                learner.observe(rew, term, trunc, final)
+                learner.observe(rew, term, trunc, final, info)
                 if final is not None:  # some episode ended at this step
                     episodes.record(info)
                 if on_step:
                     cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info, learner.agent))
                 obs = nobs
+                t += 1
             self.obs = obs
             rollout = learner.finish_rollout(obs)
-            self.global_step += self.batch_size
+            self.global_step += learner.collected
             cbs.on_rollout_end(self, rollout)
             return rollout
         return self._collect_agents(self.opponents.active(tuple(self.learners)) if active is None else active)
@@ -459,6 +467,9 @@ class Runner(SignalGuard):
                 if keep:
                     self._take_snapshot()  # the iteration is complete, its own callbacks included: what an interruption keeps
                 self._user_list.on_iteration_end(self, stats)
+            if self.iteration >= self.num_iterations:  # the budget is spent (not a stop_after_iterations pause)
+                for lr in self.learners.values():
+                    lr.end_training()  # e.g. imitation: the best round's weights become the run's policy
             if keep:
                 self.save()
             self.callbacks.on_training_end(self)
