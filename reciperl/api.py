@@ -2,12 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from reciperl.io.rundir import create_run_dir, default_name
+from reciperl.io.rundir import create_run_dir, default_name, write_eval
 from reciperl.learn.callbacks import Callback
 from reciperl.learn.runner import Trainer
 from reciperl.recipe.config import Recipe
@@ -81,12 +80,6 @@ def finish(trainer: Trainer, eval_episodes: int | None = None, steps: int | None
         plot_curve(trainer.run_dir / "metrics.csv", trainer.run_dir / "curve.png", title=f"{trainer.recipe.name} on {trainer.env_id}")
     trainer.env.close()
     return RunResult(trainer, trainer.run_dir, ev, out["global_step"], out["wall_time"])
-
-
-def write_eval(run_dir: Path, ev: dict[str, Any]) -> Path:
-    path = Path(run_dir) / "eval.json"
-    path.write_text(json.dumps(ev, indent=2))
-    return path
 
 
 def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: str | Callable[..., Any] | None = None,

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import torch
 from torch import Tensor
 
 from reciperl.imitation.loss import imitation_loss
+from reciperl.learn.callbacks import OptimizerStep
 from reciperl.nn.flat import FlatParameters
 from reciperl.recipe.config import ImitationConfig
 
@@ -89,13 +91,30 @@ def _eval_loss(model: torch.nn.Module, obs: Tensor, target: Tensor, cfg: Imitati
     return tot
 
 
+@dataclass
+class SupervisedBatch:
+    """The minibatch of one supervised step (what ``on_optimizer_step`` gets as ``event.minibatch``)."""
+
+    obs: Tensor  #: raw observations [B, D]
+    expert_actions: Tensor  #: the expert's labels [B, ...]
+
+    def __len__(self) -> int:
+        return int(self.obs.shape[0])
+
+
 def fit(model: torch.nn.Module, flat: FlatParameters, optimizer: torch.optim.Optimizer, obs: Tensor, target: Tensor,
-        episode: Tensor, cfg: ImitationConfig, generator: torch.Generator) -> FitResult:
+        episode: Tensor, cfg: ImitationConfig, generator: torch.Generator, callbacks: Any = None,
+        learner: Any = None) -> FitResult:
     """Fit ``model``'s policy (its parameters live in ``flat``, which ``optimizer`` steps) to ``target``.
 
     ``obs`` [N, D] raw observations, ``target`` the expert's actions, ``episode`` [N] episode ids for the
-    validation split; everything on the model's device.
+    validation split; everything on the model's device. ``callbacks`` (a
+    :class:`~reciperl.learn.callbacks.CallbackList`) get ``on_optimizer_step`` after every step
+    (``which="supervised"``, ``stats["loss"]``, and the flat policy gradient for callbacks that want
+    gradients), naming ``learner``.
     """
+    listen = callbacks is not None and callbacks.has("on_optimizer_step")
+    grads_wanted = listen and callbacks.wants_gradients
     t0 = time.perf_counter()
     tr, va = split_episodes(episode.cpu(), cfg.val_fraction, generator_cpu(generator))
     tr, va = tr.to(obs.device), va.to(obs.device)
@@ -109,12 +128,16 @@ def fit(model: torch.nn.Module, flat: FlatParameters, optimizer: torch.optim.Opt
     for epoch in range(1, cfg.epochs + 1):
         perm = torch.randperm(n, generator=generator, device=generator.device).to(obs.device)
         total, seen = 0.0, 0
-        for s in range(0, n - bs + 1, bs):  # full minibatches only: a tiny last one would be a noisy step
+        for k, s in enumerate(range(0, n - bs + 1, bs)):  # full minibatches only: a tiny last one would be a noisy step
             idx = perm[s:s + bs]
             loss, _ = imitation_loss(model, x_tr[idx], y_tr[idx], cfg.loss, cfg.entropy_coef, cfg.l2)
             flat.zero_grad()
             loss.backward()
+            grads = {"policy": flat.grad.clone()} if grads_wanted else None
             optimizer.step()
+            if listen:
+                callbacks.on_optimizer_step(OptimizerStep(learner, model, SupervisedBatch(x_tr[idx], y_tr[idx]),  # type: ignore[arg-type]
+                                                          "supervised", epoch - 1, k, {"loss": loss.detach()}, grads))
             total += float(loss.detach()) * bs
             seen += bs
         train_loss = total / max(seen, 1)
@@ -147,4 +170,4 @@ def generator_cpu(g: torch.Generator) -> torch.Generator:
     return torch.Generator().manual_seed(seed)
 
 
-__all__ = ["FitResult", "fit", "refit_normalizer", "split_episodes"]
+__all__ = ["FitResult", "SupervisedBatch", "fit", "refit_normalizer", "split_episodes"]

@@ -8,6 +8,7 @@ from __future__ import annotations
 import re
 import time
 from pathlib import Path
+from typing import Any
 
 CHECKPOINT_DIR = "checkpoints"
 LAST_CHECKPOINT = "last.pt"
@@ -78,6 +79,17 @@ class RunLock:
         if self._fd is not None:
             os.close(self._fd)  # closing drops the flock
             self._fd = None
+
+
+def write_eval(run_dir: str | Path, ev: dict[str, Any]) -> Path:
+    """``<run>/eval.json`` (atomically: a failed write leaves the previous file whole)."""
+    import json
+
+    from reciperl.io.checkpoint import write_atomic
+
+    path = Path(run_dir) / "eval.json"
+    write_atomic(path, json.dumps(ev, indent=2).encode(), what="evaluation file")
+    return path
 
 
 def checkpoint_path(run_dir: str | Path) -> Path:

@@ -187,7 +187,7 @@ class Runner(SignalGuard):
                  seed: int = 0, run_dir: str | Path | None = None, env_id: str = "custom", eval_episodes: int = 10,
                  own_callbacks: Iterable[Callback] = ()) -> None:
         self.multi = hasattr(env, "possible_agents")
-        if isinstance(learners, Learner):
+        if not isinstance(learners, Mapping):  # one learner (any object with the Learner protocol)
             learners = {SINGLE_AGENT: learners}
         self.learners: dict[str, Learner] = dict(learners)
         if not self.learners:
@@ -543,7 +543,7 @@ class Runner(SignalGuard):
             self.episode_stats.load_state_dict(rs["episode_stats"])
         self.global_step, self.iteration = c["global_step"], c["iteration"]
         self.total_steps, self.wall_time = c["total_steps"], c["wall_time"]
-        if self.env.load_state_dict(rs["env"]):
+        if rs.get("env") is not None and self.env.load_state_dict(rs["env"]):
             self.obs = ({a: o.to(self.learners[a].device if a in self.learners else o.device) for a, o in rs["obs"].items()}
                         if self.multi else rs["obs"].to(self.learner.device))
         elif self.multi:

@@ -58,7 +58,7 @@ def test_from_scratch_rounds_reinitialise_and_leave_the_global_rng_alone():
     run.run_round()
     state = torch.get_rng_state()
     before = run.learner.state.policy_flat.data.clone()
-    run._reinitialise(1)
+    run.reinitialise(1)
     assert not torch.equal(before, run.learner.state.policy_flat.data)
     assert torch.equal(state, torch.get_rng_state())
 
