@@ -111,25 +111,14 @@ class Learner:
         self.model = build_model(r, observation_space, action_space, image, self.layout).to(self.device)
         self.dist = self.model.dist
         self.obs_shape: tuple[int, ...] = tuple(observation_space.shape)
-        joint = r.value.optimizer == "joint"
-        natural = r.trust_region.kind in ("natural", "trpo")
         policy_flat = FlatParameters(self.model.policy_parameters())
         value_flat = FlatParameters(self.model.value_parameters())
-        pol_params = [policy_flat.param, value_flat.param] if joint else [policy_flat.param]
         if generator is None:
             generator = torch.Generator(device=self.device)
             generator.manual_seed(seed)
         self.generator = generator
-        self.state = UpdateState(
-            optimizer=None if natural else make_optimizer(r.optimizer.kind, pol_params, r.lr.lr, r.optimizer.eps, r.optimizer.momentum, r.optimizer.alpha),
-            value_optimizer=None if joint else make_optimizer("adam", [value_flat.param], r.value.lr, 1e-8),
-            policy_flat=policy_flat,
-            value_flat=value_flat,
-            kl_beta=AdaptiveKLBeta(r.objective.kl_beta, r.objective.kl_target, r.objective.kl_beta_factor) if r.objective.kind == "kl_penalty" else None,
-            kl_lr=KLAdaptiveLR(r.lr.kl_variant, r.lr.kl_target) if r.lr.schedule == "kl_adaptive" else None,
-            early_stop=KLEarlyStop(r.trust_region.target_kl, r.trust_region.scope, r.trust_region.threshold) if r.trust_region.kind == "early_stop" else None,
-            generator=generator,
-        )
+        # optimisers, adaptive beta, KL-adaptive rate and early stop, each from its axis's registry entry
+        self.state = UpdateState.for_recipe(r, policy_flat, value_flat, generator)
         self.reward_scaler = RewardScaler(num_envs, r.rollout.gamma, r.code_level.reward_clip).to(self.device) if r.code_level.reward_scale else None
         self.storage = Rollout.allocate(self.steps_per_env, num_envs, self.obs_shape, self.dist.action_shape,
                                         self.dist.param_dim, self.dist.discrete, self.device)
@@ -144,11 +133,7 @@ class Learner:
     def apply_schedules(self, progress: float) -> float:
         """Per-iteration schedules at ``progress`` (fraction of planned iterations done); returns the policy lr."""
         r, st = self.recipe, self.state
-        if r.lr.schedule == "linear":
-            if st.optimizer is not None:
-                set_lr(st.optimizer, linear_schedule(r.lr.lr, r.lr.final, progress))
-            if r.lr.anneal_value and st.value_optimizer is not None:
-                set_lr(st.value_optimizer, linear_schedule(r.value.lr, 0.0, progress))
+        st.apply_lr_schedule(r, progress)  # the lr.schedule's per-iteration rate, if it has one
         if r.noise.std_mode == "annealed" and not self.dist.discrete:
             self.model.log_std.fill_(math.log(annealed_std(progress, r.noise.std_init, r.noise.std_final)))
         return st.optimizer.param_groups[0]["lr"] if st.optimizer is not None else r.lr.lr

@@ -2,7 +2,8 @@
 
 The loop is CleanRL-shaped (epochs over shuffled minibatches) with the recipe's ingredients as
 hooks: the objective picks the surrogate, the trust region either checks KL after steps
-(early stopping) or replaces the gradient step by a natural-gradient / TRPO step, and the
+(early stopping) or replaces the gradient steps by a full-batch natural-gradient / TRPO step on that
+surrogate, and the
 code-level ingredients (advantage standardisation, entropy bonus, gradient clipping, KL-adaptive
 learning rate) slot in where they act. The value function is trained in the joint loss or by its
 own optimiser afterwards (sipga's separate value net).
@@ -25,12 +26,13 @@ from reciperl.nn.actor_critic import ActorCritic
 from reciperl.nn.flat import FlatParameters
 from reciperl.objectives.policy import SURROGATES, AdaptiveKLBeta, SurrogateInputs
 from reciperl.objectives.value import value_loss
+from reciperl.optim.factory import make_optimizer
 from reciperl.optim.grad_clip import clip_gradients
-from reciperl.optim.schedules import KLAdaptiveLR
+from reciperl.optim.schedules import LR_SCHEDULES, KLAdaptiveLR, set_lr
 from reciperl.recipe.config import Recipe
 from reciperl.trust_region.early_stop import KLEarlyStop
 from reciperl.trust_region.kl import k3_kl
-from reciperl.trust_region.natural import natural_gradient_step
+from reciperl.trust_region.registry import TRUST_REGIONS, PolicyStep, PolicyStepInputs
 
 
 class DivergenceError(RuntimeError):
@@ -50,11 +52,41 @@ class UpdateState:
     policy_flat: FlatParameters | None = None  # contiguous policy parameters / gradients
     value_flat: FlatParameters | None = None  # contiguous value parameters / gradients
 
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @classmethod
+    def for_recipe(cls, r: Recipe, policy_flat: FlatParameters, value_flat: FlatParameters,
+                   generator: torch.Generator | None = None) -> "UpdateState":
+        """The recipe's optimisers and KL-driven hooks, each read from its axis's registry entry."""
+        joint = r.value.optimizer == "joint"
+        region, schedule, o = TRUST_REGIONS[r.trust_region.kind], LR_SCHEDULES[r.lr.schedule], r.optimizer
+        pol_params = [policy_flat.param, value_flat.param] if joint else [policy_flat.param]
+        return cls(
+            # a full-batch trust-region step (NPG, TRPO) replaces the policy optimiser
+            optimizer=None if region.step is not None else make_optimizer(o.kind, pol_params, r.lr.lr, o.eps, o.momentum, o.alpha),
+            value_optimizer=None if joint else make_optimizer("adam", [value_flat.param], r.value.lr, 1e-8),
+            policy_flat=policy_flat,
+            value_flat=value_flat,
+            kl_beta=AdaptiveKLBeta(r.objective.kl_beta, r.objective.kl_target, r.objective.kl_beta_factor) if r.objective.kind == "kl_penalty" else None,
+            kl_lr=schedule.kl_rule(r.lr.kl_variant, r.lr.kl_target) if schedule.kl_rule is not None else None,
+            early_stop=region.early_stop(r.trust_region) if region.early_stop is not None else None,
+            generator=generator,
+        )
+
+    def apply_lr_schedule(self, r: Recipe, progress: float) -> None:
+        """Set the per-iteration learning rates of ``lr.schedule`` at ``progress`` (KL-driven rules act in the loop)."""
+        at = LR_SCHEDULES[r.lr.schedule].per_iteration
+        if at is None:
+            return
+        if self.optimizer is not None:
+            set_lr(self.optimizer, at(r.lr.lr, r.lr.final, progress))
+        if r.lr.anneal_value and self.value_optimizer is not None:
+            set_lr(self.value_optimizer, at(r.value.lr, 0.0, progress))
+
     def zero_grad(self, which: str = "joint") -> None:
         for f in ((self.policy_flat, self.value_flat) if which == "joint" else (self.value_flat,)):
             if f is not None:
                 f.zero_grad()
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def standardize(x: Tensor, with_mean: bool, eps: float = 1e-8) -> Tensor:
@@ -82,7 +114,7 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
     """
     cbs = callbacks if callbacks is not None and callbacks.has("on_optimizer_step") else None
     dist = model.dist
-    code, obj, tr = r.code_level, r.objective, r.trust_region
+    code, tr = r.code_level, r.trust_region
     adv = batch.advantages
     if code.adv_norm == "batch":
         adv = standardize(adv, code.adv_norm_mean)
@@ -97,8 +129,9 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
     joint = r.value.optimizer == "joint"
     stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
 
-    if tr.kind in ("natural", "trpo"):
-        stats.update(_natural_step(model, batch, adv, r, cbs, learner))
+    region = TRUST_REGIONS[tr.kind]
+    if region.step is not None:
+        stats.update(_full_batch_step(model, batch, adv, r, st, region.step, cbs, learner))
     else:
         stats.update(_gradient_epochs(model, batch, adv, r, st, cbs, learner))
 
@@ -108,7 +141,7 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
     with torch.no_grad():
         params_new = model.dist_params(batch.obs)
         full_kl = float(dist.kl(batch.dist_params, params_new).mean())
-    if obj.kind == "kl_penalty" and st.kl_beta is not None:
+    if st.kl_beta is not None:  # the adaptive-beta hook (objective.kind=kl_penalty), on the full-batch KL
         st.kl_beta.update(full_kl)
         stats["kl_beta"] = [st.kl_beta.beta]  # type: ignore[list-item]
     for p in model.parameters():
@@ -127,87 +160,120 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
     return out
 
 
+class _MinibatchLoop:
+    """One update's first-order loop: its constants, its KL hooks and its per-step statistics.
+
+    Statistics stay tensors until the end of the iteration: converting each to a Python float costs
+    more than the arithmetic on networks this small.
+    """
+
+    def __init__(self, model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState,
+                 cbs: CallbackList | None, learner: Any) -> None:
+        self.model, self.r, self.st, self.cbs, self.learner = model, r, st, cbs, learner
+        self.joint = r.value.optimizer == "joint"
+        self.surrogate, self.hooks = SURROGATES[r.objective.kind], KLHooks(model, batch, r, st)
+        self.beta = st.kl_beta.beta if st.kl_beta is not None else 0.0  # adapted only after the loop
+        # the flat buffers: one tensor each instead of one per layer
+        self.clip_policy, self.clip_value = [st.policy_flat.param], [st.value_flat.param] if self.joint else None
+        self.clip_modules = model.policy_modules() + (model.value_modules() if self.joint else [])
+        self.step_params = ("policy", "value") if self.joint else ("policy",)  # the flat buffers this optimiser steps
+        self.rec: dict[str, list[Tensor]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
+        self.steps = 0
+
+    def step(self, mb: Batch, epoch: int) -> bool:
+        """One minibatch: forward, pre-step KL hook, objective, backward, clip, step, post-step hook; True = stop."""
+        m, r, st, code = self.model, self.r, self.st, self.r.code_level
+        a = standardize(mb.advantages, code.adv_norm_mean) if code.adv_norm == "minibatch" else mb.advantages
+        params, v = m(mb.obs) if self.joint else (m.dist_params(mb.obs), None)
+        if code.entropy_coef > 0:
+            logp, entropy = m.dist.log_prob_entropy(params, mb.actions)
+            entropy = entropy.mean()
+        else:  # no bonus: keep the entropy (a logged statistic) out of the backward graph
+            logp = m.dist.log_prob(params, mb.actions)
+            with torch.no_grad():
+                entropy = m.dist.entropy(params.detach()).mean()
+        with torch.no_grad():
+            approx_kl = k3_kl(mb.logp, logp.detach()).mean()  # SB3/CleanRL's approx_kl, for logs
+        if self.hooks.has_before and self.hooks.before_step(mb, params.detach(), approx_kl):
+            return True  # e.g. SB3's early stop: this minibatch's step would exceed the KL target
+        kl = lambda: m.dist.kl(mb.dist_params, params).mean()  # noqa: E731  (computed only if the objective asks)
+        pg, clipfrac = self.surrogate(SurrogateInputs(logp, mb.logp, a, kl, r.objective.clip_eps, self.beta))
+        loss = pg - code.entropy_coef * entropy if code.entropy_coef > 0 else pg
+        vl = None
+        if self.joint:
+            vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
+            loss = loss + r.value.coef * vl
+        st.zero_grad("joint")
+        loss.backward()
+        grads = _gradients(st, *self.step_params) if self.cbs is not None and self.cbs.wants_gradients else None  # before clipping
+        gn = clip_gradients(code.grad_clip_scope, code.grad_clip, self.clip_policy, self.clip_value, self.clip_modules)
+        st.optimizer.step()
+        self.record(pg, vl, entropy, approx_kl, clipfrac, gn)
+        if self.cbs is not None:
+            self.cbs.on_optimizer_step(OptimizerStep(self.learner, m, mb, "policy", epoch, self.steps, self.last(clipfrac), grads))
+        self.steps += 1
+        return self.hooks.has_after and self.hooks.after_step()
+
+    def record(self, pg: Tensor, vl: Tensor | None, entropy: Tensor, approx_kl: Tensor, clipfrac: Tensor | None,
+               gn: float) -> None:
+        rec = self.rec
+        rec["policy"].append(pg.detach())
+        rec["entropy"].append(entropy.detach())
+        rec["approx_kl"].append(approx_kl)
+        rec["grad_norm"].append(gn)  # type: ignore[arg-type]
+        if vl is not None:
+            rec["value"].append(vl.detach())
+        if clipfrac is not None:
+            rec["clipfrac"].append(clipfrac)
+
+    def last(self, clipfrac: Tensor | None) -> dict[str, Tensor]:
+        """The last step's statistics (with its clip fraction, if its objective gave one), as the event carries them."""
+        rec = self.rec
+        out = {"policy": rec["policy"][-1], "entropy": rec["entropy"][-1], "approx_kl": rec["approx_kl"][-1],
+               "grad_norm": torch.as_tensor(rec["grad_norm"][-1])}
+        if self.joint:
+            out["value"] = rec["value"][-1]
+        if clipfrac is not None:
+            out["clipfrac"] = clipfrac
+        return out
+
+
 def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, st: UpdateState,
                      cbs: CallbackList | None = None, learner: Any = None) -> dict[str, Any]:
     """Epochs over shuffled minibatches of the first-order objectives (REINFORCE, IWPG, PPO, KL-penalty).
 
     The KL-driven ingredients act at their anchors' points (:class:`~reciperl.learn.kl_hooks.KLHooks`):
     before the step of the minibatch that measured the KL, after a step, or at the end of an epoch.
-    Per-minibatch statistics stay tensors until the end of the iteration: converting each to a
-    Python float costs more than the arithmetic on networks this small.
     """
-    dist, code, obj = model.dist, r.code_level, r.objective
-    joint = r.value.optimizer == "joint"
-    surrogate, hooks = SURROGATES[obj.kind], KLHooks(model, batch, r, st)
+    loop = _MinibatchLoop(model, batch, r, st, cbs, learner)
     n = len(batch)
     size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
-    # the flat buffers: one tensor each instead of one per layer
-    clip_policy, clip_value = [st.policy_flat.param], [st.value_flat.param] if joint else None
-    clip_modules = model.policy_modules() + (model.value_modules() if joint else [])
-    step_params = ("policy", "value") if joint else ("policy",)  # the flat buffers this optimiser steps
-    pols, vals, ents, kls, clips, gns = [], [], [], [], [], []
-    stopped, epochs_done, steps = False, 0, 0
+    stopped, epochs_done = False, 0
     perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
     for epoch in range(r.update.epochs):
         perm = perm_once if perm_once is not None else torch.randperm(n, generator=st.generator)
-        epoch_kls: list[Tensor] = []
         shuffled = batch.index(perm)  # one gather per epoch; minibatches are then contiguous views
+        first = len(loop.rec["approx_kl"])
         for start in range(0, n, size):
-            mb = shuffled.slice(start, start + size)
-            a = standardize(mb.advantages, code.adv_norm_mean) if code.adv_norm == "minibatch" else mb.advantages
-            params, v = model(mb.obs) if joint else (model.dist_params(mb.obs), None)
-            if code.entropy_coef > 0:
-                logp, entropy = dist.log_prob_entropy(params, mb.actions)
-                entropy = entropy.mean()
-            else:  # no bonus: keep the entropy (a logged statistic) out of the backward graph
-                logp = dist.log_prob(params, mb.actions)
-                with torch.no_grad():
-                    entropy = dist.entropy(params.detach()).mean()
-            with torch.no_grad():
-                approx_kl = k3_kl(mb.logp, logp.detach()).mean()  # SB3/CleanRL's approx_kl, for logs
-            if hooks.has_before and hooks.before_step(mb, params.detach(), approx_kl):
+            if loop.step(shuffled.slice(start, start + size), epoch):
                 stopped = True
                 break
-            pg, clipfrac = surrogate(SurrogateInputs(logp, mb.logp, a, lambda: dist.kl(mb.dist_params, params).mean(),
-                                                     obj.clip_eps, st.kl_beta.beta if st.kl_beta is not None else 0.0))
-            loss = pg - code.entropy_coef * entropy if code.entropy_coef > 0 else pg
-            if joint:
-                vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
-                loss = loss + r.value.coef * vl
-                vals.append(vl.detach())
-            st.zero_grad("joint")
-            loss.backward()
-            grads = _gradients(st, *step_params) if cbs is not None and cbs.wants_gradients else None  # before clipping
-            gns.append(clip_gradients(code.grad_clip_scope, code.grad_clip, clip_policy, clip_value, clip_modules))
-            st.optimizer.step()
-            epoch_kls.append(approx_kl)
-            pols.append(pg.detach())
-            ents.append(entropy.detach())
-            if clipfrac is not None:
-                clips.append(clipfrac)
-            if cbs is not None:
-                stats = {"policy": pols[-1], "entropy": ents[-1], "approx_kl": approx_kl, "grad_norm": torch.as_tensor(gns[-1]),
-                         **({"value": vals[-1]} if joint else {}), **({"clipfrac": clipfrac} if clipfrac is not None else {})}
-                cbs.on_optimizer_step(OptimizerStep(learner, model, mb, "policy", epoch, steps, stats, grads))
-            steps += 1
-            if hooks.has_after and hooks.after_step():
-                stopped = True
-                break
-        kls.extend(epoch_kls)
         epochs_done += 1
-        if stopped or hooks.end_of_epoch(epoch_kls):
+        if stopped or loop.hooks.end_of_epoch(loop.rec["approx_kl"][first:]):
             stopped = True
             break
+    rec, gns = loop.rec, loop.rec["grad_norm"]
     # losses are checked once per iteration (a per-minibatch check costs a sync each time); a
     # NaN anywhere poisons the parameters, which update() checks before anything is saved
-    for name, xs in (("the policy loss", pols), ("the value loss", vals)):
+    for name, xs in (("the policy loss", rec["policy"]), ("the value loss", rec["value"])):
         if xs:
             _check_finite(name, torch.stack(xs))
     mean = lambda xs: [float(torch.stack(xs).mean())] if xs else []  # noqa: E731
-    return {"policy": mean(pols), "value": mean(vals), "entropy": mean(ents), "approx_kl": mean(kls),
-            "clipfrac": mean(clips), "grad_norm": [sum(gns) / len(gns)] if gns else [],
+    return {"policy": mean(rec["policy"]), "value": mean(rec["value"]), "entropy": mean(rec["entropy"]),
+            "approx_kl": mean(rec["approx_kl"]), "clipfrac": mean(rec["clipfrac"]),
+            "grad_norm": [sum(gns) / len(gns)] if gns else [],
             "early_stopped": [1.0 if stopped else 0.0], "epochs_done": [float(epochs_done)],
-            "optimizer_steps": [float(steps)]}
+            "optimizer_steps": [float(loop.steps)]}
 
 
 def _gradients(st: UpdateState, *which: str) -> dict[str, Tensor]:
@@ -216,17 +282,26 @@ def _gradients(st: UpdateState, *which: str) -> dict[str, Tensor]:
     return {k: flats[k].grad.clone() for k in which}
 
 
-def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, cbs: CallbackList | None = None,
-                  learner: Any = None) -> dict[str, Any]:
-    """NPG / TRPO on the full batch (Kakade 2001; Schulman et al. 2015)."""
-    dist, tr = model.dist, r.trust_region
-    ent = r.code_level.entropy_coef
-    sub = slice(None, None, tr.fvp_subsample)
+def _full_batch_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, st: UpdateState, step: PolicyStep,
+                     cbs: CallbackList | None = None, learner: Any = None) -> dict[str, Any]:
+    """A full-batch trust-region step (NPG: Kakade 2001; TRPO: Schulman et al. 2015) on the recipe's objective.
+
+    The surrogate maximised is the objective registry's loss negated (for ``iwpg``, the conservative
+    policy iteration surrogate mean(r A) of *Trust Region Policy Optimization*, eq. 14), plus the entropy bonus.
+    """
+    dist, obj, ent = model.dist, r.objective, r.code_level.entropy_coef
+    objective = SURROGATES[obj.kind]
+    beta = st.kl_beta.beta if st.kl_beta is not None else 0.0
+    sub = slice(None, None, r.trust_region.fvp_subsample)
+
+    def loss(params: Tensor) -> Tensor:
+        """The objective's loss (to minimise) on the whole batch at these distribution parameters."""
+        kl_at = lambda: dist.kl(batch.dist_params, params).mean()  # noqa: E731
+        return objective(SurrogateInputs(dist.log_prob(params, batch.actions), batch.logp, adv, kl_at, obj.clip_eps, beta))[0]
 
     def surrogate() -> Tensor:
         params = model.dist_params(batch.obs)
-        logp = dist.log_prob(params, batch.actions)
-        s = (torch.exp(logp - batch.logp) * adv).mean()
+        s = -loss(params)
         return s + ent * dist.entropy(params).mean() if ent > 0 else s
 
     def kl() -> Tensor:
@@ -236,16 +311,10 @@ def _natural_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, cbs:
         return dist.kl(batch.dist_params[sub], model.dist_params(batch.obs[sub])).mean()
 
     params_list = [p for p in model.policy_parameters() if p.requires_grad]
-    res = natural_gradient_step(
-        params_list, surrogate, kl, tr.delta,
-        cg_iters=tr.cg_iters, cg_tol=tr.cg_tol, damping=tr.damping, fvp_kl_fn=kl_fvp,
-        line_search=tr.kind == "trpo", max_backtracks=tr.max_backtracks,
-        backtrack_ratio=tr.backtrack_ratio, accept_kl_ratio=tr.accept_kl_ratio,
-    )
+    res = step(PolicyStepInputs(params_list, surrogate, kl, kl_fvp, r.trust_region))
     with torch.no_grad():
         params = model.dist_params(batch.obs)
-        logp = dist.log_prob(params, batch.actions)
-        pg = -float((torch.exp(logp - batch.logp) * adv).mean())
+        pg = float(loss(params))
         entropy = float(dist.entropy(params).mean())
     out: dict[str, Any] = {"policy": [pg], "entropy": [entropy], "approx_kl": [res.get("kl", float("nan"))],
                            "grad_norm": [res.get("grad_norm", float("nan"))]}

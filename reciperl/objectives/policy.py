@@ -166,14 +166,29 @@ def _kl_penalty(x: SurrogateInputs) -> tuple[Tensor, Optional[Tensor]]:
     return kl_penalty_loss(x.logp, x.logp_old, x.adv, x.kl(), x.beta), None
 
 
-#: The policy-objective registry: ``objective.kind`` -> ``inputs -> (loss, clip fraction or None)``.
-#: A new objective is one function here (with its loss above) and its test.
-SURROGATES: dict[str, Callable[[SurrogateInputs], tuple[Tensor, Optional[Tensor]]]] = {
+#: A policy objective: ``inputs -> (loss to minimise, clip fraction or None)``.
+Surrogate = Callable[[SurrogateInputs], tuple[Tensor, Optional[Tensor]]]
+
+#: The policy-objective registry: ``objective.kind`` -> surrogate. A new objective is one function
+#: here (with its loss above) or a :func:`register_objective` call, and its test. The first-order
+#: loop minimises it per minibatch; NPG / TRPO maximise its negation on the full batch.
+SURROGATES: dict[str, Surrogate] = {
     "vanilla": _vanilla,
     "iwpg": _iwpg,
     "clip": _clip,
     "kl_penalty": _kl_penalty,
 }
 
-#: Names of the policy objectives a recipe can pick.
+#: Names of the built-in policy objectives (the recipe reads :data:`SURROGATES`, which registration extends).
 POLICY_OBJECTIVES: tuple[str, ...] = tuple(SURROGATES)
+
+
+def register_objective(name: str, fn: Surrogate) -> None:
+    """Make ``fn`` the policy objective ``objective.kind=name`` (the recipe accepts the name from now on).
+
+    Raises:
+        ValueError: if ``name`` is taken.
+    """
+    if name in SURROGATES:
+        raise ValueError(f"policy objective {name!r} is already registered; pick another name or del SURROGATES[{name!r}] first")
+    SURROGATES[name] = fn

@@ -1,17 +1,18 @@
 """Value-function losses: MSE, PPO-style clipped, Huber.
 
 ``returns`` and ``v_old`` are detached inside: they are regression targets / anchors, not functions
-of the current parameters.
+of the current parameters. The value-loss registry :data:`VALUE_LOSS_FNS` maps ``value.loss`` to a
+function of one :class:`ValueInputs`; :func:`register_value_loss` adds one.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor
-
-#: Names of the value losses a recipe can pick.
-VALUE_LOSSES: tuple[str, ...] = ("mse", "clipped", "huber")
 
 
 def _check_same_shape(**tensors: Tensor) -> None:
@@ -65,9 +66,62 @@ def huber_value_loss(v: Tensor, returns: Tensor, delta: float) -> Tensor:
     return F.huber_loss(v, returns.detach(), reduction="mean", delta=delta)
 
 
+@dataclass(frozen=True)
+class ValueInputs:
+    """What one minibatch hands a value loss (``value.loss``); each loss reads only its own parameters."""
+
+    v: Tensor  # the critic's prediction, with graph
+    v_old: Tensor | None  # the values at rollout time (the clipping anchor); None where none exist
+    returns: Tensor  # the regression targets (standardised under value normalisation)
+    clip_eps: float  # value clipping range (loss=clipped)
+    huber_delta: float  # Huber delta (loss=huber)
+    half: bool  # multiply the squared error by 1/2 (CleanRL's convention)
+
+
+#: A value loss: ``inputs -> scalar loss to minimise``.
+ValueLoss = Callable[[ValueInputs], Tensor]
+
+
+def _mse(x: ValueInputs) -> Tensor:
+    return mse_value_loss(x.v, x.returns, x.half)
+
+
+def _clipped(x: ValueInputs) -> Tensor:
+    if x.v_old is None:
+        raise ValueError("value loss 'clipped' needs v_old (the values at rollout time)")
+    return clipped_value_loss(x.v, x.v_old, x.returns, x.clip_eps, x.half)
+
+
+def _huber(x: ValueInputs) -> Tensor:
+    return huber_value_loss(x.v, x.returns, x.huber_delta)
+
+
+#: The value-loss registry: ``value.loss`` -> loss. A new value loss is its function, one
+#: :func:`register_value_loss` call (or entry here) and its test; the recipe's choices read this dict.
+VALUE_LOSS_FNS: dict[str, ValueLoss] = {
+    "mse": _mse,
+    "clipped": _clipped,
+    "huber": _huber,
+}
+
+#: Names of the built-in value losses (the recipe reads :data:`VALUE_LOSS_FNS`, which registration extends).
+VALUE_LOSSES: tuple[str, ...] = tuple(VALUE_LOSS_FNS)
+
+
+def register_value_loss(name: str, fn: ValueLoss) -> None:
+    """Make ``fn`` the value loss ``value.loss=name`` (the recipe accepts the name from now on).
+
+    Raises:
+        ValueError: if ``name`` is taken.
+    """
+    if name in VALUE_LOSS_FNS:
+        raise ValueError(f"value loss {name!r} is already registered; pick another name or del VALUE_LOSS_FNS[{name!r}] first")
+    VALUE_LOSS_FNS[name] = fn
+
+
 def value_loss(kind: str, v: Tensor, v_old: Tensor | None, returns: Tensor, clip_eps: float,
                huber_delta: float, half: bool) -> Tensor:
-    """Dispatch to the value loss named ``kind`` (one of :data:`VALUE_LOSSES`).
+    """Run the value loss registered as ``kind`` (a key of :data:`VALUE_LOSS_FNS`).
 
     Arguments a loss does not use are ignored (``v_old``/``clip_eps`` outside ``"clipped"``,
     ``huber_delta`` outside ``"huber"``, ``half`` for ``"huber"``, whose ½ is built in).
@@ -75,12 +129,7 @@ def value_loss(kind: str, v: Tensor, v_old: Tensor | None, returns: Tensor, clip
     Raises:
         ValueError: for an unknown ``kind``, or ``"clipped"`` without ``v_old``.
     """
-    if kind == "mse":
-        return mse_value_loss(v, returns, half)
-    if kind == "clipped":
-        if v_old is None:
-            raise ValueError("value loss 'clipped' needs v_old (the values at rollout time)")
-        return clipped_value_loss(v, v_old, returns, clip_eps, half)
-    if kind == "huber":
-        return huber_value_loss(v, returns, huber_delta)
-    raise ValueError(f"unknown value loss {kind!r}; valid kinds: {', '.join(VALUE_LOSSES)}")
+    fn = VALUE_LOSS_FNS.get(kind)
+    if fn is None:
+        raise ValueError(f"unknown value loss {kind!r}; valid kinds: {', '.join(VALUE_LOSS_FNS)}")
+    return fn(ValueInputs(v, v_old, returns, clip_eps, huber_delta, half))

@@ -4,17 +4,24 @@
 * Exploration-noise annealing (sipga: σ = 0.3(1 − epoch/epochs) + 0.2) – :func:`annealed_std`.
 * KL-adaptive LR (rsl_rl per minibatch with analytic KL; skrl per epoch with k3) –
   :class:`KLAdaptiveLR`.
+
+The schedule registry :data:`LR_SCHEDULES` maps ``lr.schedule`` to an :class:`LRSchedule`: a
+per-iteration rate, a KL-driven rule the update loop applies as a hook, or neither;
+:func:`register_schedule` adds one.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Optional
+from dataclasses import dataclass
+from typing import Callable, Optional
 
 import torch
 
 __all__ = [
     "LR_SCHEDULES",
+    "LRSchedule",
+    "register_schedule",
     "KL_ADAPTIVE_VARIANTS",
     "linear_schedule",
     "annealed_std",
@@ -22,9 +29,6 @@ __all__ = [
     "set_lr",
     "get_lr",
 ]
-
-#: Learning-rate schedule names understood by recipes.
-LR_SCHEDULES: tuple[str, ...] = ("constant", "linear", "kl_adaptive")
 
 
 def _check_progress(progress: float) -> float:
@@ -156,6 +160,36 @@ class KLAdaptiveLR:
             f"KLAdaptiveLR(variant={self.variant!r}, target_kl={self.target_kl}, lr_min={self.lr_min}, "
             f"lr_max={self.lr_max}, factor={self.factor}, kl_factor={self.kl_factor})"
         )
+
+
+@dataclass(frozen=True)
+class LRSchedule:
+    """One ``lr.schedule``: how the policy optimiser's learning rate moves during training."""
+
+    #: ``(initial, final, progress) -> lr`` set before every iteration; None leaves the rate alone
+    per_iteration: Optional[Callable[[float, float, float], float]] = None
+    #: ``(lr.kl_variant, lr.kl_target) -> rule`` the update loop's KL hooks apply; None = no KL hook
+    kl_rule: Optional[Callable[[str, float], KLAdaptiveLR]] = None
+
+
+#: The schedule registry: ``lr.schedule`` -> :class:`LRSchedule`. A new schedule is its function, one
+#: :func:`register_schedule` call (or entry here) and its test; the recipe's choices read this dict.
+LR_SCHEDULES: dict[str, LRSchedule] = {
+    "constant": LRSchedule(),
+    "linear": LRSchedule(per_iteration=linear_schedule),
+    "kl_adaptive": LRSchedule(kl_rule=KLAdaptiveLR),
+}
+
+
+def register_schedule(name: str, schedule: LRSchedule) -> None:
+    """Make ``schedule`` the learning-rate schedule ``lr.schedule=name`` (the recipe accepts the name from now on).
+
+    Raises:
+        ValueError: if ``name`` is taken.
+    """
+    if name in LR_SCHEDULES:
+        raise ValueError(f"lr schedule {name!r} is already registered; pick another name or del LR_SCHEDULES[{name!r}] first")
+    LR_SCHEDULES[name] = schedule
 
 
 def set_lr(optimizer: torch.optim.Optimizer, lr: float) -> None:

@@ -9,17 +9,19 @@ combinations) lives in :func:`validate` so that every way of building a recipe g
 from __future__ import annotations
 
 from dataclasses import dataclass, field, fields, is_dataclass
-from typing import Any
+from typing import Any, Collection
 
 # the choices of every ingredient axis come from that axis's registry: a new ingredient is its
-# module, its registry entry and its test, and the recipe accepts it
+# module, its registry entry and its test, and the recipe accepts it. Where the registry is a dict
+# (objectives, estimators, trust regions, value losses, schedules, optimisers) the field's choices
+# ARE that dict, read at validation time, so a name registered after import is a valid value.
 from reciperl.estimators import ESTIMATORS
 from reciperl.estimators.truncation import TRUNCATION_KINDS
 from reciperl.nn.encoders import CNN_IMPLS
 from reciperl.nn.init import INITS
 from reciperl.nn.mlp import ACTIVATIONS
-from reciperl.objectives.policy import POLICY_OBJECTIVES
-from reciperl.objectives.value import VALUE_LOSSES
+from reciperl.objectives.policy import SURROGATES
+from reciperl.objectives.value import VALUE_LOSS_FNS
 from reciperl.optim.factory import OPTIMIZERS
 from reciperl.optim.grad_clip import GRAD_CLIP_SCOPES
 from reciperl.optim.schedules import KL_ADAPTIVE_VARIANTS, LR_SCHEDULES
@@ -27,8 +29,12 @@ from reciperl.trust_region import KL_ESTIMATORS, TRUST_REGIONS
 from reciperl.trust_region.early_stop import EARLY_STOP_SCOPES
 
 
-def _f(default: Any, doc: str, choices: tuple[str, ...] | None = None, **kw: Any) -> Any:
-    """A dataclass field with its one-line doc and, for string enums, its valid choices."""
+def _f(default: Any, doc: str, choices: Collection[str] | None = None, **kw: Any) -> Any:
+    """A dataclass field with its one-line doc and, for string enums, its valid choices.
+
+    ``choices`` is kept as given (not copied): a registry dict stays live, so what validation and
+    ``reciperl recipe show`` read is the registry's current names.
+    """
     meta = {"doc": doc}
     if choices is not None:
         meta["choices"] = choices
@@ -50,7 +56,7 @@ class RolloutConfig:
 class ObjectiveConfig:
     """The policy loss."""
 
-    kind: str = _f("clip", "policy objective", choices=POLICY_OBJECTIVES)
+    kind: str = _f("clip", "policy objective", choices=SURROGATES)
     clip_eps: float = _f(0.2, "PPO clipping range epsilon (kind=clip)")
     kl_beta: float = _f(1.0, "initial KL penalty coefficient beta (kind=kl_penalty)")
     kl_target: float = _f(0.01, "KL target for the adaptive beta (kind=kl_penalty)")
@@ -80,7 +86,7 @@ class TrustRegionConfig:
 class AdvantageConfig:
     """The advantage estimator and its parameters."""
 
-    kind: str = _f("gae", "advantage estimator", choices=tuple(ESTIMATORS))
+    kind: str = _f("gae", "advantage estimator", choices=ESTIMATORS)
     lam: float = _f(0.95, "GAE lambda (kind=gae)")
     rho_bar: float = _f(1.0, "V-trace importance-weight clip rho-bar")
     c_bar: float = _f(1.0, "V-trace trace-cutting clip c-bar")
@@ -96,7 +102,7 @@ class AdvantageConfig:
 class ValueConfig:
     """The value function's loss and how it is optimised."""
 
-    loss: str = _f("mse", "value loss", choices=VALUE_LOSSES)
+    loss: str = _f("mse", "value loss", choices=VALUE_LOSS_FNS)
     coef: float = _f(0.5, "value-loss coefficient in the joint loss")
     half: bool = _f(False, "multiply the squared error by 1/2 inside the loss (CleanRL)")
     clip_eps: float = _f(0.2, "value clipping range (loss=clipped)")

@@ -16,7 +16,9 @@ from typing import Any
 
 import yaml
 
+from reciperl.optim.schedules import LR_SCHEDULES
 from reciperl.recipe.config import ENV_SECTION, Recipe, leaves
+from reciperl.trust_region import TRUST_REGIONS
 
 
 class RecipeError(ValueError):
@@ -445,6 +447,9 @@ def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
             raise RecipeError(msg)
 
     for key, (v, f) in leaves(r).items():
+        choices = f.metadata.get("choices")
+        if choices and isinstance(v, str):  # a recipe built directly, not through from_dict's coercion
+            need(v in choices, f"{key}={v!r} is not valid; choose one of {', '.join(choices)}.")
         if isinstance(v, bool) or not isinstance(v, (int, float)):
             continue
         example = f"; e.g. {key}={_example(f)} (the default)"
@@ -476,7 +481,9 @@ def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
     need(len({len(x) for x in cnn}) == 1 and len(cnn[0]) >= 1,
          "network.cnn_filters, network.cnn_kernels and network.cnn_strides need the same number (>= 1) of entries, one per layer")
     need(all(v > 0 for x in cnn for v in x), "network.cnn_filters, cnn_kernels and cnn_strides must be positive")
-    if r.trust_region.kind in ("natural", "trpo"):
+    # what an ingredient implies is read from its registry entry, never from its name
+    region, schedule = TRUST_REGIONS[r.trust_region.kind], LR_SCHEDULES[r.lr.schedule]
+    if region.step is not None:  # a full-batch step (NPG, TRPO) replaces the policy optimiser
         need(
             r.value.optimizer == "separate",
             f"trust_region.kind={r.trust_region.kind} takes one full-batch natural-gradient step for the policy; "
@@ -487,8 +494,8 @@ def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
             f"trust_region.kind={r.trust_region.kind} maximises the importance-weighted surrogate; "
             "set objective.kind=iwpg",
         )
-    if r.lr.schedule == "kl_adaptive":
-        need(r.trust_region.kind not in ("natural", "trpo"), "lr.schedule=kl_adaptive has no learning rate to adapt under a natural-gradient step; use lr.schedule=constant")
+    if schedule.kl_rule is not None:
+        need(region.step is None, f"lr.schedule={r.lr.schedule} has no learning rate to adapt under a natural-gradient step; use lr.schedule=constant")
     if r.imitation.loss != "nll" and r.imitation.algorithm == "dagger":
         need(r.imitation.learner_actions == "deterministic",
              f"imitation.loss={r.imitation.loss} trains only the Gaussian's mean (its log std keeps its initial value), so "
@@ -496,7 +503,7 @@ def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
              "imitation.learner_actions=deterministic or imitation.loss=nll")
     if r.objective.kind == "vanilla":
         need(
-            r.update.epochs == 1 and r.trust_region.kind == "none",
+            r.update.epochs == 1 and region.step is None and region.early_stop is None,
             "objective.kind=vanilla (REINFORCE / A2C) is only unbiased on fresh data: set update.epochs=1 and "
             "trust_region.kind=none, or use objective.kind=iwpg for several steps",
         )

@@ -11,16 +11,19 @@ from .natural import (
     natural_gradient_step,
     set_flat_params,
 )
+from .registry import TRUST_REGIONS, PolicyStepInputs, TrustRegion, register_trust_region
 from .trpo import backtracking_line_search, trpo_step
 
-#: The trust-region registry (``trust_region.kind``): ``none``, KL early stopping (first-order steps
-#: checked against a KL target), the natural-gradient step and TRPO's line search on top of it.
-TRUST_REGIONS: tuple[str, ...] = ("none", "early_stop", "natural", "trpo")
+# TRUST_REGIONS, the trust-region registry (``trust_region.kind``): ``none``, KL early stopping
+# (first-order steps checked against a KL target), the natural-gradient step and TRPO's line search on top of it.
 #: KL estimators early stopping can read: the analytic KL of the two distributions, or the k3 sample estimate.
 KL_ESTIMATORS: tuple[str, ...] = ("analytic", "k3")
 
 __all__ = [
     "TRUST_REGIONS",
+    "PolicyStepInputs",
+    "TrustRegion",
+    "register_trust_region",
     "KL_ESTIMATORS",
     "categorical_kl",
     "gaussian_kl",
