@@ -137,3 +137,20 @@ def test_shuffle_once_reuses_one_permutation(shuffle, same):
     t.iterate()
     first, second = [e.minibatch.obs for e in cb.events[:4]], [e.minibatch.obs for e in cb.events[4:]]
     assert all(torch.equal(a, b) for a, b in zip(first, second)) is same
+
+
+@pytest.mark.parametrize("name", ["npg", "trpo"])
+def test_natural_steps_maximise_the_objective_registrys_surrogate(name, monkeypatch):
+    from reciperl.objectives import policy
+
+    def final_policy():
+        t = _trainer(name, [], Record())
+        t.iterate()
+        return t.state.policy_flat.data.clone()
+
+    plain = final_policy()
+    calls = []
+    iwpg = policy.SURROGATES["iwpg"]
+    monkeypatch.setitem(policy.SURROGATES, "iwpg", lambda x: calls.append(x) or iwpg(x))
+    assert torch.equal(final_policy(), plain)  # the same numbers, now read through the registry
+    assert len(calls) >= 3  # the gradient, the step's evaluations (NPG: improvement; TRPO: the line search), the logged loss

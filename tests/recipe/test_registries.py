@@ -8,7 +8,7 @@ from reciperl.nn.encoders import CNN_IMPLS
 from reciperl.nn.init import INITS
 from reciperl.nn.mlp import ACTIVATIONS
 from reciperl.objectives.policy import SURROGATES
-from reciperl.objectives.value import VALUE_LOSSES
+from reciperl.objectives.value import VALUE_LOSS_FNS, VALUE_LOSSES
 from reciperl.optim.factory import OPTIMIZERS
 from reciperl.optim.grad_clip import GRAD_CLIP_SCOPES
 from reciperl.optim.schedules import KL_ADAPTIVE_VARIANTS, LR_SCHEDULES
@@ -39,6 +39,14 @@ AXES = {
 def test_recipe_choices_are_the_registry(key):
     _, f = leaves(Recipe())[key]
     assert tuple(f.metadata["choices"]) == tuple(AXES[key])
+
+
+@pytest.mark.parametrize("key, registry", [("objective.kind", SURROGATES), ("advantage.kind", ESTIMATORS),
+                                           ("trust_region.kind", TRUST_REGIONS), ("value.loss", VALUE_LOSS_FNS),
+                                           ("lr.schedule", LR_SCHEDULES), ("optimizer.kind", OPTIMIZERS)])
+def test_dict_registries_are_the_choices_themselves(key, registry):
+    # not a copy: a name registered after import is a valid recipe value
+    assert leaves(Recipe())[key][1].metadata["choices"] is registry
 
 
 def test_every_registered_objective_trains_a_step():
