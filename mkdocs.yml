@@ -77,6 +77,7 @@ nav:
   - Home: index.md
   - Workflows:
       - Recipes: recipes.md
+      - Adding an ingredient: ingredients.md
       - Training and runs: training.md
       - Python API: python-api.md
       - Environments: environments.md

@@ -1,4 +1,9 @@
-"""Trust-region ingredients: KL measures, KL early stopping (ESC), NPG and TRPO."""
+"""Trust-region ingredients: KL measures, KL early stopping (ESC), NPG and TRPO.
+
+``TRUST_REGIONS`` (:mod:`.registry`) is the trust-region registry of ``trust_region.kind``: ``none``,
+KL early stopping (first-order steps checked against a KL target), the natural-gradient step and
+TRPO's line search on top of it.
+"""
 
 from .conjugate_gradient import conjugate_gradient
 from .early_stop import EARLY_STOP_SCOPES, KLEarlyStop
@@ -14,8 +19,7 @@ from .natural import (
 from .registry import TRUST_REGIONS, PolicyStepInputs, TrustRegion, register_trust_region
 from .trpo import backtracking_line_search, trpo_step
 
-# TRUST_REGIONS, the trust-region registry (``trust_region.kind``): ``none``, KL early stopping
-# (first-order steps checked against a KL target), the natural-gradient step and TRPO's line search on top of it.
+
 #: KL estimators early stopping can read: the analytic KL of the two distributions, or the k3 sample estimate.
 KL_ESTIMATORS: tuple[str, ...] = ("analytic", "k3")
 
