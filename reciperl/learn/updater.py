@@ -51,7 +51,6 @@ class UpdateState:
     generator: torch.Generator | None = None  # minibatch shuffling; owned by the trainer, saved in checkpoints
     policy_flat: FlatParameters | None = None  # contiguous policy parameters / gradients
     value_flat: FlatParameters | None = None  # contiguous value parameters / gradients
-
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod

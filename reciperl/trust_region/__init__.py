@@ -19,7 +19,6 @@ from .natural import (
 from .registry import TRUST_REGIONS, PolicyStepInputs, TrustRegion, register_trust_region
 from .trpo import backtracking_line_search, trpo_step
 
-
 #: KL estimators early stopping can read: the analytic KL of the two distributions, or the k3 sample estimate.
 KL_ESTIMATORS: tuple[str, ...] = ("analytic", "k3")
 
