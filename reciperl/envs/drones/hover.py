@@ -33,7 +33,6 @@ import torch
 from torch import Tensor
 
 from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState, body_observation
-from reciperl.experts.hover import hover_controller  # noqa: F401  (the PD expert lives in experts/; old import path)
 
 
 @dataclass(frozen=True)
@@ -72,6 +71,35 @@ def goal_reward_terms(state: QuadrotorState, dist: Tensor, cfg: Any, step_dt: fl
         state.ang_vel.square().sum(-1) * cfg.ang_vel_reward_scale * step_dt,
         (1 - torch.tanh(dist / cfg.distance_scale)) * cfg.distance_to_goal_reward_scale * step_dt,
     ]
+
+
+def hover_controller(obs: Tensor, params: QuadrotorParams = QuadrotorParams(), kp: float = 1.5, kd: float = 1.8,
+                     k_att: float = 0.3, k_rate: float = 0.035, max_lateral: float = 4.0) -> Tensor:
+    """A scripted cascaded PD position controller on the task's own observation (a sanity baseline).
+
+    It lives with the env, not in :mod:`reciperl.experts`, because the combat env's scripted sides
+    (``attacker_controller`` / ``defender_controller``, its default opponents) fly it and an env imports
+    nothing above its layer; :func:`reciperl.experts.hover.hover_expert` wraps it as the ``hover-pd`` expert.
+
+    Outer loop: desired acceleration ``kp·e_b − kd·v_b`` (e_b the goal in the body frame), lateral
+    part capped at ``max_lateral`` m/s², plus gravity compensation: the desired specific force.
+    Thrust is its component along body z. Inner loop: roll/pitch moments that turn body z towards
+    that force (PD on the small-angle tilt error and the body rates), yaw rate damped. Gains are
+    sized for this airframe: 0.01 N·m on 1.4e-5 kg·m² is 714 rad/s² per unit action, so k_att = 0.3,
+    k_rate = 0.035 give ωn ≈ 15 rad/s with ζ ≈ 0.8, comfortably inside the 50 Hz control rate.
+    """
+    v_b, w_b, g_b, e_b = obs[:, 0:3], obs[:, 3:6], obs[:, 6:9], obs[:, 9:12]
+    acc = kp * e_b - kd * v_b
+    lat = torch.linalg.vector_norm(acc[:, :2], dim=-1, keepdim=True)
+    acc = torch.cat((acc[:, :2] * (max_lateral / lat.clamp(min=max_lateral)), acc[:, 2:]), -1)
+    force = acc - params.gravity * g_b  # desired specific force in the body frame
+    a0 = 2 * params.mass * force[:, 2].clamp(min=0.0) / params.max_thrust - 1
+    f = force / torch.linalg.vector_norm(force, dim=-1, keepdim=True).clamp(min=1e-6)
+    # positive roll turns body z towards −y, positive pitch towards +x (dynamics' sign convention)
+    roll = -k_att * f[:, 1] - k_rate * w_b[:, 0]
+    pitch = k_att * f[:, 0] - k_rate * w_b[:, 1]
+    yaw = -k_rate * w_b[:, 2]
+    return torch.stack((a0, roll, pitch, yaw), -1).clamp(-1.0, 1.0)
 
 
 class BatchedHover:
