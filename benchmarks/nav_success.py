@@ -32,7 +32,7 @@ import torch  # noqa: E402
 def evaluate(run: str, episodes: int, seed: int, overrides: dict[str, object] | None = None,
              env_id: str | None = None) -> dict[str, float | list[float]]:
     from reciperl.envs.drones.nav import OBS_IDS, BatchedNav, NavConfig
-    from reciperl.envs.multiagent import CheckpointPolicy
+    from reciperl.policies import CheckpointPolicy
 
     import dataclasses
 

@@ -85,7 +85,7 @@ def nav_camera_png(path: Path, seed: int = 1) -> None:
 def nav_lidar_gif(run: str, path: Path, seed: int = 3) -> tuple[int, bool]:
     import gymnasium as gym
 
-    from reciperl.envs.multiagent import CheckpointPolicy
+    from reciperl.policies import CheckpointPolicy
 
     policy = CheckpointPolicy(run)
     env = gym.make("reciperl/NavSpikesLidar-v0", render_mode="rgb_array")

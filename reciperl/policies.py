@@ -217,4 +217,16 @@ def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Pa
     return policy_from_state(load_checkpoint(path), path, device)
 
 
-__all__ = ["FunctionPolicy", "Policy", "TrainedPolicy", "load", "policy_from_state", "policy_spec", "predict_with"]
+def CheckpointPolicy(path_or_run_dir: str | Path, device: str | torch.device = "cpu") -> TrainedPolicy:  # noqa: N802 - old class name
+    """A trained run's deterministic policy (``obs [B, d] -> actions``): :func:`load`, under its old name.
+
+    Kept (it was a class of ``reciperl.envs.multiagent``, moved here so that the env layer imports no
+    policy loading) for the fixed opponents of :class:`~reciperl.envs.multiagent.FixedOpponentEnv`;
+    it returns the same :class:`TrainedPolicy` that evaluation, export and ``reciperl.load`` use.
+    Loading never touches the global RNGs or the thread count, so an opponent can be loaded in the
+    middle of another run.
+    """
+    return load(path_or_run_dir, device=device)
+
+
+__all__ = ["CheckpointPolicy", "FunctionPolicy", "Policy", "TrainedPolicy", "load", "policy_from_state", "policy_spec", "predict_with"]

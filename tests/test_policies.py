@@ -7,10 +7,9 @@ import torch
 
 import reciperl
 from reciperl.envs.drones.hover import hover_controller
-from reciperl.envs.multiagent import CheckpointPolicy
 from reciperl.evaluate.evaluation import evaluate_policy
 from reciperl.learn.runner import Trainer, env_factory
-from reciperl.policies import FunctionPolicy, Policy, TrainedPolicy
+from reciperl.policies import CheckpointPolicy, FunctionPolicy, Policy, TrainedPolicy
 from reciperl.recipe import load_recipe
 
 FAST = ["rollout.num_envs=2", "rollout.steps_per_env=32", "update.epochs=1", "update.minibatches=1"]

@@ -16,12 +16,14 @@ episode's end) and other keys. ``state() -> [N, ...]`` is the global state for a
 
 :class:`FixedOpponentEnv` turns one side of a two-player game into a single-agent ``VecEnv`` (the
 other side played by a fixed callable on its own observation), so every single-agent recipe trains
-it unchanged; :class:`CheckpointPolicy` makes such a callable from a trained reciperl checkpoint.
+it unchanged. The callable is any :class:`reciperl.policies.Policy` (a scripted controller, or
+:func:`reciperl.policies.CheckpointPolicy` for a trained run): this module only calls it, and
+resolving a checkpoint, run or population into one happens above the env layer
+(:mod:`reciperl.policies`, :mod:`reciperl.selfplay.opponents`).
 """
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any, Callable, Protocol, runtime_checkable
 
 import gymnasium as gym
@@ -59,6 +61,8 @@ class MultiAgentVecEnv(Protocol):
     def close(self) -> None: ...
 
 
+#: what a fixed opponent is: a callable from observations to actions. Structural, so that this layer
+#: needs no import of :class:`reciperl.policies.Policy` (which satisfies it, as scripted controllers do)
 Policy = Callable[[Tensor], Tensor]
 
 
@@ -136,18 +140,6 @@ class FixedOpponentEnv:
         self.env.close()
 
 
-def CheckpointPolicy(path_or_run_dir: str | Path, device: str | torch.device = "cpu") -> Any:  # noqa: N802 - old class name
-    """A trained run's deterministic policy (``obs [B, d] -> actions``): :func:`reciperl.policies.load`.
-
-    Kept under its old name; it returns the same :class:`~reciperl.policies.TrainedPolicy` that
-    evaluation, export and ``reciperl.load`` use. Loading never touches the global RNGs or the
-    thread count, so an opponent can be loaded in the middle of another run.
-    """
-    from reciperl.policies import load
-
-    return load(path_or_run_dir, device=device)
-
-
 # ---------------------------------------------------------------------- multi-agent ids
 #: the multi-agent combat game (both sides learn); Gymnasium ids stay single-agent (CombatDefender-v0, ...)
 COMBAT_ID = "reciperl/Combat-v0"
@@ -178,5 +170,5 @@ def make_multiagent_env(env_id: str, num_envs: int, device: str | torch.device =
     return env
 
 
-__all__ = ["COMBAT_ID", "CheckpointPolicy", "FixedOpponentEnv", "MULTIAGENT_ENVS", "MultiAgentVecEnv", "Policy",
+__all__ = ["COMBAT_ID", "FixedOpponentEnv", "MULTIAGENT_ENVS", "MultiAgentVecEnv", "Policy",
            "make_multiagent_env"]

@@ -15,8 +15,9 @@ from reciperl.envs.drones.combat import (
     make_combat_attacker,
     make_combat_defender,
 )
-from reciperl.envs.multiagent import CheckpointPolicy, FixedOpponentEnv, MultiAgentVecEnv
+from reciperl.envs.multiagent import FixedOpponentEnv, MultiAgentVecEnv
 from reciperl.envs.vector import VecEnv
+from reciperl.policies import CheckpointPolicy
 
 FIXED = CombatConfig(randomize_episode_start=False)
 
