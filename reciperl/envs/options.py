@@ -7,6 +7,13 @@ any config dataclass it takes by default (``config: NavConfig = NavConfig()``): 
 ``env.num_spikes=10`` becomes ``config=replace(NavConfig(), num_spikes=10)``. An unknown name, a
 value of the wrong type or an id-fixed option is one :class:`EnvOptionError` naming the nearest
 valid options.
+
+Some options name objects that live above the env layer: ``env.opponent=RUN`` (the combat views'
+fixed other side) names a checkpoint, run or population, and loading one takes the self-play and
+policy code, which an env must not import. Such an env takes the object itself (a policy) and hands
+the string form to :func:`resolve_option_value`, which calls the resolver an upper layer put there
+with :func:`register_option_resolver` (``reciperl.selfplay.opponents`` registers ``opponent`` when
+``reciperl`` is imported). So the user's string keeps working and the env layer imports nothing above it.
 """
 
 from __future__ import annotations
@@ -21,6 +28,42 @@ _NOT_OPTIONS = frozenset({"self", "n", "num_envs", "device", "dtype", "render_mo
 
 class EnvOptionError(ValueError):
     """An ``env.*`` recipe key the env does not take (or a value it cannot take)."""
+
+
+#: turns an option's string value into the object the env takes: ``resolver(value, **context)``, the
+#: context being what the env passes (the combat views: ``side=`` and ``env=``)
+OptionResolver = Callable[..., Any]
+
+#: option name -> its resolver (filled by upper layers, see :func:`register_option_resolver`)
+_RESOLVERS: dict[str, OptionResolver] = {}
+
+
+def register_option_resolver(option: str, resolver: OptionResolver | None) -> OptionResolver | None:
+    """Make ``resolver`` turn string values of ``env.<option>`` into objects; returns the one it replaces.
+
+    The hook by which a layer above the envs (self-play, policies) lends an env what it may not
+    import: e.g. ``reciperl.selfplay.opponents`` registers ``opponent`` so that the combat views
+    accept ``env.opponent=RUN``. ``None`` removes the option's resolver (tests restore the old one so).
+    """
+    old = _RESOLVERS.get(option)
+    if resolver is None:
+        _RESOLVERS.pop(option, None)
+    else:
+        _RESOLVERS[option] = resolver
+    return old
+
+
+def resolve_option_value(option: str, value: str, **context: Any) -> Any:
+    """The object the string ``value`` of ``env.<option>`` names, from the option's registered resolver.
+
+    ``context`` goes to the resolver as keywords. With no resolver registered (``reciperl`` not
+    imported, or the resolver removed) it is one :class:`EnvOptionError` saying how to get one.
+    """
+    resolver = _RESOLVERS.get(option)
+    if resolver is None:
+        raise EnvOptionError(f"env.{option}={value!r}: no resolver turns a string env.{option} into an object here; "
+                             f"import reciperl (it registers them) or pass the object itself")
+    return resolver(value, **context)
 
 
 def _parameters(target: Callable[..., Any]) -> tuple[dict[str, inspect.Parameter], bool]:
@@ -122,4 +165,5 @@ def gym_target(env_id: str) -> Callable[..., Any] | None:
         return None
 
 
-__all__ = ["EnvOptionError", "option_names", "resolve_options", "gym_target"]
+__all__ = ["EnvOptionError", "OptionResolver", "gym_target", "option_names", "register_option_resolver",
+           "resolve_option_value", "resolve_options"]

@@ -101,15 +101,17 @@ Its pure part (dynamics, observations, events, rewards) is one function of tenso
 takes either observation (21 egocentric values, or the 35-value state, which it converts with
 ``egocentric_from_state`` for its own side). ``make_combat_defender`` / ``make_combat_attacker`` wrap
 the env as a single-agent ``VecEnv`` for one side against the other side's script
-(``FixedOpponentEnv``). ``benchmarks/combat_balance.py`` measures outcome rates and returns of the
+(``FixedOpponentEnv``), or against the policy object their ``opponent`` argument gives; its string form
+(``env.opponent=RUN``, ``builtin:NAME``) is resolved above this layer (``opponent_policy``). ``benchmarks/combat_balance.py`` measures outcome rates and returns of the
 scripted and random sides against each other.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -119,6 +121,8 @@ from torch import Tensor
 from reciperl.envs.drones.dynamics import QuadrotorDynamics, QuadrotorParams, QuadrotorState, rotation_matrix_t, to_body_t
 from reciperl.envs.drones.hover import hover_controller
 from reciperl.envs.drones.quaternion import quat_rotate, quat_rotate_inverse
+from reciperl.envs.multiagent import FixedOpponentEnv, Policy
+from reciperl.envs.options import resolve_option_value
 
 
 OBSERVATIONS: tuple[str, ...] = ("state", "egocentric")
@@ -653,64 +657,44 @@ COMBAT_ATTACKER_ID = "reciperl/CombatAttacker-v0"
 SCRIPTED_OPPONENT = "scripted"
 
 
-def opponent_policy(spec: str, side: str, env: "BatchedCombat") -> Callable[[Tensor], Tensor]:
-    """The fixed ``side`` player of a single-agent combat view, from the ``opponent`` option.
+def opponent_policy(spec: str | os.PathLike[str] | Policy | None, side: str, env: "BatchedCombat") -> Policy:
+    """The fixed ``side`` player of a single-agent combat view, from the ``opponent`` argument.
 
-    ``spec``: ``"scripted"`` (``attacker_controller`` / ``defender_controller``), ``builtin:NAME``, a
-    checkpoint (``.pt``), a run directory, or a population / self-play run directory (its latest
-    member: a self-play run's final ``side`` policy). A policy trained on the other observation layout
-    gets its own (``egocentric_from_state``, or the env's ``state()``), as in tournaments.
+    ``spec``: ``None`` or ``"scripted"`` (``attacker_controller`` / ``defender_controller``); a policy
+    object (any callable ``obs -> actions``, e.g. :class:`reciperl.policies.TrainedPolicy`), used as
+    given; or a string (or path) naming one: ``builtin:NAME``, a checkpoint (``.pt``), a run directory,
+    or a population / self-play run directory (its latest member). Strings are resolved by the
+    ``opponent`` option resolver (:func:`reciperl.envs.options.resolve_option_value`), which
+    ``reciperl.selfplay.opponents.resolve_opponent`` fills: loading checkpoints and populations is
+    self-play code, which this layer does not import.
     """
-    if spec == SCRIPTED_OPPONENT:
+    if spec is None or spec == SCRIPTED_OPPONENT:
         return attacker_controller if side == "attacker" else defender_controller
-    from reciperl.selfplay.population import PopulationError
-    from reciperl.selfplay.stacked import accepted_dims, adapt_input, choose_adapter
-    from reciperl.selfplay.tournament import load_players, resolve_players
-
-    try:
-        players = resolve_players(spec, side)
-    except PopulationError as e:
-        raise ValueError(f"env.opponent={spec!r}: {e}") from None
-    trained = [p for p in players if p.kind != "scripted"] or players
-    latest = max(trained, key=lambda p: p.step)  # a population or self-play run: its latest member
-    policy = load_players([latest])[0]
-    obs_kind = env.observation
-    choice = choose_adapter(accepted_dims(policy), obs_kind)
-    if choice is None:
-        raise ValueError(f"env.opponent={spec!r}: the {side} policy takes {accepted_dims(policy)} inputs; the combat game "
-                         f"provides {STATE_DIM} (state) or {OBS_DIM} (egocentric) values")
-    adapter = choice[0]
-    if adapter == "obs":
-        return policy
-
-    def adapted(obs: Tensor) -> Tensor:
-        state = env.state() if "state" in adapter else None  # FixedOpponentEnv acts on the current step's obs
-        return policy(adapt_input(adapter, obs, state, side, obs_kind))
-
-    return adapted
+    if isinstance(spec, (str, os.PathLike)):
+        return resolve_option_value("opponent", os.fspath(spec), side=side, env=env)
+    if callable(spec):
+        return spec
+    raise TypeError(f"opponent must be a policy (a callable obs -> actions), None or a string naming one, "
+                    f"not a {type(spec).__name__}")
 
 
 def make_combat_defender(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig(),
-                         opponent: str = SCRIPTED_OPPONENT):  # noqa: ANN201
+                         opponent: str | Policy | None = SCRIPTED_OPPONENT):  # noqa: ANN201
     """The defender learns against a fixed attacker (a single-agent ``VecEnv``): by default the scripted
-    ``attacker_controller``; ``opponent`` names a trained attacker instead (see ``opponent_policy``:
-    e.g. a self-play run, to train a best response to its final attacker).
+    ``attacker_controller``; ``opponent`` is a trained attacker instead, a policy object or the string
+    naming one (see ``opponent_policy``: e.g. a self-play run, to train a best response to its final attacker).
 
     Both observe ``config.observation`` (the 35-value global state by default); the script converts
     the state to its own egocentric view (``egocentric_from_state``).
     """
-    from reciperl.envs.multiagent import FixedOpponentEnv
-
     env = BatchedCombat(n, device=device, config=config)
     return FixedOpponentEnv(env, "defender", opponent_policy(opponent, "attacker", env), env_id=COMBAT_DEFENDER_ID)
 
 
 def make_combat_attacker(n: int, device: str | torch.device = "cpu", config: CombatConfig = CombatConfig(),
-                         opponent: str = SCRIPTED_OPPONENT):  # noqa: ANN201
+                         opponent: str | Policy | None = SCRIPTED_OPPONENT):  # noqa: ANN201
     """The attacker learns against a fixed defender: the scripted ``defender_controller`` by default, or
-    the trained defender ``opponent`` names (a best response to it; observations as in ``make_combat_defender``)."""
-    from reciperl.envs.multiagent import FixedOpponentEnv
-
+    the trained defender ``opponent`` is or names (a best response to it; observations as in ``make_combat_defender``)."""
     env = BatchedCombat(n, device=device, config=config)
     return FixedOpponentEnv(env, "attacker", opponent_policy(opponent, "defender", env), env_id=COMBAT_ATTACKER_ID)
 

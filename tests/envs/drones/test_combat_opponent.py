@@ -96,3 +96,38 @@ def test_bad_opponents_are_one_clear_line(tmp_path: Path):
 
 def test_opponent_is_a_recipe_env_option():
     assert env_kwargs("reciperl/CombatAttacker-v0", {"opponent": "scripted"}) == {"opponent": "scripted"}
+
+
+def test_a_policy_object_is_the_opponent_as_given_and_none_is_the_script():
+    def still(obs: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(obs.shape[0], 4)
+
+    env = make_combat_attacker(3, opponent=still)
+    env.reset(seed=0)
+    assert env.opponent is still
+    assert make_combat_attacker(3, opponent=None).opponent is defender_controller
+    with pytest.raises(TypeError, match="opponent must be a policy"):
+        make_combat_attacker(2, opponent=3)  # type: ignore[arg-type]
+
+
+def test_the_string_form_is_resolved_by_the_registered_resolver(tmp_path: Path):
+    from reciperl.envs.options import EnvOptionError, register_option_resolver
+    from reciperl.selfplay.opponents import resolve_opponent
+
+    seen = {}
+
+    def fake(spec: str, side: str, env) -> object:  # noqa: ANN001
+        seen.update(spec=spec, side=side, observation=env.observation)
+        return defender_controller
+
+    old = register_option_resolver("opponent", fake)
+    try:
+        assert old is resolve_opponent  # `import reciperl` registered the self-play resolver
+        make_combat_attacker(2, opponent=tmp_path / "run")  # a path goes the string way
+        assert seen == {"spec": str(tmp_path / "run"), "side": "defender", "observation": "state"}
+        register_option_resolver("opponent", None)
+        with pytest.raises(EnvOptionError, match="no resolver turns a string env.opponent into an object"):
+            make_combat_attacker(2, opponent="runs/x")
+        assert make_combat_attacker(2).opponent is defender_controller  # the default needs no resolver
+    finally:
+        register_option_resolver("opponent", old)
