@@ -41,7 +41,7 @@ import numpy as np
 import yaml
 
 from reciperl.recipe.config import Recipe, leaves
-from reciperl.recipe.overrides import RecipeError, _nearest, apply_overrides, flatten, is_recipe_key
+from reciperl.recipe.overrides import RecipeError, apply_overrides, did_you_mean, flatten, is_recipe_key
 from reciperl.recipe.registry import load_recipe
 
 
@@ -157,7 +157,7 @@ def parse_spec(data: Any, path: Path | None = None, text: str = "", scale: float
     unknown = [k for k in data if k not in TOP_KEYS]
     if unknown:
         k = str(unknown[0])
-        raise err(f"unknown key '{k}'.{_nearest(k, list(TOP_KEYS))} Valid keys: {', '.join(TOP_KEYS)}")
+        raise err(f"unknown key '{k}'.{did_you_mean(k, list(TOP_KEYS))} Valid keys: {', '.join(TOP_KEYS)}")
     if not (isinstance(scale, (int, float)) and 0 < scale <= 1):
         raise err(f"--scale must be in (0, 1], got {scale}")
 
@@ -370,7 +370,7 @@ def expand(spec: SweepSpec) -> list[RunSpec]:
     sources += [(f"toggle '{t.name}'", k) for t in spec.toggles for k in t.keys]
     for what, k in sources:
         if not is_recipe_key(k, valid):
-            raise SweepError(f"{where}: {what}: unknown recipe key '{k}'.{_nearest(k, list(valid))} "
+            raise SweepError(f"{where}: {what}: unknown recipe key '{k}'.{did_you_mean(k, list(valid))} "
                              "(`reciperl recipe show NAME` lists every key)")
     for t in spec.toggles:
         for k in t.keys:

@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from reciperl.nn.init import init_linear
-from reciperl.nn.mlp import _FUNCTIONAL, ACTIVATIONS
+from reciperl.nn.mlp import ACTIVATIONS, FUNCTIONAL_ACTIVATIONS
 
 #: ``network.cnn_impl``: how the encoder computes its convolutions (same parameters under each)
 CNN_IMPLS = ("conv2d", "channels_last", "im2col")
@@ -135,7 +135,7 @@ class ImageEncoder(nn.Module):
 
     @staticmethod
     def _act(act: nn.Module, x: Tensor) -> Tensor:
-        f = _FUNCTIONAL.get(type(act))
+        f = FUNCTIONAL_ACTIVATIONS.get(type(act))
         return f(x) if f is not None else act(x)
 
     def _channels_last(self, img: Tensor) -> Tensor:

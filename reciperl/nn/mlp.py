@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -36,7 +38,11 @@ def mlp(
     return nn.Sequential(*layers), d
 
 
-_FUNCTIONAL = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu, nn.ELU: F.elu, nn.LeakyReLU: F.leaky_relu, nn.SiLU: F.silu}
+#: activation module type -> its functional form, for forwards that skip ``nn.Module.__call__``
+#: (``functional_forward``, the CNN encoder, self-play's stacked policies); public because those
+#: live in other modules and must treat exactly the same activations as plain functions
+FUNCTIONAL_ACTIVATIONS: dict[type[nn.Module], Callable[[Tensor], Tensor]] = {
+    nn.Tanh: torch.tanh, nn.ReLU: torch.relu, nn.ELU: F.elu, nn.LeakyReLU: F.leaky_relu, nn.SiLU: F.silu}
 
 
 def functional_forward(seq: nn.Sequential, x: Tensor) -> Tensor:
@@ -50,6 +56,6 @@ def functional_forward(seq: nn.Sequential, x: Tensor) -> Tensor:
         if type(m) is nn.Linear:
             x = F.linear(x, m.weight, m.bias)
         else:
-            f = _FUNCTIONAL.get(type(m))
+            f = FUNCTIONAL_ACTIVATIONS.get(type(m))
             x = f(x) if f is not None else m(x)
     return x

@@ -23,8 +23,13 @@ class RecipeError(ValueError):
     """A recipe key or value is invalid; the message names the key and the fix."""
 
 
-def _nearest(key: str, candidates: list[str]) -> str:
-    # keys sharing the last component first (e.g. 'lam' -> 'advantage.lam'), then spelling neighbours
+def did_you_mean(key: str, candidates: list[str]) -> str:
+    """`` Did you mean: a, b?`` naming up to three of ``candidates`` nearest to the unknown ``key``, or ``""``.
+
+    Keys sharing the last dotted component come first (``lam`` -> ``advantage.lam``), then spelling
+    neighbours. Public because every "unknown key" error of the recipe and experiment files ends with
+    it (``reciperl.experiments.spec`` uses it too), so they all suggest alike.
+    """
     tail = key.rsplit(".", 1)[-1]
     near = [c for c in candidates if c.rsplit(".", 1)[-1] == tail]
     near += [c for c in difflib.get_close_matches(key, candidates, n=3, cutoff=0.5) if c not in near]
@@ -93,7 +98,7 @@ def _coerce(key: str, value: Any, f: dataclasses.Field, hint: Any) -> Any:
             if choices and value not in choices:
                 raise RecipeError(
                     f"{key}={value!r} is not valid; choose one of {', '.join(choices)}."
-                    + _nearest(value, list(choices)).replace("Did you mean", "Nearest")
+                    + did_you_mean(value, list(choices)).replace("Did you mean", "Nearest")
                 )
             return value
         if origin is tuple:
@@ -141,7 +146,7 @@ def from_dict(d: dict[str, Any] | None, base: Recipe | None = None, check_device
     unknown = [k for k in flat if not is_recipe_key(k, valid)]
     if unknown:
         k = unknown[0]
-        raise RecipeError(f"unknown recipe key '{k}'.{_nearest(k, list(valid))} (`reciperl recipe show NAME` lists every key)")
+        raise RecipeError(f"unknown recipe key '{k}'.{did_you_mean(k, list(valid))} (`reciperl recipe show NAME` lists every key)")
     return validate(_replace(base, flat), check_device_available=check_device_available)
 
 
@@ -208,7 +213,7 @@ def apply_overrides(recipe: Recipe, overrides: dict[str, Any] | list[str] | None
 def get(recipe: Recipe, key: str) -> Any:
     valid = leaves(recipe)
     if key not in valid:
-        raise RecipeError(f"unknown recipe key '{key}'.{_nearest(key, list(valid))}")
+        raise RecipeError(f"unknown recipe key '{key}'.{did_you_mean(key, list(valid))}")
     return valid[key][0]
 
 

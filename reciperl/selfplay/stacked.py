@@ -58,7 +58,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from reciperl.nn.mlp import _FUNCTIONAL
+from reciperl.nn.mlp import FUNCTIONAL_ACTIVATIONS
 
 #: observation layouts a combat env provides, by size
 STATE_DIM, EGO_DIM = 35, 21
@@ -184,7 +184,7 @@ class _StackedMLP(_Group):
                 b = torch.stack([t[k].bias.detach() for t in trunks])[:, None, :].to(dtype)
                 layers.append(_Layer(w, b, None))
             else:  # an activation closes the previous layer
-                f = _FUNCTIONAL[type(mod)]
+                f = FUNCTIONAL_ACTIVATIONS[type(mod)]
                 if type(mod) is nn.ELU:
                     f = _elu if mod.alpha == 1.0 and not legacy_numerics else partial(F.elu, alpha=mod.alpha)
                 elif type(mod) is nn.LeakyReLU:
@@ -282,7 +282,7 @@ def _stack_signature(policy: Any, d_in: int, adapter: str) -> tuple | None:
             if mod.bias is None:
                 return None
             parts.append(("linear", mod.in_features, mod.out_features))
-        elif type(mod) in _FUNCTIONAL:
+        elif type(mod) in FUNCTIONAL_ACTIVATIONS:
             parts.append(repr(mod))
         else:
             return None  # an image encoder or another module: not stackable
