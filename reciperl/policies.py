@@ -229,4 +229,5 @@ def CheckpointPolicy(path_or_run_dir: str | Path, device: str | torch.device = "
     return load(path_or_run_dir, device=device)
 
 
-__all__ = ["CheckpointPolicy", "FunctionPolicy", "Policy", "TrainedPolicy", "load", "policy_from_state", "policy_spec", "predict_with"]
+__all__ = ["CheckpointPolicy", "FunctionPolicy", "Policy", "TrainedPolicy", "load", "policy_from_state", "policy_spec",
+           "predict_with"]
