@@ -9,7 +9,7 @@ steps by one full-batch step on the recipe's objective (``natural``, ``trpo``). 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Optional
+from typing import Any, Callable, Optional
 
 from torch import Tensor
 
@@ -17,8 +17,9 @@ from .early_stop import KLEarlyStop
 from .natural import natural_gradient_step
 from .trpo import trpo_step
 
-if TYPE_CHECKING:  # the recipe imports this registry for its choices; the config type is for hints only
-    from reciperl.recipe.config import TrustRegionConfig
+# the recipe's ``TrustRegionConfig`` (delta, CG, line-search and KL settings): the recipe imports this
+# registry for its choices, so the ingredient names it only in words (ingredients import no layer above them)
+TrustRegionConfig = Any
 
 __all__ = ["TRUST_REGIONS", "PolicyStepInputs", "TrustRegion", "register_trust_region"]
 
