@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -16,21 +16,28 @@ from reciperl.recipe.registry import load_recipe
 
 @dataclass
 class RunResult:
-    """What a finished training run hands back."""
+    """What a finished run hands back (every kind: policy gradient, imitation, warm start, self-play)."""
 
-    trainer: Trainer
+    runner: Any  # the Runner that trained it (a Trainer, an ImitationRun or a SelfPlayRunner)
     run_dir: Path | None
-    eval: dict[str, Any]
-    steps: int
+    eval: dict[str, Any]  # the deterministic evaluation; self-play: {side: its yardstick against the scripted opponent}
+    steps: int  # env steps (imitation: expert labels)
     wall_time: float
+    kind: str = "policy_gradient"  # the recipe's train.learner, or "selfplay"
+    info: dict[str, Any] = field(default_factory=dict)  # imitation / warm start: rounds, labels, best round
 
     @property
     def sps(self) -> float:
         return self.steps / self.wall_time if self.wall_time > 0 else float("nan")
 
     @property
-    def model(self):  # noqa: ANN201 - the ActorCritic
-        return self.trainer.model
+    def trainer(self) -> Any:
+        """The runner, under its older name."""
+        return self.runner
+
+    @property
+    def model(self):  # noqa: ANN201 - the ActorCritic (single-learner runs)
+        return self.runner.model
 
 
 def train(
@@ -44,26 +51,83 @@ def train(
     progress: bool = False,
     eval_episodes: int | None = None,
     callbacks: Iterable[Callback] = (),
+    expert: Any = None,
+    dataset: str | Path | Any = None,
 ) -> RunResult:
     """Train ``recipe`` on ``env`` and evaluate deterministically; ``runs_dir=None`` writes nothing.
+
+    The one entry point for every kind of run, chosen by the recipe and the env:
+
+    - a multi-agent env (``reciperl/Combat-v0``): self-play, one learner per side (``ippo``, ``mappo``,
+      ``s-ippo``), as ``reciperl selfplay``;
+    - ``train.learner=imitation`` (``bc``, ``dagger``, ``distill``): learning from ``expert``'s labels
+      (a built-in name such as ``"lqr"``, a run, or a policy object; ``dataset=`` a recording for BC),
+      as ``reciperl imitate``; ``steps`` is then not used (imitation counts rounds and labels);
+    - ``train.learner=warm_start`` (``dagger-ppo``): imitation rounds from ``expert``, a value pre-fit,
+      then policy gradient from the imitated actor (:mod:`reciperl.imitation.warm_start`);
+    - otherwise policy gradient from rewards.
 
     ``env``: a Gymnasium id, a ``gym.Env`` instance (no registration needed), a ``gym.Env`` factory,
     or a batched torch env factory (the :class:`~reciperl.envs.vector.VecEnv` protocol).
     ``callbacks``: :class:`~reciperl.learn.callbacks.Callback` objects called at every moment of
-    training (after each env step, each optimiser step, each iteration, ...).
+    training (after each env step, each optimiser step, each iteration, ...), per learner in
+    multi-agent runs (``event.agent``).
     """
+    from reciperl.envs.multiagent import MULTIAGENT_ENVS
+    from reciperl.learn.runner import env_name
+
     r = load_recipe(recipe, overrides)
     if steps is not None:
         r = apply_overrides(r, {"train.total_steps": steps})
-    from reciperl.learn.runner import env_name
+    kind = r.train.learner
+    if isinstance(env, str) and env in MULTIAGENT_ENVS:
+        if kind != "policy_gradient" or expert is not None or dataset is not None:
+            raise ValueError(f"{env} is a multi-agent env: it trains self-play recipes from rewards (ippo, mappo, s-ippo); "
+                             f"train.learner={kind} and expert= are for single-agent envs")
+        from reciperl.selfplay.runner import selfplay
 
+        res = selfplay(r, env, seed=seed, name=name, runs_dir=runs_dir, progress=progress, eval_episodes=eval_episodes,
+                       callbacks=callbacks)
+        return RunResult(res.runner, res.run_dir, res.eval, res.steps, res.wall_time, kind="selfplay")
+    if kind == "policy_gradient" and (expert is not None or dataset is not None):
+        raise ValueError(f"{r.name} learns from rewards (train.learner=policy_gradient); expert= and dataset= are for "
+                         "imitation recipes (bc, dagger, distill) and warm starts (dagger-ppo)")
+    if isinstance(expert, (str, Path)):
+        from reciperl.experts import make_expert
+
+        expert = make_expert(str(expert), runs_dir=runs_dir or "runs")
     env_id = env_name(env)
     run_dir = None
     if runs_dir is not None:
         run_dir = create_run_dir(name or default_name(r.name, env_id, seed), runs_dir)
         save_yaml(r, run_dir / "recipe.yaml")
-    trainer = Trainer(r, env, seed=seed, run_dir=run_dir, progress=progress, env_id=env_id, callbacks=callbacks)
-    return finish(trainer, eval_episodes)
+    try:
+        if kind == "imitation":
+            from reciperl.imitation.run import ImitationRun, finish_imitation
+
+            run = ImitationRun(r, env, expert, seed=seed, run_dir=run_dir, env_id=env_id, dataset=dataset,
+                               progress=progress, callbacks=list(callbacks))
+        elif kind == "warm_start":
+            from reciperl.imitation.warm_start import warm_start_trainer
+
+            trainer, info = warm_start_trainer(r, env, expert, seed=seed, run_dir=run_dir, progress=progress,
+                                               env_id=env_id, callbacks=callbacks, dataset=dataset)
+        else:
+            trainer = Trainer(r, env, seed=seed, run_dir=run_dir, progress=progress, env_id=env_id, callbacks=callbacks)
+    except Exception:
+        if run_dir is not None:  # refused before anything was learned: leave no empty run behind
+            import shutil
+
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+    if kind == "imitation":
+        out = finish_imitation(run, eval_episodes)
+        return RunResult(run, run_dir, out["eval"], out["labels"], out["wall_time"], kind="imitation",
+                         info={k: v for k, v in out.items() if k != "eval"})
+    res = finish(trainer, eval_episodes)
+    if kind == "warm_start":
+        res.kind, res.info = kind, info
+    return res
 
 
 def finish(trainer: Trainer, eval_episodes: int | None = None, steps: int | None = None) -> RunResult:

@@ -12,7 +12,7 @@ def cmd_train(a: argparse.Namespace) -> int:
     from reciperl.api import train
 
     res = train(a.recipe, env=a.env, steps=a.steps, seed=a.seed, name=a.name, overrides=a.set,
-                runs_dir=a.runs_dir, progress=progress(a), eval_episodes=a.eval_episodes)
+                runs_dir=a.runs_dir, progress=progress(a), eval_episodes=a.eval_episodes, expert=a.expert)
     print_result(res, "training finished")
     return 0
 
@@ -32,7 +32,7 @@ def cmd_resume(a: argparse.Namespace) -> int:
         return resume_imitation(run_dir, a)
     if a.rounds is not None:
         raise ValueError(f"--rounds extends imitation runs; {run_dir} is a training run: give its new total with --steps")
-    if "selfplay" in sd:  # both sides of a self-play run continue
+    if "agents" in sd or "selfplay" in sd:  # every learner of a multi-agent (self-play) run continues
         from reciperl.cli.selfplay import resume_selfplay
 
         return resume_selfplay(run_dir, a)
@@ -82,6 +82,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     t.add_argument("--name", default=None, help="run name under --runs-dir (a suffix is added if taken)")
     t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe key, e.g. advantage.lam=0.9")
     t.add_argument("--eval-episodes", type=int, default=None)
+    t.add_argument("--expert", default=None, help="the expert of a warm-start recipe (train.learner=warm_start, e.g. "
+                   "dagger-ppo): a built-in (lqr, hover-pd, ...) or a run")
     t.add_argument("--runs-dir", default="runs")
     t.add_argument("--no-progress", action="store_true")
     t.set_defaults(func=cmd_train)

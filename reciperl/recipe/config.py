@@ -196,10 +196,15 @@ class NetworkConfig:
     cnn_impl: str = _f("conv2d", "how the CNN's convolutions are computed (same parameters and checkpoints under each): nn.Conv2d, channels-last F.conv2d, or im2col (unfold + one matmul per layer)", choices=CNN_IMPLS)
 
 
+#: what a run learns from (``train.learner``)
+LEARNERS = ("policy_gradient", "imitation", "warm_start")
+
+
 @dataclass(frozen=True)
 class TrainConfig:
     """Budget, evaluation, checkpoints and runtime."""
 
+    learner: str = _f("policy_gradient", "what the run learns from: policy_gradient (rewards: the recipe's ingredients), imitation (an expert's labels: the imitation section's BC / DAgger / distillation), warm_start (imitation rounds, a value pre-fit, then policy gradient from the imitated actor)", choices=LEARNERS)
     total_steps: int = _f(100_000, "environment steps to train for")
     eval_every: int = _f(0, "evaluate every this many iterations (0 = only at the end)")
     eval_episodes: int = _f(10, "episodes per deterministic evaluation")
@@ -236,6 +241,7 @@ class ImitationConfig:
     label_budget: int = _f(0, "total expert labels (queries) the run may use; the last round is cut there (0 = unbounded)")
     expert_obs: str = _f("", "observation group the expert reads (an obs_layout name of the env, e.g. privileged; empty = the whole observation)")
     eval_episodes: int = _f(10, "deterministic validation episodes after each round; the best round is the run's policy")
+    value_prefit: int = _f(0, "warm start (train.learner=warm_start): rollouts of the imitated policy whose returns pre-fit the critic before policy-gradient training (they count in the step budget)")
 
 
 #: which sides train against frozen pools of their opponent's checkpoints

@@ -6,4 +6,4 @@ lr: {lr: 1.0e-3, schedule: constant}
 optimizer: {kind: adam, eps: 1.0e-8}
 rollout: {num_envs: 4, steps_per_env: 1}
 update: {epochs: 1, minibatches: 1}
-train: {eval_episodes: 50}
+train: {learner: imitation, eval_episodes: 50}
