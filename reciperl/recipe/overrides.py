@@ -365,6 +365,7 @@ RANGES: dict[str, tuple[str, str]] = {
     "imitation.val_fraction": ("in [0, 1)", "0 = no validation split (no early stopping)"),
     "imitation.patience": (">= 0", "0 = run all imitation.epochs"),
     "imitation.rounds": (">= 0", ""),
+    "imitation.value_prefit": (">= 0", ""),
     "imitation.episodes_per_round": (">= 1", "a round is at least one whole episode per env"),
     "imitation.beta_p": ("in [0, 1]", ""),
     "imitation.beta_rounds": (">= 1", ""),
