@@ -39,7 +39,6 @@ from torch import Tensor
 from reciperl.evaluate.evaluation import evaluate_policy
 from reciperl.experts import check_expert
 from reciperl.imitation.dataset import Dataset, load_dataset
-from reciperl.imitation.fit import FitResult
 from reciperl.imitation.learner import ImitationLearner
 from reciperl.io.checkpoint import CheckpointError, load_checkpoint
 from reciperl.io.rundir import checkpoint_path

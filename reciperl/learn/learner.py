@@ -35,11 +35,8 @@ from reciperl.nn.distributions import Categorical, DiagGaussian
 from reciperl.nn.encoders import ImageBlock
 from reciperl.nn.flat import FlatParameters
 from reciperl.nn.normalizers import RewardScaler
-from reciperl.objectives.policy import AdaptiveKLBeta
-from reciperl.optim.factory import make_optimizer
-from reciperl.optim.schedules import KLAdaptiveLR, annealed_std, linear_schedule, set_lr
+from reciperl.optim.schedules import annealed_std
 from reciperl.recipe.config import Recipe
-from reciperl.trust_region.early_stop import KLEarlyStop
 
 
 def make_distribution(space: gym.Space) -> Categorical | DiagGaussian:

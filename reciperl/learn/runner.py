@@ -22,7 +22,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
 
-import numpy as np
 import gymnasium as gym
 import torch
 from torch import Tensor
@@ -33,7 +32,7 @@ from reciperl.evaluate.evaluation import evaluate_policy
 from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
 from reciperl.io.rundir import RunLock, checkpoint_path
 from reciperl.learn.callbacks import Callback, CallbackList, StepData, callback_states, load_callback_states
-from reciperl.learn.interrupts import SignalGuard, TrainingInterrupted
+from reciperl.learn.interrupts import SignalGuard, TrainingInterrupted  # noqa: F401  (TrainingInterrupted: importable from here)
 from reciperl.learn.rng import global_rng_state, restore_global_rng_state, seed_everything
 from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
 from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress

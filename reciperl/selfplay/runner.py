@@ -75,7 +75,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable
 
-import gymnasium as gym
 import numpy as np
 import torch
 
