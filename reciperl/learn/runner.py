@@ -1,10 +1,15 @@
-"""The runner: the loop over an env and a learner; counters, episode statistics, evaluation,
+"""The runner: the one loop over an env and its learners; counters, episode statistics, evaluation,
 logging, checkpoints and progress are callbacks on it.
 
-One iteration: schedules -> collect (``Learner.act`` / ``observe`` per env step) ->
-``Learner.finish_rollout`` -> ``Learner.update`` (estimator + the recipe's update) -> callbacks.
-:class:`Trainer` is the runner over one :class:`~reciperl.learn.learner.Learner` built from a recipe
-and an env spec: the object the CLI, the API and sweeps use. Its whole state (learner, RNG streams,
+One iteration: schedules -> collect (``act`` / ``observe`` per env step, per learner) ->
+``finish_rollout`` -> ``update`` (a policy-gradient learner: estimator + the recipe's update; an
+imitation learner: the supervised fit) -> callbacks. A single-agent env has one learner; a
+multi-agent env (dicts keyed by agent) has a mapping agent -> learner and an :class:`Opponents`
+object for the env rows no learner plays (self-play's frozen members, pooled opponents, paused
+sides). :class:`Trainer` is the runner over one :class:`~reciperl.learn.learner.Learner` built from
+a recipe and an env spec: the object the CLI, the API and sweeps use; self-play and imitation have
+builders of the same kind (``reciperl.selfplay.runner.SelfPlayRunner``,
+``reciperl.imitation.run.ImitationRun``). Its whole state (learner, RNG streams,
 counters, environment state, episode statistics) round-trips through :meth:`Runner.state_dict`, so
 a resumed run continues bit for bit on CPU.
 
@@ -13,7 +18,6 @@ that state (when it has a run directory). Ctrl-C, SIGTERM and SIGHUP, a callback
 NaN/inf divergence all write that snapshot, the last completed iteration, as ``checkpoints/last.pt``;
 resuming it to N steps equals an uninterrupted N-step run bit for bit, wherever the signal landed.
 """
-
 
 from __future__ import annotations
 
