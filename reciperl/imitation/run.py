@@ -70,7 +70,7 @@ class RoundEnd(Callback):
         stats["time/validate_s"] = ev.get("seconds", 0.0)
         learner.end_round(dict(stats), ev["mean_return"])
         if runner.run_dir is not None:  # before the checkpoint: a resume cuts a longer file back to it
-            runner._guarded(lambda: learner.dataset.save(runner.run_dir / DATASET_FILE))
+            runner.guarded(lambda: learner.dataset.save(runner.run_dir / DATASET_FILE))
         if self.progress:
             res = learner.last_fit
             print(f"round {i:3d}  β={learner.beta:.2f}  labels {learner.labels:>8,}  data {len(learner.dataset):>8,}  "

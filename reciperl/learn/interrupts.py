@@ -58,8 +58,8 @@ class SignalGuard:
                 signal.signal(sig, h)
         return restore
 
-    def _guarded(self, write: Callable[[], Any]) -> Any:
-        """Run ``write`` (a checkpoint or snapshot) with signals held until it is complete."""
+    def guarded(self, write: Callable[[], Any]) -> Any:
+        """Run ``write`` (a checkpoint, a snapshot, a file a checkpoint relies on) with signals held until it is complete."""
         self._critical += 1
         try:
             return write()
@@ -68,7 +68,7 @@ class SignalGuard:
 
     def _take_snapshot(self) -> None:
         """Keep an in-memory copy of ``state_dict()``: what an interruption writes (the last completed unit)."""
-        self._snapshot = self._guarded(lambda: copy.deepcopy(self.state_dict()))  # type: ignore[attr-defined]
+        self._snapshot = self.guarded(lambda: copy.deepcopy(self.state_dict()))  # type: ignore[attr-defined]
         self._raise_pending()
 
     def _raise_pending(self) -> None:

@@ -478,7 +478,7 @@ class Runner(SignalGuard):
             self.callbacks.on_training_end(self)
         except BaseException as e:
             if keep and self._snapshot is not None:
-                path = self._guarded(lambda: save_checkpoint(self._snapshot, checkpoint_path(self.run_dir)))
+                path = self.guarded(lambda: save_checkpoint(self._snapshot, checkpoint_path(self.run_dir)))
                 if isinstance(e, KeyboardInterrupt):
                     e.run_dir = self.run_dir  # type: ignore[attr-defined]  # the CLI names the run to resume
                 self.callbacks.on_checkpoint(self, path)
@@ -562,7 +562,7 @@ class Runner(SignalGuard):
             if self.run_dir is None:
                 raise ValueError("no run directory: pass a path to save()")
             path = checkpoint_path(self.run_dir)
-        out = self._guarded(lambda: save_checkpoint(self.state_dict(), path))
+        out = self.guarded(lambda: save_checkpoint(self.state_dict(), path))
         self.callbacks.on_checkpoint(self, out)
         self._raise_pending()
         return out
