@@ -119,13 +119,27 @@ def load_checkpoint(path: str | Path, check_finite: bool = True) -> dict[str, An
     else:
         state = migrate(outer)
     if check_finite:
-        model = state.get("learner", {}).get("model", {}) if isinstance(state.get("learner"), dict) else {}
-        bad = [k for k, v in model.items() if isinstance(v, torch.Tensor) and v.is_floating_point() and not torch.isfinite(v).all()]
+        bad = [k for k, v in _model_tensors(state) if v.is_floating_point() and not torch.isfinite(v).all()]
         if bad:
             raise CheckpointError(f"checkpoint {path} holds NaN/inf weights ({', '.join(bad[:3])}); it cannot act or resume. "
                                   "Use an earlier checkpoint")
     state["format"], state["format_version"] = FORMAT, FORMAT_VERSION
     return state
+
+
+def _model_tensors(state: dict[str, Any]) -> list[tuple[str, torch.Tensor]]:
+    """Every learner's model tensors: the one learner's, each agent's of a multi-agent run (``agent:key``)."""
+    def model_of(learner: Any) -> dict[str, Any]:
+        m = learner.get("model", {}) if isinstance(learner, dict) else {}
+        return m if isinstance(m, dict) else {}
+
+    out = [(k, v) for k, v in model_of(state.get("learner")).items()]
+    agents = state.get("agents")
+    if not isinstance(agents, dict) and isinstance(state.get("selfplay"), dict):  # the layout before the one Runner
+        agents = {a: {"learner": lr} for a, lr in (state["selfplay"].get("learners") or {}).items()}
+    for a, entry in (agents.items() if isinstance(agents, dict) else ()):
+        out += [(f"{a}:{k}", v) for k, v in model_of(entry.get("learner") if isinstance(entry, dict) else None).items()]
+    return [(k, v) for k, v in out if isinstance(v, torch.Tensor)]
 
 
 def _torch_load(src: Any, path: Path) -> Any:

@@ -91,3 +91,19 @@ def test_a_recorder_for_an_unknown_side_is_one_line():
     run = SelfPlayRunner(load_recipe("ippo", TINY), seed=0, callbacks=[InformationPlaneRecorder(reference=None, agent="pilot")])
     with pytest.raises(ValueError, match="learners are attacker, defender"):
         run.learn()
+
+
+def test_a_selfplay_checkpoint_with_nan_weights_is_refused_in_one_line(tmp_path):
+    from reciperl.io.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+    from reciperl.io.rundir import checkpoint_path
+
+    run = SelfPlayRunner(load_recipe("ippo", TINY), seed=0, run_dir=tmp_path / "run")
+    run.learn(stop_after_iterations=1)
+    path = checkpoint_path(tmp_path / "run")
+    sd = load_checkpoint(path)
+    w = sd["agents"]["defender"]["learner"]["model"]
+    key = next(k for k, v in w.items() if v.is_floating_point() and v.numel() > 1)
+    w[key][0] = float("nan")
+    save_checkpoint(sd, path)  # a valid checksum over bad contents
+    with pytest.raises(CheckpointError, match=rf"NaN/inf weights \(defender:{key}"):
+        SelfPlayRunner.from_checkpoint(tmp_path / "run")
