@@ -1,19 +1,22 @@
 """The learner: one policy's model, optimisers, ingredient state and rollout storage.
 
 A :class:`Learner` does not own an environment, the global RNG or the thread count: whoever drives
-it (the :class:`~reciperl.learn.runner.Runner`, a self-play loop, an imitation loop) steps the envs
-and hands it what happened. One rollout is::
+it (the :class:`~reciperl.learn.runner.Runner`, for one learner, one per side of a self-play run, or
+a loop of your own) steps the envs and hands it what happened. One rollout is::
 
-    for t in range(learner.steps_per_env):
+    while not learner.rollout_full:                     # steps_per_env steps
         actions = learner.act(obs)                      # samples; updates the obs normaliser
         obs, rewards, terminated, truncated, info = env.step(actions)
-        learner.observe(rewards, terminated, truncated, info.get("final_obs"))
+        learner.observe(rewards, terminated, truncated, info.get("final_obs"), info)
     rollout = learner.finish_rollout(obs)               # values, bootstrap values (one batched forward)
     stats = learner.update(callbacks)                   # estimator + the recipe's update
 
 Its whole state (model with normalisers, optimisers, KL-β, reward scaler, its sampling and
 shuffling generator) round-trips through :meth:`state_dict`, so a resumed learner continues bit for
-bit on CPU.
+bit on CPU. The runner's protocol besides (``begin_rollout``, ``rollout_full``, ``collected``,
+``planned_iterations``, ``end_training``) is what lets other learner kinds share the loop: the
+imitation learner (:mod:`reciperl.imitation.learner`) collects whole labelled episodes from a reset
+of its own and counts its budget in rounds.
 """
 
 from __future__ import annotations
