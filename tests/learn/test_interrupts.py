@@ -100,3 +100,40 @@ def test_the_interruption_names_the_run_to_resume(tmp_path):
     with pytest.raises(TrainingInterrupted) as info:
         t.learn()
     assert info.value.run_dir == run
+
+
+class SignalInEvaluation(Callback):
+    """SIGTERM while the second periodic evaluation runs (iteration 4 of 6, evaluating every 2)."""
+
+    def __init__(self):
+        self.evals = 0
+
+    def on_evaluation(self, runner, result):
+        self.evals += 1
+        if self.evals == 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+
+def test_a_signal_during_evaluation_loses_no_metrics_row(tmp_path):
+    from reciperl.io.logging import read_metrics
+
+    over = R + ["train.eval_every=2", "train.eval_episodes=2"]
+    full_dir = create_run_dir("full", tmp_path)
+    full = Trainer(load_recipe("ppo", over), ENV, seed=4, run_dir=full_dir)
+    full.learn()
+    full.close_logger()
+    run = create_run_dir("cut", tmp_path)
+    t = Trainer(load_recipe("ppo", over), ENV, seed=4, run_dir=run, callbacks=[SignalInEvaluation()])
+    with pytest.raises(TrainingInterrupted):
+        t.learn()
+    t.close_logger()
+    # the iteration whose evaluation was cut is not complete: the checkpoint is the one before it
+    assert load_checkpoint(checkpoint_path(run))["runner"]["counters"]["iteration"] == 3
+    resumed = Trainer.from_checkpoint(checkpoint_path(run), run_dir=run)
+    resumed.learn()
+    resumed.close_logger()
+    steps = [int(row["global_step"]) for row in read_metrics(run / "metrics.csv")]
+    assert steps == [int(row["global_step"]) for row in read_metrics(full_dir / "metrics.csv")] == [128 * i for i in range(1, 7)]
+    evals = [row.get("eval/mean_return") for row in read_metrics(run / "metrics.csv")]
+    assert evals == [row.get("eval/mean_return") for row in read_metrics(full_dir / "metrics.csv")]
+    assert torch.equal(_weights(resumed), _weights(full))
