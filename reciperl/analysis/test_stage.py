@@ -6,11 +6,14 @@ Fibonacci numbers 1, 2, 3, 5, 8, ... (the 100th, 573147844013817084101, exceeds 
 the states visited, the action distributions and their entropies. Fixed seeds make the stages
 comparable: every stage starts from the same 100 initial states.
 
-On CartPole (``CartPole-v1`` or its batched twin ``reciperl/CartPole-v1``) the 100 episodes run at
-once on the twin (:class:`~reciperl.envs.native.cartpole.BatchedCartPole`), each env reset exactly as
+The episodes are played by the one evaluator,
+:func:`~reciperl.evaluate.evaluation.evaluate_policy`, one env copy per seed. On CartPole
+(``CartPole-v1`` or its batched twin ``reciperl/CartPole-v1``) the 100 episodes run at once on the
+twin (:class:`~reciperl.envs.native.cartpole.BatchedCartPole`), each env reset exactly as
 Gymnasium's ``env.reset(seed=s)`` resets it (``reset(seed=[...])``; tests check the states and whole
-episodes against Gymnasium). Any other Gymnasium id runs in a ``gymnasium.vector.SyncVectorEnv``
-seeded with the same list (slower, but the same draws by construction).
+episodes against Gymnasium). Any other Gymnasium id runs in Gymnasium copies seeded with the same
+list (:class:`~reciperl.evaluate.seeded.SeedListGymVecEnv`: slower, but the same draws by
+construction). Only each copy's first episode is recorded.
 
 Nothing here touches a random stream of training: actions are the policy's mode or samples from the
 stage's own generator, re-seeded at every stage (so successive stages use common random numbers and
@@ -121,76 +124,71 @@ class TestStage:
         return len(self.seeds)
 
     # ------------------------------------------------------------------ envs
-    def _twin(self) -> tuple[Any, int]:
-        if getattr(self, "_twin_env", None) is None:
-            self._twin_env = _TwinEpisodes(self.seeds)  # the reset states are the same at every stage
-        return self._twin_env, self.max_steps or 500
+    def _env(self) -> tuple[Any, int]:
+        """The stage's env, one copy per episode, and its episode cap.
 
-    def _gym(self) -> tuple[Any, int]:
+        The cap is the env's own truncation (500 steps on CartPole, the time limit of a Gymnasium id,
+        1000 without one) or ``max_steps`` where that is shorter: an episode still running at the cap
+        is truncated there, so it counts ``cap`` steps, as a test stage that stops at the cap counts it.
+        """
+        if self.twin:
+            from reciperl.envs.native.cartpole import BatchedCartPole, CartPoleParams
+
+            cap = min(self.max_steps or 500, 500)
+            return BatchedCartPole(self.episodes, params=CartPoleParams(max_episode_steps=cap)), cap
         import gymnasium as gym
 
         import reciperl  # noqa: F401  (registers the native ids)
+        from reciperl.evaluate.seeded import SeedListGymVecEnv
 
-        envs = gym.vector.SyncVectorEnv([lambda: gym.make(self.env_id, **self.options) for _ in self.seeds])
-        spec_cap = getattr(envs.envs[0].spec, "max_episode_steps", None)
-        return envs, self.max_steps or spec_cap or 1000
+        spec_cap = self.options.get("max_episode_steps", getattr(gym.spec(self.env_id), "max_episode_steps", None))
+        cap = (min(self.max_steps, spec_cap) if spec_cap else self.max_steps) if self.max_steps else (spec_cap or 1000)
+        options = {**self.options, "max_episode_steps": cap}
+        return SeedListGymVecEnv(lambda: gym.make(self.env_id, **options), self.episodes), cap
 
     # ------------------------------------------------------------------ one stage
     @torch.no_grad()
     def run(self, model: "ActorCritic | None" = None, policy: Callable[[Tensor], Tensor] | None = None) -> TestStageResult:
         """Run the episodes with ``model`` (an ActorCritic: distribution recorded) or ``policy``
-        (observations ``[B, D]`` → actions ``[B]``, e.g. :class:`~reciperl.experts.lqr.CartPoleLQR`)."""
+        (observations ``[B, D]`` → actions ``[B]``, e.g. :class:`~reciperl.experts.lqr.CartPoleLQR`).
+
+        The episodes are played by :func:`~reciperl.evaluate.evaluation.evaluate_policy` (one copy per
+        seed); the stage's actor only chooses the actions (the mode, or a sample from the stage's
+        generator) and records what it saw and did.
+        """
+        from reciperl.evaluate.evaluation import evaluate_policy
+
         if (model is None) == (policy is None):
             raise ValueError("give exactly one of model= or policy=")
         self.generator.manual_seed(self.seed)
-        env, cap = self._twin() if self.twin else self._gym()
-        try:
-            if self.twin:
-                obs = env.reset()
+        env, cap = self._env()
+        device = next(model.parameters()).device if model is not None else torch.device("cpu")
+        states: list[Tensor] = []
+        actions: list[Tensor] = []
+        discrete = model.dist.discrete if model is not None else None
+
+        def act(obs: Tensor) -> Tensor:
+            nonlocal discrete
+            o = obs.to(device=device, dtype=torch.float32)
+            if model is not None:
+                params = model.dist_params(o)
+                a = model.dist.mode(params) if self.deterministic else model.dist.sample(params, self._gen(device))
             else:
-                obs = torch.as_tensor(env.reset(seed=self.seeds)[0], dtype=torch.float32)
-            device = next(model.parameters()).device if model is not None else torch.device("cpu")
-            states, actions, rewards, dones = [], [], [], []
-            discrete = model.dist.discrete if model is not None else None
-            for t in range(cap):
-                o = obs.to(device=device, dtype=torch.float32)
-                if model is not None:
-                    params = model.dist_params(o)
-                    a = model.dist.mode(params) if self.deterministic else model.dist.sample(params, self._gen(device))
-                else:
-                    a = policy(o)  # type: ignore[misc]
-                    discrete = not torch.is_floating_point(a)
-                a = a.cpu()
-                states.append(o.cpu())
-                actions.append(a)
-                if self.twin:
-                    obs, rew, term, trunc, _ = env.step(a)
-                    done = term | trunc
-                else:
-                    act = a.numpy()
-                    space = env.single_action_space
-                    if hasattr(space, "low") and not discrete:
-                        act = np.clip(act, space.low, space.high)
-                    o_np, r_np, te, tr, _ = env.step(act)
-                    obs = torch.as_tensor(o_np, dtype=torch.float32)
-                    rew, done = torch.as_tensor(r_np), torch.as_tensor(te | tr)
-                rewards.append(rew)
-                dones.append(done)
-                # every env has finished once: stop (checked every 8 steps, a sync each time)
-                if t % 8 == 7 and bool(torch.stack(dones).any(0).all()):
-                    break
+                a = policy(o)  # type: ignore[misc]
+                discrete = not torch.is_floating_point(a)
+            a = a.cpu()
+            states.append(o.cpu())
+            actions.append(a)
+            return a
+
+        try:
+            ev = evaluate_policy(act, env, self.episodes, self.seeds, max_steps=cap)
         finally:
             env.close()
-        done_t = torch.stack(dones, 1)  # [E, T]
-        T = done_t.shape[1]
-        ended = done_t.any(1)
-        first = torch.where(ended, done_t.float().argmax(1), T - 1)  # the step each first episode ended on
-        lengths = first + 1
-        valid = torch.arange(T)[None, :] < lengths[:, None]  # [E, T]
-        cut = int(lengths.max())
-        valid = valid[:, :cut]
-        R = torch.stack(rewards, 1)[:, :cut].to(torch.float64)
-        returns = torch.where(valid, R, 0.0).sum(1)
+        returns = np.asarray(ev["returns"], dtype=np.float64)
+        lengths = torch.as_tensor(ev["lengths"], dtype=torch.int64)
+        cut = int(lengths.max())  # the last episode ended on the last step played
+        valid = torch.arange(cut)[None, :] < lengths[:, None]  # [E, T]
         S = torch.stack(states, 1)[:, :cut]  # [E, T, D]
         A = torch.stack(actions, 1)[:, :cut]
         vmask = valid.reshape(valid.shape + (1,) * (A.dim() - 2))
@@ -202,7 +200,7 @@ class TestStage:
             P = (torch.softmax(params, -1) if model.dist.discrete else params).float().cpu()
             P = torch.where(valid[..., None], P, torch.nan).numpy()
         S = torch.where(valid[..., None], S.float(), torch.nan)
-        return TestStageResult(self.seeds, returns.numpy(), lengths.numpy(), S.numpy(), A.numpy(), P, H)
+        return TestStageResult(self.seeds, returns, lengths.numpy(), S.numpy(), A.numpy(), P, H)
 
     def _gen(self, device: torch.device) -> torch.Generator:
         if device.type == self.generator.device.type:
@@ -211,41 +209,6 @@ class TestStage:
             self._dev_gen = torch.Generator(device=device)
         self._dev_gen.manual_seed(self.seed)
         return self._dev_gen
-
-
-class _TwinEpisodes:
-    """The test episodes on the twin's physics without its auto-reset bookkeeping (the stage needs
-    only each env's first episode): the reset states of ``BatchedCartPole.reset(seed=[...])``, then
-    :func:`~reciperl.envs.native.cartpole.dynamics` and Gymnasium's termination, as the twin steps.
-    An env that has terminated stays frozen."""
-
-    def __init__(self, seeds: list[int]) -> None:
-        from reciperl.envs.native.cartpole import CartPoleParams, gymnasium_reset_states
-
-        self.params = CartPoleParams()
-        self.start = torch.as_tensor(gymnasium_reset_states(seeds, self.params))
-
-    def reset(self) -> Tensor:
-        self.state = self.start.clone()
-        self.alive = torch.ones(self.state.shape[0], dtype=torch.bool)
-        self.t = 0
-        return self.state.to(torch.float32)
-
-    def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict]:
-        from reciperl.envs.native.cartpole import dynamics
-
-        p = self.params
-        new = dynamics(self.state, actions.reshape(-1), p)
-        x, theta = new[:, 0], new[:, 2]
-        term = (x < -p.x_threshold) | (x > p.x_threshold) | (theta < -p.theta_threshold) | (theta > p.theta_threshold)
-        self.t += 1
-        trunc = torch.full_like(term, p.max_episode_steps is not None and self.t >= p.max_episode_steps)
-        self.state = torch.where(self.alive[:, None], new, self.state)
-        self.alive = self.alive & ~term
-        return self.state.to(torch.float32), torch.ones(term.shape[0]), term, trunc, {}
-
-    def close(self) -> None:
-        pass
 
 
 def probe_states(stage: TestStage, n: int, model: "ActorCritic | None" = None,

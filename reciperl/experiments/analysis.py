@@ -28,22 +28,22 @@ def _value(r: Record, key: str) -> Any:
 
 # --------------------------------------------------------------------------- J_random
 def random_policy_score(env_id: str, episodes: int = 100, seed: int = 0) -> dict[str, float]:
-    """Mean return of a uniform random policy (the paper's J_random), ``episodes`` full episodes."""
-    from reciperl.envs.gym_adapter import make_gym_env
+    """Mean return of a uniform random policy (the paper's J_random), ``episodes`` full episodes.
 
-    env = make_gym_env(env_id)
-    env.action_space.seed(seed)
-    returns = []
-    for i in range(episodes):
-        env.reset(seed=seed + i)
-        done, ret = False, 0.0
-        while not done:
-            _, r, te, tr, _ = env.step(env.action_space.sample())
-            ret += float(r)
-            done = te or tr
-        returns.append(ret)
-    env.close()
-    return {"env": env_id, "mean_return": float(np.mean(returns)), "std_return": float(np.std(returns)),
+    Played by the one evaluator, :func:`~reciperl.evaluate.evaluation.evaluate_policy`, on one
+    Gymnasium copy of ``env_id``: episode i starts from ``reset(seed=seed + i)`` and the actions come
+    from one action-space stream seeded ``seed`` (:class:`~reciperl.evaluate.evaluation.RandomPolicy`),
+    so a cached score is reproducible from its key alone.
+    """
+    from reciperl.envs.gym_adapter import GymVecEnv
+    from reciperl.evaluate.evaluation import RandomPolicy, evaluate_policy
+
+    env = GymVecEnv(env_id, 1)
+    try:
+        ev = evaluate_policy(RandomPolicy(env.single_action_space, seed), env, episodes, [seed + i for i in range(episodes)])
+    finally:
+        env.close()
+    return {"env": env_id, "mean_return": ev["mean_return"], "std_return": ev["std_return"],
             "episodes": episodes, "seed": seed}
 
 
