@@ -631,16 +631,15 @@ class InformationPlaneRecorder(Callback):
         self.seconds += time.perf_counter() - t0
 
     def _new_acc(self, event: OptimizerStep) -> dict[str, Any]:
+        """A new epoch's accumulator, with the update's layout as the event states it.
+
+        Policy and natural steps carry the layout the updater steps by, so an epoch's row closes at
+        its last step (weights and probe of that epoch). Supervised (imitation) epochs keep closing
+        when the next one starts or the update ends, as they always have: their rows stay as before.
+        """
         spe = epochs = None
-        learner = event.learner
-        batch, recipe = getattr(learner, "batch", None), getattr(learner, "recipe", None)
-        if event.which == "policy" and batch is not None and recipe is not None:
-            n = len(batch)
-            u = recipe.update
-            size = math.ceil(n / u.minibatches) if u.minibatches > 0 else u.minibatch_size
-            spe, epochs = math.ceil(n / size), u.epochs
-        elif event.which == "natural":
-            spe, epochs = 1, 1
+        if event.which in ("policy", "natural"):
+            spe, epochs = event.steps_per_epoch, event.epochs
         return {"epoch": event.epoch, "steps": 0, "mi_steps": 0, "steps_per_epoch": spe, "epochs": epochs, "model": event.model,
                 "mi": None, "null": {}, "label_ceiling": [], "patterns": {}, "n": [],
                 "stats": {}, "grads": []}

@@ -137,7 +137,8 @@ def fit(model: torch.nn.Module, flat: FlatParameters, optimizer: torch.optim.Opt
             optimizer.step()
             if listen:
                 callbacks.on_optimizer_step(OptimizerStep(learner, model, SupervisedBatch(x_tr[idx], y_tr[idx]),  # type: ignore[arg-type]
-                                                          "supervised", epoch - 1, k, {"loss": loss.detach()}, grads))
+                                                          "supervised", epoch - 1, k, {"loss": loss.detach()}, grads,
+                                                          n // bs, cfg.epochs))  # full minibatches; at most cfg.epochs
             total += float(loss.detach()) * bs
             seen += bs
         train_loss = total / max(seen, 1)

@@ -65,6 +65,12 @@ class OptimizerStep:
     ``stats`` maps names (``policy``, ``value``, ``entropy``, ``approx_kl``, ``clipfrac``,
     ``grad_norm``, ...) to 0-d tensors of this step. ``gradients`` maps ``"policy"`` / ``"value"``
     to the flat gradient before clipping (only for callbacks with ``wants_gradients = True``).
+
+    ``steps_per_epoch`` and ``epochs`` are the update's planned layout for this kind of step (how
+    many minibatches one epoch holds, how many epochs run), as the loop that steps computes it, so a
+    callback that aggregates per epoch (the Information Plane recorder) closes an epoch at its last
+    step without re-deriving the minibatch indexing; an early stop (a KL limit, a validation
+    patience) can end an update before them. None where the builder of the event does not say.
     """
 
     learner: Any  # the Learner whose model stepped
@@ -75,6 +81,8 @@ class OptimizerStep:
     index: int  # optimiser steps of this kind so far in this update (0-based)
     stats: dict[str, Tensor] = field(default_factory=dict)
     gradients: dict[str, Tensor] | None = None
+    steps_per_epoch: int | None = None  # minibatches (optimiser steps) in one epoch of this update
+    epochs: int | None = None  # epochs this update plans
 
     @property
     def agent(self) -> str:

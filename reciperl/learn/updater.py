@@ -178,6 +178,10 @@ class _MinibatchLoop:
         self.step_params = ("policy", "value") if self.joint else ("policy",)  # the flat buffers this optimiser steps
         self.rec: dict[str, list[Tensor]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
         self.steps = 0
+        n = len(batch)
+        # the minibatch size, and the layout every optimiser-step event carries
+        self.size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
+        self.steps_per_epoch, self.epochs = math.ceil(n / self.size), r.update.epochs
 
     def step(self, mb: Batch, epoch: int) -> bool:
         """One minibatch: forward, pre-step KL hook, objective, backward, clip, step, post-step hook; True = stop."""
@@ -209,7 +213,8 @@ class _MinibatchLoop:
         st.optimizer.step()
         self.record(pg, vl, entropy, approx_kl, clipfrac, gn)
         if self.cbs is not None:
-            self.cbs.on_optimizer_step(OptimizerStep(self.learner, m, mb, "policy", epoch, self.steps, self.last(clipfrac), grads))
+            self.cbs.on_optimizer_step(OptimizerStep(self.learner, m, mb, "policy", epoch, self.steps, self.last(clipfrac), grads,
+                                                     self.steps_per_epoch, self.epochs))
         self.steps += 1
         return self.hooks.has_after and self.hooks.after_step()
 
@@ -245,8 +250,7 @@ def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
     before the step of the minibatch that measured the KL, after a step, or at the end of an epoch.
     """
     loop = _MinibatchLoop(model, batch, r, st, cbs, learner)
-    n = len(batch)
-    size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
+    n, size = len(batch), loop.size
     stopped, epochs_done = False, 0
     perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
     for epoch in range(r.update.epochs):
@@ -321,7 +325,7 @@ def _full_batch_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
         # the natural step's gradient is the surrogate's (computed inside the step, never clipped)
         st_stats = {k: torch.as_tensor(float(v)) for k, v in res.items()}
         st_stats.update(policy=torch.as_tensor(pg), entropy=torch.as_tensor(entropy))
-        cbs.on_optimizer_step(OptimizerStep(learner, model, batch, "natural", 0, 0, st_stats, None))
+        cbs.on_optimizer_step(OptimizerStep(learner, model, batch, "natural", 0, 0, st_stats, None, 1, 1))
     out.update({k: res[k] for k in ("cg_residual", "step_size", "accepted", "backtracks", "surrogate_improvement") if k in res})
     return out
 
@@ -350,6 +354,7 @@ def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, 
             st.value_optimizer.step()
             losses.append(float(loss.detach()))
             if cbs is not None:
-                cbs.on_optimizer_step(OptimizerStep(learner, model, batch.index(idx), "value", epoch, k, {"value": loss.detach()}, grads))
+                cbs.on_optimizer_step(OptimizerStep(learner, model, batch.index(idx), "value", epoch, k, {"value": loss.detach()}, grads,
+                                                    math.ceil(n / size), vc.epochs))
             k += 1
     return losses
