@@ -51,3 +51,22 @@ def test_fit_is_deterministic_given_the_generator():
     fit(a[1].model, a[1].state.policy_flat, a[2], *a[3:6], a[0].imitation, a[6])
     fit(b[1].model, b[1].state.policy_flat, b[2], *b[3:6], b[0].imitation, b[6])
     assert torch.equal(a[1].state.policy_flat.data, b[1].state.policy_flat.data)
+
+
+def test_supervised_steps_carry_the_fits_layout():
+    from reciperl.learn.callbacks import Callback, CallbackList
+
+    class Layout(Callback):
+        def __init__(self):
+            self.seen = []
+
+        def on_optimizer_step(self, event):
+            self.seen.append((event.which, event.epoch, event.index, event.steps_per_epoch, event.epochs))
+
+    r, L, opt, obs, target, episode, g = _problem(overrides=["imitation.patience=100", "imitation.epochs=2"])
+    c = Layout()
+    res = fit(L.model, L.state.policy_flat, opt, obs, target, episode, r.imitation, g, CallbackList([c]), L)
+    (k,) = {s[3] for s in c.seen}  # one layout for the whole fit
+    assert {s[4] for s in c.seen} == {2} and res.epochs == 2
+    for epoch in (0, 1):  # the announced steps are the full minibatches an epoch steps
+        assert [s[2] for s in c.seen if s[1] == epoch] == list(range(k))

@@ -158,3 +158,32 @@ def test_activations_run_module_hooks_and_match_the_fast_path():
     assert torch.allclose(t.model.critic_head(crit[-1]).squeeze(-1), t.model.value(obs))
     for h in hooks:
         h.remove()
+
+
+class Layout(Callback):
+    """The layout each optimiser-step event states, and the steps of each (which, epoch)."""
+
+    def __init__(self):
+        self.layouts, self.steps = set(), {}
+
+    def on_optimizer_step(self, event):
+        self.layouts.add((event.which, event.steps_per_epoch, event.epochs))
+        key = (event.which, event.epoch)
+        self.steps[key] = self.steps.get(key, 0) + 1
+
+
+@pytest.mark.parametrize("name, extra, want", [
+    ("ppo", [], {("policy", 4, 3)}),  # 128 samples in 4 minibatches, 3 epochs
+    ("ppo", ["update.minibatches=0", "update.minibatch_size=48"], {("policy", 3, 3)}),  # 48, 48, 32
+    ("trpo", [], {("natural", 1, 1)}),  # plus the separate value optimiser's own layout
+])
+def test_optimizer_steps_carry_the_updates_layout(name, extra, want):
+    r = _recipe(extra, steps=256, name=name)
+    c = Layout()
+    Trainer(r, ENV, seed=0, callbacks=[c]).learn()
+    if name == "trpo":
+        want = want | {("value", r.value.minibatches, r.value.epochs)}
+    assert c.layouts == want
+    announced = {which: spe for which, spe, _ in want}
+    for (which, _), n in c.steps.items():  # every epoch held the steps it announced, in each of the 2 iterations
+        assert n == 2 * announced[which], (which, n)
