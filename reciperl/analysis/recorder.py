@@ -633,12 +633,11 @@ class InformationPlaneRecorder(Callback):
     def _new_acc(self, event: OptimizerStep) -> dict[str, Any]:
         """A new epoch's accumulator, with the update's layout as the event states it.
 
-        Policy and natural steps carry the layout the updater steps by, so an epoch's row closes at
-        its last step (weights and probe of that epoch). Supervised (imitation) epochs keep closing
-        when the next one starts or the update ends, as they always have: their rows stay as before.
+        Policy, natural and supervised (imitation) steps carry the layout their update steps by, so
+        an epoch's row closes at its last step (weights and probe of that epoch).
         """
         spe = epochs = None
-        if event.which in ("policy", "natural"):
+        if event.which in ("policy", "natural", "supervised"):
             spe, epochs = event.steps_per_epoch, event.epochs
         return {"epoch": event.epoch, "steps": 0, "mi_steps": 0, "steps_per_epoch": spe, "epochs": epochs, "model": event.model,
                 "mi": None, "null": {}, "label_ceiling": [], "patterns": {}, "n": [],
