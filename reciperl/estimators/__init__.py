@@ -21,7 +21,7 @@ from torch import Tensor
 from reciperl.estimators.gae import gae
 from reciperl.estimators.mc import monte_carlo
 from reciperl.estimators.td import plain_td
-from reciperl.estimators.truncation import TRUNCATION_KINDS, apply_truncation
+from reciperl.estimators.truncation import TRUNCATION_KINDS, TRUNCATIONS, apply_truncation, register_truncation
 from reciperl.estimators.vtrace import vtrace
 
 
@@ -116,6 +116,8 @@ __all__ = [
     "Estimator",
     "EstimatorInputs",
     "TRUNCATION_KINDS",
+    "TRUNCATIONS",
+    "register_truncation",
     "apply_truncation",
     "estimate",
     "gae",

@@ -7,11 +7,47 @@ zero (treating it as terminal) nor V of the reset observation.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from torch import Tensor
 
-#: Valid ``kind`` values; the first is the default and the correct one.
-TRUNCATION_KINDS: tuple[str, ...] = ("final_obs", "terminal", "current_value")
+#: A truncation rule: ``(values, next_values, terminated, truncated as bool) -> (next_values, terminated)``.
+Truncation = Callable[[Tensor, Tensor, Tensor, Tensor], "tuple[Tensor, Tensor]"]
+
+
+def _final_obs(values: Tensor, next_values: Tensor, terminated: Tensor, trunc: Tensor) -> tuple[Tensor, Tensor]:
+    """Bootstrap from V(final observation before the reset): what ``next_values`` already holds."""
+    return next_values, terminated
+
+
+def _terminal(values: Tensor, next_values: Tensor, terminated: Tensor, trunc: Tensor) -> tuple[Tensor, Tensor]:
+    """CleanRL's behaviour (a known bias): a truncation is a termination, the bootstrap is dropped."""
+    # keep the caller's flag dtype (bool or 0/1 float) so downstream code sees what it passed
+    return next_values, (terminated.to(torch.bool) | trunc).to(terminated.dtype)
+
+
+def _current_value(values: Tensor, next_values: Tensor, terminated: Tensor, trunc: Tensor) -> tuple[Tensor, Tensor]:
+    """rsl_rl's ``r += γ·V(s_t)·timeout``: bootstrap with V(s_t); a step both terminated and truncated stays terminal."""
+    return torch.where(trunc.to(next_values.device), values, next_values), terminated
+
+
+#: ``advantage.truncation`` -> its rule; the recipe's choices are this dict (a registered name is valid)
+TRUNCATIONS: dict[str, Truncation] = {"final_obs": _final_obs, "terminal": _terminal, "current_value": _current_value}
+
+#: the built-in kinds; the first is the default and the correct one
+TRUNCATION_KINDS: tuple[str, ...] = tuple(TRUNCATIONS)
+
+
+def register_truncation(name: str, fn: Truncation) -> None:
+    """Make ``fn`` the truncation rule ``advantage.truncation=name`` (the recipe accepts the name from now on).
+
+    Raises:
+        ValueError: if ``name`` is taken.
+    """
+    if name in TRUNCATIONS:
+        raise ValueError(f"truncation {name!r} is already registered; pick another name or del TRUNCATIONS[{name!r}] first")
+    TRUNCATIONS[name] = fn
 
 
 def apply_truncation(kind: str, values: Tensor, next_values: Tensor, terminated: Tensor,
@@ -24,6 +60,7 @@ def apply_truncation(kind: str, values: Tensor, next_values: Tensor, terminated:
       ``terminated | truncated``, so the bootstrap is dropped.
     * ``"current_value"`` (rsl_rl: ``r += γ·V(s_t)·timeout``): bootstrap with V(s_t) instead of
       V(final obs), i.e. ``next_values = where(truncated, values, next_values)``.
+    * any name added with :func:`register_truncation`.
 
     The episode-boundary flags (``dones``) are not touched: every variant still stops the recursion
     at the truncation. Inputs are never modified in place.
@@ -31,13 +68,7 @@ def apply_truncation(kind: str, values: Tensor, next_values: Tensor, terminated:
     Raises:
         ValueError: for an unknown ``kind``.
     """
-    if kind not in TRUNCATION_KINDS:
-        raise ValueError(f"unknown truncation kind {kind!r}; valid kinds: {', '.join(TRUNCATION_KINDS)}")
-    trunc = truncated.to(device=terminated.device, dtype=torch.bool)
-    if kind == "final_obs":
-        return next_values, terminated
-    if kind == "terminal":
-        # Keep the caller's flag dtype (bool or 0/1 float) so downstream code sees what it passed.
-        return next_values, (terminated.to(torch.bool) | trunc).to(terminated.dtype)
-    # current_value; a step both terminated and truncated stays terminal (terminated is unchanged).
-    return torch.where(trunc.to(next_values.device), values, next_values), terminated
+    rule = TRUNCATIONS.get(kind)
+    if rule is None:
+        raise ValueError(f"unknown truncation kind {kind!r}; valid kinds: {', '.join(TRUNCATIONS)}")
+    return rule(values, next_values, terminated, truncated.to(device=terminated.device, dtype=torch.bool))

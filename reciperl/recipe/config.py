@@ -16,7 +16,7 @@ from typing import Any, Collection
 # (objectives, estimators, trust regions, value losses, schedules, optimisers) the field's choices
 # ARE that dict, read at validation time, so a name registered after import is a valid value.
 from reciperl.estimators import ESTIMATORS
-from reciperl.estimators.truncation import TRUNCATION_KINDS
+from reciperl.estimators.truncation import TRUNCATIONS
 from reciperl.nn.encoders import CNN_IMPLS
 from reciperl.nn.init import INITS
 from reciperl.nn.mlp import ACTIVATIONS
@@ -94,7 +94,7 @@ class AdvantageConfig:
     truncation: str = _f(
         "final_obs",
         "time-limit handling: bootstrap V(final obs) (correct); 'terminal' and 'current_value' are anchor variants",
-        choices=TRUNCATION_KINDS,
+        choices=TRUNCATIONS,
     )
 
 

@@ -173,3 +173,22 @@ def test_registering_a_taken_name_is_refused():
     with pytest.raises(ValueError, match="set one"):
         register_trust_region("both", TrustRegion(step=toy_steepest_kl([]), early_stop=lambda c: None))  # type: ignore[arg-type, return-value]
     assert "both" not in TRUST_REGIONS
+
+
+# ---------------------------------------------------------------- truncation
+
+def test_a_registered_truncation_rule_trains(registered: Callable[..., None]) -> None:
+    """A rule that bootstraps a truncation with half of V(final obs): a real (if odd) convention, one entry."""
+    from reciperl.estimators import TRUNCATIONS, register_truncation
+
+    calls: list[int] = []
+
+    def half_bootstrap(values: Tensor, next_values: Tensor, terminated: Tensor, trunc: Tensor) -> tuple[Tensor, Tensor]:
+        calls.append(int(trunc.sum()))
+        return torch.where(trunc, 0.5 * next_values, next_values), terminated
+
+    registered(TRUNCATIONS, "half_bootstrap", half_bootstrap, register_truncation)
+    _train_one_iteration("ppo", ["advantage.truncation=half_bootstrap"])
+    assert calls  # the estimator's truncation went through the entry
+    with pytest.raises(ValueError, match="already registered"):
+        register_truncation("final_obs", half_bootstrap)

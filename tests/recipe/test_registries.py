@@ -3,7 +3,7 @@
 import pytest
 
 from reciperl.estimators import ESTIMATORS
-from reciperl.estimators.truncation import TRUNCATION_KINDS
+from reciperl.estimators.truncation import TRUNCATION_KINDS, TRUNCATIONS
 from reciperl.nn.encoders import CNN_IMPLS
 from reciperl.nn.init import INITS
 from reciperl.nn.mlp import ACTIVATIONS
@@ -43,6 +43,7 @@ def test_recipe_choices_are_the_registry(key):
 
 @pytest.mark.parametrize("key, registry", [("objective.kind", SURROGATES), ("advantage.kind", ESTIMATORS),
                                            ("trust_region.kind", TRUST_REGIONS), ("value.loss", VALUE_LOSS_FNS),
+                                           ("advantage.truncation", TRUNCATIONS),
                                            ("lr.schedule", LR_SCHEDULES), ("optimizer.kind", OPTIMIZERS)])
 def test_dict_registries_are_the_choices_themselves(key, registry):
     # not a copy: a name registered after import is a valid recipe value
