@@ -26,7 +26,10 @@ are the learner's key in its runner (``"agent"`` in a single-agent run; ``"attac
 
 A callback that only observes leaves training bit for bit as it is without it (it must not draw
 from the global RNG or change the tensors it is handed). A callback that raises stops training;
-the runner then writes the checkpoint of the last completed iteration.
+the runner then writes the checkpoint of the last completed iteration. As in Stable-Baselines3, an
+``on_step`` or ``on_iteration_end`` that returns ``False`` stops training cleanly: the current
+iteration completes (its update, its own callbacks), is checkpointed, ``on_training_end`` runs and
+``learn`` returns (``stopped_early`` in its result); resuming continues from there bit for bit.
 """
 
 from __future__ import annotations
@@ -115,8 +118,8 @@ class Callback:
     def on_rollout_start(self, runner: "Runner") -> None:
         """Before the first env step of a rollout."""
 
-    def on_step(self, runner: "Runner", step: StepData) -> None:
-        """After every env step."""
+    def on_step(self, runner: "Runner", step: StepData) -> bool | None:
+        """After every env step. Returning ``False`` stops training at the end of this iteration."""
 
     def on_rollout_end(self, runner: "Runner", rollout: "Rollout") -> None:
         """After collection, with values and bootstrap values computed; before the estimator."""
@@ -124,8 +127,9 @@ class Callback:
     def on_optimizer_step(self, event: OptimizerStep) -> None:
         """After every optimiser step of the update."""
 
-    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
-        """After the update (and the evaluation, when one ran this iteration)."""
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> bool | None:
+        """After the update (and the evaluation, when one ran this iteration). Returning ``False`` stops
+        training now: the iteration is complete and checkpointed, ``on_training_end`` follows."""
 
     def on_evaluation(self, runner: "Runner", result: dict[str, Any]) -> None:
         """After each deterministic evaluation."""
@@ -182,9 +186,13 @@ class CallbackList:
         for f in self._by_moment["on_rollout_start"]:
             f(runner)
 
-    def on_step(self, runner: "Runner", step: StepData) -> None:
+    def on_step(self, runner: "Runner", step: StepData) -> bool:
+        """``False`` when a callback returned ``False`` (asks to stop); every callback runs either way."""
+        go = True
         for f in self._by_moment["on_step"]:
-            f(runner, step)
+            if f(runner, step) is False:
+                go = False
+        return go
 
     def on_rollout_end(self, runner: "Runner", rollout: "Rollout") -> None:
         for f in self._by_moment["on_rollout_end"]:
@@ -194,9 +202,13 @@ class CallbackList:
         for f in self._by_moment["on_optimizer_step"]:
             f(event)
 
-    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+    def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> bool:
+        """``False`` when a callback returned ``False`` (asks to stop); every callback runs either way."""
+        go = True
         for f in self._by_moment["on_iteration_end"]:
-            f(runner, stats)
+            if f(runner, stats) is False:
+                go = False
+        return go
 
     def on_evaluation(self, runner: "Runner", result: dict[str, Any]) -> None:
         for f in self._by_moment["on_evaluation"]:

@@ -236,6 +236,7 @@ class Runner(SignalGuard):
         self._snapshot: dict[str, Any] | None = None
         self._outcomes: dict[str, Tensor] = {}
         self._outcome_n = 0
+        self.stop_requested = False  # a callback returned False: stop after the current iteration
         SignalGuard.__init__(self)
 
     # ------------------------------------------------------------------ shortcuts to the learner(s)
@@ -301,8 +302,8 @@ class Runner(SignalGuard):
                 learner.observe(rew, term, trunc, final, info)
                 if final is not None:  # some episode ended at this step
                     episodes.record(info)
-                if on_step:
-                    cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info, learner.agent))
+                if on_step and not cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info, learner.agent)):
+                    self.stop_requested = True  # the iteration completes first
                 obs = nobs
                 t += 1
             self.obs = obs
@@ -329,7 +330,8 @@ class Runner(SignalGuard):
             if on_step:
                 for s in active:
                     sl = rows[s]
-                    cbs.on_step(self, StepData(t, obs[s][sl], actions[s][sl], rew[s][sl], term[sl], trunc[sl], info, s))
+                    if not cbs.on_step(self, StepData(t, obs[s][sl], actions[s][sl], rew[s][sl], term[sl], trunc[sl], info, s)):
+                        self.stop_requested = True  # the iteration completes first
             obs = nobs
         self.obs = obs
         out = {s: self.learners[s].finish_rollout(obs[s][rows[s]]) for s in active}
@@ -456,6 +458,7 @@ class Runner(SignalGuard):
         lock = RunLock(self.run_dir).acquire() if keep else None
         restore = lambda: None  # noqa: E731
         done_here = 0
+        self.stop_requested = False
         try:
             if keep:
                 self._take_snapshot()
@@ -466,10 +469,13 @@ class Runner(SignalGuard):
                     break
                 stats = self.iterate()
                 done_here += 1
-                self._own_list.on_iteration_end(self, stats)
+                go = self._own_list.on_iteration_end(self, stats)
                 if keep:
                     self._take_snapshot()  # the iteration is complete, its own callbacks included: what an interruption keeps
-                self._user_list.on_iteration_end(self, stats)
+                go = self._user_list.on_iteration_end(self, stats) and go
+                if not go or self.stop_requested:  # a callback asked to stop: cleanly, after this iteration
+                    self.stop_requested = True
+                    break
             if self.iteration >= self.num_iterations:  # the budget is spent (not a stop_after_iterations pause)
                 for lr in self.learners.values():
                     lr.end_training()  # e.g. imitation: the best round's weights become the run's policy
@@ -488,7 +494,8 @@ class Runner(SignalGuard):
             self._close_own()
             if lock is not None:
                 lock.release()
-        return {"global_step": self.global_step, "iterations": self.iteration, "wall_time": self.wall_time}
+        return {"global_step": self.global_step, "iterations": self.iteration, "wall_time": self.wall_time,
+                "stopped_early": self.stop_requested}
 
     def _close_own(self) -> None:
         for cb in self.own_callbacks:
