@@ -10,6 +10,9 @@ name                   env                                  what
 ``hover-pd``           reciperl/QuadcopterHover-v0           cascaded PD position controller (:mod:`.hover`)
 ``combat-attacker``    the combat task, attacker's side      scripted attacker (:mod:`.combat`)
 ``combat-defender``    the combat task, defender's side      scripted defender (:mod:`.combat`)
+``combat-defender-     the combat task, defender's side      the scripted defender at the attacker's
+balanced``                                                  6 m/s² lateral limit (:mod:`.combat`)
+``combat-hover``       the combat task, either side          hovers at its spawn (:mod:`.combat`)
 =====================  ===================================  ==========================================
 
 Anything else is a trained run or checkpoint, loaded with :func:`reciperl.load` (a run name under
@@ -44,11 +47,11 @@ def _hover() -> Expert:
     return hover_expert()
 
 
-def _combat(side: str) -> Callable[[], Expert]:
+def _combat(name: str) -> Callable[[], Expert]:
     def make() -> Expert:
-        from reciperl.experts.combat import combat_expert
+        from reciperl.experts.combat import combat_builtin
 
-        return combat_expert(side)
+        return combat_builtin(name)
     return make
 
 
@@ -57,8 +60,11 @@ BUILTIN_EXPERTS: dict[str, tuple[Callable[[], Expert], str]] = {
     "lqr": (_lqr("exact"), "CartPole LQR on Gymnasium's exact linearisation (Q = 5 I, R = 1)"),
     "lqr-paper": (_lqr("paper"), "CartPole LQR of the Information Plane paper's code (g = 10, approximate model)"),
     "hover-pd": (_hover, "PD position controller of reciperl/QuadcopterHover-v0"),
-    "combat-attacker": (_combat("attacker"), "scripted attacker of the combat task"),
-    "combat-defender": (_combat("defender"), "scripted defender of the combat task"),
+    "combat-attacker": (_combat("combat-attacker"), "scripted attacker of the combat task"),
+    "combat-defender": (_combat("combat-defender"), "scripted defender of the combat task"),
+    "combat-defender-balanced": (_combat("combat-defender-balanced"),
+                                 "scripted defender of the combat task at the attacker's 6 m/s2 lateral limit"),
+    "combat-hover": (_combat("combat-hover"), "either side of the combat task hovering at its spawn (a motionless opponent)"),
 }
 
 

@@ -24,7 +24,9 @@ from reciperl.envs.options import register_option_resolver
 def resolve_opponent(spec: str, side: str, env: Any) -> Policy:
     """The fixed ``side`` player of a single-agent combat view ``env``, from the string ``spec``.
 
-    ``spec``: ``"scripted"`` (``attacker_controller`` / ``defender_controller``), ``builtin:NAME``, a
+    ``spec``: ``"scripted"`` (``attacker_controller`` / ``defender_controller``), ``builtin:NAME`` (the
+    combat game's built-in controllers, :data:`reciperl.experts.combat.COMBAT_BUILTINS`:
+    ``combat-attacker``, ``combat-defender``, ``combat-defender-balanced``, ``combat-hover``), a
     checkpoint (``.pt``), a run directory, or a population / self-play run directory (its latest
     member: a self-play run's final ``side`` policy). A policy trained on the other observation layout
     gets its own (``egocentric_from_state``, or the env's ``state()``), as in tournaments. ``env`` is
@@ -33,6 +35,19 @@ def resolve_opponent(spec: str, side: str, env: Any) -> Policy:
     """
     if spec == SCRIPTED_OPPONENT:
         return attacker_controller if side == "attacker" else defender_controller
+    from reciperl.experts import BUILTIN_PREFIX
+    from reciperl.experts.base import ExpertError
+    from reciperl.experts.combat import COMBAT_BUILTINS, builtin_names, combat_builtin
+
+    if spec.startswith(BUILTIN_PREFIX):  # the combat game's controllers, bound to the side they play here
+        name = spec[len(BUILTIN_PREFIX):]
+        if name not in COMBAT_BUILTINS:
+            raise ValueError(f"env.opponent={spec!r}: no such built-in controller of the combat game; its built-in "
+                             f"controllers are {builtin_names()}")
+        try:
+            return combat_builtin(name, side)
+        except ExpertError as e:
+            raise ValueError(f"env.opponent={spec!r}: {e}") from None
     from reciperl.selfplay.population import PopulationError
     from reciperl.selfplay.stacked import accepted_dims, adapt_input, choose_adapter
     from reciperl.selfplay.tournament import load_players, resolve_players

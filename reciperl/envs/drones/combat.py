@@ -201,6 +201,33 @@ class CombatConfig:
     # False: only crash_reward (−10), the literal reading, under which a losing side is paid to crash.
     # Both crashing in one step is a draw either way (−10 each, no loss: neither won)
     crash_counts_as_loss: bool = True
+    # --- options for learning to engage (all off by default: the default game is the one above) ---
+    # [ours] weight w of the attacker's sharp near-target term w·(1 − tanh(d_T / s))·dt added to eq. 12
+    # (d_T as eq. 12's); eq. 12's c2 = 3 m is too flat near T to pull the attacker into the 0.2 m
+    # radius (it settles 0.6 m out); 0 = off (learning-to-engage presets: 15, eq. 12's own weight)
+    attacker_near_weight: float = 0.0
+    # [ours] scale s (m) of the attacker's near-target term: 4 × target_radius, so the term is sharp
+    # inside the last metre and ~0 at the spawn distance
+    attacker_near_scale: float = 0.8
+    # [ours] weight w of the defender's sharp near-opponent term w·(1 − tanh(d_a / s))·dt added to eq.
+    # 10 (d_a the attacker distance of eq. 10); c1 = 2 m pays a shadowing defender almost as much as an
+    # intercepting one; 0 = off (learning-to-engage presets: 15, as the attacker's)
+    defender_near_weight: float = 0.0
+    # [ours] scale s (m) of the defender's near-opponent term: ≈ 4 × intercept_radius (0.48 m), the
+    # attacker's 4 × target_radius rule
+    defender_near_scale: float = 0.5
+    # [ours] added to the attacker's reward on a time-out (training rewards only: a time-out stays a draw
+    # for outcome codes, episode_metrics, tournaments and Elo); without it a hover away from the
+    # defender costs the attacker nothing; 0 = off (learning-to-engage presets: −300, a loss's penalty)
+    attacker_timeout_reward: float = 0.0
+    # [ours] exploration-reward annealing (Bansal et al. 2018, "Emergent Complexity via Multi-Agent
+    # Competition"): env steps (counted × num_envs since construction) over which the dense terms
+    # (distance, velocity and near terms; never the win / loss / crash events) fall linearly from ×1
+    # to × dense_anneal_floor; 0 = off. The counter is in state_dict (a resume continues it); fresh
+    # (evaluation) envs start at ×1
+    dense_anneal_steps: int = 0
+    # [ours] the dense terms' final factor, in [0, 1] (0: only the events remain after the horizon)
+    dense_anneal_floor: float = 0.0
     # [ours] IsaacLab's convention (Tasks 0, A): first training reset: random step counters in
     # [0, max length) so time-outs do not come in lockstep; off in evaluation
     randomize_episode_start: bool = True
@@ -215,10 +242,28 @@ class CombatConfig:
             raise ValueError("target_xy + attacker_distance[1] must be <= arena_xy, or spawns leave the arena")
         if not (self.z_min < self.spawn_z[0] <= self.spawn_z[1] < self.z_max):
             raise ValueError("spawn_z must lie strictly inside (z_min, z_max)")
+        for side in AGENTS:
+            w, sc = getattr(self, f"{side}_near_weight"), getattr(self, f"{side}_near_scale")
+            if not (math.isfinite(sc) and sc > 0):
+                raise ValueError(f"CombatConfig.{side}_near_scale must be a distance > 0 m (default "
+                                 f"{getattr(CombatConfig, f'{side}_near_scale')}), not {sc!r}")
+            if not (math.isfinite(w) and w >= 0):
+                raise ValueError(f"CombatConfig.{side}_near_weight must be >= 0 (0 = off; the engage presets use 15), not {w!r}")
+        if not (math.isfinite(self.attacker_timeout_reward) and self.attacker_timeout_reward <= 0):
+            raise ValueError(f"CombatConfig.attacker_timeout_reward is a cost: it must be <= 0 (0 = off; the engage presets "
+                             f"use -300), not {self.attacker_timeout_reward!r}")
+        if self.dense_anneal_steps < 0:
+            raise ValueError(f"CombatConfig.dense_anneal_steps must be >= 0 env steps (0 = no annealing), not {self.dense_anneal_steps!r}")
+        if not 0.0 <= self.dense_anneal_floor <= 1.0:
+            raise ValueError(f"CombatConfig.dense_anneal_floor must lie in [0, 1] (the dense terms' final factor), "
+                             f"not {self.dense_anneal_floor!r}")
 
 
 AGENTS: tuple[str, str] = ("attacker", "defender")
-TERMS: tuple[str, ...] = ("distance", "lin_vel", "ang_vel", "win", "loss", "crash")
+TERMS: tuple[str, ...] = ("distance", "lin_vel", "ang_vel", "win", "loss", "crash", "near", "timeout")
+#: the rows of ``TERMS`` the exploration annealing scales (``dense_anneal_steps``): distance, velocities, near
+_DENSE_ROWS = (0, 1, 2, 6)
+_THESIS_TERMS = 6  # the first six are eqs. 9–12; "near" and "timeout" are the options' (zero when off)
 OBS_DIM = 21
 STATE_DIM = 35
 
@@ -318,6 +363,19 @@ class BatchedCombat:
         self._dist_k = c.distance_reward_scale * self.step_dt
         self._lin_k = c.lin_vel_reward_scale * self.step_dt
         self._ang_k = c.ang_vel_reward_scale * self.step_dt
+        # the options' terms (both off by default: then the reward is the thesis's six terms' sum, bit for bit)
+        self._near_on = c.attacker_near_weight > 0 or c.defender_near_weight > 0
+        self._inv_near = torch.cat((torch.full((n,), 1.0 / c.attacker_near_scale, device=dev, dtype=dtype),
+                                    torch.full((n,), 1.0 / c.defender_near_scale, device=dev, dtype=dtype)))
+        self._near_k = torch.cat((torch.full((n,), c.attacker_near_weight * self.step_dt, device=dev, dtype=dtype),
+                                  torch.full((n,), c.defender_near_weight * self.step_dt, device=dev, dtype=dtype)))
+        self._timeout_on = c.attacker_timeout_reward != 0
+        self._anneal_on = c.dense_anneal_steps > 0
+        #: env steps stepped so far (each ``step`` adds ``num_envs``): the annealing's clock, in ``state_dict``
+        self.env_steps = 0
+        self._dense_scale = torch.ones((), device=dev, dtype=dtype)  # filled in place each step (no allocation)
+        self._dense_mask = torch.zeros(len(TERMS), 1, device=dev, dtype=torch.bool)
+        self._dense_mask[list(_DENSE_ROWS)] = True
         self.generator = torch.Generator(device=dev)
         self.generator.manual_seed(0)
         self.drones = self.dyn.reset_state(2 * n)
@@ -431,10 +489,11 @@ class BatchedCombat:
 
     # ------------------------------------------------------------------ step
     def _step_core(self, pos: Tensor, lin_vel: Tensor, quat: Tensor, ang_vel: Tensor, wrench: Tensor, target: Tensor,
-                   act_attacker: Tensor, act_defender: Tensor) -> tuple[Tensor, ...]:
+                   act_attacker: Tensor, act_defender: Tensor, dense_scale: Tensor | None = None) -> tuple[Tensor, ...]:
         """The pure part of ``step`` (tensors in, tensors out; no host sync) on the stacked ``[2N]`` drones: their
-        state fields after the step, then the egocentric ``obs [2N, 21]``, ``terms [6, 2N]``, ``reward [2N]``, ``terminated``,
-        ``intercept``, ``reached``, ``crash [2N]`` and ``d_end [2N]``."""
+        state fields after the step, then the egocentric ``obs [2N, 21]``, ``terms [8, 2N]`` (``TERMS``; the
+        ``timeout`` row is 0 here, ``step`` adds it), ``reward [2N]``, ``terminated``, ``intercept``, ``reached``,
+        ``crash [2N]`` and ``d_end [2N]``. ``dense_scale``: the annealing factor (0-d; ``None``: the env's own)."""
         c, n = self.cfg, target.shape[0]
         prev = pos.t()
         # both drones in one dynamics call (the action map clamps to [−1, 1])
@@ -472,21 +531,38 @@ class BatchedCombat:
             win.to(self.dtype) * c.win_reward,
             loss.to(self.dtype) * c.loss_reward,
             crash.to(self.dtype) * c.crash_reward,
+            # the options' sharp near terms, added to eqs. 12 (attackers: d_T, scale s_a) and 10 (defenders: d_a, s_d)
+            (1 - torch.tanh(d_end * self._inv_near)) * self._near_k if self._near_on else torch.zeros_like(d_end),
+            torch.zeros_like(d_end),  # timeout: paid in ``step`` (it needs the step counter)
         ))
         terms = torch.nan_to_num(terms, nan=0.0, posinf=0.0, neginf=0.0)  # a non-finite drone: only its crash (and loss) terms
-        reward = terms.sum(0)
+        if self._anneal_on:  # Bansal et al.'s exploration annealing: the dense rows × the factor, events untouched
+            scale = self._dense_scale if dense_scale is None else dense_scale
+            terms = torch.where(self._dense_mask, terms * scale, terms)
+        reward = terms[:_THESIS_TERMS].sum(0)  # eqs. 9–12 (the six rows alone, as before the options: bit for bit)
+        if self._near_on:
+            reward = reward + terms[6]
         return s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, obs, terms, reward, terminated, intercept, reached, crash, d_end
 
     def step(self, actions: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor, Tensor, dict[str, Any]]:
         if actions.keys() != _AGENT_SET:
             raise ValueError(f"step needs one action tensor per agent ({', '.join(AGENTS)}), got {sorted(actions)}")
         n, d = self.num_envs, self.drones
+        if self._anneal_on:
+            self._dense_scale.fill_(self.dense_scale())
         *x, obs, terms, reward, terminated, intercept, reached, crash, d_end = self._core(
-            d.pos, d.lin_vel, d.quat, d.ang_vel, d.wrench, self.target, actions["attacker"], actions["defender"])
+            d.pos, d.lin_vel, d.quat, d.ang_vel, d.wrench, self.target, actions["attacker"], actions["defender"],
+            self._dense_scale)
         self.drones = QuadrotorState(*x)
         self.steps += 1
         self.ep_len += 1
+        self.env_steps += n
         truncated = (self.steps >= self.max_episode_length) & ~terminated
+        if self._timeout_on:  # the attacker's time-out cost: a training reward only (the outcome stays a draw)
+            cost = truncated.to(self.dtype) * self.cfg.attacker_timeout_reward
+            terms = terms.clone()
+            terms[7, :n] = cost
+            reward = torch.cat((reward[:n] + cost, reward[n:]))
         self.ep_ret += reward.to(torch.float64)
         self.term_sums += terms.to(torch.float64)
         info: dict[str, Any] = {}
@@ -552,19 +628,35 @@ class BatchedCombat:
         self.term_sums = torch.where(done2, 0.0, self.term_sums)
         return obs.index_copy(0, idx2, self._observe(fresh, target)[0])
 
+    def dense_scale(self, env_steps: int | None = None) -> float:
+        """The exploration annealing's factor on the dense terms after ``env_steps`` (default: this env's count).
+
+        Linear from 1 at 0 env steps to ``dense_anneal_floor`` at ``dense_anneal_steps``, then constant
+        (Bansal et al. 2018, "Emergent Complexity via Multi-Agent Competition"); 1 when annealing is off.
+        """
+        c = self.cfg
+        if c.dense_anneal_steps <= 0:
+            return 1.0
+        t = self.env_steps if env_steps is None else env_steps
+        return 1.0 - (1.0 - c.dense_anneal_floor) * min(t / c.dense_anneal_steps, 1.0)
+
     # ------------------------------------------------------------------ protocol rest
     def state_dict(self) -> dict[str, Any]:
         t = {"state": self.drones.as_tensor(), "target": self.target, "steps": self.steps, "ep_len": self.ep_len,
              "ep_ret": self.ep_ret, "term_sums": self.term_sums, "obs": self._obs_buf}
         # clones: on CPU ``.cpu()`` is the same tensor, and the counters are updated in place
         return {"supported": True, **{k: v.detach().cpu().clone() for k, v in t.items()},
-                "generator": self.generator.get_state()}
+                "generator": self.generator.get_state(), "env_steps": self.env_steps}
 
     def load_state_dict(self, sd: dict[str, Any]) -> bool:
         self.drones = QuadrotorState.from_tensor(sd["state"].to(self.device))
         self.target = sd["target"].to(self.device).clone()
         self.steps, self.ep_len = sd["steps"].to(self.device).clone(), sd["ep_len"].to(self.device).clone()
         self.ep_ret, self.term_sums = sd["ep_ret"].to(self.device).clone(), sd["term_sums"].to(self.device).clone()
+        if self.term_sums.shape[0] < len(TERMS):  # a checkpoint from before the near / timeout terms: they summed 0
+            pad = self.term_sums.new_zeros(len(TERMS) - self.term_sums.shape[0], self.term_sums.shape[1])
+            self.term_sums = torch.cat((self.term_sums, pad))
+        self.env_steps = int(sd.get("env_steps", 0))  # the annealing's clock (0 in checkpoints from before it)
         self._obs_buf = sd["obs"].to(self.device).clone()
         self.generator.set_state(sd["generator"])
         return True
@@ -648,6 +740,24 @@ def defender_controller(obs: Tensor, params: QuadrotorParams = QuadrotorParams()
     return hover_controller(x, params, kp=kp, kd=kd, max_lateral=max_lateral)
 
 
+def balanced_defender_controller(obs: Tensor, params: QuadrotorParams = QuadrotorParams()) -> Tensor:
+    """``defender_controller`` with the attacker script's 6 m/s² lateral limit (instead of 10): a pursuer no
+    more agile than ``attacker_controller``, for an attacker to learn against before the full script."""
+    return defender_controller(obs, params, max_lateral=6.0)
+
+
+def hover_in_place_controller(obs: Tensor, side: str, params: QuadrotorParams = QuadrotorParams()) -> Tensor:
+    """``side`` hovering where it is: ``hover_controller`` with its own position as the goal (goal_b = 0).
+
+    The PD law is then pure velocity damping plus gravity compensation. Drones spawn level and at rest
+    and nothing in the game pushes them, so a side flown by it holds its spawn position for the whole
+    episode (a motionless opponent). ``obs``: ``side``'s egocentric observation ``[N, 21]`` or the
+    global state ``[N, 35]`` (which is why the side must be named: the state holds both drones).
+    """
+    obs = _egocentric_input(obs, side)
+    return hover_controller(torch.cat((obs[:, 0:9], torch.zeros_like(obs[:, 0:3])), -1), params)
+
+
 # ---------------------------------------------------------------------------------- registration
 COMBAT_DEFENDER_ID = "reciperl/CombatDefender-v0"
 COMBAT_ATTACKER_ID = "reciperl/CombatAttacker-v0"
@@ -663,7 +773,11 @@ def opponent_policy(spec: str | os.PathLike[str] | Policy | None, side: str, env
     ``spec``: ``None`` or ``"scripted"`` (``attacker_controller`` / ``defender_controller``); a policy
     object (any callable ``obs -> actions``, e.g. :class:`reciperl.policies.TrainedPolicy`), used as
     given; or a string (or path) naming one: ``builtin:NAME``, a checkpoint (``.pt``), a run directory,
-    or a population / self-play run directory (its latest member). Strings are resolved by the
+    or a population / self-play run directory (its latest member). The built-in names
+    (``env.opponent=builtin:NAME``): ``combat-attacker`` (the attacker script), ``combat-defender``
+    (the defender script), ``combat-defender-balanced`` (the defender script at the attacker's 6 m/s²
+    lateral limit), ``combat-hover`` (either side, hovering at its spawn); an unknown one is refused
+    in one line listing them. Strings are resolved by the
     ``opponent`` option resolver (:func:`reciperl.envs.options.resolve_option_value`), which
     ``reciperl.selfplay.opponent_spec.resolve_opponent`` fills: loading checkpoints and populations is
     self-play code, which this layer does not import.
