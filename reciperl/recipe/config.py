@@ -256,6 +256,8 @@ class MultiAgentConfig:
     pool_prob: float = _f(0.0, "S-IPPO: at each chunk end, with this probability a pooled side plays the next chunk against an opponent drawn uniformly from the frozen population (the thesis: 0.2); 0 = IPPO")
     pool_sides: str = _f("defender", "sides that train against frozen pools: defender (the thesis), attacker, or both (symmetric; one side per pooled chunk)", choices=POOL_SIDES)
     pool_envs_fraction: float = _f(0.0, "per-env opponent mixing (beyond the thesis): this fraction of the envs of every rollout plays frozen opponents, one batched forward; 0 = off")
+    pool_size: int = _f(0, "frozen pool (S-IPPO draws and per-env mixing, beyond the thesis): only the M newest members of the opponent's population (oldest out); 0 = every member so far (the thesis)")
+    pool_exclude_latest: bool = _f(False, "frozen pool (beyond the thesis): leave out the opponent's member added at this chunk end (the live opponent's own copy); false = it can be drawn (the thesis)")
     eval_episodes: int = _f(32, "deterministic episodes of each side against the scripted opponent at every chunk end (an absolute yardstick; 0 = none)")
 
 

@@ -10,8 +10,11 @@ Training runs in chunks of ``multiagent.chunk_steps`` env steps (rounded up to w
    yardstick, logged as ``<side>/eval/...``; the runner's ``yardstick``);
 3. the chunk is logged in ``<run>/chunks.json``;
 4. the next chunk's pool decision is drawn (S-IPPO: with probability ``pool_prob`` the pooled side
-   plays it against a member drawn uniformly from the opponent's population) and the per-env
-   mixing stacks are rebuilt.
+   plays it against a member drawn uniformly from the opponent's pool: its whole population by
+   default, or its ``pool_size`` newest members and/or all but the one added at this chunk end with
+   ``pool_exclude_latest``, :func:`~reciperl.selfplay.opponents.pool_members`; an empty pool, the
+   first chunk end with ``pool_exclude_latest``, leaves the next chunk live against live) and the
+   per-env mixing stacks are rebuilt.
 
 All of it happens before the runner's iteration-end snapshot, so an interruption keeps the chunk
 end whole; its state (counters, the chunk log, population sizes, the opponents' pool state) is
@@ -111,8 +114,10 @@ class ChunkSchedule(Callback):
         side = draw_pool_side(opp.generator, ma.pool_prob, ma.pool_sides, run.sides)
         opp.pooled_side = opp.pooled_member = None
         if side is not None and run.run_dir is not None:
-            pop = run.populations[opp.opponent[side]]
-            opp.pooled_side, opp.pooled_member = side, pop.members[draw_member(opp.generator, len(pop))].name
+            other = opp.opponent[side]
+            pool = opp.pool(other, exclude=entry["members"].get(other))  # the whole population by default
+            if pool:
+                opp.pooled_side, opp.pooled_member = side, pool[draw_member(opp.generator, len(pool))].name
         opp.rebuild()
 
     def write_log(self) -> None:

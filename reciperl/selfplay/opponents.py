@@ -15,11 +15,16 @@ Each side's learner plays a fixed block of env rows (``learner_rows``); the rest
 :class:`SelfPlayOpponents` is the :class:`~reciperl.learn.runner.Opponents` of
 :class:`~reciperl.selfplay.runner.SelfPlayRunner`; its draws come from its own generator (saved in
 checkpoints by the chunk callback, :class:`~reciperl.selfplay.chunks.ChunkSchedule`).
+
+Both kinds draw from the opponent's **pool** (:func:`pool_members`): every member so far (the
+thesis), or, beyond it, only the ``multiagent.pool_size`` M newest ones (oldest out) and/or all but
+the member added at the latest chunk end (``multiagent.pool_exclude_latest``: the live opponent's
+own copy). With both, the latest member is left out first, then the M newest of the rest are kept.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Sequence
 
 import torch
 from torch import Tensor
@@ -30,6 +35,17 @@ from reciperl.learn.runner import Opponents
 from reciperl.recipe.config import MultiAgentConfig
 from reciperl.selfplay.population import Member, Population
 from reciperl.selfplay.stacked import StackedPolicies
+
+
+def pool_members(members: Sequence[Member], size: int = 0, exclude: str | None = None) -> list[Member]:
+    """The members a frozen-opponent draw may pick, in population order.
+
+    ``exclude``: a member's name left out (``multiagent.pool_exclude_latest``: the one added at this
+    chunk end); then ``size`` > 0 keeps only the ``size`` newest of the rest (``multiagent.pool_size``,
+    oldest out). ``size`` 0 and no ``exclude``: every member, the same list (the thesis's S-IPPO pool).
+    """
+    out = [m for m in members if m.name != exclude] if exclude is not None else list(members)
+    return out[-size:] if size > 0 else out
 
 
 class SelfPlayOpponents(Opponents):
@@ -48,6 +64,7 @@ class SelfPlayOpponents(Opponents):
         a, d = sides
         N = num_envs
         self.sides, self.generator = sides, generator
+        self.pool_size, self.pool_exclude_latest = cfg.pool_size, cfg.pool_exclude_latest
         self.opponent = {a: d, d: a}
         pooled = set(sides) if cfg.pool_sides == "both" else {cfg.pool_sides}
         if not pooled <= set(sides):
@@ -79,6 +96,7 @@ class SelfPlayOpponents(Opponents):
         self.device = torch.device("cpu")
         self._frozen: dict[str, Any] = {}  # "side:member" -> its policy (loaded once)
         self._stacked: dict[str, StackedPolicies | None] = {}  # side -> its frozen members stacked (mixing)
+        self._stacked_names: dict[str, list[str]] = {}  # side -> the names of those members (its pool)
 
     def bind(self, learners: dict[str, Learner], populations: dict[str, Population]) -> None:
         """The run's learners (the live policies) and populations (the frozen members)."""
@@ -107,7 +125,7 @@ class SelfPlayOpponents(Opponents):
                 continue
             idx = torch.randint(len(st), (k,), generator=self.generator)
             st.assign(idx)
-            names = self.populations[s].names
+            names = self._stacked_names[s]
             counts = self.mixed_counts[s]
             for i, c in enumerate(torch.bincount(idx, minlength=len(st)).tolist()):
                 if c:
@@ -141,15 +159,26 @@ class SelfPlayOpponents(Opponents):
             if self.mix[self.opponent[s]] == 0:
                 continue
             pop = self.populations[s]
+            pool = self.pool(s)
+            names = [m.name for m in pool]
+            self._stacked_names[s] = names
             # legacy_numerics: baddbmm and F.elu, as the runner's former StackedActors (runs stay bit-identical)
-            self._stacked[s] = (StackedPolicies([self.frozen_policy(s, m.name) for m in pop.members], s,
-                                                names=pop.names, device=self.device, obs_dim=self.learners[s].obs_shape[0],
+            self._stacked[s] = (StackedPolicies([self.frozen_policy(s, m.name) for m in pool], s,
+                                                names=names, device=self.device, obs_dim=self.learners[s].obs_shape[0],
                                                 one_architecture=True, legacy_numerics=True)
-                                if len(pop) else None)
+                                if pool else None)
+
+    def pool(self, side: str, exclude: str | None = None) -> list[Member]:
+        """``side``'s frozen pool now (:func:`pool_members` under the recipe's ``pool_size`` /
+        ``pool_exclude_latest``; the excluded member is ``exclude``, or the latest one)."""
+        pop = self.populations[side]
+        if self.pool_exclude_latest and exclude is None and len(pop):
+            exclude = pop.members[-1].name
+        return pool_members(pop.members, self.pool_size, exclude if self.pool_exclude_latest else None)
 
     def reset_cache(self) -> None:
         """Forget loaded members (a resume cut the populations back)."""
-        self._frozen, self._stacked = {}, {}
+        self._frozen, self._stacked, self._stacked_names = {}, {}, {}
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -162,4 +191,4 @@ class SelfPlayOpponents(Opponents):
         self.mixed_counts = {s: dict(c) for s, c in sd["mixed_counts"].items()}
 
 
-__all__ = ["SelfPlayOpponents"]
+__all__ = ["SelfPlayOpponents", "pool_members"]
