@@ -11,6 +11,29 @@ from reciperl.envs.vector import VecEnv
 from reciperl.nn.actor_critic import ActorCritic
 
 
+#: the combat game's outcome flags in ``info["episode_metrics"]`` (``reciperl.envs.drones.combat``): from them
+#: ``eval.json``'s ``outcomes``, one fraction per outcome of the game's ``OUTCOMES`` (its ``info["outcome"]`` codes)
+_COMBAT_FLAGS = ("outcome/interception", "outcome/target_reached", "outcome/attacker_crash", "outcome/defender_crash",
+                 "outcome/draw")
+
+
+def outcome_fractions(per_episode: dict[str, list[float]]) -> dict[str, float] | None:
+    """Fractions of the episodes that ended in each outcome of the combat game, or None for another env.
+
+    ``per_episode``: each ``episode_metrics`` entry's values, one per counted episode. The env's crash
+    flags are the crashes that counted, both drones' in a both-crash, and ``outcome/draw`` is a time-out
+    or a both-crash; so a lone crash is its flag without the other's, and ``draw_timeout`` is a draw
+    without a both-crash. Exactly one outcome per episode: the fractions sum to 1.
+    """
+    if not all(k in per_episode for k in _COMBAT_FLAGS):
+        return None
+    inter, reached, crash_a, crash_d, draw = (np.asarray(per_episode[k]) > 0.5 for k in _COMBAT_FLAGS)
+    both = crash_a & crash_d
+    named = {"draw_timeout": draw & ~both, "interception": inter, "target_reached": reached,
+             "attacker_crash": crash_a & ~crash_d, "defender_crash": crash_d & ~crash_a, "both_crash": both}
+    return {k: float(v.mean()) for k, v in named.items()}
+
+
 class _CallableActor(torch.nn.Module):
     """Gives a plain policy callable the two methods evaluation uses."""
 
@@ -33,7 +56,9 @@ def evaluate_policy(model: ActorCritic | Any, env: VecEnv, episodes: int, seed: 
     Each copy runs a fixed quota of episodes (as SB3's ``evaluate_policy`` does), so short episodes
     do not crowd out long ones and the estimate is unbiased. ``metrics`` holds the mean over the
     counted episodes of every ``info["episode_metrics"]`` entry the env reports (success rates,
-    crash rates, reward terms), ``{}`` for an env without them.
+    crash rates, reward terms), ``{}`` for an env without them. For the combat game (its outcome
+    flags among them) ``outcomes`` maps each outcome name to its fraction of the episodes
+    (:func:`outcome_fractions`); a time-out is ``draw_timeout`` whatever the training reward paid for it.
     """
     if hasattr(model, "model") and hasattr(model.model, "act_deterministic"):
         model = model.model  # a TrainedPolicy: evaluate its actor-critic
@@ -78,7 +103,7 @@ def evaluate_policy(model: ActorCritic | Any, env: VecEnv, episodes: int, seed: 
     finally:
         torch.set_rng_state(rng_state)
         model.train(was_training)
-    return {
+    out = {
         "mean_return": float(np.mean(returns)),
         "std_return": float(np.std(returns)),
         "mean_length": float(np.mean(lengths)),
@@ -87,3 +112,7 @@ def evaluate_policy(model: ActorCritic | Any, env: VecEnv, episodes: int, seed: 
         "returns": returns,
         "metrics": {k: float(np.mean(v)) for k, v in metrics.items()},
     }
+    outcomes = outcome_fractions(metrics)
+    if outcomes is not None:
+        out["outcomes"] = outcomes
+    return out

@@ -154,11 +154,10 @@ class SelfPlayOpponents(Opponents):
         return self._frozen[key]
 
     def rebuild(self) -> None:
-        """Stack each mixed-against side's frozen members (after a chunk end or a resume)."""
+        """Stack each mixed-against side's frozen pool (after a chunk end or a resume): every member by default."""
         for s in self.sides:
             if self.mix[self.opponent[s]] == 0:
                 continue
-            pop = self.populations[s]
             pool = self.pool(s)
             names = [m.name for m in pool]
             self._stacked_names[s] = names
