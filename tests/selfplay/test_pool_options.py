@@ -1,0 +1,149 @@
+"""S-IPPO's frozen pool options: ``multiagent.pool_size`` (the M newest members) and
+``multiagent.pool_exclude_latest`` (not the live opponent's own copy), draws checked by hand against a
+seeded generator; the defaults draw exactly as before (every member so far)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+import torch
+from reciperl_test_data import combat_policy_state
+
+from reciperl.recipe import RecipeError, apply_overrides, preset
+from reciperl.recipe.config import MultiAgentConfig
+from reciperl.selfplay.chunks import ChunkSchedule
+from reciperl.selfplay.opponents import SelfPlayOpponents, pool_members
+from reciperl.selfplay.population import Member, Population
+
+ENV = "reciperl/Combat-v0"
+SIDES = ("attacker", "defender")
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(one_torch_thread: None) -> None:
+    """Tiny policies: one intra-op thread."""
+
+
+def _members(k: int) -> list[Member]:
+    return [Member(f"attacker@{i}", i) for i in range(k)]
+
+
+def test_pool_members_by_hand():
+    ms = _members(5)
+    names = lambda xs: [m.name for m in xs]  # noqa: E731
+    assert pool_members(ms) == ms  # the default: every member, in order
+    assert names(pool_members(ms, size=2)) == ["attacker@3", "attacker@4"]  # the 2 newest (oldest out)
+    assert names(pool_members(ms, size=9)) == names(ms)  # M beyond the population: all of it
+    assert names(pool_members(ms, exclude="attacker@4")) == names(ms[:4])  # not the latest
+    # both: the latest out first, then the 2 newest of the rest
+    assert names(pool_members(ms, size=2, exclude="attacker@4")) == ["attacker@2", "attacker@3"]
+    assert pool_members(ms[:1], exclude="attacker@0") == []  # the first chunk end: nothing left to draw
+
+
+class _Run:
+    """What ``ChunkSchedule.end_chunk`` uses of a self-play runner (no training, no yardstick)."""
+
+    def __init__(self, root: Path, ma: MultiAgentConfig) -> None:
+        self.run_dir, self.sides, self.global_step, self.env_id = root, SIDES, 0, ENV
+        self.recipe = SimpleNamespace(multiagent=ma)
+        self.populations = {s: Population(root / s / "population", s, ENV) for s in SIDES}
+        self._state = {s: combat_policy_state(3, side=s) for s in SIDES}
+
+    def policy_state(self, side: str) -> dict:
+        return self._state[side]
+
+    def side_dir(self, side: str) -> Path:
+        return self.run_dir / side
+
+    def yardstick(self, side: str) -> None:
+        return None
+
+
+def _schedule(root: Path, seed: int, num_envs: int = 8, **ma: object) -> tuple[_Run, SelfPlayOpponents, ChunkSchedule]:
+    cfg = replace(MultiAgentConfig(), eval_episodes=0, **ma)
+    run = _Run(root, cfg)
+    opp = SelfPlayOpponents(SIDES, num_envs, cfg, torch.Generator().manual_seed(seed))
+    learner = SimpleNamespace(device=torch.device("cpu"), obs_shape=(35,))
+    opp.bind({s: learner for s in SIDES}, run.populations)
+    return run, opp, ChunkSchedule(run, opp, chunk_iters=1)
+
+
+def _chunk_ends(run: _Run, sched: ChunkSchedule, k: int) -> list[tuple[str | None, str | None]]:
+    out = []
+    for _ in range(k):
+        run.global_step += 256
+        sched.end_chunk({})
+        out.append((sched.opponents.pooled_side, sched.opponents.pooled_member))
+    return out
+
+
+def _by_hand(seed: int, k: int, prob: float, size: int = 0, exclude_latest: bool = False) -> list[tuple[str | None, str | None]]:
+    """The defender's pooled chunks drawn by hand: one uniform per chunk end, then (when pooled and the pool is not
+    empty) one uniform index into the pool of the attacker members so far."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for end in range(k):
+        members = [f"attacker@{256 * (i + 1)}" for i in range(end + 1)]  # one member per chunk end
+        u = float(torch.rand((), generator=g, dtype=torch.float64))
+        if u >= prob:
+            out.append((None, None))
+            continue
+        pool = members[:-1] if exclude_latest else members
+        pool = pool[-size:] if size > 0 else pool
+        if not pool:
+            out.append((None, None))
+            continue
+        out.append(("defender", pool[int(torch.randint(len(pool), (), generator=g))]))
+    return out
+
+
+def test_default_pool_draws_exactly_as_before(tmp_path: Path):
+    run, opp, sched = _schedule(tmp_path, seed=11, pool_prob=0.7)
+    got = _chunk_ends(run, sched, 8)
+    assert got == _by_hand(11, 8, 0.7)
+    # the former draw: pop.members[draw_member(generator, len(pop))] over the whole population
+    assert any(s is not None for s, _ in got) and any(s is None for s, _ in got)
+
+
+@pytest.mark.parametrize("size,exclude", [(2, False), (0, True), (3, True)])
+def test_pool_size_and_exclude_latest_draws_by_hand(tmp_path: Path, size: int, exclude: bool):
+    run, opp, sched = _schedule(tmp_path, seed=5, pool_prob=1.0, pool_size=size, pool_exclude_latest=exclude)
+    got = _chunk_ends(run, sched, 10)
+    assert got == _by_hand(5, 10, 1.0, size, exclude)
+    for end, (side, member) in enumerate(got):
+        members = run.populations["attacker"].names[:end + 1]
+        if exclude and end == 0:
+            assert side is None  # the only member is the live attacker's own copy: live against live
+            continue
+        assert side == "defender"
+        if exclude:
+            assert member != members[-1]  # never the copy added at this chunk end
+        if size:
+            allowed = (members[:-1] if exclude else members)[-size:]
+            assert member in allowed
+    assert len({m for _, m in got if m}) >= 2  # really drawn, not one fixed member
+
+
+def test_mixing_stacks_only_the_pool(tmp_path: Path):
+    run, opp, sched = _schedule(tmp_path, seed=2, num_envs=8, pool_envs_fraction=0.25, pool_size=2, pool_exclude_latest=True)
+    _chunk_ends(run, sched, 4)  # attacker members @256 … @1024
+    assert opp._stacked_names["attacker"] == ["attacker@512", "attacker@768"]  # not @1024 (latest), not @256 (oldest)
+    assert len(opp._stacked["attacker"]) == 2
+    opp.begin_rollout()
+    assert set(opp.mixed_counts["attacker"]) <= {"attacker@512", "attacker@768"}
+    assert sum(opp.mixed_counts["attacker"].values()) == 2  # round(0.25 · 8) envs
+    _, opp1, sched1 = _schedule(tmp_path / "first", seed=2, pool_envs_fraction=0.25, pool_exclude_latest=True)
+    _chunk_ends(sched1.runner, sched1, 1)
+    assert opp1._stacked["attacker"] is None  # an empty pool: the live opponent, as before the first member
+
+
+def test_pool_keys_are_recipe_keys_with_ranges():
+    r = apply_overrides(preset("s-ippo"), ["multiagent.pool_size=3", "multiagent.pool_exclude_latest=true"])
+    assert r.multiagent.pool_size == 3 and r.multiagent.pool_exclude_latest is True
+    assert preset("s-ippo").multiagent.pool_size == 0 and preset("s-ippo").multiagent.pool_exclude_latest is False
+    with pytest.raises(RecipeError, match="multiagent.pool_size") as e:
+        apply_overrides(preset("s-ippo"), ["multiagent.pool_size=-1"])
+    assert "\n" not in str(e.value)
