@@ -58,6 +58,17 @@ other drone gains a positive reward": the crasher gets only −10, so a side abo
 290 to crash instead (measured with scripted attackers: a defender that cuts its thrust collects
 about −10 per episode, one that hovers and loses about −287).
 
+Options for learning to engage (ours, all off by default, so the default game is the thesis's; see
+``CombatConfig`` and docs/selfplay.md): ``near = w (1 − tanh(d / s)) · dt``, a sharp term added to eq. 12
+for the attacker (d = ‖p_a − T‖, ``attacker_near_weight`` / ``attacker_near_scale``) and to eq. 10 for the
+defender (d = ‖p_d − p_a‖, ``defender_near_*``); ``timeout = attacker_timeout_reward`` to the attacker on
+a time-out (a training reward only: the outcome stays a draw for codes, flags, tournaments and Elo);
+and exploration-reward annealing (Bansal et al. 2018, "Emergent Complexity via Multi-Agent
+Competition"): ``distance``, ``lin_vel``, ``ang_vel`` and ``near`` × a factor falling linearly from 1 to
+``dense_anneal_floor`` over ``dense_anneal_steps`` env steps (``env_steps``, counted by the env and kept
+in ``state_dict``; ``dense_scale()``), the events never scaled. With the options off the reward is the
+six thesis terms' sum, bit for bit.
+
 A non-finite drone gets only its ``crash`` (and ``loss``) terms (its dense terms, and the opponent's
 terms that depend on its position, are zeroed). Episode sums of every term are in
 ``info["episode_metrics"]["reward_terms/<agent>/<term>"]``.
