@@ -410,3 +410,32 @@ def test_engage_presets_depart_from_ippo_only_where_described():
         assert env["attacker_timeout_reward"] == -300.0 and env["dense_anneal_steps"] == 0
         assert r.network.actor_obs == ("obs",) and r.network.critic_obs == ("state",)
     assert preset("s-ippo-engage").multiagent == preset("s-ippo").multiagent
+
+
+def test_a_resumed_training_run_continues_the_annealing_bit_for_bit(tmp_path: Path):
+    from reciperl.io.rundir import checkpoint_path, create_run_dir
+    from reciperl.learn.runner import Trainer
+    from reciperl.recipe import load_recipe
+
+    over = ["rollout.num_envs=8", "rollout.steps_per_env=16", "network.hidden=[16,16]", "update.epochs=1",
+            "train.total_steps=512", "env.opponent=builtin:combat-hover", "env.dense_anneal_steps=600",
+            "env.dense_anneal_floor=0.25"]
+
+    def combat(t: Trainer) -> BatchedCombat:
+        env = t.env
+        while not isinstance(env, BatchedCombat):
+            env = env.env
+        return env
+
+    full = Trainer(load_recipe("ippo-engage", over), "reciperl/CombatAttacker-v0", seed=3)
+    full.learn()
+    run = create_run_dir("anneal", tmp_path)
+    cut = Trainer(load_recipe("ippo-engage", over), "reciperl/CombatAttacker-v0", seed=3, run_dir=run)
+    cut.learn(stop_after_iterations=2)
+    assert combat(cut).env_steps == 256
+    resumed = Trainer.from_checkpoint(checkpoint_path(run), run_dir=run)
+    assert combat(resumed).env_steps == 256 and combat(resumed).dense_scale() == pytest.approx(1 - 0.75 * 256 / 600)
+    resumed.learn()
+    assert combat(resumed).env_steps == combat(full).env_steps == 512 and combat(full).dense_scale() == pytest.approx(1 - 0.75 * 512 / 600)
+    w = lambda t: torch.cat([v.flatten() for v in t.model.state_dict().values()])  # noqa: E731
+    assert torch.equal(w(resumed), w(full))
