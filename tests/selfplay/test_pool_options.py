@@ -101,7 +101,7 @@ def _by_hand(seed: int, k: int, prob: float, size: int = 0, exclude_latest: bool
 
 
 def test_default_pool_draws_exactly_as_before(tmp_path: Path):
-    run, opp, sched = _schedule(tmp_path, seed=11, pool_prob=0.7)
+    run, _, sched = _schedule(tmp_path, seed=11, pool_prob=0.7)
     got = _chunk_ends(run, sched, 8)
     assert got == _by_hand(11, 8, 0.7)
     # the former draw: pop.members[draw_member(generator, len(pop))] over the whole population
@@ -110,7 +110,7 @@ def test_default_pool_draws_exactly_as_before(tmp_path: Path):
 
 @pytest.mark.parametrize("size,exclude", [(2, False), (0, True), (3, True)])
 def test_pool_size_and_exclude_latest_draws_by_hand(tmp_path: Path, size: int, exclude: bool):
-    run, opp, sched = _schedule(tmp_path, seed=5, pool_prob=1.0, pool_size=size, pool_exclude_latest=exclude)
+    run, _, sched = _schedule(tmp_path, seed=5, pool_prob=1.0, pool_size=size, pool_exclude_latest=exclude)
     got = _chunk_ends(run, sched, 10)
     assert got == _by_hand(5, 10, 1.0, size, exclude)
     for end, (side, member) in enumerate(got):
