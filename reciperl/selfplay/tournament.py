@@ -120,16 +120,19 @@ def _population_label(pop: Population) -> str:
 
 
 def _builtin_player(name: str, side: str) -> Player:
+    """A built-in combat controller (``reciperl.experts.combat.COMBAT_BUILTINS``) playing ``side``."""
     from reciperl.experts import BUILTIN_EXPERTS
+    from reciperl.experts.combat import COMBAT_BUILTINS
 
-    other = SIDES[1 - SIDES.index(side)]
-    if name == SCRIPTED[other]:
-        raise PopulationError(f"builtin:{name} is the scripted {other}, not a {side}; the scripted {side} is "
-                              f"builtin:{SCRIPTED[side]}")
-    if name != SCRIPTED[side]:
+    if name not in COMBAT_BUILTINS:
         known = "unknown" if name not in BUILTIN_EXPERTS else "not a controller of the combat game"
-        raise PopulationError(f"builtin:{name} is {known}; the combat game's scripted controllers are "
-                              f"builtin:{SCRIPTED['attacker']} and builtin:{SCRIPTED['defender']}")
+        raise PopulationError(f"builtin:{name} is {known}; the combat game's built-in controllers are "
+                              + ", ".join(f"builtin:{n}" for n in COMBAT_BUILTINS))
+    if side not in COMBAT_BUILTINS[name][0]:
+        can = ", ".join(f"builtin:{n}" for n, (sides, _) in COMBAT_BUILTINS.items() if side in sides)
+        article = "an" if side[0] in "aeiou" else "a"
+        raise PopulationError(f"builtin:{name} is the scripted {' or '.join(COMBAT_BUILTINS[name][0])}, not {article} {side}; "
+                              f"the {side}'s built-in controllers: {can}")
     return Player(name, side, 0, name, "scripted", f"builtin:{name}", builtin=name)
 
 
@@ -312,7 +315,9 @@ def load_players(players: Sequence[Player], env_id: str = COMBAT_ID, device: str
             out.append(p.policy)
             continue
         if p.builtin is not None:
-            p.policy = builtin_expert(p.builtin)
+            from reciperl.experts.combat import COMBAT_BUILTINS, combat_builtin
+
+            p.policy = combat_builtin(p.builtin, p.side) if p.builtin in COMBAT_BUILTINS else builtin_expert(p.builtin)
         else:
             ck = Path(p.checkpoint)
             try:

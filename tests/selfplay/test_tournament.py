@@ -183,3 +183,14 @@ def test_egocentric_env_adapts_state_policies(tmp_path):
     assert ego.meta["observation"] == "egocentric" and ego.players_id != state.players_id
     assert ego.total_games == state.total_games == 4
     np.testing.assert_array_equal(ego.wins_col, state.wins_col)  # the same defender wins either way
+
+
+def test_every_combat_builtin_plays_in_a_tournament_on_its_side():
+    res = play_tournament(["builtin:combat-attacker", "builtin:combat-hover"],
+                          ["builtin:combat-defender-balanced", "builtin:combat-hover"], matches=2, num_envs=8)
+    assert res.outcomes.shape[:2] == (2, 2) and int(res.outcomes.sum()) == 8  # every pair played its 2 games
+    totals = res.outcome_totals()
+    assert totals["target_reached"] >= 2  # the straight-line attacker reaches the target of a hovering defender
+    with pytest.raises(PopulationError, match="scripted defender, not an attacker; the attacker's built-in controllers: "
+                                              "builtin:combat-attacker, builtin:combat-hover"):
+        resolve_players("builtin:combat-defender-balanced", "attacker")
