@@ -1,0 +1,149 @@
+"""A real ``reciperl selfplay`` process stopped by SIGINT, SIGTERM or kill -9 resumes bit for bit.
+
+The in-process resume test (tests/selfplay/test_runner.py) raises KeyboardInterrupt from a callback;
+here a signal lands wherever the child process happens to be (mid-rollout, mid-update, in a chunk
+end, in a checkpoint write), as Ctrl-C, a scheduler's SIGTERM or the OOM killer would. The run then
+continues with ``reciperl selfplay --resume RUN`` and must end with every side's weights equal to an
+uninterrupted run of the same seed, and ``metrics.csv`` must hold one row per iteration.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import pytest
+import torch
+
+import reciperl
+from reciperl import cli
+from reciperl.io.checkpoint import load_checkpoint
+from reciperl.io.rundir import checkpoint_path
+
+SIDES = ("attacker", "defender")
+BATCH = 4 * 8  # env steps per iteration
+ITERS = 40  # long enough that the signal lands well before the end, short enough to resume in about a second
+# S-IPPO with pooled chunks on both sides: the pool generator, frozen opponents and population cut-back all matter
+ARGS = ["s-ippo", "--env", "reciperl/Combat-v0", "--steps", str(ITERS * BATCH), "--seed", "3", "--no-progress",
+        "--eval-episodes", "0", "--set", "rollout.num_envs=4", "--set", "rollout.steps_per_env=8",
+        "--set", "multiagent.chunk_steps=64", "--set", "network.hidden=16,16", "--set", "update.epochs=2",
+        "--set", "multiagent.eval_episodes=0", "--set", "multiagent.pool_prob=0.5", "--set", "multiagent.pool_sides=both"]
+REPO = Path(reciperl.__file__).resolve().parents[1]
+
+
+def _env() -> dict[str, str]:
+    """The child imports this checkout's reciperl (not an installed one) with one torch thread."""
+    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
+    return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1"}
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    try:
+        with path.open() as f:
+            return list(csv.DictReader(f))
+    except OSError:
+        return []
+
+
+def _wait_until(proc: subprocess.Popen, ready: Callable[[], bool], timeout: float = 60.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not ready():
+        if proc.poll() is not None:
+            out, err = proc.communicate()
+            pytest.fail(f"the run ended (status {proc.returncode}) before it could be interrupted:\n{out}\n{err}")
+        if time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail("the run wrote no metrics in time")
+        time.sleep(0.005)
+
+
+def _tensors(obj: Any, prefix: str = "") -> dict[str, torch.Tensor]:
+    """Every tensor of a nested checkpoint structure, keyed by its path."""
+    out: dict[str, torch.Tensor] = {}
+    if isinstance(obj, torch.Tensor):
+        out[prefix] = obj
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            out.update(_tensors(v, f"{prefix}.{k}"))
+    elif isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            out.update(_tensors(v, f"{prefix}.{i}"))
+    return out
+
+
+def _assert_equal_tensors(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], what: str) -> None:
+    assert a.keys() == b.keys(), f"{what}: different entries"
+    differ = [k for k in a if not torch.equal(a[k], b[k])]
+    assert not differ, f"{what}: {len(differ)} tensors differ, e.g. {differ[:3]}"
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same run, never interrupted (in this process: the same code the child runs)."""
+    runs = tmp_path_factory.mktemp("ref")
+    torch.set_num_threads(1)
+    assert cli.main(["selfplay", *ARGS, "--name", "ref", "--runs-dir", str(runs)]) == 0
+    return runs / "ref"
+
+
+@pytest.mark.parametrize("sig, extra, status", [
+    (signal.SIGINT, [], 130),
+    (signal.SIGTERM, [], 128 + signal.SIGTERM),
+    (signal.SIGKILL, ["--set", "train.checkpoint_every=1"], -signal.SIGKILL),  # nothing runs after a kill: the last periodic checkpoint
+], ids=["SIGINT", "SIGTERM", "SIGKILL"])
+def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_path, uninterrupted, sig, extra, status):
+    run = tmp_path / "cut"
+    proc = subprocess.Popen([sys.executable, "-m", "reciperl", "selfplay", *ARGS, *extra, "--name", "cut",
+                             "--runs-dir", str(tmp_path)], cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    seen = 0
+
+    def ready() -> bool:
+        nonlocal seen
+        seen = len(_rows(run / "metrics.csv"))
+        return seen >= 3 and (sig != signal.SIGKILL or checkpoint_path(run).exists())
+
+    try:
+        _wait_until(proc, ready)
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == status, f"exit status {proc.returncode}, not {status}:\n{out}\n{err}"
+    if sig != signal.SIGKILL:
+        assert f"reciperl selfplay --resume {run}" in err and "Traceback" not in err
+    sd = load_checkpoint(checkpoint_path(run))  # whole, with its checksum: resumable
+    done = sd["runner"]["counters"]["iteration"]
+    assert 1 <= done < ITERS and sd["runner"]["counters"]["global_step"] == done * BATCH
+    if sig != signal.SIGKILL:  # the last completed iteration (its metrics row may precede its snapshot by a moment)
+        assert done >= seen - 1
+
+    assert cli.main(["selfplay", "--resume", str(run), "--runs-dir", str(tmp_path), "--no-progress",
+                     "--eval-episodes", "0"]) == 0
+
+    for side in SIDES:  # every side's latest policy, and the whole learner state of the run's checkpoint
+        got = load_checkpoint(checkpoint_path(run / side))["learner"]["model"]
+        want = load_checkpoint(checkpoint_path(uninterrupted / side))["learner"]["model"]
+        _assert_equal_tensors(got, want, f"{side} policy")
+    got, want = load_checkpoint(checkpoint_path(run)), load_checkpoint(checkpoint_path(uninterrupted))
+    assert got["runner"]["counters"]["iteration"] == ITERS
+    for side in SIDES:
+        _assert_equal_tensors(_tensors(got["agents"][side]["learner"]), _tensors(want["agents"][side]["learner"]),
+                              f"{side} learner state")
+    assert [c["members"] for c in got["callbacks"]["selfplay"]["chunks"]] == \
+        [c["members"] for c in want["callbacks"]["selfplay"]["chunks"]]
+
+    steps = [BATCH * (i + 1) for i in range(ITERS)]
+    for d in ("", *SIDES):  # one row per iteration, none repeated, none missing, the same losses
+        rows, ref = _rows(run / d / "metrics.csv"), _rows(uninterrupted / d / "metrics.csv")
+        assert [int(r["global_step"]) for r in rows] == steps, f"{d or 'run'} metrics.csv"
+        losses = [k for k in ref[0] if "losses/" in k]
+        assert losses and [[r[k] for k in losses] for r in rows] == [[r[k] for k in losses] for r in ref]
