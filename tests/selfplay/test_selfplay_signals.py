@@ -51,16 +51,31 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return []
 
 
-def _wait_until(proc: subprocess.Popen, ready: Callable[[], bool], timeout: float = 60.0) -> None:
-    deadline = time.monotonic() + timeout
-    while not ready():
-        if proc.poll() is not None:
-            out, err = proc.communicate()
-            pytest.fail(f"the run ended (status {proc.returncode}) before it could be interrupted:\n{out}\n{err}")
-        if time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail("the run wrote no metrics in time")
-        time.sleep(0.005)
+def _interrupt(argv: list[str], cwd: Path, ready: Callable[[], bool], sig: int, timeout: float = 60.0) -> tuple[int, str]:
+    """Start ``python -m reciperl ARGV``, send ``sig`` once ``ready()``, return its exit status and stderr.
+
+    The child writes to files, not pipes: a pipe nobody reads while polling could fill and stall it.
+    """
+    out, err = cwd / "child.out", cwd / "child.err"
+    with out.open("w") as fo, err.open("w") as fe:
+        proc = subprocess.Popen([sys.executable, "-m", "reciperl", *argv], cwd=cwd, env=_env(), stdout=fo, stderr=fe,
+                                start_new_session=True)  # a Ctrl-C on pytest is not also the child's
+        try:
+            deadline = time.monotonic() + timeout
+            while not ready():
+                if proc.poll() is not None:
+                    pytest.fail(f"the run ended (status {proc.returncode}) before it could be interrupted:\n"
+                                f"{out.read_text()}\n{err.read_text()}")
+                if time.monotonic() > deadline:
+                    pytest.fail("the run wrote no metrics in time")
+                time.sleep(0.005)
+            proc.send_signal(sig)
+            proc.wait(timeout=timeout)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return proc.returncode, out.read_text() + err.read_text()
 
 
 def _tensors(obj: Any, prefix: str = "") -> dict[str, torch.Tensor]:
@@ -99,9 +114,6 @@ def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
 ], ids=["SIGINT", "SIGTERM", "SIGKILL"])
 def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_path, uninterrupted, sig, extra, status):
     run = tmp_path / "cut"
-    proc = subprocess.Popen([sys.executable, "-m", "reciperl", "selfplay", *ARGS, *extra, "--name", "cut",
-                             "--runs-dir", str(tmp_path)], cwd=tmp_path, env=_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     seen = 0
 
     def ready() -> bool:
@@ -109,22 +121,14 @@ def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_p
         seen = len(_rows(run / "metrics.csv"))
         return seen >= 3 and (sig != signal.SIGKILL or checkpoint_path(run).exists())
 
-    try:
-        _wait_until(proc, ready)
-        proc.send_signal(sig)
-        out, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
-    assert proc.returncode == status, f"exit status {proc.returncode}, not {status}:\n{out}\n{err}"
+    rc, output = _interrupt(["selfplay", *ARGS, *extra, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig)
+    assert rc == status, f"exit status {rc}, not {status}:\n{output}"
     if sig != signal.SIGKILL:
-        assert f"reciperl selfplay --resume {run}" in err and "Traceback" not in err
+        assert f"reciperl selfplay --resume {run}" in output and "Traceback" not in output
     sd = load_checkpoint(checkpoint_path(run))  # whole, with its checksum: resumable
     done = sd["runner"]["counters"]["iteration"]
-    assert 1 <= done < ITERS and sd["runner"]["counters"]["global_step"] == done * BATCH
-    if sig != signal.SIGKILL:  # the last completed iteration (its metrics row may precede its snapshot by a moment)
-        assert done >= seen - 1
+    assert done < ITERS and sd["runner"]["counters"]["global_step"] == done * BATCH
+    assert done >= seen - 1  # the last completed iteration (its metrics row may precede its snapshot by a moment)
 
     assert cli.main(["selfplay", "--resume", str(run), "--runs-dir", str(tmp_path), "--no-progress",
                      "--eval-episodes", "0"]) == 0
