@@ -9,13 +9,15 @@ fixed opponents and imitation experts accept either.
 ``policy = reciperl.load("RUN" | path)`` resolves a run name exactly as the CLI does (a run directory
 under ``runs/``, a run directory path, or a checkpoint file) and rebuilds the policy from the
 checkpoint's *policy spec* (observation and action spaces, image block for CNN encoders), with
-the saved weights and normaliser statistics; nothing is guessed from weight shapes.
+the saved weights and normaliser statistics; nothing is guessed from weight shapes. A self-play
+run has a policy per side: ``reciperl.load(run)`` gives ``{agent: policy}``, ``reciperl.load(run,
+agent="defender")`` one of them.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Any, Callable, Protocol, overload, runtime_checkable
 
 import gymnasium as gym
 import numpy as np
@@ -196,25 +198,112 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
                          plain_observation_dim=plain)
 
 
-def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Path = "runs") -> TrainedPolicy:
+class NotOnePolicyError(ValueError, AttributeError):
+    """A self-play run's policies were used as one policy (it has one per agent).
+
+    A ``ValueError`` so the CLI reports it as one ``error:`` line (``reciperl export`` or ``play`` of a
+    self-play run); an ``AttributeError`` so ``hasattr`` and ``getattr(x, name, default)`` keep working.
+    """
+
+
+class AgentPolicies(dict):  # dict[str, TrainedPolicy]
+    """``{agent: TrainedPolicy}``: every side's latest policy of a self-play run, as :func:`load` returns it.
+
+    An ordinary dict in every other way. Used as one policy (called, ``predict``, ``.model``,
+    ``.env_id``, ...), as code written for single-agent runs (evaluation, export, play, experts)
+    would, it raises :class:`NotOnePolicyError` naming the agents, instead of failing somewhere
+    further on with an unrelated message.
+    """
+
+    def __init__(self, policies: dict[str, TrainedPolicy], run_dir: Path) -> None:
+        super().__init__(policies)
+        self.run_dir = run_dir
+
+    def _not_one(self) -> NotOnePolicyError:
+        sides = ", ".join(self)
+        first = next(iter(self), "AGENT")
+        return NotOnePolicyError(f"{self.run_dir} is a self-play run with one policy per agent ({sides}); pick one: "
+                                 f"its sub-run {self.run_dir / first}, or reciperl.load(run, agent={first!r})")
+
+    def __call__(self, obs: Tensor) -> Tensor:
+        raise self._not_one()
+
+    def predict(self, obs: Any, deterministic: bool = True) -> Any:
+        raise self._not_one()
+
+    def __getattr__(self, name: str) -> Any:
+        if name.startswith("_"):  # copy, pickle and friends probe dunder names: a plain miss
+            raise AttributeError(name)
+        raise self._not_one()
+
+    def __repr__(self) -> str:
+        return f"AgentPolicies({self.run_dir}: {', '.join(self)})"
+
+
+def _checkpoint_file(run: str | Path, runs_dir: str | Path) -> Path:
+    """The checkpoint a run reference means: a file as given, a run directory's ``checkpoints/last.pt``, or a run name's."""
+    from reciperl.io.rundir import checkpoint_path, resolve_run
+
+    p = Path(run)
+    if p.is_file() or p.suffix == ".pt":
+        return p
+    if p.is_dir():
+        return checkpoint_path(p)
+    return checkpoint_path(resolve_run(run, runs_dir))
+
+
+@overload
+def load(run: str | Path, device: str | torch.device = ..., runs_dir: str | Path = ..., *, agent: str) -> TrainedPolicy: ...
+
+
+@overload
+def load(run: str | Path, device: str | torch.device = ..., runs_dir: str | Path = ...,
+         agent: None = ...) -> TrainedPolicy | AgentPolicies: ...
+
+
+def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Path = "runs",
+         agent: str | None = None) -> TrainedPolicy | AgentPolicies:
     """The policy of a run (name under ``runs_dir``, run directory, or checkpoint file), ready to act.
+
+    A self-play run (``reciperl selfplay``: its checkpoint holds ``agents``) has one policy per side,
+    so it loads as ``{agent: policy}`` (an :class:`AgentPolicies`), each side's latest policy read
+    from its sub-run ``<run>/<side>/checkpoints/last.pt`` exactly as ``reciperl.load("<run>/<side>")``
+    reads it; ``agent="defender"`` loads that side alone. The sub-runs, not the run's own checkpoint,
+    are what every side's population and chunk ends write, so all loaders of a side agree.
 
     Example::
 
         policy = reciperl.load("trpo-cp")
         action = policy.predict(obs, deterministic=True)       # numpy in, numpy out
+
+        sides = reciperl.load("combat-sp")                      # a self-play run
+        sides["attacker"].predict(attacker_obs)                 # {"attacker": policy, "defender": policy}
+        defender = reciperl.load("combat-sp", agent="defender") # one side
+
+    Raises:
+        ValueError: ``agent`` names no side of the self-play run (the message lists them), or
+            ``agent`` is given for a run with a single policy.
     """
     from reciperl.io.checkpoint import load_checkpoint
-    from reciperl.io.rundir import checkpoint_path, resolve_run
 
-    p = Path(run)
-    if p.is_file() or p.suffix == ".pt":
-        path = p
-    elif p.is_dir():
-        path = checkpoint_path(p)
-    else:
-        path = checkpoint_path(resolve_run(run, runs_dir))
-    return policy_from_state(load_checkpoint(path), path, device)
+    path = _checkpoint_file(run, runs_dir)
+    sd = load_checkpoint(path)
+    if "agents" in sd:  # a self-play run: <run>/checkpoints/last.pt
+        run_dir = path.parent.parent
+        sides = list(sd["agents"])
+        if agent is None:
+            return AgentPolicies({s: load(run_dir / s, device) for s in sides}, run_dir)
+        if agent not in sides:
+            raise ValueError(f"the self-play run {run_dir} has no agent {agent!r}; its agents: {', '.join(sides)}")
+        return load(run_dir / agent, device)
+    if agent is not None:
+        side = sd.get("side")  # a self-play side's sub-run or population member: it holds that side alone
+        if side is None:
+            raise ValueError(f"agent={agent!r} picks one side of a self-play run, but {path} holds a single policy; "
+                             "load it without agent=")
+        if agent != side:
+            raise ValueError(f"{path} holds the {side}'s policy only, not the {agent}'s")
+    return policy_from_state(sd, path, device)
 
 
 def CheckpointPolicy(path_or_run_dir: str | Path, device: str | torch.device = "cpu") -> TrainedPolicy:  # noqa: N802 - old class name
@@ -229,5 +318,5 @@ def CheckpointPolicy(path_or_run_dir: str | Path, device: str | torch.device = "
     return load(path_or_run_dir, device=device)
 
 
-__all__ = ["CheckpointPolicy", "FunctionPolicy", "Policy", "TrainedPolicy", "load", "policy_from_state", "policy_spec",
-           "predict_with"]
+__all__ = ["AgentPolicies", "CheckpointPolicy", "FunctionPolicy", "NotOnePolicyError", "Policy", "TrainedPolicy", "load",
+           "policy_from_state", "policy_spec", "predict_with"]

@@ -102,3 +102,74 @@ def test_custom_env_instance_and_batched_env_class_train():
     # a batched torch env class (the VecEnv protocol: num_envs -> env), no marker attribute needed
     res = reciperl.train("ppo", env=BatchedCartPole, steps=128, runs_dir=None, eval_episodes=2, overrides=FAST)
     assert res.steps == 128 and res.eval["episodes"] == 2
+
+
+# ---------------------------------------------------------------------- self-play runs: one policy per agent
+SELFPLAY_TINY = ["rollout.num_envs=4", "rollout.steps_per_env=8", "multiagent.chunk_steps=64", "network.hidden=16,16",
+                 "update.epochs=2", "multiagent.eval_episodes=0"]  # as tests/selfplay/test_runner.py's TINY
+
+
+@pytest.fixture(scope="module")
+def selfplay_run(tmp_path_factory):
+    from reciperl.selfplay.runner import selfplay
+
+    root = tmp_path_factory.mktemp("sp-runs")
+    res = selfplay("ippo", steps=128, name="sp", runs_dir=root, overrides=SELFPLAY_TINY)  # 4 iterations, 2 chunks
+    return root, res.runner
+
+
+def _same_weights(a, b):
+    sa, sb = a.model.state_dict(), b.model.state_dict()
+    return sa.keys() == sb.keys() and all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_a_selfplay_run_loads_as_each_sides_latest_policy(selfplay_run):
+    from reciperl.io.rundir import checkpoint_path
+    from reciperl.policies import AgentPolicies
+
+    root, runner = selfplay_run
+    run = root / "sp"
+    for ref in (run, "sp", checkpoint_path(run)):  # a run directory, a run name, the run's own checkpoint
+        pols = reciperl.load(ref, runs_dir=root)
+        assert isinstance(pols, dict) and isinstance(pols, AgentPolicies) and list(pols) == ["attacker", "defender"]
+        for side, pol in pols.items():
+            assert isinstance(pol, TrainedPolicy) and isinstance(pol, Policy)
+            assert _same_weights(pol, reciperl.load(run / side))  # exactly what loading the side's sub-run gives
+            obs = runner.obs[side]
+            assert torch.equal(pol(obs), runner.learners[side].model.act_deterministic(obs))  # the final policy
+    defender = reciperl.load(run, agent="defender")
+    assert isinstance(defender, TrainedPolicy) and _same_weights(defender, reciperl.load(run / "defender"))
+    assert defender.predict(np.zeros(35, np.float32)).shape == (4,)
+    assert _same_weights(reciperl.load(run / "defender", agent="defender"), defender)  # the side's sub-run: that side only
+
+
+def test_agent_errors_name_the_sides_or_say_the_run_has_one_policy(selfplay_run, runs):
+    root, _ = selfplay_run
+    run = root / "sp"
+    with pytest.raises(ValueError, match=r"has no agent 'pilot'; its agents: attacker, defender$"):
+        reciperl.load(run, agent="pilot")
+    cp = runs[0] / "cp"
+    with pytest.raises(ValueError, match="picks one side of a self-play run, but .* holds a single policy"):
+        reciperl.load(cp, agent="attacker")
+    with pytest.raises(ValueError, match="holds the defender's policy only, not the attacker's"):
+        reciperl.load(run / "defender", agent="attacker")
+
+
+def test_a_selfplay_runs_policies_used_as_one_policy_say_how_to_pick_one(selfplay_run, capsys):
+    from reciperl import cli
+    from reciperl.policies import NotOnePolicyError
+
+    root, runner = selfplay_run
+    run = root / "sp"
+    pols = reciperl.load(run)
+    for use in (lambda: pols(runner.obs["defender"]), lambda: pols.predict(np.zeros(35)), lambda: pols.model):
+        with pytest.raises(NotOnePolicyError, match=r"self-play run with one policy per agent \(attacker, defender\)"):
+            use()
+    assert not hasattr(pols, "model") and getattr(pols, "env_id", None) is None  # an AttributeError too
+    import copy
+
+    assert copy.deepcopy(pols).keys() == pols.keys()
+    # code written for one policy (here `reciperl export`) fails with one readable line
+    assert cli.main(["export", str(run), "--torchscript"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and "agent='attacker'" in err and err.count("\n") == 1

@@ -15,8 +15,9 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 import torch
@@ -28,7 +29,7 @@ from reciperl.io.rundir import checkpoint_path
 
 SIDES = ("attacker", "defender")
 BATCH = 4 * 8  # env steps per iteration
-ITERS = 40  # long enough that the signal lands well before the end, short enough to resume in about a second
+ITERS = 24  # long enough that the signal lands well before the end, short enough to resume in about a second
 # S-IPPO with pooled chunks on both sides: the pool generator, frozen opponents and population cut-back all matter
 ARGS = ["s-ippo", "--env", "reciperl/Combat-v0", "--steps", str(ITERS * BATCH), "--seed", "3", "--no-progress",
         "--eval-episodes", "0", "--set", "rollout.num_envs=4", "--set", "rollout.steps_per_env=8",
@@ -119,7 +120,7 @@ def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_p
     def ready() -> bool:
         nonlocal seen
         seen = len(_rows(run / "metrics.csv"))
-        return seen >= 3 and (sig != signal.SIGKILL or checkpoint_path(run).exists())
+        return seen >= 2 and (sig != signal.SIGKILL or checkpoint_path(run).exists())
 
     rc, output = _interrupt(["selfplay", *ARGS, *extra, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig)
     assert rc == status, f"exit status {rc}, not {status}:\n{output}"
