@@ -142,3 +142,32 @@ def test_a_signalled_imitation_process_resumes_to_the_uninterrupted_run(tmp_path
     assert [int(r["imitation/round"]) for r in rows] == list(range(ROUNDS + 1))  # one row per round, none repeated
     same = ["global_step", "imitation/labels", "fit/train_loss", "fit/val_loss", "eval/mean_return"]
     assert [[r[k] for k in same] for r in rows] == [[r[k] for k in same] for r in ref_rows]
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "a signal held during a round's periodic checkpoint write is raised by Runner.save()'s _raise_pending() "
+    "before Runner.learn() takes that round's snapshot, so the interruption writes the previous round's snapshot "
+    "over the checkpoint of the round just completed (one round lost; the resume is still exact)"))
+def test_a_signal_during_a_rounds_checkpoint_write_keeps_that_round(tmp_path, monkeypatch):
+    """The checkpoint after round 1 is being written when SIGTERM arrives: the signal waits for the write, and
+    the run must stop with that checkpoint (rounds 0 and 1) on disk, not an older one."""
+    import reciperl.learn.runner as runner_module
+    from reciperl.experts.lqr import CartPoleLQR
+    from reciperl.imitation.run import ImitationRun
+    from reciperl.learn.runner import TrainingInterrupted
+    from reciperl.recipe import load_recipe
+
+    real, sent = runner_module.save_checkpoint, []
+
+    def save_checkpoint(sd, path):
+        if sd.get("imitation", {}).get("round") == 2 and not sent:  # the periodic checkpoint after round 1
+            sent.append(True)
+            os.kill(os.getpid(), signal.SIGTERM)  # held: a checkpoint write is under way
+        return real(sd, path)
+
+    monkeypatch.setattr(runner_module, "save_checkpoint", save_checkpoint)
+    r = load_recipe("dagger", ["rollout.num_envs=1", "imitation.rounds=3", "imitation.epochs=2", "imitation.eval_episodes=1"])
+    run = ImitationRun(r, "reciperl/CartPole-v1", CartPoleLQR(), seed=2, run_dir=tmp_path)
+    with pytest.raises(TrainingInterrupted):
+        run.learn()
+    assert sent and load_checkpoint(checkpoint_path(tmp_path))["imitation"]["round"] == 2
