@@ -103,8 +103,11 @@ def _assert_equal_tensors(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]
 def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The same run, never interrupted (in this process: the same code the child runs)."""
     runs = tmp_path_factory.mktemp("ref")
-    torch.set_num_threads(1)
-    assert cli.main(["selfplay", *ARGS, "--name", "ref", "--runs-dir", str(runs)]) == 0
+    threads = torch.get_num_threads()  # the run sets train.torch_threads; the other tests keep their own
+    try:
+        assert cli.main(["selfplay", *ARGS, "--name", "ref", "--runs-dir", str(runs)]) == 0
+    finally:
+        torch.set_num_threads(threads)
     return runs / "ref"
 
 
