@@ -268,8 +268,10 @@ def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Pa
     A self-play run (``reciperl selfplay``: its checkpoint holds ``agents``) has one policy per side,
     so it loads as ``{agent: policy}`` (an :class:`AgentPolicies`), each side's latest policy read
     from its sub-run ``<run>/<side>/checkpoints/last.pt`` exactly as ``reciperl.load("<run>/<side>")``
-    reads it; ``agent="defender"`` loads that side alone. The sub-runs, not the run's own checkpoint,
-    are what every side's population and chunk ends write, so all loaders of a side agree.
+    reads it; ``agent="defender"`` loads that side alone. The sub-run holds the side's published
+    policy (written at every chunk end and when training ends); the run's own checkpoint is the
+    training state, which after an interruption can be ahead of it, so reading the sub-runs keeps
+    ``load(run)[side]`` and ``load("<run>/<side>")`` the same policy.
 
     Example::
 
