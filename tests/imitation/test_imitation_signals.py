@@ -125,7 +125,7 @@ def test_a_signalled_imitation_process_resumes_to_the_uninterrupted_run(tmp_path
     rc, output = _interrupt(["imitate", *ARGS, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig)
     assert rc == status, f"exit status {rc}, not {status}:\n{output}"
     if sig != signal.SIGKILL:
-        assert f"reciperl resume {run}" in output and "Traceback" not in output
+        assert f"reciperl resume {run}" in output and "Traceback" not in output, output
     sd = load_checkpoint(checkpoint_path(run))  # whole, with its checksum: resumable
     done = sd["imitation"]["round"]
     assert done <= ROUNDS and not sd["imitation"]["finished"]

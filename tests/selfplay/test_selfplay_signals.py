@@ -36,12 +36,16 @@ ARGS = ["s-ippo", "--env", "reciperl/Combat-v0", "--steps", str(ITERS * BATCH), 
         "--set", "multiagent.chunk_steps=64", "--set", "network.hidden=16,16", "--set", "update.epochs=2",
         "--set", "multiagent.eval_episodes=0", "--set", "multiagent.pool_prob=0.5", "--set", "multiagent.pool_sides=both"]
 REPO = Path(reciperl.__file__).resolve().parents[1]
+STALL = ("a SIGINT/SIGTERM raised inside TensorBoard's queue (threading.Condition.notify, between releasing the "
+         "writer thread's waiter and removing it) leaves a stale waiter; SelfPlayRunner.learn's finally then closes "
+         "the TensorBoard writers (AgentMetricLogging.close -> SummaryWriter.close -> writer thread join), and the "
+         "writer thread sleeps out the rest of its flush_secs (up to 120 s) before it sees the shutdown: the process exits that much later")
 
 
 def _env() -> dict[str, str]:
     """The child imports this checkout's reciperl (not an installed one) with one torch thread."""
     path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
-    return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1"}
+    return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
@@ -52,15 +56,19 @@ def _rows(path: Path) -> list[dict[str, str]]:
         return []
 
 
-def _interrupt(argv: list[str], cwd: Path, ready: Callable[[], bool], sig: int, timeout: float = 60.0) -> tuple[int, str]:
-    """Start ``python -m reciperl ARGV``, send ``sig`` once ``ready()``, return its exit status and stderr.
+def _interrupt(argv: list[str], cwd: Path, ready: Callable[[], bool], sig: int,
+               timeout: float = 60.0) -> tuple[int | None, str]:
+    """Start ``python -m reciperl ARGV``, send ``sig`` once ``ready()``, return its exit status and output.
 
-    The child writes to files, not pipes: a pipe nobody reads while polling could fill and stall it.
+    The status is None when the child was still running ``timeout`` seconds after the signal; it is
+    then aborted, and its output ends with faulthandler's dump of every thread's stack. The child
+    writes to files, not pipes: a pipe nobody reads while polling could fill and stall it.
     """
     out, err = cwd / "child.out", cwd / "child.err"
     with out.open("w") as fo, err.open("w") as fe:
         proc = subprocess.Popen([sys.executable, "-m", "reciperl", *argv], cwd=cwd, env=_env(), stdout=fo, stderr=fe,
                                 start_new_session=True)  # a Ctrl-C on pytest is not also the child's
+        status: int | None = None
         try:
             deadline = time.monotonic() + timeout
             while not ready():
@@ -71,12 +79,16 @@ def _interrupt(argv: list[str], cwd: Path, ready: Callable[[], bool], sig: int, 
                     pytest.fail("the run wrote no metrics in time")
                 time.sleep(0.005)
             proc.send_signal(sig)
-            proc.wait(timeout=timeout)
+            try:
+                status = proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGABRT)  # faulthandler: where every thread is stuck
+                proc.wait(timeout=10)
         finally:
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    return proc.returncode, out.read_text() + err.read_text()
+    return status, out.read_text() + err.read_text()
 
 
 def _tensors(obj: Any, prefix: str = "") -> dict[str, torch.Tensor]:
@@ -125,10 +137,13 @@ def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_p
         seen = len(_rows(run / "metrics.csv"))
         return seen >= 2 and (sig != signal.SIGKILL or checkpoint_path(run).exists())
 
-    rc, output = _interrupt(["selfplay", *ARGS, *extra, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig)
+    rc, output = _interrupt(["selfplay", *ARGS, *extra, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig,
+                            timeout=20)
+    if rc is None and "event_file_writer.py" in output and " in stop" in output:
+        pytest.xfail(STALL)  # the known stall (the signal landed in a TensorBoard write): see the test below
     assert rc == status, f"exit status {rc}, not {status}:\n{output}"
     if sig != signal.SIGKILL:
-        assert f"reciperl selfplay --resume {run}" in output and "Traceback" not in output
+        assert f"reciperl selfplay --resume {run}" in output and "Traceback" not in output, output
     sd = load_checkpoint(checkpoint_path(run))  # whole, with its checksum: resumable
     done = sd["runner"]["counters"]["iteration"]
     assert done < ITERS and sd["runner"]["counters"]["global_step"] == done * BATCH
@@ -155,3 +170,51 @@ def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_p
         assert [int(r["global_step"]) for r in rows] == steps, f"{d or 'run'} metrics.csv"
         losses = [k for k in ref[0] if "losses/" in k]
         assert losses and [[r[k] for k in losses] for r in rows] == [[r[k] for k in losses] for r in ref]
+
+
+STALL_SCRIPT = r'''
+import os, signal, sys, time
+from reciperl.learn.callbacks import Callback
+from reciperl.recipe.registry import load_recipe
+from reciperl.selfplay.runner import SelfPlayRunner
+
+TINY = ["rollout.num_envs=4", "rollout.steps_per_env=8", "multiagent.chunk_steps=64", "network.hidden=16,16",
+        "update.epochs=2", "multiagent.eval_episodes=0", "train.total_steps=256"]
+armed = []
+
+def hook(frame, event, arg):
+    # the moment: Condition.notify (called by Queue.put, the TensorBoard writer's queue) has just released the
+    # sleeping writer thread's waiter and not yet removed it from its list
+    if armed and event == "c_return" and getattr(arg, "__name__", "") == "release" and frame.f_code.co_name == "notify" \
+            and frame.f_back is not None and frame.f_back.f_code.co_name == "put" \
+            and frame.f_back.f_code.co_filename.endswith("queue.py"):
+        armed.clear()
+        os.kill(os.getpid(), signal.SIGTERM)  # raised by the runner's handler right after release() returns
+
+class Arm(Callback):
+    def on_iteration_end(self, runner, stats):
+        if runner.iteration == 3:
+            armed.append(True)
+
+run = SelfPlayRunner(load_recipe("ippo", TINY), seed=0, run_dir=sys.argv[1], callbacks=[Arm()])
+sys.setprofile(hook)
+try:
+    run.learn()
+except KeyboardInterrupt:
+    print("interrupted")
+'''
+
+
+@pytest.mark.slow  # the stall makes it run into its 30 s limit
+@pytest.mark.xfail(strict=True, reason=STALL)
+def test_a_signal_inside_a_tensorboard_write_does_not_delay_the_exit(tmp_path):
+    """Deterministically, the moment the randomised SIGINT/SIGTERM cases above hit now and then: the run must stop
+    within seconds, as it does when the signal lands anywhere else."""
+    script = tmp_path / "stall.py"
+    script.write_text(STALL_SCRIPT)
+    try:
+        res = subprocess.run([sys.executable, str(script), str(tmp_path / "run")], env=_env(), capture_output=True,
+                             text=True, timeout=30, check=False)
+    except subprocess.TimeoutExpired:
+        pytest.fail("the run did not stop within 30 s of the SIGTERM")
+    assert res.returncode == 0 and "interrupted" in res.stdout, res.stderr
