@@ -91,7 +91,9 @@ class MetricLogging(Callback):
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
         if self.logger is not None:
-            self.logger.log(runner.global_step, stats)
+            # signals held while the row and its TensorBoard events are written: a signal raised inside the
+            # event writer's queue can leave its thread asleep for a whole flush interval at close
+            runner.guarded(lambda: self.logger.log(runner.global_step, stats))
 
     def log(self, step: int, stats: dict[str, float]) -> None:
         if self.logger is not None:
@@ -136,7 +138,7 @@ class AgentMetricLogging(MetricLogging):
             self.loggers[a].log(step, {**{k[len(p):]: v for k, v in stats.items() if k.startswith(p)}, **shared})
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
-        self.log(runner.global_step, stats)
+        runner.guarded(lambda: self.log(runner.global_step, stats))  # signals held, as in MetricLogging
 
     def close(self) -> None:
         for lg in self.loggers.values():

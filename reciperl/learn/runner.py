@@ -237,6 +237,7 @@ class Runner(SignalGuard):
         self._outcomes: dict[str, Tensor] = {}
         self._outcome_n = 0
         self.stop_requested = False  # a callback returned False: stop after the current iteration
+        self._in_iteration_end = False  # the runner's own on_iteration_end callbacks are running
         SignalGuard.__init__(self)
 
     # ------------------------------------------------------------------ shortcuts to the learner(s)
@@ -469,7 +470,11 @@ class Runner(SignalGuard):
                     break
                 stats = self.iterate()
                 done_here += 1
-                go = self._own_list.on_iteration_end(self, stats)
+                self._in_iteration_end = True
+                try:
+                    go = self._own_list.on_iteration_end(self, stats)
+                finally:
+                    self._in_iteration_end = False
                 if keep:
                     self._take_snapshot()  # the iteration is complete, its own callbacks included: what an interruption keeps
                 go = self._user_list.on_iteration_end(self, stats) and go
@@ -571,7 +576,10 @@ class Runner(SignalGuard):
             path = checkpoint_path(self.run_dir)
         out = self.guarded(lambda: save_checkpoint(self.state_dict(), path))
         self.callbacks.on_checkpoint(self, out)
-        self._raise_pending()
+        if not self._in_iteration_end:
+            # inside an iteration's own callbacks a held signal waits for the snapshot that follows them:
+            # raised here, the interruption would write the previous iteration's snapshot over this checkpoint
+            self._raise_pending()
         return out
 
 

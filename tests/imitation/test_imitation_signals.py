@@ -148,10 +148,6 @@ def test_a_signalled_imitation_process_resumes_to_the_uninterrupted_run(tmp_path
     assert [[r[k] for k in same] for r in rows] == [[r[k] for k in same] for r in ref_rows]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a signal held during a round's periodic checkpoint write is raised by Runner.save()'s _raise_pending() "
-    "before Runner.learn() takes that round's snapshot, so the interruption writes the previous round's snapshot "
-    "over the checkpoint of the round just completed (one round lost; the resume is still exact)"))
 def test_a_signal_during_a_rounds_checkpoint_write_keeps_that_round(tmp_path, monkeypatch):
     """The checkpoint after round 1 is being written when SIGTERM arrives: the signal waits for the write, and
     the run must stop with that checkpoint (rounds 0 and 1) on disk, not an older one."""

@@ -36,10 +36,6 @@ ARGS = ["s-ippo", "--env", "reciperl/Combat-v0", "--steps", str(ITERS * BATCH), 
         "--set", "multiagent.chunk_steps=64", "--set", "network.hidden=16,16", "--set", "update.epochs=2",
         "--set", "multiagent.eval_episodes=0", "--set", "multiagent.pool_prob=0.5", "--set", "multiagent.pool_sides=both"]
 REPO = Path(reciperl.__file__).resolve().parents[1]
-STALL = ("a SIGINT/SIGTERM raised inside TensorBoard's queue (threading.Condition.notify, between releasing the "
-         "writer thread's waiter and removing it) leaves a stale waiter; SelfPlayRunner.learn's finally then closes "
-         "the TensorBoard writers (AgentMetricLogging.close -> SummaryWriter.close -> writer thread join), and the "
-         "writer thread sleeps out the rest of its flush_secs (up to 120 s) before it sees the shutdown: the process exits that much later")
 
 
 def _env() -> dict[str, str]:
@@ -139,8 +135,6 @@ def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_p
 
     rc, output = _interrupt(["selfplay", *ARGS, *extra, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig,
                             timeout=20)
-    if rc is None and "event_file_writer.py" in output and " in stop" in output:
-        pytest.xfail(STALL)  # the known stall (the signal landed in a TensorBoard write): see the test below
     assert rc == status, f"exit status {rc}, not {status}:\n{output}"
     if sig != signal.SIGKILL:
         assert f"reciperl selfplay --resume {run}" in output and "Traceback" not in output, output
@@ -206,10 +200,10 @@ except KeyboardInterrupt:
 
 
 @pytest.mark.slow  # the stall makes it run into its 30 s limit
-@pytest.mark.xfail(strict=True, reason=STALL)
 def test_a_signal_inside_a_tensorboard_write_does_not_delay_the_exit(tmp_path):
-    """Deterministically, the moment the randomised SIGINT/SIGTERM cases above hit now and then: the run must stop
-    within seconds, as it does when the signal lands anywhere else."""
+    """Deterministically, the moment the randomised SIGINT/SIGTERM cases above used to hit now and then: the run must
+    stop within seconds, as it does when the signal lands anywhere else. Without signals held while metrics are
+    written, a SIGINT/SIGTERM raised inside TensorBoard's queue (threading.Condition.notify, between releasing the  writer thread's waiter and removing it) leaves a stale waiter; SelfPlayRunner.learn's finally then closes  the TensorBoard writers (AgentMetricLogging.close -> SummaryWriter.close -> writer thread join), and the  writer thread sleeps out the rest of its flush_secs (up to 120 s) before it sees the shutdown: the process exits that much later."""
     script = tmp_path / "stall.py"
     script.write_text(STALL_SCRIPT)
     try:
