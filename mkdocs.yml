@@ -87,6 +87,7 @@ nav:
       - Experiments: experiments.md
       - Speed: speed.md
       - Development: development.md
+      - Changelog: changelog.md
   - API reference:
       - Overview: api/index.md
       - reciperl.api: api/api.md

@@ -29,11 +29,19 @@ from reciperl.nn.encoders import ImageBlock
 
 @runtime_checkable
 class Policy(Protocol):
-    """Observations ``[B, D]`` (tensor) -> actions ``[B, ...]``; ``predict`` for numpy / single observations."""
+    """Observations ``[B, D]`` (tensor) -> actions ``[B, ...]``; ``predict`` for numpy / single observations.
+
+    ``predict`` follows Stable-Baselines3's protocol exactly:
+    ``predict(observation, state=None, episode_start=None, deterministic=False) -> (actions, state)``
+    (numpy or torch in, the same kind out; one observation gives one action, a batch a batch;
+    ``state`` is returned as given: reciperl's policies are not recurrent), so SB3's
+    ``evaluate_policy`` and other SB3 tools run on them.
+    """
 
     def __call__(self, obs: Tensor) -> Tensor: ...
 
-    def predict(self, obs: Any, deterministic: bool = True) -> Any: ...
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = False) -> tuple[Any, Any]: ...
 
 
 def predict_with(fn: Callable[[Tensor], Tensor], obs: Any, obs_dim: int | tuple[int, ...] | None = None,
@@ -66,8 +74,10 @@ class FunctionPolicy:
     def __call__(self, obs: Tensor) -> Tensor:
         return self.fn(obs)
 
-    def predict(self, obs: Any, deterministic: bool = True) -> Any:
-        return predict_with(self.fn, obs, self.obs_dim)
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = False) -> tuple[Any, Any]:
+        """SB3's protocol (see :class:`Policy`); a scripted controller is deterministic either way."""
+        return predict_with(self.fn, observation, self.obs_dim), state
 
     def __repr__(self) -> str:
         return f"FunctionPolicy({self.name})"
@@ -108,8 +118,8 @@ class TrainedPolicy:
     """A trained actor-critic's policy: deterministic (Gaussian mean / argmax) or sampled actions.
 
     ``policy(obs)`` is the deterministic action on a tensor batch (the fast path evaluation and
-    opponents use); ``policy.predict(obs, deterministic=True)`` accepts numpy or torch, one
-    observation or a batch, and returns the same kind. Box actions are returned unclipped (the env
+    opponents use); ``policy.predict(obs, deterministic=True)`` follows Stable-Baselines3's protocol:
+    numpy or torch, one observation or a batch in, ``(actions, state)`` of the same kind out. Box actions are returned unclipped (the env
     boundary clips, as in training); ``action_space`` says the bounds. ``model`` is the
     :class:`~reciperl.nn.actor_critic.ActorCritic` (normaliser inside), frozen in eval mode.
     """
@@ -144,8 +154,11 @@ class TrainedPolicy:
             return self.model.act_deterministic(obs)
         return self.model.dist.sample(self.model.dist_params(obs), self.generator)
 
-    def predict(self, obs: Any, deterministic: bool = True) -> Any:
-        return predict_with(lambda x: self._act(x, deterministic), obs, self.accepted_dims, self.device)
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = False) -> tuple[Any, Any]:
+        """SB3's protocol (see :class:`Policy`): sampled actions by default (the policy's own generator),
+        the mode with ``deterministic=True``; returns ``(actions, state)``."""
+        return predict_with(lambda x: self._act(x, deterministic), observation, self.accepted_dims, self.device), state
 
     def __repr__(self) -> str:
         name = self.recipe.name if self.recipe is not None else "?"
@@ -228,7 +241,8 @@ class AgentPolicies(dict):  # dict[str, TrainedPolicy]
     def __call__(self, obs: Tensor) -> Tensor:
         raise self._not_one()
 
-    def predict(self, obs: Any, deterministic: bool = True) -> Any:
+    def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
+                deterministic: bool = False) -> tuple[Any, Any]:
         raise self._not_one()
 
     def __getattr__(self, name: str) -> Any:
@@ -276,10 +290,10 @@ def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Pa
     Example::
 
         policy = reciperl.load("trpo-cp")
-        action = policy.predict(obs, deterministic=True)       # numpy in, numpy out
+        action, _ = policy.predict(obs, deterministic=True)    # numpy in, numpy out (SB3's protocol)
 
         sides = reciperl.load("combat-sp")                      # a self-play run
-        sides["attacker"].predict(attacker_obs)                 # {"attacker": policy, "defender": policy}
+        sides["attacker"].predict(attacker_obs)[0]              # {"attacker": policy, "defender": policy}
         defender = reciperl.load("combat-sp", agent="defender") # one side
 
     Raises:

@@ -31,15 +31,19 @@ def test_load_by_name_or_path_and_predict_every_kind(runs, monkeypatch):
         assert isinstance(pol, TrainedPolicy) and isinstance(pol, Policy)
     pol = reciperl.load("cp", runs_dir=root)  # a run name, resolved as the CLI does
     obs = np.random.default_rng(0).normal(size=(5, 4)).astype(np.float32)
-    a = pol.predict(obs)
-    assert isinstance(a, np.ndarray) and a.shape == (5,)
-    one = pol.predict(obs[0])
-    assert isinstance(one, np.ndarray) and one.shape == () and one == a[0]
-    t = pol.predict(torch.as_tensor(obs))
+    a, state = pol.predict(obs, deterministic=True)  # Stable-Baselines3's protocol: (actions, state)
+    assert isinstance(a, np.ndarray) and a.shape == (5,) and state is None
+    one, _ = pol.predict(obs[0], deterministic=True)
+    assert isinstance(one, np.ndarray) and one.shape == () and one == a[0]  # one observation: one action
+    t, _ = pol.predict(torch.as_tensor(obs), deterministic=True)
     assert isinstance(t, torch.Tensor) and t.shape == (5,) and torch.equal(t, torch.as_tensor(a))
     assert torch.equal(pol(torch.as_tensor(obs)), cp.trainer.model.act_deterministic(torch.as_tensor(obs)))
-    s = pol.predict(obs, deterministic=False)
+    two, _ = pol.predict(obs[:2], deterministic=True)
+    assert two.shape == (2,)  # a batch of two stays a batch (the tuple is unpacked, not the actions)
+    s, _ = pol.predict(obs)  # SB3's default: sampled
     assert s.shape == (5,) and set(np.unique(s)) <= {0, 1}
+    marker = object()
+    assert pol.predict(obs, state=marker, episode_start=np.ones(5, bool))[1] is marker  # the state comes back as given
     with pytest.raises(ValueError, match="4 values"):
         pol.predict(np.zeros(3))
 
@@ -48,7 +52,7 @@ def test_the_spec_keeps_the_action_bounds(runs):
     _, _, pe = runs
     pol = reciperl.load(pe.run_dir)
     assert isinstance(pol.action_space, gym.spaces.Box) and float(pol.action_space.high[0]) == 2.0
-    assert pol.predict(np.zeros(3, np.float32)).shape == (1,)
+    assert pol.predict(np.zeros(3, np.float32))[0].shape == (1,)
 
 
 def test_checkpoint_policy_is_the_same_loader(runs):
@@ -74,7 +78,7 @@ def test_scripted_controllers_are_policies_and_evaluate():
     env = env_factory("reciperl/QuadcopterHover-v0")(2)
     ev = evaluate_policy(pol, env, episodes=2, seed=0)
     assert ev["episodes"] == 2 and ev["mean_return"] > 0
-    assert pol.predict(np.zeros(12, np.float32)).shape == (4,)
+    assert pol.predict(np.zeros(12, np.float32))[0].shape == (4,)
 
 
 class UnregisteredCartPole(gym.Env):
@@ -139,7 +143,7 @@ def test_a_selfplay_run_loads_as_each_sides_latest_policy(selfplay_run):
             assert torch.equal(pol(obs), runner.learners[side].model.act_deterministic(obs))  # the final policy
     defender = reciperl.load(run, agent="defender")
     assert isinstance(defender, TrainedPolicy) and _same_weights(defender, reciperl.load(run / "defender"))
-    assert defender.predict(np.zeros(35, np.float32)).shape == (4,)
+    assert defender.predict(np.zeros(35, np.float32))[0].shape == (4,)
     assert _same_weights(reciperl.load(run / "defender", agent="defender"), defender)  # the side's sub-run: that side only
 
 
@@ -173,3 +177,20 @@ def test_a_selfplay_runs_policies_used_as_one_policy_say_how_to_pick_one(selfpla
     assert cli.main(["export", str(run), "--torchscript"]) == 2
     err = capsys.readouterr().err
     assert err.startswith("error: ") and "agent='attacker'" in err and err.count("\n") == 1
+
+
+def test_stable_baselines3_evaluate_policy_runs_on_a_loaded_policy(runs):
+    """SB3's evaluate_policy calls predict(obs, state=..., episode_start=..., deterministic=...) on a VecEnv batch."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.evaluation import evaluate_policy as sb3_evaluate
+
+    _, cp, _ = runs
+    pol = reciperl.load(cp.run_dir)
+    mean1, std1 = sb3_evaluate(pol, gym.make("CartPole-v1"), n_eval_episodes=3, deterministic=True)
+    returns, lengths = sb3_evaluate(pol, make_vec_env("CartPole-v1", n_envs=4, seed=0), n_eval_episodes=8,
+                                    deterministic=True, return_episode_rewards=True)
+    assert len(returns) == len(lengths) == 8 and all(r == n for r, n in zip(returns, lengths))  # +1 per step
+    assert mean1 > 0 and std1 >= 0
+    # reciperl's own evaluation of the same policy plays the same kind of episodes (its deterministic mode)
+    ours = reciperl.evaluate(cp.run_dir, episodes=8)
+    assert abs(ours["mean_return"] - np.mean(returns)) <= max(50.0, 0.5 * ours["mean_return"])

@@ -30,7 +30,7 @@ def test_actor_on_its_observation_critic_on_the_global_state(tmp_path):
     t.learn()
     pol = reciperl.load(tmp_path / "run")
     plain = np.zeros(21, np.float32)  # the actor reads no state: the plain observation is enough to act
-    assert pol.predict(plain).shape == (4,)
+    assert pol.predict(plain)[0].shape == (4,)
     assert torch.equal(pol(torch.zeros(3, 56)), pol(torch.zeros(3, 21)))
     resumed = Trainer.from_checkpoint(checkpoint_path(tmp_path / "run"))
     assert resumed.model.critic_trunk[0].in_features == 35

@@ -60,7 +60,7 @@ def test_labels_a_whole_batch_in_one_call_and_refuses_unknown_variants():
     assert a.shape == (1000,) and a.dtype == torch.int64
     expect = (-(x.double() @ torch.as_tensor(cartpole_lqr_gain()))) > 0
     assert torch.equal(a.bool(), expect)
-    assert lqr.predict(x[0].numpy()) in (0, 1)
+    assert lqr.predict(x[0].numpy())[0] in (0, 1)
     with pytest.raises(ValueError, match="exact, paper"):
         cartpole_lqr_gain("nope")
 
