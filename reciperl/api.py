@@ -40,6 +40,27 @@ class RunResult:
         return self.runner.model
 
 
+def check_count(option: str, value: int | None, minimum: int, fix: str = "") -> None:
+    """Refuse an integer argument below ``minimum`` before any work starts, in one line naming the fix.
+
+    Counts and seeds reach deep code (env seeding, evaluation loops, thread pools) whose own errors
+    come late (``--eval-episodes -3`` used to fail after training had finished) or not at all
+    (a 0 silently became the default), so each entry point checks its arguments first.
+    ``value=None`` means "the default" and always passes.
+    """
+    if value is None:
+        return
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ValueError(f"{option} must be an integer, not {value!r}")
+    if value < minimum:
+        raise ValueError(f"{option} must be >= {minimum} (got {value}){'; ' + fix if fix else ''}")
+
+
+#: the one line an ``--eval-episodes`` below 1 gets: 0 is refused rather than meaning "no evaluation"
+#: (train.eval_episodes is >= 1 too), so every run directory ends with an eval.json
+EVAL_EPISODES_FIX = "leave the option out to use the recipe's train.eval_episodes (every run ends with an evaluation)"
+
+
 def train(
     recipe: str | Recipe = "ppo",
     env: str | Callable[..., Any] = "CartPole-v1",
@@ -67,6 +88,10 @@ def train(
       then policy gradient from the imitated actor (:mod:`reciperl.imitation.warm_start`);
     - otherwise policy gradient from rewards.
 
+    ``seed`` must be >= 0 (Gymnasium seeds are) and ``eval_episodes`` >= 1 or ``None`` (the recipe's
+    ``train.eval_episodes``): both are checked before the run directory is created, so a refused call
+    leaves nothing behind. ``eval_episodes=0`` is refused, not read as "no final evaluation".
+
     ``env``: a Gymnasium id, a ``gym.Env`` instance (no registration needed), a ``gym.Env`` factory,
     or a batched torch env factory (the :class:`~reciperl.envs.vector.VecEnv` protocol).
     ``callbacks``: :class:`~reciperl.learn.callbacks.Callback` objects called at every moment of
@@ -76,6 +101,8 @@ def train(
     from reciperl.envs.multiagent import MULTIAGENT_ENVS
     from reciperl.learn.runner import env_name
 
+    check_count("seed", seed, 0, "Gymnasium seeds are non-negative")
+    check_count("eval_episodes", eval_episodes, 1, EVAL_EPISODES_FIX)
     r = load_recipe(recipe, overrides)
     if steps is not None:
         r = apply_overrides(r, {"train.total_steps": steps})
@@ -131,7 +158,12 @@ def train(
 
 
 def finish(trainer: Trainer, eval_episodes: int | None = None, steps: int | None = None) -> RunResult:
-    """Run (or continue) training to its budget, evaluate, write eval.json and curve.png."""
+    """Run (or continue) training to its budget, evaluate, write eval.json and curve.png.
+
+    ``eval_episodes`` is checked before training (``reciperl resume --eval-episodes 0`` would otherwise
+    fail, or fall back to the default, only after the whole budget was trained).
+    """
+    check_count("eval_episodes", eval_episodes, 1, EVAL_EPISODES_FIX)
     out = trainer.learn(steps)
     ev = trainer.evaluate(eval_episodes)
     if trainer.metric_logging is not None:
@@ -151,16 +183,24 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     """Deterministic evaluation of a run's last checkpoint; writes ``eval.json``.
 
     ``env`` overrides the checkpoint's env id (a custom env factory or instance, or a module-imported id).
+    The checkpoint's own id is never a ``module:Env`` import (that would run code found beside the run):
+    such a run is evaluated only with ``env=`` given by the caller. An env whose observation or action
+    space differs from the policy's is refused in one line naming both.
     """
+    from reciperl.envs.registry import check_env_id_from_checkpoint, check_spaces_match
     from reciperl.evaluate.evaluation import evaluate_policy
     from reciperl.io.checkpoint import load_checkpoint
     from reciperl.io.rundir import checkpoint_path, resolve_run
     from reciperl.learn.runner import env_factory, recipe_env_factory
     from reciperl.policies import policy_from_state
 
+    check_count("episodes", episodes, 1, "evaluate at least one episode")
+    check_count("seed", seed, 0, "Gymnasium seeds are non-negative")
     run_dir = resolve_run(run, runs_dir)
     path = checkpoint_path(run_dir)
     sd = load_checkpoint(path)
+    if env is None:
+        check_env_id_from_checkpoint(sd.get("env_id"), path)
     policy = policy_from_state(sd, path)
     seed = int(sd.get("seed", 0)) + 1_000_003 if seed is None else seed  # the seed training's evaluations used
     if env is None:
@@ -168,6 +208,7 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     else:
         vec = env_factory(env)(min(episodes, 8))
     try:
+        check_spaces_match(policy, vec, path, env if isinstance(env, str) else None)
         ev = evaluate_policy(policy.model, vec, episodes, seed)
     finally:
         vec.close()
@@ -175,4 +216,4 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     return ev
 
 
-__all__ = ["train", "evaluate", "load_recipe", "RunResult", "finish", "Callback"]
+__all__ = ["train", "evaluate", "load_recipe", "RunResult", "finish", "Callback", "check_count"]

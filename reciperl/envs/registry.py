@@ -43,3 +43,62 @@ def make_vec_env(env_id: str, num_envs: int, device: str | torch.device = "cpu",
     if env_id in NATIVE:
         return NATIVE[env_id](num_envs, torch.device(device), **kwargs)
     return GymVecEnv(env_id, num_envs, device=device, env_kwargs=kwargs)
+
+
+def is_module_env_id(env_id: Any) -> bool:
+    """Whether ``env_id`` is Gymnasium's ``module:EnvId`` form, which imports ``module`` when the env is made."""
+    return isinstance(env_id, str) and ":" in env_id
+
+
+def check_env_id_from_checkpoint(env_id: Any, path: Any) -> None:
+    """Refuse a ``module:Env`` id read from a checkpoint (or any run file) before anything imports it.
+
+    Gymnasium makes ``module:EnvId`` by importing ``module`` from ``sys.path``, whose first entry is the
+    working directory: a crafted run whose checkpoint names ``evil:Env`` would run a file lying beside
+    it as soon as it is evaluated, resumed or played. So loading a run never imports code its files
+    name; a user who trusts the module passes the id (``--env`` / ``env=``) themselves.
+    """
+    if is_module_env_id(env_id):
+        from reciperl.envs.gym_adapter import EnvError
+
+        module = env_id.split(":", 1)[0]
+        raise EnvError(f"checkpoint {path} names the env {env_id!r}, which would import the module {module!r}; "
+                       f"a run's files never choose code to import: if you trust it, pass --env {env_id} (env=) yourself")
+
+
+def _space_text(space: Any) -> str:
+    """A space in a few words (``Box(3,)``, ``Discrete(2)``): the bounds would make the line unreadable."""
+    import gymnasium as gym
+
+    if isinstance(space, gym.spaces.Box):
+        return f"Box{tuple(space.shape)}"
+    return str(space)
+
+
+def _space_key(space: Any) -> tuple[Any, ...] | None:
+    """What a policy's network depends on in a space: Box shape, Discrete n (None: not comparable here)."""
+    import gymnasium as gym
+
+    if isinstance(space, gym.spaces.Discrete):
+        return ("discrete", int(space.n))
+    if isinstance(space, gym.spaces.Box):
+        return ("box", tuple(space.shape))
+    return None
+
+
+def check_spaces_match(policy: Any, vec: VecEnv, path: Any, env_id: str | None = None) -> None:
+    """Refuse an env whose observation or action space differs from the policy's, naming both spaces.
+
+    Without it ``reciperl eval RUN --env Pendulum-v1`` on a CartPole run ends in a matrix-shape
+    traceback from inside the network.
+    """
+    from reciperl.envs.gym_adapter import EnvError
+
+    where = f"env {env_id}" if env_id else "the env"
+    for what, mine, theirs in (("observation", policy.observation_space, vec.single_observation_space),
+                               ("action", policy.action_space, vec.single_action_space)):
+        a, b = _space_key(mine), _space_key(theirs)
+        if a is not None and b is not None and a != b:
+            raise EnvError(f"{where} does not fit the policy of {path}: its {what} space is {_space_text(theirs)}, "
+                           f"the policy's is {_space_text(mine)}; evaluate on the env the run was trained on"
+                           f"{' (' + str(policy.env_id) + ')' if getattr(policy, 'env_id', '') else ''}")
