@@ -101,8 +101,11 @@ def train(
     from reciperl.envs.multiagent import MULTIAGENT_ENVS
     from reciperl.learn.runner import env_name
 
-    check_count("seed", seed, 0, "Gymnasium seeds are non-negative")
-    check_count("eval_episodes", eval_episodes, 1, EVAL_EPISODES_FIX)
+    check_count("--seed (seed=)", seed, 0, "Gymnasium seeds are non-negative")
+    if isinstance(env, str) and env in MULTIAGENT_ENVS:  # self-play: 0 = no scripted-opponent yardstick (multiagent.eval_episodes)
+        check_count("--eval-episodes (eval_episodes=)", eval_episodes, 0, "0 skips the scripted-opponent yardstick")
+    else:
+        check_count("--eval-episodes (eval_episodes=)", eval_episodes, 1, EVAL_EPISODES_FIX)
     r = load_recipe(recipe, overrides)
     if steps is not None:
         r = apply_overrides(r, {"train.total_steps": steps})
@@ -163,7 +166,7 @@ def finish(trainer: Trainer, eval_episodes: int | None = None, steps: int | None
     ``eval_episodes`` is checked before training (``reciperl resume --eval-episodes 0`` would otherwise
     fail, or fall back to the default, only after the whole budget was trained).
     """
-    check_count("eval_episodes", eval_episodes, 1, EVAL_EPISODES_FIX)
+    check_count("--eval-episodes (eval_episodes=)", eval_episodes, 1, EVAL_EPISODES_FIX)
     out = trainer.learn(steps)
     ev = trainer.evaluate(eval_episodes)
     if trainer.metric_logging is not None:
@@ -194,8 +197,8 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     from reciperl.learn.runner import env_factory, recipe_env_factory
     from reciperl.policies import policy_from_state
 
-    check_count("episodes", episodes, 1, "evaluate at least one episode")
-    check_count("seed", seed, 0, "Gymnasium seeds are non-negative")
+    check_count("--episodes (episodes=)", episodes, 1, "evaluate at least one episode")
+    check_count("--seed (seed=)", seed, 0, "Gymnasium seeds are non-negative")
     run_dir = resolve_run(run, runs_dir)
     path = checkpoint_path(run_dir)
     sd = load_checkpoint(path)
