@@ -41,3 +41,13 @@ def print_result(res: Any, what: str) -> None:
 def progress(a: argparse.Namespace) -> bool:
     """Progress: a live bar on a terminal, one line every few seconds in logs and CI (``--no-progress``: none)."""
     return not a.no_progress
+
+
+def require_at_least(option: str, value: int | float | None, minimum: int | float, fix: str = "") -> None:
+    """Refuse ``--option`` below ``minimum`` before the command does any work (``None``: the default, passes).
+
+    argparse checks types, not ranges; a ``--threads 0`` or ``--episodes 0`` reaching torch or an
+    evaluation loop ends in a traceback or a NaN that gets cached, so the commands check first.
+    """
+    if value is not None and value < minimum:
+        raise ValueError(f"{option} must be >= {minimum} (got {value}){'; ' + fix if fix else ''}")

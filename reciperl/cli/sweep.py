@@ -34,8 +34,10 @@ def cmd_sweep(a: argparse.Namespace) -> int:
 
 
 def cmd_analyze(a: argparse.Namespace) -> int:
+    from reciperl.cli.common import require_at_least
     from reciperl.experiments.report import analyze
 
+    require_at_least("--random-episodes", a.random_episodes, 1, "J_random is a mean over at least one episode (default 100)")
     res = analyze(a.file, a.exp, out=a.out, root=a.sweeps_dir, row=a.row, col=a.col, cell=a.cell, group=a.group,
                   match=a.match, random_episodes=a.random_episodes)
     if "table" in res:
@@ -46,8 +48,11 @@ def cmd_analyze(a: argparse.Namespace) -> int:
 
 
 def cmd_random_score(a: argparse.Namespace) -> int:
+    from reciperl.cli.common import require_at_least
     from reciperl.experiments.analysis import cached_random_score
 
+    # before the cache is read: a score of no episodes is NaN, and it would be cached under its key
+    require_at_least("--episodes", a.episodes, 1, "J_random is a mean over at least one episode (default 100)")
     print(json.dumps(cached_random_score(a.env, Path(a.cache), a.episodes, a.seed)))
     return 0
 

@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from reciperl.cli.common import summary
+from reciperl.cli.common import require_at_least, summary
 
 DEFAULT_OUT = "tournament.json"
 
@@ -46,6 +46,10 @@ def cmd_tournament(a: argparse.Namespace) -> int:
 
     from reciperl.selfplay.tournament import SCRIPTED, play_tournament, save_results, summary_rows
 
+    require_at_least("--threads", a.threads, 1, "torch needs at least one intra-op thread (1 is the default)")
+    require_at_least("--matches", a.matches, 1)
+    require_at_least("--envs", a.envs, 1, "leave it out for min(games, 4096)")
+    require_at_least("--every", a.every, 1, "1 keeps every checkpoint")
     if a.threads is not None:
         torch.set_num_threads(a.threads)
     options = dict(_parse_option(kv) for kv in a.option)
@@ -74,6 +78,8 @@ def cmd_ratings(a: argparse.Namespace) -> int:
     from reciperl.selfplay.ratings import bradley_terry, elo
     from reciperl.selfplay.tournament import check_players, combine_results, load_results
 
+    require_at_least("--elo-permutations", a.elo_permutations, 1)
+    require_at_least("--bootstrap", a.bootstrap, 0, "0 means no bootstrap")
     results = [load_results(p) for p in a.results]
     res = combine_results(results, names=a.results)
     if a.attackers is not None or a.defenders is not None:

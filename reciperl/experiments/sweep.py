@@ -174,6 +174,8 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
         raise SweepError(f"unknown backend '{backend}'; choose one of {', '.join(BACKENDS)}")
     if workers is not None and workers < 1:
         raise SweepError(f"--workers must be >= 1, got {workers}")
+    if isinstance(max_retries, bool) or not isinstance(max_retries, int) or max_retries < 0:
+        raise SweepError(f"--max-retries must be a whole number >= 0, got {max_retries!r} (0: a run whose worker died is not retried)")
     if backend == "ray":
         import_ray()  # fail before anything is written
     log = log or (lambda s: print(s, flush=True))
