@@ -66,6 +66,52 @@ def resolve_option_value(option: str, value: str, **context: Any) -> Any:
     return resolver(value, **context)
 
 
+#: a range rule of :func:`check_ranges`: its text (as the error shows it) and the test a value must pass
+_RULES: dict[str, Callable[[Any], bool]] = {
+    "> 0": lambda v: v > 0,
+    ">= 0": lambda v: v >= 0,
+    ">= 1": lambda v: v >= 1,
+    "in [0, 1]": lambda v: 0 <= v <= 1,
+    "in (0, 180)": lambda v: 0 < v < 180,
+}
+
+
+def check_ranges(config: Any, rules: dict[str, str], intervals: tuple[str, ...] = (),
+                 nonneg_intervals: tuple[str, ...] = ()) -> None:
+    """Refuse an env config field outside its obvious range, in one line naming the ``env.*`` key and its default.
+
+    Called by the configs' ``__post_init__``: a value such as ``env.num_spikes=-5`` otherwise reaches
+    ``torch.zeros`` (a traceback deep inside the env) or, worse, runs (a negative radius, a zero
+    length scale dividing a reward). ``rules`` maps a field to a rule of ``_RULES`` (``None`` values
+    pass: they mean "off"); ``intervals`` are ``(lo, hi)`` fields that need ``lo <= hi``
+    (``nonneg_intervals`` also ``lo >= 0``). Nothing is changed: a valid config is used as given.
+    """
+    cls = type(config).__name__
+    defaults = {f.name: f.default for f in dataclasses.fields(config)}
+
+    def refuse(name: str, need: str) -> None:
+        what = need if need.startswith("a ") else f"a value {need}"
+        raise ValueError(f"{cls}.{name} must be {need}, not {getattr(config, name)!r}: give env.{name} {what} "
+                         f"(default {defaults.get(name)!r})")
+
+    for name, rule in rules.items():
+        v = getattr(config, name)
+        if v is None or isinstance(v, bool) or not isinstance(v, (int, float)):
+            continue  # types are checked where the options are coerced
+        if not _RULES[rule](v):
+            refuse(name, rule)
+    for name in intervals + nonneg_intervals:
+        v = getattr(config, name)
+        try:
+            lo, hi = v
+        except (TypeError, ValueError):
+            refuse(name, "a (low, high) pair")
+        if not lo <= hi:
+            refuse(name, "a (low, high) pair with low <= high")
+        if name in nonneg_intervals and lo < 0:
+            refuse(name, "a (low, high) pair with 0 <= low <= high")
+
+
 def _parameters(target: Callable[..., Any]) -> tuple[dict[str, inspect.Parameter], bool]:
     fn = target.__init__ if isinstance(target, type) else target
     try:
@@ -165,5 +211,5 @@ def gym_target(env_id: str) -> Callable[..., Any] | None:
         return None
 
 
-__all__ = ["EnvOptionError", "OptionResolver", "gym_target", "option_names", "register_option_resolver",
+__all__ = ["EnvOptionError", "OptionResolver", "check_ranges", "gym_target", "option_names", "register_option_resolver",
            "resolve_option_value", "resolve_options"]

@@ -211,6 +211,11 @@ class CombatConfig:
         if self.observation not in OBSERVATIONS:
             raise ValueError(f"CombatConfig.observation must be one of {', '.join(map(repr, OBSERVATIONS))}, "
                              f"not {self.observation!r}")
+        from reciperl.envs.options import check_ranges
+
+        check_ranges(self, {"episode_length_s": "> 0", "arena_xy": "> 0", "target_xy": ">= 0", "target_radius": "> 0",
+                            "intercept_radius": "> 0", "defender_distance_scale": "> 0", "attacker_distance_scale": "> 0"},
+                     nonneg_intervals=("attacker_distance", "defender_distance", "spawn_z"))
         if self.target_xy + self.attacker_distance[1] > self.arena_xy:
             raise ValueError("target_xy + attacker_distance[1] must be <= arena_xy, or spawns leave the arena")
         if not (self.z_min < self.spawn_z[0] <= self.spawn_z[1] < self.z_max):

@@ -52,6 +52,13 @@ class HoverConfig:
     randomize_episode_start: bool = True  # first reset: random step counters in [0, max length)
     compile: bool = False  # torch.compile the per-step computation (first step compiles, ~30-60 s)
 
+    def __post_init__(self) -> None:
+        from reciperl.envs.options import check_ranges
+
+        check_ranges(self, {"episode_length_s": "> 0", "distance_scale": "> 0", "goal_xy": ">= 0"}, intervals=("goal_z",))
+        if not self.z_min < self.z_max:
+            raise ValueError(f"HoverConfig.z_min ({self.z_min}) must be below z_max ({self.z_max}): set env.z_min / env.z_max accordingly")
+
 
 TERMS = ("lin_vel", "ang_vel", "distance_to_goal")
 

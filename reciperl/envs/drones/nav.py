@@ -248,6 +248,18 @@ class NavConfig:
                 raise ValueError(f"NavConfig.{name} must be one of {choices}, not {getattr(self, name)!r}")
         if self.terrain_seed < 0:
             raise ValueError(f"NavConfig.terrain_seed must be >= 0, not {self.terrain_seed}")
+        from reciperl.envs.options import check_ranges
+
+        check_ranges(self, {
+            "episode_length_s": "> 0", "num_spikes": ">= 0", "spike_clearance": ">= 0", "spike_tries": ">= 1",
+            "drone_radius": "> 0", "success_radius": ">= 0", "distance_scale": "> 0", "near_distance_scale": "> 0",
+            "obs_spikes": ">= 0", "lidar_azimuths": ">= 1", "lidar_range": "> 0", "lidar_cull_k": ">= 1",
+            "camera_width": ">= 1", "camera_height": ">= 1", "camera_hfov": "in (0, 180)", "camera_cull_k": ">= 1",
+            "camera_fog_distance": "> 0", "camera_ambient": "in [0, 1]", "camera_checker": "> 0",
+        }, intervals=("arena_x", "arena_y", "spike_x", "spike_y", "start_goal_y", "start_goal_z"),
+            nonneg_intervals=("spike_radius",))
+        if not self.z_min < self.z_max:
+            raise ValueError(f"NavConfig.z_min ({self.z_min}) must be below z_max ({self.z_max}): set env.z_min / env.z_max accordingly")
 
 
 OBS_IDS = {"privileged": "reciperl/NavSpikes-v0", "lidar": "reciperl/NavSpikesLidar-v0",

@@ -55,6 +55,14 @@ class CartPoleParams:
     reset_low: float = -0.05
     reset_high: float = 0.05
 
+    def __post_init__(self) -> None:
+        from reciperl.envs.options import check_ranges
+
+        check_ranges(self, {"masscart": "> 0", "masspole": "> 0", "length": "> 0", "force_mag": ">= 0", "tau": "> 0",
+                            "theta_threshold": "> 0", "x_threshold": "> 0", "max_episode_steps": ">= 1"})
+        if not self.reset_low <= self.reset_high:
+            raise ValueError(f"CartPoleParams.reset_low ({self.reset_low}) must be <= reset_high ({self.reset_high})")
+
     @property
     def total_mass(self) -> float:
         return self.masspole + self.masscart
