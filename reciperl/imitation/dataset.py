@@ -139,7 +139,14 @@ def load_dataset(path: str | Path, env_id: str | None = None, observation_dim: i
             missing = [k for k in ARRAYS if k not in z.files]
             if missing:
                 raise DatasetError(f"dataset {path} lacks the arrays {', '.join(missing)}; it was not written by reciperl collect/imitate")
-            arrays = {k: torch.from_numpy(np.array(z[k])) for k in ARRAYS}
+            raw = {k: np.array(z[k]) for k in ARRAYS}
+        # real numbers only: strings have no tensor, and complex observations or labels would slip
+        # through as tensors no network or loss of reciperl can use
+        odd = [f"{k} ({v.dtype})" for k, v in raw.items() if v.dtype.kind not in "biuf"]
+        if odd:
+            raise DatasetError(f"dataset {path} holds non-numeric or complex arrays: {', '.join(odd)}; "
+                               "a reciperl dataset holds real numbers only: record it again with `reciperl collect`")
+        arrays = {k: torch.from_numpy(v) for k, v in raw.items()}
     except DatasetError:
         raise
     except (OSError, ValueError, zipfile.BadZipFile, EOFError) as e:

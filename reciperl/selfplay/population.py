@@ -110,14 +110,20 @@ class Population:
                                   "under <run>/<side>/population)")
         try:
             doc = json.loads(index.read_text())
+            if not isinstance(doc, dict):
+                raise PopulationError(f"{index} is not a population index: it holds a JSON {type(doc).__name__}, not an object; "
+                                      "restore it from the run (a self-play run writes one per side)")
             if doc.get("format") != POPULATION_FORMAT:
                 raise PopulationError(f"{index} has format {doc.get('format')}; this reciperl reads format {POPULATION_FORMAT}")
             members = [Member(str(m["name"]), int(m.get("step", 0)), m.get("path"), m.get("builtin")) for m in doc["members"]]
             pop = cls(index.parent, str(doc["side"]), str(doc["env_id"]), members)
         except PopulationError:
             raise
-        except (OSError, ValueError, KeyError, TypeError) as e:
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as e:
             raise PopulationError(f"{index} is damaged ({type(e).__name__}: {e}); restore it from the run's checkpoints") from None
+        except RecursionError:  # a crafted index nested thousands of levels deep
+            raise PopulationError(f"{index} is damaged: its JSON is nested too deeply to read; restore it from the run's "
+                                  "checkpoints") from None
         if not pop.members:
             raise PopulationError(f"population {pop.directory} has no members yet; train at least one chunk or add one")
         return pop

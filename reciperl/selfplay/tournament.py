@@ -466,7 +466,17 @@ def load_results(path: str | Path) -> TournamentResults:
         doc = json.loads(p.read_text())
     except (OSError, ValueError) as e:
         raise ValueError(_one_line(f"{p} is not a tournament results file: not JSON ({e})")) from None
-    return TournamentResults.from_json(doc, str(p))
+    except RecursionError:  # a crafted file nested thousands of levels deep
+        raise ValueError(f"{p} is not a tournament results file: its JSON is nested too deeply to read; "
+                         "write one with `reciperl tournament ... --out FILE`") from None
+    if not isinstance(doc, dict):
+        raise ValueError(f"{p} is not a tournament results file: it holds a JSON {type(doc).__name__}, not an object; "
+                         "write one with `reciperl tournament ... --out FILE`")
+    try:
+        return TournamentResults.from_json(doc, str(p))
+    except RecursionError:
+        raise ValueError(f"{p} is not a tournament results file: its entries are nested too deeply; "
+                         "write one with `reciperl tournament ... --out FILE`") from None
 
 
 def _describe_players(meta: dict[str, Any], key: str) -> str:
