@@ -255,6 +255,20 @@ def _slug(s: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", s).strip("_") or "study"
 
 
+def _check_direction(study: Any, direction: str, study_name: str, storage_path: Path, space_file: str | Path) -> None:
+    """Refuse resuming a study whose stored direction differs from the space file's.
+
+    Optuna keeps a loaded study's direction and silently ignores the one asked for, so a space file
+    switched to ``minimize`` would go on maximising and report the "best" trial of the old sense.
+    The fix is a new study (another ``--study`` name or storage) or the old direction back.
+    """
+    stored = [d.name.lower() for d in study.directions]
+    if stored != [direction]:
+        raise TuneError(f"{space_file}: direction {direction} but study {study_name!r} in {storage_path} was created to "
+                        f"{' and '.join(stored)}; a study keeps its direction: set direction: {' and '.join(stored)} back, "
+                        f"or start a new study with --study NAME (or another --storage)")
+
+
 def tune(
     recipe: str | Recipe,
     env: str | Callable[..., Any],
@@ -314,9 +328,12 @@ def tune(
     # offset the sampler seed by the trials already stored, so a resumed study does not replay its samples
     with _storage_errors(storage_path):
         try:
-            done_before = len(optuna.load_study(study_name=study_name, storage=storage).trials)
+            existing = optuna.load_study(study_name=study_name, storage=storage)
         except KeyError:
-            done_before = 0
+            existing = None
+        done_before = len(existing.trials) if existing is not None else 0
+        if existing is not None:
+            _check_direction(existing, space["direction"], study_name, storage_path, space_file)
         sampler = optuna.samplers.TPESampler(seed=space["sampler_seed"] + done_before)
         study = optuna.create_study(study_name=study_name, storage=storage, load_if_exists=True, sampler=sampler,
                                     pruner=pruner if pruner is not None else _make_pruner(optuna, space["pruner"]),
