@@ -160,6 +160,50 @@ def _spaces_from_weights(weights: dict[str, Tensor]) -> tuple[gym.Space, gym.Spa
     return obs, gym.spaces.Discrete(out)
 
 
+#: the environment variable that changes :data:`MAX_POLICY_PARAMETERS`
+MAX_POLICY_PARAMETERS_ENV = "RECIPERL_MAX_POLICY_PARAMETERS"
+#: the most parameters a policy loaded from a checkpoint may have: 100 million (400 MB of float32),
+#: thousands of times any reciperl recipe; a checkpoint asking for more is refused before allocation
+MAX_POLICY_PARAMETERS = 100_000_000
+
+
+def mlp_parameter_count(recipe: Any, observation_space: gym.Space, action_space: gym.Space) -> int:
+    """The parameters of the recipe's actor-critic MLPs for these spaces, counted without building them.
+
+    Each of the actor and the critic (one trunk when ``network.shared``) is ``obs -> hidden... ->
+    head``; the input is the whole observation (an upper bound when ``network.actor_obs`` picks groups
+    or a CNN encodes an image block first). Exact enough to tell a 64x64 policy from one of billions.
+    """
+    obs = int(np.prod(observation_space.shape)) if observation_space.shape else 1
+    if isinstance(action_space, gym.spaces.Discrete):
+        out = int(action_space.n)
+    else:
+        out = 2 * int(np.prod(action_space.shape or (1,)))  # mean and log-std (an upper bound)
+    sizes = [obs] + [int(h) for h in recipe.network.hidden]
+    trunk = sum(a * b + b for a, b in zip(sizes[:-1], sizes[1:]))
+    last = sizes[-1]
+    heads = last * out + out + last + 1  # policy head, value head
+    return (trunk if recipe.network.shared else 2 * trunk) + heads
+
+
+def max_policy_parameters() -> int:
+    """The parameter limit of :func:`policy_from_state`: ``$RECIPERL_MAX_POLICY_PARAMETERS`` or 100 million."""
+    import os
+
+    raw = os.environ.get(MAX_POLICY_PARAMETERS_ENV, "").strip()
+    if not raw:
+        return MAX_POLICY_PARAMETERS
+    try:
+        value = int(raw)
+    except ValueError:
+        value = 0
+    if value < 1:
+        from reciperl.io.checkpoint import CheckpointError
+
+        raise CheckpointError(f"{MAX_POLICY_PARAMETERS_ENV}={raw!r} must be a whole number >= 1 (unset it for {MAX_POLICY_PARAMETERS:,})")
+    return value
+
+
 def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str | torch.device = "cpu") -> TrainedPolicy:
     """Rebuild the policy of a loaded checkpoint dict (format 2, see :mod:`reciperl.io.checkpoint`)."""
     from reciperl.io.checkpoint import CheckpointError
@@ -183,6 +227,12 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
                 im = spec["image"]
                 image = ImageBlock(im["name"], int(im["start"]), int(im["stop"]), tuple(im["shape"]))
         layout = {k: slice(int(a), int(b)) for k, (a, b) in ((spec or {}).get("layout") or {}).items()}
+        # the recipe and spaces come from the file: count before allocating (a crafted network.hidden
+        # of (10**6, 10**6) would take terabytes before load_state_dict could notice the mismatch)
+        count, limit = mlp_parameter_count(recipe, obs_space, act_space), max_policy_parameters()
+        if count > limit:
+            raise CheckpointError(f"{where} asks for a policy of {count:,} parameters (network.hidden={list(recipe.network.hidden)}), "
+                                  f"over the {limit:,}-parameter limit; if you trust it, raise {MAX_POLICY_PARAMETERS_ENV}")
         model = build_model(recipe, obs_space, act_space, image, layout)
         model.load_state_dict(weights)
     except CheckpointError:

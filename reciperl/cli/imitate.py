@@ -38,6 +38,14 @@ def resume_imitation(run_dir: Path, a: argparse.Namespace) -> int:
 
     if getattr(a, "steps", None) is not None:
         raise ValueError(f"{run_dir} is an imitation run, counted in rounds, not steps: extend it with --rounds N")
+    from reciperl.envs.registry import check_env_id_from_checkpoint
+    from reciperl.io.checkpoint import load_checkpoint
+    from reciperl.io.rundir import checkpoint_path
+
+    # ImitationRun.from_checkpoint makes the checkpoint's env id, and a ``module:Env`` id would import
+    # code lying beside the run: refuse it before (resume has no --env to name a trusted one)
+    ck = checkpoint_path(run_dir)
+    check_env_id_from_checkpoint(load_checkpoint(ck).get("env_id"), ck)
     run = ImitationRun.from_checkpoint(run_dir, progress=progress(a), runs_dir=a.runs_dir)
     if getattr(a, "rounds", None) is not None:
         run.extend(a.rounds)

@@ -62,8 +62,9 @@ def check_env_id_from_checkpoint(env_id: Any, path: Any) -> None:
         from reciperl.envs.gym_adapter import EnvError
 
         module = env_id.split(":", 1)[0]
-        raise EnvError(f"checkpoint {path} names the env {env_id!r}, which would import the module {module!r}; "
-                       f"a run's files never choose code to import: if you trust it, pass --env {env_id} (env=) yourself")
+        raise EnvError(f"checkpoint {path} names the env {env_id!r}, which would import the module {module!r} from the "
+                       f"working directory; a run's files never choose code to import: if you trust that module, pass the "
+                       f"env yourself (--env {env_id} on eval/play, env= in Python)")
 
 
 def _space_text(space: Any) -> str:

@@ -213,13 +213,18 @@ def play_run(
     """Record ``run_dir/checkpoints/last.pt``'s deterministic policy to ``gif_path`` (default ``run_dir/play.gif``).
 
     ``env`` overrides the checkpoint's environment id (needed for runs on a custom env factory,
-    which must then make its env with ``render_mode="rgb_array"``).
+    which must then make its env with ``render_mode="rgb_array"``). A checkpoint id of the form
+    ``module:Env`` is refused unless ``env`` is given: making it would import a module found beside the run.
     """
     from reciperl.io.rundir import checkpoint_path
     from reciperl.policies import load
 
+    from reciperl.envs.registry import check_env_id_from_checkpoint
+
     run_dir = Path(run_dir)
     policy = load(checkpoint_path(run_dir))
+    if env is None:  # a run's files never choose a module to import (``module:Env``): the caller names it
+        check_env_id_from_checkpoint(policy.env_id, checkpoint_path(run_dir))
     gif_path = run_dir / "play.gif" if gif_path is None else gif_path
     return record_gif(policy.model, env or policy.env_id, gif_path, episodes=episodes, max_frames=max_frames,
                       fps=fps, seed=seed)

@@ -90,6 +90,50 @@ def os_error_hint(e: OSError) -> str:
             errno.EISDIR: "the target is a folder"}.get(e.errno or 0, "check the path and the disk")
 
 
+#: the environment variable that raises (or lowers) :data:`MAX_CHECKPOINT_BYTES`, in bytes
+MAX_CHECKPOINT_BYTES_ENV = "RECIPERL_MAX_CHECKPOINT_BYTES"
+#: the largest checkpoint read, on disk and unpacked: 2 GiB, far above any policy reciperl trains
+MAX_CHECKPOINT_BYTES = 2 * 1024**3
+
+
+def max_checkpoint_bytes() -> int:
+    """The size limit of :func:`load_checkpoint`: ``$RECIPERL_MAX_CHECKPOINT_BYTES`` or 2 GiB."""
+    raw = os.environ.get(MAX_CHECKPOINT_BYTES_ENV)
+    if raw is None or not raw.strip():
+        return MAX_CHECKPOINT_BYTES
+    try:
+        value = int(raw)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise CheckpointError(f"{MAX_CHECKPOINT_BYTES_ENV}={raw!r} must be a whole number of bytes >= 1 "
+                              f"(unset it for {MAX_CHECKPOINT_BYTES:,})")
+    return value
+
+
+def _check_size(src: Path | io.BytesIO, path: Path, limit: int) -> None:
+    """Refuse a checkpoint larger than ``limit`` on disk or once unpacked, before anything is unpickled.
+
+    A torch file is a zip archive whose central directory declares every member's unpacked size, and
+    the loader allocates what it declares: a few-kilobyte zip bomb or a many-gigabyte file would take
+    the machine's memory before any check on its contents could run.
+    """
+    size = path.stat().st_size if isinstance(src, Path) else len(src.getbuffer())
+    unpacked = size
+    try:
+        with zipfile.ZipFile(src) as z:
+            unpacked = sum(i.file_size for i in z.infolist())
+    except (zipfile.BadZipFile, OSError, ValueError, EOFError):
+        pass  # not a zip: _torch_load reports it as damaged
+    finally:
+        if not isinstance(src, Path):
+            src.seek(0)
+    if max(size, unpacked) > limit:
+        what = f"{size:,} bytes" if size >= unpacked else f"{size:,} bytes that unpack to {unpacked:,}"
+        raise CheckpointError(f"checkpoint {path} is {what}, over the {limit:,}-byte limit; it is not a reciperl "
+                              f"policy (or was tampered with): if you trust it, raise {MAX_CHECKPOINT_BYTES_ENV}")
+
+
 def load_checkpoint(path: str | Path, check_finite: bool = True) -> dict[str, Any]:
     """Read, verify and migrate a checkpoint; returns the format-2 state dict (plus ``format`` keys)."""
     path = Path(path)
@@ -99,6 +143,8 @@ def load_checkpoint(path: str | Path, check_finite: bool = True) -> dict[str, An
         raise CheckpointError(f"{path} is a directory; pass a checkpoint file (or a run directory to `reciperl resume`)")
     if path.stat().st_size == 0:
         raise CheckpointError(f"checkpoint {path} is empty (the write was interrupted?); use an earlier checkpoint")
+    limit = max_checkpoint_bytes()
+    _check_size(path, path, limit)
     outer = _torch_load(path, path)
     if not isinstance(outer, dict) or outer.get("format") != FORMAT:
         raise CheckpointError(f"{path} is a readable torch file but not a reciperl checkpoint (no '{FORMAT}' marker)")
@@ -113,7 +159,9 @@ def load_checkpoint(path: str | Path, check_finite: bool = True) -> dict[str, An
         data = payload.numpy().tobytes()
         if hashlib.sha256(data).hexdigest() != outer["sha256"]:
             raise CheckpointError(f"checkpoint {path} fails its checksum: its bytes were altered or damaged; use an earlier checkpoint")
-        state = _torch_load(io.BytesIO(data), path)
+        inner = io.BytesIO(data)
+        _check_size(inner, path, limit)  # the payload is itself a zip archive (a crafted one can be a bomb too)
+        state = _torch_load(inner, path)
         if not isinstance(state, dict):
             raise CheckpointError(f"checkpoint {path} holds no training state")
     else:

@@ -650,6 +650,10 @@ class Trainer(Runner):
             recipe = from_dict(sd["recipe"])
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} holds a recipe this reciperl cannot read ({e})") from None
+        if env is None:  # the checkpoint's id never imports a module (``module:Env``): the caller must name it
+            from reciperl.envs.registry import check_env_id_from_checkpoint
+
+            check_env_id_from_checkpoint(sd.get("env_id"), path)
         trainer = cls(recipe, env or sd["env_id"], seed=sd["seed"], run_dir=run_dir, progress=progress,
                       env_id=sd["env_id"], callbacks=callbacks)
         try:
