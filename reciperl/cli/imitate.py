@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from reciperl.cli.common import progress, summary
+from reciperl.cli.common import progress, require_at_least, summary
 
 
 def cmd_imitate(a: argparse.Namespace) -> int:
@@ -16,6 +16,8 @@ def cmd_imitate(a: argparse.Namespace) -> int:
     from reciperl.recipe.overrides import save_yaml
     from reciperl.recipe.registry import load_recipe
 
+    require_at_least("--seed", a.seed, 0, "Gymnasium seeds are non-negative")
+    require_at_least("--eval-episodes", a.eval_episodes, 1, "leave it out to use the recipe's train.eval_episodes")
     r = load_recipe(a.recipe, a.set)
     if a.expert is None and a.dataset is None:
         raise ValueError("give --expert (and/or --dataset for behaviour cloning from a recorded dataset)")
@@ -38,6 +40,8 @@ def resume_imitation(run_dir: Path, a: argparse.Namespace) -> int:
 
     if getattr(a, "steps", None) is not None:
         raise ValueError(f"{run_dir} is an imitation run, counted in rounds, not steps: extend it with --rounds N")
+    require_at_least("--eval-episodes", getattr(a, "eval_episodes", None), 1,
+                     "leave it out to use the recipe's train.eval_episodes")
     from reciperl.envs.registry import check_env_id_from_checkpoint
     from reciperl.io.checkpoint import load_checkpoint
     from reciperl.io.rundir import checkpoint_path

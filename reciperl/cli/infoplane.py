@@ -6,12 +6,17 @@ from __future__ import annotations
 
 import argparse
 
-from reciperl.cli.common import progress, summary
+from reciperl.cli.common import progress, require_at_least, summary
 
 
 def cmd_infoplane(a: argparse.Namespace) -> int:
     from reciperl.analysis.infoplane import run_infoplane
 
+    # before the run directory is made: these reach the recorder and the test stage only after it exists
+    require_at_least("--seed", a.seed, 0, "Gymnasium seeds are non-negative")
+    require_at_least("--k", a.k, 1, "KSG needs at least one neighbour (default 3)")
+    require_at_least("--test-every", a.test_every, 1, "1 runs the test stage after every update")
+    require_at_least("--probe", a.probe, 0, "0 means no probe set")
     res = run_infoplane(steps=a.steps, seed=a.seed, recipe=a.recipe, env=a.env, runs_dir=a.runs_dir, name=a.name,
                         overrides=a.set, test_stage=not a.no_test_stage, test_every=a.test_every, probe=a.probe, estimator=a.estimator,
                         zscore=not a.no_zscore, critic=a.critic, k=a.k, reference=None if a.reference == "none" else a.reference,

@@ -11,7 +11,7 @@ import argparse
 import math
 from pathlib import Path
 
-from reciperl.cli.common import progress, summary
+from reciperl.cli.common import progress, require_at_least, summary
 
 COMBAT_ID = "reciperl/Combat-v0"  # the default --env (kept here: start-up imports only the standard library)
 
@@ -25,8 +25,10 @@ def cmd_selfplay(a: argparse.Namespace) -> int:
         from reciperl.io.rundir import resolve_run
 
         return resume_selfplay(resolve_run(a.resume, a.runs_dir), a)
+    require_at_least("--eval-episodes", a.eval_episodes, 0, "0 skips the scripted-opponent yardstick")
     if a.recipe is None:
         raise ValueError("give a recipe (e.g. `reciperl selfplay ippo --env reciperl/Combat-v0`) or --resume RUN")
+    require_at_least("--seed", a.seed, 0, "Gymnasium seeds are non-negative")
     from reciperl.selfplay.runner import selfplay
 
     res = _interruptible(lambda: selfplay(a.recipe, env=a.env, steps=a.steps, seed=a.seed or 0, name=a.name,
@@ -42,6 +44,7 @@ def resume_selfplay(run_dir: Path, a: argparse.Namespace) -> int:
     """Continue the self-play run in ``run_dir`` (also what ``reciperl resume`` can dispatch to)."""
     from reciperl.selfplay.runner import SelfPlayRunner, finish_selfplay
 
+    require_at_least("--eval-episodes", getattr(a, "eval_episodes", None), 0, "0 skips the scripted-opponent yardstick")
     runner = SelfPlayRunner.from_checkpoint(run_dir, progress=progress(a))
     steps = getattr(a, "steps", None)
     if steps is not None and steps < runner.global_step:

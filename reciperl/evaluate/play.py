@@ -221,6 +221,8 @@ def play_run(
 
     from reciperl.envs.registry import check_env_id_from_checkpoint
 
+    if seed < 0:
+        raise ValueError(f"--seed must be >= 0 (got {seed}); Gymnasium seeds are non-negative")
     run_dir = Path(run_dir)
     policy = load(checkpoint_path(run_dir))
     if env is None:  # a run's files never choose a module to import (``module:Env``): the caller names it

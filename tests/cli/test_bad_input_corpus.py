@@ -66,6 +66,21 @@ CASES: list[tuple[str, Callable[[Path, Path], list[str]], str]] = [
     ("env-spike-radius-reversed", lambda run, tmp: _train("--set", "env.spike_radius=[0.2,0.1]", env="reciperl/NavSpikes-v0"),
      "low <= high"),
     ("env-cartpole-tau-0", lambda run, tmp: _train("--set", "env.tau=0", env="reciperl/CartPole-v1"), "env.tau a value > 0"),
+    ("resume-eval-episodes-0", lambda run, tmp: ["resume", str(run), "--steps", "256", "--eval-episodes", "0", "--no-progress"],
+     "--eval-episodes (eval_episodes=) must be >= 1 (got 0)"),
+    ("play-seed-negative", lambda run, tmp: ["play", str(run), "--gif", str(tmp / "p.gif"), "--seed", "-1"], "--seed must be >= 0"),
+    ("imitate-seed-negative", lambda run, tmp: ["imitate", "bc", "--expert", "lqr", "--env", "CartPole-v1", "--seed", "-1",
+                                                "--no-progress"], "--seed must be >= 0 (got -1)"),
+    ("imitate-eval-episodes-0", lambda run, tmp: ["imitate", "bc", "--expert", "lqr", "--env", "CartPole-v1",
+                                                  "--eval-episodes", "0", "--no-progress"], "--eval-episodes must be >= 1 (got 0)"),
+    ("selfplay-seed-negative", lambda run, tmp: ["selfplay", "ippo", "--seed", "-1", "--steps", "10", "--no-progress"],
+     "--seed must be >= 0 (got -1)"),
+    ("selfplay-eval-episodes-negative", lambda run, tmp: ["selfplay", "ippo", "--eval-episodes", "-1", "--steps", "10",
+                                                          "--no-progress"], "--eval-episodes must be >= 0 (got -1)"),
+    ("infoplane-k-0", lambda run, tmp: ["infoplane", "--k", "0", "--steps", "64", "--no-progress"], "--k must be >= 1"),
+    ("infoplane-test-every-0", lambda run, tmp: ["infoplane", "--test-every", "0", "--steps", "64", "--no-progress"],
+     "--test-every must be >= 1"),
+    ("infoplane-seed-negative", lambda run, tmp: ["infoplane", "--seed", "-1", "--steps", "64", "--no-progress"], "--seed must be >= 0"),
     ("random-score-episodes-0", lambda run, tmp: ["random-score", "CartPole-v1", "--episodes", "0", "--cache", str(tmp / "rs.json")],
      "--episodes must be >= 1 (got 0)"),
     ("tournament-threads-0", lambda run, tmp: ["tournament", "a", "b", "--threads", "0", "--no-progress"], "--threads must be >= 1"),
@@ -90,6 +105,7 @@ def test_bad_input_is_refused_before_work(argv: Callable[[Path, Path], list[str]
     runs = tmp_path / "runs"
     runs.mkdir()
     args = argv(cartpole_run, tmp_path)
+    before = {p: p.stat().st_mtime_ns for p in cartpole_run.rglob("*")}
     capsys.readouterr()
     assert main(args + ["--runs-dir", str(runs)] if args[0] not in ("random-score", "sweep") else args) == 2
     err = capsys.readouterr().err
@@ -97,6 +113,7 @@ def test_bad_input_is_refused_before_work(argv: Callable[[Path, Path], list[str]
     assert msg in err, err
     assert list(runs.iterdir()) == [], "a refused command created a run directory"
     assert not (tmp_path / "rs.json").exists(), "a refused random-score cached a result"
+    assert {p: p.stat().st_mtime_ns for p in cartpole_run.rglob("*")} == before, "a refused command changed the run"
 
 
 def test_tune_refuses_a_changed_direction(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
