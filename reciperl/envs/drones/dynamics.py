@@ -88,8 +88,10 @@ class QuadrotorParams:
     collision_radius: float = 0.06  # m, sphere used by the tasks' collision checks
 
     def __post_init__(self) -> None:
-        if self.mass <= 0 or self.gravity < 0 or self.dt <= 0 or self.decimation < 1:
-            raise ValueError("need mass > 0, gravity >= 0, dt > 0, decimation >= 1")
+        from reciperl.envs.options import check_ranges
+
+        check_ranges(self, {"mass": "> 0", "gravity": ">= 0", "thrust_to_weight": "> 0", "dt": "> 0", "decimation": ">= 1",
+                            "arm_length": "> 0", "rotor_torque_coeff": ">= 0", "collision_radius": "> 0"})
         if len(self.inertia) != 3 or min(self.inertia) <= 0:
             raise ValueError("inertia must be three positive principal moments")
         if self.integrator not in ("exact", "rk4"):
