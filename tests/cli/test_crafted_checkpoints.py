@@ -171,3 +171,20 @@ def test_billions_of_parameters_are_refused_before_allocation(cartpole_run: Path
     err = _refused(["eval", str(run)], capsys)
     assert "asks for a policy of 20,001," in err and f"over the {MAX_POLICY_PARAMETERS:,}-parameter limit" in err
     assert "network.hidden=[100000, 100000]" in err and "RECIPERL_MAX_POLICY_PARAMETERS" in err
+
+
+def test_imitation_resume_refuses_it_too(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """``reciperl resume`` of an imitation run rebuilds its env from the checkpoint: the same refusal."""
+    runs = tmp_path / "runs"
+    fast = ["--set", "imitation.rounds=1", "--set", "imitation.label_budget=200", "--set", "imitation.eval_episodes=1"]
+    assert main(["imitate", "bc", "--expert", "lqr", "--env", "CartPole-v1", "--name", "bc", "--runs-dir", str(runs),
+                 "--no-progress", "--eval-episodes", "1"] + fast) == 0
+    (tmp_path / "evil_mod.py").write_text(EVIL_MODULE)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    sys.modules.pop("evil_mod", None)
+    run = _crafted(runs / "bc", tmp_path / "evil-bc", env_id=EVIL_ID)
+    err = _refused(["resume", str(run), "--rounds", "2", "--no-progress"], capsys)
+    assert "would import the module 'evil_mod'" in err
+    assert not (tmp_path / "IMPORTED").exists() and "evil_mod" not in sys.modules
