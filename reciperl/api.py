@@ -50,7 +50,9 @@ def check_count(option: str, value: int | None, minimum: int, fix: str = "") -> 
     """
     if value is None:
         return
-    if isinstance(value, bool) or not isinstance(value, int):
+    import numbers
+
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):  # numpy integers are fine
         raise ValueError(f"{option} must be an integer, not {value!r}")
     if value < minimum:
         raise ValueError(f"{option} must be >= {minimum} (got {value}){'; ' + fix if fix else ''}")
