@@ -35,6 +35,9 @@ def random_policy_score(env_id: str, episodes: int = 100, seed: int = 0) -> dict
     from one action-space stream seeded ``seed`` (:class:`~reciperl.evaluate.evaluation.RandomPolicy`),
     so a cached score is reproducible from its key alone.
     """
+    if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"random_policy_score: episodes must be a whole number >= 1 (got {episodes!r}); "
+                         "a score of no episode would be NaN")
     from reciperl.envs.gym_adapter import GymVecEnv
     from reciperl.evaluate.evaluation import RandomPolicy, evaluate_policy
 

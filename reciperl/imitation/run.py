@@ -229,6 +229,9 @@ class ImitationRun(Runner):
         sd = migrate_imitation_checkpoint(load_checkpoint(checkpoint_path(run_dir)))
         if "imitation" not in sd:
             raise CheckpointError(f"{run_dir} is not an imitation run; continue it with `reciperl resume {run_dir}`")
+        from reciperl.envs.registry import check_env_id_from_checkpoint
+
+        check_env_id_from_checkpoint(sd["env_id"], checkpoint_path(run_dir))  # never import code a run's file names
         recipe = from_dict(sd["recipe"])
         if expert is None:
             name = sd["imitation"]["expert"]
