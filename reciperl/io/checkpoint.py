@@ -57,7 +57,16 @@ def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
 
 
 def write_atomic(path: Path, data: bytes, what: str = "file") -> None:
-    """``data`` to ``path`` through a unique, fsynced temporary file; one clear error on any OS failure."""
+    """``data`` to ``path`` through a unique, fsynced temporary file; one clear error on any OS failure.
+
+    Every file a run writes goes through here (checkpoints, exported policies, ``eval.json``, sweep and
+    tournament reports), so a full disk (ENOSPC), a file-size limit (EFBIG), a read-only folder or a
+    kill mid-write leaves the previous file whole and raises one :class:`CheckpointError` naming the
+    file and the cause. The written file gets the mode an ordinary ``open()`` would give it
+    (``0o666 & ~umask``), not ``mkstemp``'s private 0600, so a run shared through a group-readable
+    folder stays readable.
+    """
+    path = Path(path)
     tmp: str | None = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -65,9 +74,11 @@ def write_atomic(path: Path, data: bytes, what: str = "file") -> None:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
+            os.fchmod(f.fileno(), file_mode())
             os.fsync(f.fileno())
         os.replace(tmp, path)
         tmp = None
+        _fsync_dir(path.parent)
     except OSError as e:
         raise CheckpointError(f"cannot write the {what} {path}: {e.strerror or e} ({os_error_hint(e)})") from None
     finally:
@@ -78,11 +89,50 @@ def write_atomic(path: Path, data: bytes, what: str = "file") -> None:
                 pass
 
 
+def _fsync_dir(folder: Path) -> None:
+    """Make the rename itself durable (best effort: some file systems refuse to fsync a folder)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def current_umask() -> int:
+    """The process umask, read without changing it where Linux shows it (``/proc/self/status``).
+
+    Elsewhere it falls back to ``os.umask(0); os.umask(old)``, which is racy against threads creating
+    files at that instant (they would get mode 0666 for a moment); reciperl writes from one thread.
+    """
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    old = os.umask(0)
+    os.umask(old)
+    return old
+
+
+def file_mode() -> int:
+    """The mode a plain ``open(path, "w")`` would create: ``0o666`` less the umask."""
+    return 0o666 & ~current_umask()
+
+
 def os_error_hint(e: OSError) -> str:
     import errno
 
     return {errno.ENOSPC: "the disk is full: free space and resume the run",
             errno.EDQUOT: "the disk quota is exceeded: free space and resume the run",
+            errno.EFBIG: "the file is larger than the file-size limit (ulimit -f) or the file system allows: "
+                         "raise the limit or write elsewhere",
             errno.EROFS: "the file system is read-only: give a writable --runs-dir",
             errno.EACCES: "permission denied: give a writable --runs-dir",
             errno.EPERM: "permission denied: give a writable --runs-dir",

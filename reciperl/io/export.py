@@ -5,8 +5,12 @@ return ``action``: ``float32 [batch, act_dim]`` for Box action spaces, ``int64 [
 ones. The observation normaliser is part of the graph (its float64 statistics are cast to float32
 inside it), so the exported file consumes raw environment observations.
 
-Every export is checked after writing: 256 observations around the normaliser's statistics go
-through the eager policy and the written artefact, and a mismatch raises :class:`ExportError`.
+Every export is checked before it is written: the exporter serialises into memory, 256 observations
+around the normaliser's statistics go through the eager policy and those bytes, and a mismatch
+raises :class:`ExportError`. Only a checked artefact reaches the disk, through the same atomic,
+fsynced path as checkpoints (:func:`reciperl.io.checkpoint.write_atomic`): a full disk, a file-size
+limit or a kill mid-write leaves the previous ``policy.onnx`` / ``policy.pt`` whole and raises one
+:class:`~reciperl.io.checkpoint.CheckpointError` naming the file and the cause.
 
 ONNX uses PyTorch's TorchScript-based exporter (``dynamo=False``): it needs only ``onnx`` for
 checking and ``onnxruntime`` for the parity run. Should that exporter be unavailable (it is
@@ -17,6 +21,8 @@ from __future__ import annotations
 
 import copy
 import inspect
+import io
+import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -24,6 +30,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
+from reciperl.io.checkpoint import write_atomic
 from reciperl.nn.actor_critic import ActorCritic, DeterministicPolicy
 
 PARITY_SAMPLES = 256
@@ -91,13 +98,12 @@ def _compare(expected: Tensor, got: Tensor, discrete: bool, path: Path, fmt: str
     return report
 
 
-def _checked(path: Path, check: Any) -> dict[str, Any]:
-    """Run ``check()``; an artefact that fails its check is deleted so it cannot be deployed by mistake."""
+def _checked(check: Any) -> dict[str, Any]:
+    """Run ``check()`` on the serialised artefact: one that fails is never written, so it cannot be deployed by mistake."""
     try:
         return check()
     except ExportError as e:
-        path.unlink(missing_ok=True)
-        raise ExportError(f"{e} (the file was removed)") from None
+        raise ExportError(f"{e} (the file was not written; an earlier export there is unchanged)") from None
 
 
 def _prepare_path(path: str | Path) -> Path:
@@ -118,8 +124,11 @@ def _require_onnx() -> tuple[Any, Any]:
     return onnx, onnxruntime
 
 
-def _torch_onnx_export(policy: DeterministicPolicy, dummy: Tensor, path: Path, opset: int) -> str:
-    """Write ``policy`` to ``path``; returns the exporter used ("torchscript" or "dynamo")."""
+def _torch_onnx_export(policy: DeterministicPolicy, dummy: Tensor, path: Path, opset: int) -> tuple[bytes, str]:
+    """Serialise ``policy`` as ONNX in memory; returns the bytes and the exporter used ("torchscript" or "dynamo").
+
+    ``path`` only names the target in messages: nothing is written here.
+    """
     common = dict(input_names=["obs"], output_names=["action"], opset_version=opset)
     axes = {"obs": {0: "batch"}, "action": {0: "batch"}}
     has_dynamo_flag = "dynamo" in inspect.signature(torch.onnx.export).parameters
@@ -134,8 +143,9 @@ def _torch_onnx_export(policy: DeterministicPolicy, dummy: Tensor, path: Path, o
             kw: dict[str, Any] = dict(common, dynamic_axes=axes, do_constant_folding=True)
             if has_dynamo_flag:
                 kw["dynamo"] = False
-            torch.onnx.export(policy, (dummy,), str(path), **kw)
-        return "torchscript"
+            buf = io.BytesIO()
+            torch.onnx.export(policy, (dummy,), buf, **kw)
+        return buf.getvalue(), "torchscript"
     except Exception as e:  # noqa: BLE001 - try the other exporter, report both on failure
         errors.append(f"TorchScript-based exporter: {type(e).__name__}: {e}")
     # 2. the torch.export-based exporter (needs onnxscript)
@@ -150,8 +160,9 @@ def _torch_onnx_export(policy: DeterministicPolicy, dummy: Tensor, path: Path, o
                 prog = torch.onnx.export(
                     policy, (dummy,), dynamo=True, dynamic_shapes=({0: batch},), external_data=False, **common
                 )
-                prog.save(str(path))
-                return "dynamo"
+                with tempfile.TemporaryDirectory() as d:  # it saves to a path only: read it back into memory
+                    prog.save(str(Path(d) / path.name))
+                    return (Path(d) / path.name).read_bytes(), "dynamo"
             except Exception as e:  # noqa: BLE001
                 errors.append(f"torch.export-based exporter: {type(e).__name__}: {e}")
     raise ExportError("ONNX export failed with every available exporter:\n  " + "\n  ".join(errors))
@@ -168,24 +179,25 @@ def export_onnx(model: ActorCritic, path: str | Path, opset: int = 17) -> dict[s
     discrete = _discrete(policy.model)
     dummy = parity_observations(policy.model, n=2, seed=1)
     with torch.no_grad():
-        exporter = _torch_onnx_export(policy, dummy, path, opset)
+        data, exporter = _torch_onnx_export(policy, dummy, path, opset)
     obs = parity_observations(policy.model)
     with torch.no_grad():
         expected = policy(obs)
 
     def check() -> dict[str, Any]:
         try:
-            onnx.checker.check_model(onnx.load(str(path)))
+            onnx.checker.check_model(onnx.load_model_from_string(data))
         except Exception as e:  # noqa: BLE001
             raise ExportError(f"the exported ONNX file {path} does not pass onnx.checker: {e}") from None
         try:
-            sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+            sess = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
             (out,) = sess.run(["action"], {"obs": obs.numpy()})
         except Exception as e:  # noqa: BLE001
             raise ExportError(f"onnxruntime cannot run the exported policy {path}: {e}") from None
         return _compare(expected, torch.from_numpy(out), discrete, path, "onnx")
 
-    report = _checked(path, check)
+    report = _checked(check)
+    write_atomic(path, data, what="ONNX policy")
     report.update(opset=opset, exporter=exporter)
     return report
 
@@ -202,7 +214,9 @@ def export_torchscript(model: ActorCritic, path: str | Path) -> dict[str, Any]:
             warnings.simplefilter("ignore", DeprecationWarning)
             warnings.simplefilter("ignore", FutureWarning)
             traced = torch.jit.trace(policy, (dummy,), check_trace=False)
-            traced.save(str(path))
+            buf = io.BytesIO()
+            torch.jit.save(traced, buf)
+            data = buf.getvalue()
     except Exception as e:  # noqa: BLE001
         raise ExportError(f"TorchScript export to {path} failed: {type(e).__name__}: {e}") from None
 
@@ -214,12 +228,14 @@ def export_torchscript(model: ActorCritic, path: str | Path) -> dict[str, Any]:
             warnings.simplefilter("ignore", FutureWarning)
             expected = policy(obs)
             try:
-                got = torch.jit.load(str(path), map_location="cpu")(obs)
+                got = torch.jit.load(io.BytesIO(data), map_location="cpu")(obs)
             except Exception as e:  # noqa: BLE001
                 raise ExportError(f"the exported TorchScript file {path} cannot be loaded and run: {e}") from None
         return _compare(expected, got, discrete, path, "torchscript")
 
-    return _checked(path, check)
+    report = _checked(check)
+    write_atomic(path, data, what="TorchScript policy")
+    return report
 
 
 # ---------------------------------------------------------------------------- run directories

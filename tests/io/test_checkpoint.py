@@ -190,3 +190,27 @@ def test_a_run_directory_trains_in_one_process_at_a_time(tmp_path):
         other.release()
     t.learn()
     assert (run / "checkpoints" / "last.pt").exists()
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077, 0o002])
+def test_written_files_follow_the_umask(tmp_path, umask):
+    """mkstemp makes 0600 files; after the write a checkpoint / JSON file has 0o666 & ~umask, as open() would give."""
+    import stat
+
+    from reciperl.io.checkpoint import current_umask, write_atomic
+
+    old = os.umask(umask)
+    try:
+        assert current_umask() == umask
+        save_checkpoint({"x": torch.ones(1)}, tmp_path / "a.pt")
+        write_atomic(tmp_path / "b.json", b"{}", what="report")
+    finally:
+        os.umask(old)
+    for name in ("a.pt", "b.json"):
+        assert stat.S_IMODE(os.stat(tmp_path / name).st_mode) == 0o666 & ~umask
+
+
+def test_a_file_size_limit_is_named(tmp_path, monkeypatch):
+    monkeypatch.setattr(ckmod.os, "fsync", _fail_with(errno.EFBIG))
+    with pytest.raises(CheckpointError, match=r"cannot write the checkpoint .*a\.pt: File too large \(the file is larger than the file-size limit"):
+        save_checkpoint({"x": torch.ones(1)}, tmp_path / "a.pt")

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import errno
+import os
+import subprocess
 import sys
 
 import numpy as np
@@ -160,7 +163,7 @@ def test_missing_onnxruntime_is_an_export_error(cartpole, tmp_path, monkeypatch)
 
 
 @pytest.mark.parametrize("which", ["cartpole", "pendulum"])
-def test_parity_failure_raises_and_removes_the_file(which, request, tmp_path, monkeypatch):
+def test_parity_failure_raises_and_writes_nothing(which, request, tmp_path, monkeypatch):
     import importlib
 
     mod = importlib.import_module("reciperl.io.export")
@@ -168,9 +171,10 @@ def test_parity_failure_raises_and_removes_the_file(which, request, tmp_path, mo
     monkeypatch.setattr(mod, "DISCRETE_AGREEMENT", 1.01)  # no agreement is high enough
     model = request.getfixturevalue(which).model
     for fn, name in ((export_onnx, "p.onnx"), (export_torchscript, "p.pt")):
-        with pytest.raises(ExportError, match="removed"):
+        with pytest.raises(ExportError, match="not written"):
             fn(model, tmp_path / name)
         assert not (tmp_path / name).exists()
+    assert os.listdir(tmp_path) == []  # no temporary file either
 
 
 def test_directory_path_is_refused(cartpole, tmp_path):
@@ -194,3 +198,49 @@ def test_export_failures_are_one_cli_error_line(tmp_path, monkeypatch, capsys):
     assert main(["export", str(run), "--torchscript", "--out", str(tmp_path / "afile" / "sub")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ")
+
+
+def test_a_full_disk_keeps_the_previous_export_and_is_one_error_line(tmp_path, monkeypatch, capsys):
+    """ENOSPC while writing policy.onnx / policy.pt: the earlier export stays byte for byte, no temp file, one line."""
+    import reciperl.io.checkpoint as ckmod
+    from reciperl.cli import main
+
+    run = tmp_path / "run"
+    _train("CartPole-v1", run_dir=run)
+    assert main(["export", str(run), "--onnx", "--torchscript"]) == 0
+    capsys.readouterr()
+    before = {n: (run / n).read_bytes() for n in ("policy.onnx", "policy.pt")}
+    listing = sorted(os.listdir(run))
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(ckmod.os, "fsync", full)
+    for flag, name in (("--onnx", "policy.onnx"), ("--torchscript", "policy.pt")):
+        assert main(["export", str(run), flag]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("error: ") and name in err[0] and "disk is full" in err[0], err
+    monkeypatch.undo()
+    assert sorted(os.listdir(run)) == listing  # no temporary file left behind
+    assert {n: (run / n).read_bytes() for n in before} == before
+    torch.jit.load(str(run / "policy.pt"))  # still a whole, loadable file
+    onnx.checker.check_model(onnx.load(str(run / "policy.onnx")))
+
+
+def test_a_file_size_limit_keeps_the_previous_export(tmp_path):
+    """A real short write: RLIMIT_FSIZE in a child makes the write fail with EFBIG; the old policy.pt survives."""
+    resource = pytest.importorskip("resource")
+    run = tmp_path / "run"
+    _train("CartPole-v1", run_dir=run)
+    old = b"previous export" * 10
+    (run / "policy.pt").write_bytes(old)
+    code = ("import resource, sys; from reciperl.cli import main; "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (4096, resource.RLIM_INFINITY)); "
+            f"sys.exit(main(['export', {str(run)!r}, '--torchscript']))")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(p for p in (os.environ.get("PYTHONPATH"), str(__import__("pathlib").Path(__file__).parents[2])) if p)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert out.returncode == 2, out.stderr
+    err = out.stderr.strip().splitlines()
+    assert err and err[-1].startswith("error: ") and "policy.pt" in err[-1] and "file-size limit" in err[-1], out.stderr
+    assert (run / "policy.pt").read_bytes() == old
+    assert not [n for n in os.listdir(run) if n.endswith(".tmp")]
