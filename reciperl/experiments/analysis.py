@@ -54,10 +54,9 @@ def cached_random_score(env_id: str, cache: str | Path, episodes: int = 100, see
     key = f"{env_id}|{episodes}|{seed}"
     if key not in data:
         data[key] = random_policy_score(env_id, episodes, seed)
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cache.with_suffix(".tmp")
-        tmp.write_text(json.dumps(data, indent=2))
-        tmp.replace(cache)
+        from reciperl.io.checkpoint import write_atomic
+
+        write_atomic(cache, json.dumps(data, indent=2).encode(), what="random-score cache")
     return data[key]
 
 
@@ -253,15 +252,21 @@ def plot_curve_bands(bands: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
 
 
 def write_rows_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
+    """``rows`` as a CSV table (the union of their keys), written atomically (a failed write keeps the previous table)."""
+    import io
+
+    from reciperl.io.checkpoint import write_atomic
+
     path = Path(path)
     cols: list[str] = []
     for r in rows:
         cols += [k for k in r if k not in cols]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, cols)
-        w.writeheader()
-        for r in rows:
-            w.writerow({k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in r.items()})
+    f = io.StringIO(newline="")
+    w = csv.DictWriter(f, cols)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in r.items()})
+    write_atomic(path, f.getvalue().encode(), what="report table")
     return path
 
 

@@ -36,6 +36,7 @@ from typing import Any, Callable
 
 from reciperl.experiments.spec import RunSpec, SweepError
 from reciperl.experiments.store import HOST, Heartbeat, Store
+from reciperl.io.checkpoint import write_atomic
 
 OnResult = Callable[[dict[str, Any]], None]
 INTERRUPTED = "interrupted"  # the note (error column) of a run that an interrupt sent back to pending
@@ -254,7 +255,7 @@ def execute_run(run: RunSpec, recipe: dict[str, Any], runs_root: Path) -> dict[s
         r = from_dict(recipe)
         run_dir = create_run_dir(run.run_id, runs_root)
         save_yaml(r, run_dir / "recipe.yaml")
-        (run_dir / "run.json").write_text(json.dumps(run.to_dict(), indent=2, default=str))
+        write_atomic(run_dir / "run.json", json.dumps(run.to_dict(), indent=2, default=str).encode(), what="run metadata")
         trainer = Trainer(r, run.env, seed=run.seed, run_dir=run_dir, env_id=run.env, callbacks=[_stop_callback()])
     res = finish(trainer, run.eval_episodes)
     ev = res.eval

@@ -83,8 +83,28 @@ def _fix(path: Path) -> str:
             f"its checkpoint under {path.parent / 'runs'}), or use another --sweeps-dir")
 
 
+def disk_fault(e: BaseException) -> str | None:
+    """What a full disk or a file-size limit looks like from SQLite (SQLITE_FULL, SQLITE_IOERR): the cause to name.
+
+    SQLite reports ENOSPC as "database or disk is full" and a failed write (ENOSPC, EFBIG, EIO) as
+    "disk I/O error"; neither means the database is damaged, so they must not get the "move it
+    aside" advice, which would throw away good results.
+    """
+    msg = str(e).lower()
+    code = getattr(e, "sqlite_errorcode", None)
+    if code == 13 or "disk is full" in msg:  # SQLITE_FULL
+        return "no space left on the disk: free space (df -h) and run the command again; nothing was lost"
+    if (code is not None and code & 0xFF == 10) or "disk i/o error" in msg:  # SQLITE_IOERR and its extended codes
+        return ("a disk I/O error, usually a full disk or a file-size limit (ulimit -f): free space or raise the "
+                "limit and run the command again; nothing was lost")
+    return None
+
+
 def _store_error(path: Path, e: sqlite3.Error) -> StoreError:
     msg = str(e)
+    fault = disk_fault(e)
+    if fault is not None:
+        return StoreError(f"sweep store {path} cannot be written ({msg}): {fault}")
     if "locked" in msg or "busy" in msg:
         return StoreError(f"sweep store {path} stayed locked by another process ({msg}); wait for the other "
                           "reciperl sweep command to finish, or stop it")

@@ -223,6 +223,11 @@ def check_storage(path: str | Path, explicit: bool = True) -> Path:
         finally:
             con.close()
     except sqlite3.Error as e:
+        from reciperl.experiments.store import disk_fault
+
+        fault = disk_fault(e)
+        if fault is not None:
+            raise TuneError(f"--storage {path} cannot be read ({e}): {fault}") from None
         raise TuneError(f"--storage {path} is a damaged SQLite database ({e}); move it aside and point --storage at "
                         "a new file") from None
     if tables and "studies" not in tables:
@@ -246,6 +251,11 @@ def _storage_errors(path: Path) -> Iterator[None]:
         while root.__cause__ is not None:
             root = root.__cause__
         detail = (str(getattr(root, "orig", None) or root).strip().splitlines() or [type(root).__name__])[0]
+        from reciperl.experiments.store import disk_fault
+
+        fault = disk_fault(getattr(root, "orig", None) or root) or disk_fault(Exception(detail))
+        if fault is not None:  # a full disk is not an incompatible or damaged storage
+            raise TuneError(f"--storage {path} cannot be written ({detail}): {fault}") from None
         raise TuneError(f"--storage {path} cannot be used as an Optuna study storage ({detail}); point --storage at "
                         "a new file, or upgrade a study of an older Optuna with `optuna storage upgrade --storage "
                         f"sqlite:///{path}`") from None
@@ -442,18 +452,26 @@ def _optimize(job: dict[str, Any], n_trials: int, study: Any = None) -> None:
 
 
 def write_trials_csv(study: Any, path: str | Path) -> Path:
-    """One row per trial: number, state, value, duration, every param and the error/prune reason."""
+    """One row per trial: number, state, value, duration, every param and the error/prune reason.
+
+    The table is built in memory and written atomically: a full disk keeps the previous ``trials.csv``.
+    """
+    import io
+
+    from reciperl.io.checkpoint import write_atomic
+
     path = Path(path)
     keys = sorted({k for t in study.trials for k in t.params})
-    with path.open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["number", "state", "value", "duration_s", "last_step", *keys, "note"])
-        for t in study.trials:
-            dur = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_complete and t.datetime_start else ""
-            last = max(t.intermediate_values) if t.intermediate_values else ""
-            note = t.user_attrs.get("error") or (f"pruned at step {t.user_attrs['pruned_at_step']}" if "pruned_at_step" in t.user_attrs else "")
-            w.writerow([t.number, t.state.name, "" if t.value is None else t.value, f"{dur:.2f}" if dur != "" else "", last,
-                        *[t.params.get(k, "") for k in keys], note])
+    fh = io.StringIO(newline="")
+    w = csv.writer(fh)
+    w.writerow(["number", "state", "value", "duration_s", "last_step", *keys, "note"])
+    for t in study.trials:
+        dur = (t.datetime_complete - t.datetime_start).total_seconds() if t.datetime_complete and t.datetime_start else ""
+        last = max(t.intermediate_values) if t.intermediate_values else ""
+        note = t.user_attrs.get("error") or (f"pruned at step {t.user_attrs['pruned_at_step']}" if "pruned_at_step" in t.user_attrs else "")
+        w.writerow([t.number, t.state.name, "" if t.value is None else t.value, f"{dur:.2f}" if dur != "" else "", last,
+                    *[t.params.get(k, "") for k in keys], note])
+    write_atomic(path, fh.getvalue().encode(), what="trials table")
     return path
 
 

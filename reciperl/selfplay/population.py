@@ -97,7 +97,7 @@ class Population:
         doc = {"format": POPULATION_FORMAT, "side": self.side, "env_id": self.env_id,
                "members": [{k: v for k, v in asdict(m).items() if v is not None} for m in self.members]}
         path = self.directory / POPULATION_FILE
-        write_atomic(path, json.dumps(doc, indent=2).encode())
+        write_atomic(path, json.dumps(doc, indent=2).encode(), what="population index")
         return path
 
     @classmethod
