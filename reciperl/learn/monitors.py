@@ -75,8 +75,17 @@ class PeriodicEvaluation(Callback):
         stats.update({f"eval/{k}": v for k, v in ev["metrics"].items()})
 
 
+#: keys a training run logs only after its first rows (the first finished episode, the first evaluation):
+#: declared up front so that metrics.csv, whose header is written once, has their columns
+LATE_KEYS = ("charts/episodic_return", "charts/episodic_length", "eval/mean_return", "eval/std_return")
+
+
 class MetricLogging(Callback):
-    """One ``metrics.csv`` row and TensorBoard scalars per iteration, under the run directory."""
+    """One ``metrics.csv`` row and TensorBoard scalars per iteration, under the run directory.
+
+    The file is append-only (see :mod:`reciperl.io.logging`); it is fsynced whenever the runner
+    writes a checkpoint, so every row the checkpoint counts is on disk with it.
+    """
 
     def __init__(self, run_dir: str | Path) -> None:
         self.run_dir = Path(run_dir)
@@ -86,8 +95,15 @@ class MetricLogging(Callback):
         if self.logger is None:
             from reciperl.io.logging import MetricLogger
 
-            self.logger = MetricLogger(self.run_dir)
+            self.logger = MetricLogger(self.run_dir, columns=LATE_KEYS)
             self.logger.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
+
+    def on_checkpoint(self, runner: "Runner", path: Path) -> None:
+        for lg in self._loggers():
+            lg.sync()
+
+    def _loggers(self) -> list[Any]:
+        return [self.logger] if self.logger is not None else []
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
         if self.logger is not None:
@@ -118,10 +134,11 @@ class AgentMetricLogging(MetricLogging):
             return
         from reciperl.io.logging import MetricLogger
 
-        self.loggers[""] = MetricLogger(self.run_dir, tensorboard=False)
+        self.loggers[""] = MetricLogger(self.run_dir, tensorboard=False,
+                                        columns=[f"{a}/{k}" for a in self.agents for k in LATE_KEYS])
         for a in self.agents:
             (self.run_dir / a).mkdir(parents=True, exist_ok=True)
-            self.loggers[a] = MetricLogger(self.run_dir / a)
+            self.loggers[a] = MetricLogger(self.run_dir / a, columns=LATE_KEYS)
         for lg in self.loggers.values():
             lg.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
         self.logger = self.loggers[""]
@@ -137,6 +154,9 @@ class AgentMetricLogging(MetricLogging):
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
         self.log(runner.global_step, stats)
+
+    def _loggers(self) -> list[Any]:
+        return list(self.loggers.values())
 
     def close(self) -> None:
         for lg in self.loggers.values():
