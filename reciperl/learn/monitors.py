@@ -166,13 +166,38 @@ class AgentMetricLogging(MetricLogging):
 
 
 class PeriodicCheckpoint(Callback):
-    """``checkpoints/last.pt`` every ``every`` iterations (0 = only at the end and on interruption)."""
+    """``checkpoints/last.pt`` every ``every`` iterations, and after ``minutes`` of wall time since the last one.
 
-    def __init__(self, every: int) -> None:
+    Signals, divergence and the end of training write a checkpoint anyway; only a kill -9, an
+    out-of-memory kill or a power cut skip that, and without a periodic checkpoint they would lose
+    the whole run. The time rule (``train.checkpoint_minutes``, default 5; 0 = off) bounds that loss
+    for every run, whatever its ``checkpoint_every``. Its cost is one checkpoint write (serialise,
+    checksum, fsync, rename: milliseconds for the usual networks) per ``minutes``; the checkpoint is
+    written between iterations and reads the training state only, so training is unchanged.
+    ``minutes=None`` reads ``train.checkpoint_minutes`` from the runner's recipe at the start.
+    """
+
+    def __init__(self, every: int, minutes: float | None = None) -> None:
         self.every = every
+        self.minutes = minutes
+        self._last = 0.0
+
+    def on_training_start(self, runner: "Runner") -> None:
+        if self.minutes is None:
+            recipe = getattr(runner, "recipe", None)
+            self.minutes = float(getattr(getattr(recipe, "train", None), "checkpoint_minutes", 0.0) or 0.0)
+        self._last = time.monotonic()
+
+    def on_checkpoint(self, runner: "Runner", path: Any) -> None:
+        self._last = time.monotonic()  # any checkpoint (periodic, signal, final) restarts the clock
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
-        if self.every and runner.iteration % self.every == 0 and runner.run_dir is not None:
+        if runner.run_dir is None:
+            return
+        due = bool(self.every) and runner.iteration % self.every == 0
+        if not due and self.minutes and time.monotonic() - self._last >= 60.0 * self.minutes:
+            due = runner.iteration < runner.num_iterations  # the last iteration is saved at the end anyway
+        if due:
             runner.save()
 
 

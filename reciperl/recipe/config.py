@@ -209,6 +209,7 @@ class TrainConfig:
     eval_every: int = _f(0, "evaluate every this many iterations (0 = only at the end)")
     eval_episodes: int = _f(10, "episodes per deterministic evaluation")
     checkpoint_every: int = _f(0, "write a checkpoint every this many iterations (0 = only at the end)")
+    checkpoint_minutes: float = _f(5.0, "also write a checkpoint when this many minutes of wall time passed since the last one, so a kill -9 or a crash loses at most that much (0 = off; each costs one checkpoint write)")
     torch_threads: int = _f(1, "torch intra-op threads (1 is fastest for small nets on 2 cores)")
     device: str = _f("cpu", "torch device")
 

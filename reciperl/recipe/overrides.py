@@ -357,6 +357,7 @@ RANGES: dict[str, tuple[str, str]] = {
     "train.eval_every": (">= 0", "0 = only at the end"),
     "train.eval_episodes": (">= 1", ""),
     "train.checkpoint_every": (">= 0", "0 = only at the end"),
+    "train.checkpoint_minutes": (">= 0", "0 = no time-based checkpoints"),
     "train.torch_threads": (">= 1", ""),
     "imitation.entropy_coef": (">= 0", ""),
     "imitation.l2": (">= 0", ""),

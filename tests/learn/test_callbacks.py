@@ -187,3 +187,37 @@ def test_optimizer_steps_carry_the_updates_layout(name, extra, want):
     announced = {which: spe for which, spe, _ in want}
     for (which, _), n in c.steps.items():  # every epoch held the steps it announced, in each of the 2 iterations
         assert n == 2 * announced[which], (which, n)
+
+
+def test_a_checkpoint_is_written_after_checkpoint_minutes_of_wall_time(tmp_path, monkeypatch):
+    """train.checkpoint_every=0 and a tiny train.checkpoint_minutes: the wall clock alone triggers checkpoints."""
+    import reciperl.learn.monitors as mon
+    from reciperl.learn.callbacks import Callback
+    from reciperl.learn.runner import Trainer
+    from reciperl.recipe import load_recipe
+
+    clock = [1000.0]
+    monkeypatch.setattr(mon.time, "monotonic", lambda: clock[0])
+
+    class Tick(Callback):  # each iteration "takes" 40 s of wall time
+        def __init__(self):
+            self.saved = []
+
+        def on_iteration_end(self, runner, stats):
+            clock[0] += 40.0
+
+        def on_checkpoint(self, runner, path):
+            self.saved.append(runner.iteration)
+
+    def run(minutes):
+        r = load_recipe("ppo", {"train.total_steps": 6 * 128, "rollout.num_envs": 2, "rollout.steps_per_env": 64,
+                                "train.checkpoint_every": 0, "train.checkpoint_minutes": minutes})
+        tick = Tick()
+        t = Trainer(r, "CartPole-v1", run_dir=tmp_path / f"m{minutes}", callbacks=[tick])
+        t.learn()
+        t.close_logger()
+        return tick.saved
+
+    # the clock moves after the runner's own callbacks: 80 s have passed at iterations 3 and 5, then the end
+    assert run(1.0) == [3, 5, 6]
+    assert run(0.0) == [6]  # off: only the final checkpoint
