@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
+from typing import Any
 
 from reciperl.cli.common import print_result, progress
 
@@ -26,6 +28,10 @@ def cmd_resume(a: argparse.Namespace) -> int:
     from reciperl.io.checkpoint import load_checkpoint
 
     sd = load_checkpoint(checkpoint_path(run_dir))
+    overrides = getattr(a, "set", None) or []
+    if overrides and ("imitation" in sd or "agents" in sd or "selfplay" in sd):
+        raise ValueError(f"--set on resume changes training runs only; {run_dir} is an "
+                         f"{'imitation' if 'imitation' in sd else 'self-play'} run: continue it without --set")
     if "imitation" in sd:  # an imitation run continues its rounds
         from reciperl.cli.imitate import resume_imitation
 
@@ -36,12 +42,44 @@ def cmd_resume(a: argparse.Namespace) -> int:
         from reciperl.cli.selfplay import resume_selfplay
 
         return resume_selfplay(run_dir, a)
-    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=progress(a))
+    from reciperl.io.history import RecordResume
+
+    recipe, changes = resumed_recipe(sd, overrides)
+    record = RecordResume(run_dir)
+    trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=progress(a), recipe=recipe,
+                                      callbacks=[record] if changes or a.steps is not None else [])
     if a.steps is not None and a.steps < trainer.global_step:
         raise ValueError(f"--steps {a.steps} is below the {trainer.global_step} steps already done")
+    if a.steps is not None and a.steps != trainer.total_steps:
+        changes["steps"] = {"from": trainer.total_steps, "to": a.steps}
+    if changes:
+        record.entry = (trainer.global_step, trainer.iteration, changes)
+        for k, c in changes.items():
+            print(f"resuming with {k} {c['from']} -> {c['to']} from step {trainer.global_step}", file=sys.stderr)
     res = finish(trainer, a.eval_episodes, steps=a.steps)
     print_result(res, "resumed run finished")
     return 0
+
+
+def resumed_recipe(sd: dict[str, Any], overrides: list[str]) -> tuple[Any, dict[str, dict[str, Any]]]:
+    """The checkpoint's recipe with ``--set`` applied, and ``{key: {"from", "to"}}`` for each changed key.
+
+    Raises ValueError (one line) for a key a resume may not change, naming it and the keys it may;
+    an unknown key or a value out of range is the recipe's own error (with its did-you-mean).
+    Without overrides it returns ``(None, {})``: the saved recipe is used as it is.
+    """
+    from reciperl.io.history import refusal, refused_keys
+    from reciperl.recipe.overrides import apply_overrides, diff, from_dict, parse_overrides
+
+    if not overrides:
+        return None, {}
+    wanted = parse_overrides(overrides)
+    saved = from_dict(sd["recipe"])
+    new = apply_overrides(saved, wanted)  # unknown keys and bad values fail here, with the recipe's message
+    bad = refused_keys(list(wanted))
+    if bad:
+        raise ValueError(refusal(bad))
+    return new, {k: {"from": old, "to": val} for k, old, val in diff(saved, new)}
 
 
 def cmd_eval(a: argparse.Namespace) -> int:
@@ -91,6 +129,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("resume", help="continue a run from its last checkpoint")
     r.add_argument("run")
     r.add_argument("--steps", type=int, default=None, help="new total step budget (extends the schedules' horizon)")
+    r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="change a key that may change mid-run (lr.lr, lr.final, objective.clip_eps, code_level.entropy_coef, "
+                        "train.eval_every, train.eval_episodes, train.checkpoint_every, train.checkpoint_minutes); "
+                        "recorded in <run>/history.json and saved with the next checkpoint")
     r.add_argument("--rounds", type=int, default=None,
                    help="imitation runs: new total of DAgger rounds after round 0 (continues from the run's policy)")
     r.add_argument("--eval-episodes", type=int, default=None)

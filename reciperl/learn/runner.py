@@ -642,20 +642,38 @@ class Trainer(Runner):
 
     @classmethod
     def from_checkpoint(cls, path: str | Path, run_dir: str | Path | None = None, progress: bool = False,
-                        env: str | Callable[..., Any] | None = None, callbacks: Iterable[Callback] = ()) -> "Trainer":
+                        env: str | Callable[..., Any] | None = None, callbacks: Iterable[Callback] = (),
+                        recipe: Recipe | None = None) -> "Trainer":
+        """Rebuild a trainer from a checkpoint, to continue it (bit for bit when ``recipe`` is None).
+
+        ``recipe`` replaces the saved recipe (``reciperl resume --set``); it may differ from it only in
+        the keys that steer the optimisation from the next iteration on
+        (:data:`reciperl.io.history.RESUMABLE_KEYS`): any other difference would load the saved state
+        into a trainer it does not fit, and is refused with a ValueError naming the keys. A changed
+        ``lr.lr`` is set on the restored optimiser, whose saved state would otherwise keep the old rate.
+        """
         from reciperl.io.checkpoint import CheckpointError
+        from reciperl.io.history import refusal, refused_keys
+        from reciperl.optim.schedules import set_lr
+        from reciperl.recipe.overrides import diff
 
         sd = load_checkpoint(path)
         try:
-            recipe = from_dict(sd["recipe"])
+            saved = from_dict(sd["recipe"])
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} holds a recipe this reciperl cannot read ({e})") from None
-        trainer = cls(recipe, env or sd["env_id"], seed=sd["seed"], run_dir=run_dir, progress=progress,
-                      env_id=sd["env_id"], callbacks=callbacks)
+        changed = [k for k, _, _ in diff(saved, recipe)] if recipe is not None else []
+        bad = refused_keys(changed)
+        if bad:
+            raise ValueError(refusal(bad))
+        trainer = cls(recipe if recipe is not None else saved, env or sd["env_id"], seed=sd["seed"], run_dir=run_dir,
+                      progress=progress, env_id=sd["env_id"], callbacks=callbacks)
         try:
             trainer.load_state_dict(sd)
         except (KeyError, TypeError, RuntimeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} does not match this reciperl's training state ({e})") from None
+        if "lr.lr" in changed and trainer.learner.state.optimizer is not None:
+            set_lr(trainer.learner.state.optimizer, trainer.recipe.lr.lr)  # linear schedules re-set it every iteration
         return trainer
 
 

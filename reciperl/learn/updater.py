@@ -100,7 +100,8 @@ def _check_finite(name: str, x: Tensor) -> None:
     if not torch.isfinite(x).all():
         raise DivergenceError(
             f"{name} became NaN/inf; training stopped (the last good checkpoint is kept). "
-            "Lower the learning rate, enable code_level.grad_clip, or standardise observations/advantages."
+            "Continue from it with a lower learning rate: reciperl resume RUN --set lr.lr=<smaller> (e.g. a third of "
+            "the recipe's); or enable code_level.grad_clip, or standardise observations/advantages, in a new run."
         )
 
 
