@@ -56,7 +56,7 @@ def cached_random_score(env_id: str, cache: str | Path, episodes: int = 100, see
         data[key] = random_policy_score(env_id, episodes, seed)
         from reciperl.io.checkpoint import write_atomic
 
-        write_atomic(cache, json.dumps(data, indent=2).encode(), what="random-score cache")
+        write_atomic(cache, json.dumps(data, indent=2).encode(), what="random-score cache", retry="run the command again")
     return data[key]
 
 
@@ -266,7 +266,7 @@ def write_rows_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
     w.writeheader()
     for r in rows:
         w.writerow({k: (json.dumps(v) if isinstance(v, dict) else v) for k, v in r.items()})
-    write_atomic(path, f.getvalue().encode(), what="report table")
+    write_atomic(path, f.getvalue().encode(), what="report table", retry="run the command again")
     return path
 
 

@@ -50,7 +50,7 @@ def analyze(file: str | Path, exp: str, out: str | Path | None = None, root: str
         j_random = {env: A.cached_random_score(env, cache, random_episodes)["mean_return"] for env in spec.envs}
         rows = A.ingredient_impact(recs, names, j_random)
         written["csv"] = str(A.write_rows_csv(rows, out / "exp_a_impact.csv"))
-        write_atomic(out / "exp_a_impact.md", (A.impact_markdown(rows) + "\n").encode(), what="report")
+        write_atomic(out / "exp_a_impact.md", (A.impact_markdown(rows) + "\n").encode(), what="report", retry="run the command again")
         written["markdown"] = str(out / "exp_a_impact.md")
         written["figure"] = str(A.plot_impact(rows, out / "exp_a_impact.png", title=f"{spec.name}: ingredient impact (%)"))
         written["table"] = A.impact_markdown(rows)
@@ -61,7 +61,7 @@ def analyze(file: str | Path, exp: str, out: str | Path | None = None, root: str
         cells = A.best_cells(recs, row.split("+") if "+" in row else row, col.split("+") if "+" in col else col, list(cell))
         written["csv"] = str(A.write_rows_csv(cells, out / "exp_b_best_cells.csv"))
         md = A.best_cells_markdown(cells)
-        write_atomic(out / "exp_b_best_cells.md", (md + "\n").encode(), what="report")
+        write_atomic(out / "exp_b_best_cells.md", (md + "\n").encode(), what="report", retry="run the command again")
         written["markdown"] = str(out / "exp_b_best_cells.md")
         written["table"] = md
     elif exp == "c":

@@ -471,7 +471,7 @@ def write_trials_csv(study: Any, path: str | Path) -> Path:
         note = t.user_attrs.get("error") or (f"pruned at step {t.user_attrs['pruned_at_step']}" if "pruned_at_step" in t.user_attrs else "")
         w.writerow([t.number, t.state.name, "" if t.value is None else t.value, f"{dur:.2f}" if dur != "" else "", last,
                     *[t.params.get(k, "") for k in keys], note])
-    write_atomic(path, fh.getvalue().encode(), what="trials table")
+    write_atomic(path, fh.getvalue().encode(), what="trials table", retry="run the command again")
     return path
 
 

@@ -56,13 +56,13 @@ def save_checkpoint(state: dict[str, Any], path: str | Path) -> Path:
     return path
 
 
-def write_atomic(path: Path, data: bytes, what: str = "file") -> None:
+def write_atomic(path: Path, data: bytes, what: str = "file", retry: str = "resume the run") -> None:
     """``data`` to ``path`` through a unique, fsynced temporary file; one clear error on any OS failure.
 
     Every file a run writes goes through here (checkpoints, exported policies, ``eval.json``, sweep and
     tournament reports), so a full disk (ENOSPC), a file-size limit (EFBIG), a read-only folder or a
     kill mid-write leaves the previous file whole and raises one :class:`CheckpointError` naming the
-    file and the cause. The written file gets the mode an ordinary ``open()`` would give it
+    file and the cause (``retry`` says what to do once the disk has room). The written file gets the mode an ordinary ``open()`` would give it
     (``0o666 & ~umask``), not ``mkstemp``'s private 0600, so a run shared through a group-readable
     folder stays readable.
     """
@@ -80,7 +80,7 @@ def write_atomic(path: Path, data: bytes, what: str = "file") -> None:
         tmp = None
         _fsync_dir(path.parent)
     except OSError as e:
-        raise CheckpointError(f"cannot write the {what} {path}: {e.strerror or e} ({os_error_hint(e)})") from None
+        raise CheckpointError(f"cannot write the {what} {path}: {e.strerror or e} ({os_error_hint(e, retry)})") from None
     finally:
         if tmp is not None:
             try:
@@ -126,11 +126,12 @@ def file_mode() -> int:
     return 0o666 & ~current_umask()
 
 
-def os_error_hint(e: OSError) -> str:
+def os_error_hint(e: OSError, retry: str = "resume the run") -> str:
+    """The cause of a failed write in words, and its fix (``retry``: what to do once there is room)."""
     import errno
 
-    return {errno.ENOSPC: "the disk is full: free space and resume the run",
-            errno.EDQUOT: "the disk quota is exceeded: free space and resume the run",
+    return {errno.ENOSPC: f"the disk is full: free space and {retry}",
+            errno.EDQUOT: f"the disk quota is exceeded: free space and {retry}",
             errno.EFBIG: "the file is larger than the file-size limit (ulimit -f) or the file system allows: "
                          "raise the limit or write elsewhere",
             errno.EROFS: "the file system is read-only: give a writable --runs-dir",

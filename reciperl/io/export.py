@@ -197,7 +197,7 @@ def export_onnx(model: ActorCritic, path: str | Path, opset: int = 17) -> dict[s
         return _compare(expected, torch.from_numpy(out), discrete, path, "onnx")
 
     report = _checked(check)
-    write_atomic(path, data, what="ONNX policy")
+    write_atomic(path, data, what="ONNX policy", retry="export again")
     report.update(opset=opset, exporter=exporter)
     return report
 
@@ -234,7 +234,7 @@ def export_torchscript(model: ActorCritic, path: str | Path) -> dict[str, Any]:
         return _compare(expected, got, discrete, path, "torchscript")
 
     report = _checked(check)
-    write_atomic(path, data, what="TorchScript policy")
+    write_atomic(path, data, what="TorchScript policy", retry="export again")
     return report
 
 

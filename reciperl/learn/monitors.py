@@ -99,6 +99,10 @@ class MetricLogging(Callback):
             self.logger.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
 
     def on_checkpoint(self, runner: "Runner", path: Path) -> None:
+        self.sync()
+
+    def sync(self) -> None:
+        """fsync the metrics files (before a periodic checkpoint, and after every checkpoint)."""
         for lg in self._loggers():
             lg.sync()
 
@@ -198,6 +202,9 @@ class PeriodicCheckpoint(Callback):
         if not due and self.minutes and time.monotonic() - self._last >= 60.0 * self.minutes:
             due = runner.iteration < runner.num_iterations  # the last iteration is saved at the end anyway
         if due:
+            for cb in getattr(runner, "own_callbacks", ()):  # the rows this checkpoint counts reach the disk first
+                if isinstance(cb, MetricLogging):
+                    cb.sync()
             runner.save()
 
 

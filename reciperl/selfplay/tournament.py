@@ -453,7 +453,7 @@ def save_results(results: TournamentResults, path: str | Path) -> Path:
         raise ValueError(f"save_results needs TournamentResults (from play_tournament), got {type(results).__name__}")
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    write_atomic(p, json.dumps(results.to_json(), indent=1).encode(), what="tournament results")
+    write_atomic(p, json.dumps(results.to_json(), indent=1).encode(), what="tournament results", retry="run the tournament again")
     return p
 
 

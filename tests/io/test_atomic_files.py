@@ -99,3 +99,16 @@ def test_damage_keeps_the_move_aside_advice():
     assert "no space left" in full and "move it aside" not in full
     bad = str(_store_error(Path("/s/results.sqlite"), sqlite3.DatabaseError("file is not a database")))
     assert "damaged" in bad and "move it aside" in bad
+
+
+def test_a_full_disk_under_a_tune_storage_names_no_space():
+    import sqlite3
+
+    pytest.importorskip("optuna")
+    from reciperl.experiments.tune import TuneError, _storage_errors
+
+    with pytest.raises(TuneError) as e:
+        with _storage_errors(Path("/t/study.sqlite")):
+            raise sqlite3.OperationalError("database or disk is full")
+    msg = str(e.value)
+    assert msg.startswith("--storage /t/study.sqlite cannot be written") and "no space left" in msg and "upgrade" not in msg

@@ -219,7 +219,7 @@ def test_a_full_disk_keeps_the_previous_export_and_is_one_error_line(tmp_path, m
     for flag, name in (("--onnx", "policy.onnx"), ("--torchscript", "policy.pt")):
         assert main(["export", str(run), flag]) == 2
         err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and err[0].startswith("error: ") and name in err[0] and "disk is full" in err[0], err
+        assert len(err) == 1 and err[0].startswith("error: ") and name in err[0] and "disk is full: free space and export again" in err[0], err
     monkeypatch.undo()
     assert sorted(os.listdir(run)) == listing  # no temporary file left behind
     assert {n: (run / n).read_bytes() for n in before} == before
