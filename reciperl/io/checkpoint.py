@@ -76,9 +76,8 @@ def write_atomic(path: Path, data: bytes, what: str = "file", retry: str = "resu
             f.flush()
             os.fchmod(f.fileno(), file_mode())
             os.fsync(f.fileno())
-        os.replace(tmp, path)
+        os.replace(tmp, path)  # the folder is not fsynced: after a power cut the old file may be back, whole
         tmp = None
-        _fsync_dir(path.parent)
     except OSError as e:
         raise CheckpointError(f"cannot write the {what} {path}: {e.strerror or e} ({os_error_hint(e, retry)})") from None
     finally:
@@ -87,20 +86,6 @@ def write_atomic(path: Path, data: bytes, what: str = "file", retry: str = "resu
                 os.unlink(tmp)
             except OSError:
                 pass
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make the rename itself durable (best effort: some file systems refuse to fsync a folder)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def current_umask() -> int:
