@@ -75,8 +75,17 @@ class PeriodicEvaluation(Callback):
         stats.update({f"eval/{k}": v for k, v in ev["metrics"].items()})
 
 
+#: keys a training run logs only after its first rows (the first finished episode, the first evaluation):
+#: declared up front so that metrics.csv, whose header is written once, has their columns
+LATE_KEYS = ("charts/episodic_return", "charts/episodic_length", "eval/mean_return", "eval/std_return")
+
+
 class MetricLogging(Callback):
-    """One ``metrics.csv`` row and TensorBoard scalars per iteration, under the run directory."""
+    """One ``metrics.csv`` row and TensorBoard scalars per iteration, under the run directory.
+
+    The file is append-only (see :mod:`reciperl.io.logging`); it is fsynced whenever the runner
+    writes a checkpoint, so every row the checkpoint counts is on disk with it.
+    """
 
     def __init__(self, run_dir: str | Path) -> None:
         self.run_dir = Path(run_dir)
@@ -86,8 +95,19 @@ class MetricLogging(Callback):
         if self.logger is None:
             from reciperl.io.logging import MetricLogger
 
-            self.logger = MetricLogger(self.run_dir)
+            self.logger = MetricLogger(self.run_dir, columns=LATE_KEYS)
             self.logger.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
+
+    def on_checkpoint(self, runner: "Runner", path: Path) -> None:
+        self.sync()
+
+    def sync(self) -> None:
+        """fsync the metrics files (before a periodic checkpoint, and after every checkpoint)."""
+        for lg in self._loggers():
+            lg.sync()
+
+    def _loggers(self) -> list[Any]:
+        return [self.logger] if self.logger is not None else []
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
         if self.logger is not None:
@@ -120,10 +140,11 @@ class AgentMetricLogging(MetricLogging):
             return
         from reciperl.io.logging import MetricLogger
 
-        self.loggers[""] = MetricLogger(self.run_dir, tensorboard=False)
+        self.loggers[""] = MetricLogger(self.run_dir, tensorboard=False,
+                                        columns=[f"{a}/{k}" for a in self.agents for k in LATE_KEYS])
         for a in self.agents:
             (self.run_dir / a).mkdir(parents=True, exist_ok=True)
-            self.loggers[a] = MetricLogger(self.run_dir / a)
+            self.loggers[a] = MetricLogger(self.run_dir / a, columns=LATE_KEYS)
         for lg in self.loggers.values():
             lg.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
         self.logger = self.loggers[""]
@@ -140,6 +161,9 @@ class AgentMetricLogging(MetricLogging):
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
         runner.guarded(lambda: self.log(runner.global_step, stats))  # signals held, as in MetricLogging
 
+    def _loggers(self) -> list[Any]:
+        return list(self.loggers.values())
+
     def close(self) -> None:
         for lg in self.loggers.values():
             lg.close()
@@ -148,13 +172,41 @@ class AgentMetricLogging(MetricLogging):
 
 
 class PeriodicCheckpoint(Callback):
-    """``checkpoints/last.pt`` every ``every`` iterations (0 = only at the end and on interruption)."""
+    """``checkpoints/last.pt`` every ``every`` iterations, and after ``minutes`` of wall time since the last one.
 
-    def __init__(self, every: int) -> None:
+    Signals, divergence and the end of training write a checkpoint anyway; only a kill -9, an
+    out-of-memory kill or a power cut skip that, and without a periodic checkpoint they would lose
+    the whole run. The time rule (``train.checkpoint_minutes``, default 5; 0 = off) bounds that loss
+    for every run, whatever its ``checkpoint_every``. Its cost is one checkpoint write (serialise,
+    checksum, fsync, rename: milliseconds for the usual networks) per ``minutes``; the checkpoint is
+    written between iterations and reads the training state only, so training is unchanged.
+    ``minutes=None`` reads ``train.checkpoint_minutes`` from the runner's recipe at the start.
+    """
+
+    def __init__(self, every: int, minutes: float | None = None) -> None:
         self.every = every
+        self.minutes = minutes
+        self._last = 0.0
+
+    def on_training_start(self, runner: "Runner") -> None:
+        if self.minutes is None:
+            recipe = getattr(runner, "recipe", None)
+            self.minutes = float(getattr(getattr(recipe, "train", None), "checkpoint_minutes", 0.0) or 0.0)
+        self._last = time.monotonic()
+
+    def on_checkpoint(self, runner: "Runner", path: Any) -> None:
+        self._last = time.monotonic()  # any checkpoint (periodic, signal, final) restarts the clock
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
-        if self.every and runner.iteration % self.every == 0 and runner.run_dir is not None:
+        if runner.run_dir is None:
+            return
+        due = bool(self.every) and runner.iteration % self.every == 0
+        if not due and self.minutes and time.monotonic() - self._last >= 60.0 * self.minutes:
+            due = runner.iteration < runner.num_iterations  # the last iteration is saved at the end anyway
+        if due:
+            for cb in getattr(runner, "own_callbacks", ()):  # the rows this checkpoint counts reach the disk first
+                if isinstance(cb, MetricLogging):
+                    cb.sync()
             runner.save()
 
 
