@@ -42,8 +42,10 @@ def cmd_resume(a: argparse.Namespace) -> int:
         from reciperl.cli.selfplay import resume_selfplay
 
         return resume_selfplay(run_dir, a)
+    from reciperl.api import EVAL_EPISODES_FIX, check_count
     from reciperl.io.history import RecordResume
 
+    check_count("--eval-episodes (eval_episodes=)", a.eval_episodes, 1, EVAL_EPISODES_FIX)  # before any work or output
     recipe, changes = resumed_recipe(sd, overrides)
     record = RecordResume(run_dir)
     trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=progress(a), recipe=recipe,
