@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from reciperl.io.checkpoint import write_atomic
 from reciperl.analysis.recorder import ESTIMATORS, InformationPlaneRecorder
 from reciperl.analysis.test_stage import CARTPOLE_IDS, TestStage, TestStageRecorder
 
@@ -135,13 +136,13 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
         if rec is not None:
             meta = rec.meta()
             meta.update(info)
-            (run_dir / "infoplane.json").write_text(json.dumps(meta, indent=2))
+            write_atomic(run_dir / "infoplane.json", json.dumps(meta, indent=2).encode(), what="Information Plane metadata")
             if figures and rec.rows:
                 from reciperl.analysis.figures import make_figures
 
                 res.figures = make_figures(run_dir, title=f"{r.name}, {env}, seed {seed}, {res.steps:,} steps")
         else:
-            (run_dir / "infoplane.json").write_text(json.dumps(info, indent=2))
+            write_atomic(run_dir / "infoplane.json", json.dumps(info, indent=2).encode(), what="Information Plane metadata")
     return res
 
 

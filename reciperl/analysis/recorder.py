@@ -63,6 +63,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from reciperl.io.checkpoint import write_atomic
 from reciperl.analysis.binning import bin_layer
 from reciperl.analysis.estimate import SATURATION_FRACTION
 from reciperl.analysis.ksg import INF, _psi_table, ksg_from_distances
@@ -819,7 +820,7 @@ class InformationPlaneRecorder(Callback):
                 return None
             path = self.path.with_suffix(".json")
         path = Path(path)
-        path.write_text(json.dumps(self.meta(), indent=2))
+        write_atomic(path, json.dumps(self.meta(), indent=2).encode(), what="recorder metadata")
         return path
 
 

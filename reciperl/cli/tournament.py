@@ -109,9 +109,12 @@ def cmd_ratings(a: argparse.Namespace) -> int:
             sel = [r for r in table if r["side"] == side and r["label"] == label]
             print(f"mean {side} Elo ({label or '-'}, {len(sel)}): {np.mean([r['elo'] for r in sel]):.0f}")
     if a.out:
-        Path(a.out).write_text(json.dumps({"tournament_id": res.tournament_id, "games": res.total_games,
-                                           "elo": {"k": a.elo_k, "initial": a.elo_initial, "permutations": a.elo_permutations},
-                                           "bootstrap": a.bootstrap, "players": table}, indent=1))
+        from reciperl.io.checkpoint import write_atomic
+
+        write_atomic(Path(a.out), json.dumps({"tournament_id": res.tournament_id, "games": res.total_games,
+                                              "elo": {"k": a.elo_k, "initial": a.elo_initial, "permutations": a.elo_permutations},
+                                              "bootstrap": a.bootstrap, "players": table}, indent=1).encode(),
+                     what="ratings table", retry="run the command again")
         print(f"wrote {a.out}")
     if a.plots:
         for p in write_plots(res, er, table, Path(a.plots)):

@@ -108,13 +108,21 @@ class Dataset:
 
 
 def _atomic(path: Path, write: Any) -> None:
+    """Stream ``write(file)`` into a temporary file beside ``path``, fsync, rename (a dataset can be large: it is
+    not built in memory first, unlike small files); the result gets the umask's mode, not ``mkstemp``'s 0600."""
+    from reciperl.io.checkpoint import CheckpointError, file_mode, os_error_hint
+
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, file_mode())
         os.replace(tmp, path)
+    except OSError as e:
+        Path(tmp).unlink(missing_ok=True)
+        raise CheckpointError(f"cannot write the dataset {path}: {e.strerror or e} ({os_error_hint(e)})") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

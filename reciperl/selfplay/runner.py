@@ -80,8 +80,8 @@ import torch
 
 from reciperl.envs.multiagent import COMBAT_ID, make_multiagent_env
 from reciperl.envs.state_obs import MultiAgentWithState, uses_state
-from reciperl.io.checkpoint import CheckpointError, load_checkpoint
-from reciperl.io.rundir import checkpoint_path
+from reciperl.io.checkpoint import CheckpointError, load_checkpoint, write_atomic
+from reciperl.io.rundir import checkpoint_path, write_eval
 from reciperl.learn.callbacks import Callback
 from reciperl.learn.learner import Learner
 from reciperl.learn.monitors import AgentMetricLogging, PeriodicCheckpoint, Progress
@@ -330,7 +330,7 @@ def finish_selfplay(runner: SelfPlayRunner, eval_episodes: int | None = None, st
             if y is not None:
                 ev[s] = y
     if runner.run_dir is not None:
-        (runner.run_dir / "eval.json").write_text(json.dumps(ev, indent=2))
+        write_eval(runner.run_dir, ev)
         from reciperl.evaluate.plots import plot_curve
 
         for s in runner.sides:
@@ -395,7 +395,7 @@ def execute_selfplay_run(run: Any, recipe: dict[str, Any], runs_root: Path, call
         r = from_dict(recipe)
         run_dir = create_run_dir(run.run_id, runs_root)
         save_yaml(r, run_dir / "recipe.yaml")
-        (run_dir / "run.json").write_text(json.dumps(run.to_dict(), indent=2, default=str))
+        write_atomic(run_dir / "run.json", json.dumps(run.to_dict(), indent=2, default=str).encode(), what="run metadata")
         runner = SelfPlayRunner(r, run.env, seed=run.seed, run_dir=run_dir, callbacks=callbacks)
     score_side = runner.sides[-1]
     res = finish_selfplay(runner, run.eval_episodes)

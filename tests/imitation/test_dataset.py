@@ -64,3 +64,18 @@ def test_damaged_missing_and_mismatched_datasets_give_one_line(tmp_path):
     (tmp_path / "short.json").write_text("{not json")
     with pytest.raises(DatasetError, match="not valid JSON"):
         load_dataset(tmp_path / "short.npz")
+
+
+def test_a_saved_dataset_follows_the_umask(tmp_path):
+    import os
+
+    from reciperl.io.checkpoint import file_mode
+
+    d, _ = collect_round(make_vec_env("reciperl/CartPole-v1", 1), CartPoleLQR(), None, 1.0, 1, torch.Generator())
+    old = os.umask(0o022)
+    try:
+        path = d.save(tmp_path / "d.npz")
+        assert (path.stat().st_mode & 0o777) == file_mode() == 0o644
+        assert (path.with_suffix(".json").stat().st_mode & 0o777) == 0o644
+    finally:
+        os.umask(old)
