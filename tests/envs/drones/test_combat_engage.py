@@ -402,13 +402,13 @@ def test_engage_presets_depart_from_ippo_only_where_described():
         r = preset(name)
         assert "ours" in r.description and "thesis" in r.description
         changed = {k for k, _, _ in diff(preset(base), r)}
-        assert changed == {"network.actor_obs", "network.critic_obs", "env.observation", "env.attacker_near_weight",
-                           "env.attacker_near_scale", "env.defender_near_weight", "env.defender_near_scale",
-                           "env.attacker_timeout_reward", "env.dense_anneal_steps", "env.dense_anneal_floor"}, changed
+        assert changed == {"env.observation", "env.attacker_near_weight", "env.attacker_near_scale", "env.defender_near_weight",
+                           "env.defender_near_scale", "env.attacker_timeout_reward", "env.dense_anneal_steps",
+                           "env.dense_anneal_floor"}, changed
         env = dict(r.env)
         assert env["attacker_near_scale"] == 0.8 and env["attacker_near_weight"] == 15.0
-        assert env["attacker_timeout_reward"] == -300.0 and env["dense_anneal_steps"] == 0
-        assert r.network.actor_obs == ("obs",) and r.network.critic_obs == ("state",)
+        assert env["attacker_timeout_reward"] == 0.0 and env["dense_anneal_steps"] == 0  # measured: both hurt from scratch
+        assert r.network.actor_obs == r.network.critic_obs == ()  # actor and critic on the body-frame observation
     assert preset("s-ippo-engage").multiagent == preset("s-ippo").multiagent
 
 
