@@ -127,6 +127,7 @@ def test_a_stop_requested_by_the_driver_ends_training_and_the_worker_claims_noth
     assert not (tmp_path / "b" / "runs" / b["run_id"]).exists()
 
 
+@pytest.mark.slow  # a subprocess or several runs: make test-slow
 def test_a_pool_worker_survives_a_signal_between_runs_and_then_starts_nothing(tmp_path):
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
@@ -155,6 +156,7 @@ def test_driver_signals_first_asks_for_a_clean_stop_then_stops_at_once():
     assert intr.signum == signal.SIGTERM and signal.getsignal(signal.SIGTERM) is before
 
 
+@pytest.mark.slow  # a subprocess or several runs: make test-slow
 def test_interrupted_then_resumed_sweep_equals_an_uninterrupted_one(tmp_path, monkeypatch, interrupt_mid_iteration):
     """Ctrl-C in the second of three runs (the in-process Ray path): the third never starts, resume finishes all."""
     f = write(tmp_path / "three.yaml", THREE)

@@ -65,6 +65,7 @@ def test_small_files_follow_the_umask(tmp_path):
         assert stat.S_IMODE(f.stat().st_mode) == 0o640, f
 
 
+@pytest.mark.slow  # a subprocess or several runs: make test-slow
 def test_a_full_disk_under_the_sweep_store_names_no_space_not_damage(tmp_path):
     """A real short write (RLIMIT_FSIZE in a child): SQLite's error is a full disk, not "damaged, move it aside"."""
     pytest.importorskip("resource")

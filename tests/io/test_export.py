@@ -227,6 +227,7 @@ def test_a_full_disk_keeps_the_previous_export_and_is_one_error_line(tmp_path, m
     onnx.checker.check_model(onnx.load(str(run / "policy.onnx")))
 
 
+@pytest.mark.slow  # a subprocess or several runs: make test-slow
 def test_a_file_size_limit_keeps_the_previous_export(tmp_path):
     """A real short write: RLIMIT_FSIZE in a child makes the write fail with EFBIG; the old policy.pt survives."""
     resource = pytest.importorskip("resource")
