@@ -108,9 +108,10 @@ def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return runs / "ref"
 
 
-@pytest.mark.parametrize("sig, status", [  # SIGKILL in the fast suite; the handled signals in make test-slow
-    pytest.param(signal.SIGINT, 130, marks=pytest.mark.slow),
-    pytest.param(signal.SIGTERM, 128 + signal.SIGTERM, marks=pytest.mark.slow),
+@pytest.mark.slow  # real processes and signals: make test-slow (the fast suite interrupts in-process)
+@pytest.mark.parametrize("sig, status", [
+    (signal.SIGINT, 130),
+    (signal.SIGTERM, 128 + signal.SIGTERM),
     (signal.SIGKILL, -signal.SIGKILL),  # nothing runs after a kill: the checkpoint every round writes
 ], ids=["SIGINT", "SIGTERM", "SIGKILL"])
 def test_a_signalled_imitation_process_resumes_to_the_uninterrupted_run(tmp_path, uninterrupted, sig, status):

@@ -32,7 +32,8 @@ def test_the_rl_phase_starts_from_the_imitated_actor_with_a_prefitted_critic(tmp
 
 
 def test_one_entry_point_trains_every_kind(tmp_path):
-    ws = reciperl.train("dagger-ppo", env=TWIN, steps=2048, expert="lqr", runs_dir=tmp_path, name="ws", overrides=SMALL)
+    ws = reciperl.train("dagger-ppo", env=TWIN, steps=2048, expert="lqr", runs_dir=tmp_path, name="ws",
+                        overrides=SMALL + ["imitation.epochs=10", "imitation.value_prefit=1"])
     assert ws.kind == "warm_start" and ws.info["rounds"] == 2 and ws.eval["mean_return"] >= 475
     assert (tmp_path / "ws" / "imitation" / "dataset.npz").exists() and (tmp_path / "ws" / "eval.json").exists()
     im = reciperl.train("dagger", env=TWIN, expert=CartPoleLQR(), runs_dir=None,

@@ -119,10 +119,11 @@ def uninterrupted(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return runs / "ref"
 
 
-@pytest.mark.parametrize("sig, extra, status", [  # SIGTERM in the fast suite; SIGINT and kill -9 in make test-slow
-    pytest.param(signal.SIGINT, [], 130, marks=pytest.mark.slow),
+@pytest.mark.slow  # real processes and signals: make test-slow (the fast suite interrupts in-process)
+@pytest.mark.parametrize("sig, extra, status", [
+    (signal.SIGINT, [], 130),
     (signal.SIGTERM, [], 128 + signal.SIGTERM),
-    pytest.param(signal.SIGKILL, ["--set", "train.checkpoint_every=1"], -signal.SIGKILL, marks=pytest.mark.slow),  # nothing runs after a kill: the last periodic checkpoint
+    (signal.SIGKILL, ["--set", "train.checkpoint_every=1"], -signal.SIGKILL),  # nothing runs after a kill: the last periodic checkpoint
 ], ids=["SIGINT", "SIGTERM", "SIGKILL"])
 def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_path, uninterrupted, sig, extra, status):
     run = tmp_path / "cut"
