@@ -12,7 +12,7 @@ from reciperl.learn.callbacks import Callback
 from reciperl.recipe.registry import load_recipe
 
 TWIN = "reciperl/CartPole-v1"
-OVER = ["rollout.num_envs=2", "imitation.rounds=2", "imitation.epochs=4", "imitation.patience=0",
+OVER = ["rollout.num_envs=2", "imitation.rounds=1", "imitation.epochs=4", "imitation.patience=0",
         "imitation.batch_size=128", "imitation.eval_episodes=1"]
 
 
@@ -53,7 +53,7 @@ def test_every_moment_fires_for_an_imitation_run():
     run.learn()
     s = cb.seen
     assert s["training_start"] == s["training_end"] == 1
-    assert s["rollout_start"] == s["rollout_end"] == s["iteration_end"] == s["evaluation"] == 3  # rounds 0, 1, 2
+    assert s["rollout_start"] == s["rollout_end"] == s["iteration_end"] == s["evaluation"] == 2  # rounds 0 and 1
     assert s["step"] * 2 >= run.labels  # one on_step per env step of the two envs
     assert s["supervised"] > 0
 
@@ -64,6 +64,6 @@ def test_the_recorder_follows_the_fit_epoch_by_epoch_and_changes_no_weight():
     rec = InformationPlaneRecorder(reference=None, probe=32, null=0)
     run = ImitationRun(load_recipe("dagger", OVER), TWIN, CartPoleLQR(), seed=1, callbacks=[rec])
     run.learn()
-    assert len(rec.rows) == sum(int(h["fit/epochs"]) for h in run.history) == 3 * 4
+    assert len(rec.rows) == sum(int(h["fit/epochs"]) for h in run.history) == 2 * 4
     a, b = plain.model.state_dict(), run.model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)

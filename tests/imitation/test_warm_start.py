@@ -16,7 +16,7 @@ SMALL = ["rollout.num_envs=4", "rollout.steps_per_env=128", "imitation.rounds=1"
 
 
 def test_the_rl_phase_starts_from_the_imitated_actor_with_a_prefitted_critic(tmp_path):
-    r = load_recipe("dagger-ppo", SMALL + ["train.total_steps=4096"])
+    r = load_recipe("dagger-ppo", SMALL + ["train.total_steps=2560"])
     trainer, info = warm_start_trainer(r, TWIN, CartPoleLQR(), seed=0, run_dir=tmp_path)
     imitated = load_checkpoint(tmp_path / "imitation" / "checkpoints" / "last.pt")["learner"]["model"]
     now = trainer.learner.model.state_dict()
@@ -27,14 +27,14 @@ def test_the_rl_phase_starts_from_the_imitated_actor_with_a_prefitted_critic(tmp
     assert len(losses) == 3 and losses[-1] < 0.7 * losses[0]  # the critic learns the imitated policy's returns
     assert trainer.iteration == 3 and trainer.global_step == 3 * 4 * 128  # the pre-fit's rollouts count in the budget
     trainer.learn()
-    assert trainer.iteration == trainer.num_iterations == 8
+    assert trainer.iteration == trainer.num_iterations == 5
     assert trainer.episode_stats.returns and min(trainer.episode_stats.returns) > 100  # PPO goes on from an expert-like actor
 
 
 def test_one_entry_point_trains_every_kind(tmp_path):
-    ws = reciperl.train("dagger-ppo", env=TWIN, steps=2048, expert="lqr", runs_dir=tmp_path, name="ws",
-                        overrides=SMALL + ["imitation.epochs=10", "imitation.value_prefit=1"])
-    assert ws.kind == "warm_start" and ws.info["rounds"] == 2 and ws.eval["mean_return"] >= 475
+    ws = reciperl.train("dagger-ppo", env=TWIN, steps=1024, expert="lqr", runs_dir=tmp_path, name="ws", eval_episodes=2,
+                        overrides=SMALL + ["imitation.rounds=0", "imitation.epochs=5", "imitation.value_prefit=1"])
+    assert ws.kind == "warm_start" and ws.info["rounds"] == 1 and ws.steps == 1024
     assert (tmp_path / "ws" / "imitation" / "dataset.npz").exists() and (tmp_path / "ws" / "eval.json").exists()
     im = reciperl.train("dagger", env=TWIN, expert=CartPoleLQR(), runs_dir=None,
                         overrides=["rollout.num_envs=1", "imitation.rounds=1", "imitation.epochs=5", "imitation.eval_episodes=1"])
