@@ -72,3 +72,91 @@ def combat_policy_state(seed: int, obs_dim: int = 35, env_id: str = "reciperl/Co
     if side is not None:
         sd["side"] = side
     return sd
+
+
+# ---------------------------------------------------------------------- real processes and signals
+def child_env() -> dict:
+    """A child process's environment: this checkout's reciperl (not an installed one), one torch thread,
+    faulthandler on (a stuck child dumps every thread's stack on SIGABRT)."""
+    import os
+    from pathlib import Path
+
+    import reciperl
+
+    repo = str(Path(reciperl.__file__).resolve().parents[1])
+    path = os.pathsep.join(p for p in (repo, os.environ.get("PYTHONPATH", "")) if p)
+    return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
+
+
+def csv_rows(path) -> list:
+    """The rows of a CSV file as dicts ([] while it does not exist yet)."""
+    import csv
+
+    try:
+        with open(path) as f:
+            return list(csv.DictReader(f))
+    except OSError:
+        return []
+
+
+def interrupt_cli(argv: list, cwd, ready, sig: int, timeout: float = 60.0) -> tuple:
+    """Start ``python -m reciperl ARGV`` in ``cwd``, send ``sig`` once ``ready()``; its exit status and output.
+
+    The status is None when the child was still running ``timeout`` seconds after the signal; it is
+    then aborted, and its output ends with faulthandler's dump of every thread's stack. The child
+    writes to files, not pipes: a pipe nobody reads while polling could fill and stall it.
+    """
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    import pytest
+
+    out, err = Path(cwd) / "child.out", Path(cwd) / "child.err"
+    with out.open("w") as fo, err.open("w") as fe:
+        proc = subprocess.Popen([sys.executable, "-m", "reciperl", *argv], cwd=cwd, env=child_env(), stdout=fo, stderr=fe,
+                                start_new_session=True)  # a Ctrl-C on pytest is not also the child's
+        status = None
+        try:
+            deadline = time.monotonic() + timeout
+            while not ready():
+                if proc.poll() is not None:
+                    pytest.fail(f"the run ended (status {proc.returncode}) before it could be interrupted:\n"
+                                f"{out.read_text()}\n{err.read_text()}")
+                if time.monotonic() > deadline:
+                    pytest.fail("the run wrote no metrics in time")
+                time.sleep(0.005)
+            proc.send_signal(sig)
+            try:
+                status = proc.wait(timeout=timeout)
+            except subprocess.TimeoutExpired:
+                proc.send_signal(signal.SIGABRT)  # faulthandler: where every thread is stuck
+                proc.wait(timeout=10)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return status, out.read_text() + err.read_text()
+
+
+def nested_tensors(obj, prefix: str = "") -> dict:
+    """Every tensor of a nested checkpoint structure, keyed by its path."""
+    out = {}
+    if isinstance(obj, torch.Tensor):
+        out[prefix] = obj
+    elif isinstance(obj, dict):
+        for k, v in obj.items():
+            out.update(nested_tensors(v, f"{prefix}.{k}"))
+    elif isinstance(obj, (list, tuple)):
+        for i, v in enumerate(obj):
+            out.update(nested_tensors(v, f"{prefix}.{i}"))
+    return out
+
+
+def assert_equal_tensors(a: dict, b: dict, what: str) -> None:
+    """Tensor for tensor equality of two :func:`nested_tensors` maps, naming what differs."""
+    assert a.keys() == b.keys(), f"{what}: different entries"
+    differ = [k for k in a if not torch.equal(a[k], b[k])]
+    assert not differ, f"{what}: {len(differ)} tensors differ, e.g. {differ[:3]}"

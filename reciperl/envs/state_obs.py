@@ -23,7 +23,36 @@ STATE_GROUP = "state"
 OBS_GROUP = "obs"
 
 
-class WithState:
+class _StateWrapper:
+    """What both state wrappers pass through to the env they wrap: evaluation mode, state, checkpoints, rendering."""
+
+    env: Any
+
+    @property
+    def evaluation(self) -> bool:
+        return bool(getattr(self.env, "evaluation", False))
+
+    @evaluation.setter
+    def evaluation(self, value: bool) -> None:
+        self.env.evaluation = value
+
+    def state(self) -> Tensor:
+        return self.env.state()
+
+    def state_dict(self) -> dict[str, Any]:
+        return self.env.state_dict()
+
+    def load_state_dict(self, state: dict[str, Any]) -> bool:
+        return bool(self.env.load_state_dict(state))
+
+    def render(self, index: int = 0) -> np.ndarray:
+        return self.env.render(index)
+
+    def close(self) -> None:
+        self.env.close()
+
+
+class WithState(_StateWrapper):
     """A batched env (the :class:`~reciperl.envs.vector.VecEnv` protocol) whose observations end with ``state()``."""
 
     def __init__(self, env: Any) -> None:
@@ -47,13 +76,6 @@ class WithState:
         self.single_observation_space = gym.spaces.Box(low, high, dtype=np.float32)
         self.obs_layout = {**dict(getattr(env, "obs_layout", {}) or {}), OBS_GROUP: slice(0, D), STATE_GROUP: slice(D, D + S)}
 
-    @property
-    def evaluation(self) -> bool:
-        return bool(getattr(self.env, "evaluation", False))
-
-    @evaluation.setter
-    def evaluation(self, value: bool) -> None:
-        self.env.evaluation = value
 
     def _with_state(self, obs: Tensor) -> Tensor:
         return torch.cat([obs, self.env.state().to(obs.dtype)], -1)
@@ -71,23 +93,9 @@ class WithState:
             info["final_obs"] = torch.cat([info["final_obs"], info["final_state"].to(info["final_obs"].dtype)], -1)
         return self._with_state(obs), rew, term, trunc, info
 
-    def state(self) -> Tensor:
-        return self.env.state()
-
-    def state_dict(self) -> dict[str, Any]:
-        return self.env.state_dict()
-
-    def load_state_dict(self, state: dict[str, Any]) -> bool:
-        return bool(self.env.load_state_dict(state))
-
-    def render(self, index: int = 0) -> np.ndarray:
-        return self.env.render(index)
-
-    def close(self) -> None:
-        self.env.close()
 
 
-class MultiAgentWithState:
+class MultiAgentWithState(_StateWrapper):
     """A :class:`~reciperl.envs.multiagent.MultiAgentVecEnv` whose every agent's observation ends with ``state()``.
 
     MAPPO's centralised critic in self-play: each agent's groups are ``obs`` (its own observation),
@@ -122,13 +130,6 @@ class MultiAgentWithState:
     def action_space(self, agent: str) -> gym.Space:
         return self.action_spaces[agent]
 
-    @property
-    def evaluation(self) -> bool:
-        return bool(getattr(self.env, "evaluation", False))
-
-    @evaluation.setter
-    def evaluation(self, value: bool) -> None:
-        self.env.evaluation = value
 
     def _with_state(self, obs: dict[str, Tensor], state: Tensor) -> dict[str, Tensor]:
         return {a: torch.cat([obs[a], state.to(obs[a].dtype)], -1) for a in self.possible_agents}
@@ -148,20 +149,6 @@ class MultiAgentWithState:
             info["final_obs"] = self._with_state(info["final_obs"], info["final_state"])
         return obs, rew, term, trunc, info
 
-    def state(self) -> Tensor:
-        return self.env.state()
-
-    def state_dict(self) -> dict[str, Any]:
-        return self.env.state_dict()
-
-    def load_state_dict(self, state: dict[str, Any]) -> bool:
-        return bool(self.env.load_state_dict(state))
-
-    def render(self, index: int = 0) -> np.ndarray:
-        return self.env.render(index)
-
-    def close(self) -> None:
-        self.env.close()
 
 
 def uses_state(actor_obs: tuple[str, ...], critic_obs: tuple[str, ...]) -> bool:

@@ -9,91 +9,23 @@ equal to an uninterrupted run of the same seed, with one ``metrics.csv`` row per
 
 from __future__ import annotations
 
-import csv
 import os
 import signal
-import subprocess
-import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import pytest
 import torch
 
-import reciperl
 from reciperl import cli
 from reciperl.imitation.dataset import load_dataset
 from reciperl.io.checkpoint import load_checkpoint
 from reciperl.io.rundir import checkpoint_path
+from reciperl_test_data import assert_equal_tensors, csv_rows, interrupt_cli, nested_tensors
 
 ROUNDS = 5  # DAgger rounds after round 0: ROUNDS + 1 rows
 ARGS = ["dagger", "--expert", "lqr", "--env", "reciperl/CartPole-v1", "--seed", "2", "--no-progress",
         "--eval-episodes", "1", "--set", "rollout.num_envs=1", "--set", f"imitation.rounds={ROUNDS}",
         "--set", "imitation.epochs=2", "--set", "imitation.eval_episodes=1"]
-REPO = Path(reciperl.__file__).resolve().parents[1]
-
-
-def _env() -> dict[str, str]:
-    """The child imports this checkout's reciperl (not an installed one) with one torch thread."""
-    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
-    return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1"}
-
-
-def _rows(path: Path) -> list[dict[str, str]]:
-    try:
-        with path.open() as f:
-            return list(csv.DictReader(f))
-    except OSError:
-        return []
-
-
-def _interrupt(argv: list[str], cwd: Path, ready: Callable[[], bool], sig: int, timeout: float = 60.0) -> tuple[int, str]:
-    """Start ``python -m reciperl ARGV``, send ``sig`` once ``ready()``, return its exit status and stderr.
-
-    The child writes to files, not pipes: a pipe nobody reads while polling could fill and stall it.
-    """
-    out, err = cwd / "child.out", cwd / "child.err"
-    with out.open("w") as fo, err.open("w") as fe:
-        proc = subprocess.Popen([sys.executable, "-m", "reciperl", *argv], cwd=cwd, env=_env(), stdout=fo, stderr=fe,
-                                start_new_session=True)  # a Ctrl-C on pytest is not also the child's
-        try:
-            deadline = time.monotonic() + timeout
-            while not ready():
-                if proc.poll() is not None:
-                    pytest.fail(f"the run ended (status {proc.returncode}) before it could be interrupted:\n"
-                                f"{out.read_text()}\n{err.read_text()}")
-                if time.monotonic() > deadline:
-                    pytest.fail("the run wrote no metrics in time")
-                time.sleep(0.005)
-            proc.send_signal(sig)
-            proc.wait(timeout=timeout)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    return proc.returncode, out.read_text() + err.read_text()
-
-
-def _tensors(obj: Any, prefix: str = "") -> dict[str, torch.Tensor]:
-    """Every tensor of a nested checkpoint structure, keyed by its path."""
-    out: dict[str, torch.Tensor] = {}
-    if isinstance(obj, torch.Tensor):
-        out[prefix] = obj
-    elif isinstance(obj, dict):
-        for k, v in obj.items():
-            out.update(_tensors(v, f"{prefix}.{k}"))
-    elif isinstance(obj, (list, tuple)):
-        for i, v in enumerate(obj):
-            out.update(_tensors(v, f"{prefix}.{i}"))
-    return out
-
-
-def _assert_equal_tensors(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], what: str) -> None:
-    assert a.keys() == b.keys(), f"{what}: different entries"
-    differ = [k for k in a if not torch.equal(a[k], b[k])]
-    assert not differ, f"{what}: {len(differ)} tensors differ, e.g. {differ[:3]}"
 
 
 @pytest.fixture(scope="module")
@@ -120,10 +52,10 @@ def test_a_signalled_imitation_process_resumes_to_the_uninterrupted_run(tmp_path
 
     def ready() -> bool:  # round 0 is complete and checkpointed
         nonlocal seen
-        seen = len(_rows(run / "metrics.csv"))
+        seen = len(csv_rows(run / "metrics.csv"))
         return seen >= 1 and checkpoint_path(run).exists()
 
-    rc, output = _interrupt(["imitate", *ARGS, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig)
+    rc, output = interrupt_cli(["imitate", *ARGS, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig)
     assert rc == status, f"exit status {rc}, not {status}:\n{output}"
     if sig != signal.SIGKILL:
         assert f"reciperl resume {run}" in output and "Traceback" not in output, output
@@ -135,15 +67,15 @@ def test_a_signalled_imitation_process_resumes_to_the_uninterrupted_run(tmp_path
     assert cli.main(["resume", str(run), "--runs-dir", str(tmp_path), "--no-progress", "--eval-episodes", "1"]) == 0
 
     got, want = load_checkpoint(checkpoint_path(run)), load_checkpoint(checkpoint_path(uninterrupted))
-    _assert_equal_tensors(got["learner"]["model"], want["learner"]["model"], "the student policy")
-    _assert_equal_tensors(_tensors(got["learner"]), _tensors(want["learner"]), "the learner state")
-    _assert_equal_tensors(_tensors(got["imitation"]), _tensors(want["imitation"]), "the imitation state")
+    assert_equal_tensors(got["learner"]["model"], want["learner"]["model"], "the student policy")
+    assert_equal_tensors(nested_tensors(got["learner"]), nested_tensors(want["learner"]), "the learner state")
+    assert_equal_tensors(nested_tensors(got["imitation"]), nested_tensors(want["imitation"]), "the imitation state")
     assert got["imitation"]["round"] == ROUNDS + 1 and got["imitation"]["finished"]
     assert got["imitation"]["labels"] == want["imitation"]["labels"]
     d, ref = load_dataset(run / "dataset.npz"), load_dataset(uninterrupted / "dataset.npz")
     assert torch.equal(d.obs, ref.obs) and torch.equal(d.expert_actions, ref.expert_actions)
 
-    rows, ref_rows = _rows(run / "metrics.csv"), _rows(uninterrupted / "metrics.csv")
+    rows, ref_rows = csv_rows(run / "metrics.csv"), csv_rows(uninterrupted / "metrics.csv")
     assert [int(r["imitation/round"]) for r in rows] == list(range(ROUNDS + 1))  # one row per round, none repeated
     same = ["global_step", "imitation/labels", "fit/train_loss", "fit/val_loss", "eval/mean_return"]
     assert [[r[k] for k in same] for r in rows] == [[r[k] for k in same] for r in ref_rows]

@@ -9,23 +9,18 @@ uninterrupted run of the same seed, and ``metrics.csv`` must hold one row per it
 
 from __future__ import annotations
 
-import csv
-import os
 import signal
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import pytest
 import torch
 
-import reciperl
 from reciperl import cli
 from reciperl.io.checkpoint import load_checkpoint
 from reciperl.io.rundir import checkpoint_path
+from reciperl_test_data import assert_equal_tensors, child_env, csv_rows, interrupt_cli, nested_tensors
 
 SIDES = ("attacker", "defender")
 BATCH = 4 * 8  # env steps per iteration
@@ -35,76 +30,6 @@ ARGS = ["s-ippo", "--env", "reciperl/Combat-v0", "--steps", str(ITERS * BATCH), 
         "--eval-episodes", "0", "--set", "rollout.num_envs=4", "--set", "rollout.steps_per_env=8",
         "--set", "multiagent.chunk_steps=64", "--set", "network.hidden=16,16", "--set", "update.epochs=2",
         "--set", "multiagent.eval_episodes=0", "--set", "multiagent.pool_prob=0.5", "--set", "multiagent.pool_sides=both"]
-REPO = Path(reciperl.__file__).resolve().parents[1]
-
-
-def _env() -> dict[str, str]:
-    """The child imports this checkout's reciperl (not an installed one) with one torch thread."""
-    path = os.pathsep.join(p for p in (str(REPO), os.environ.get("PYTHONPATH", "")) if p)
-    return {**os.environ, "PYTHONPATH": path, "OMP_NUM_THREADS": "1", "PYTHONFAULTHANDLER": "1"}
-
-
-def _rows(path: Path) -> list[dict[str, str]]:
-    try:
-        with path.open() as f:
-            return list(csv.DictReader(f))
-    except OSError:
-        return []
-
-
-def _interrupt(argv: list[str], cwd: Path, ready: Callable[[], bool], sig: int,
-               timeout: float = 60.0) -> tuple[int | None, str]:
-    """Start ``python -m reciperl ARGV``, send ``sig`` once ``ready()``, return its exit status and output.
-
-    The status is None when the child was still running ``timeout`` seconds after the signal; it is
-    then aborted, and its output ends with faulthandler's dump of every thread's stack. The child
-    writes to files, not pipes: a pipe nobody reads while polling could fill and stall it.
-    """
-    out, err = cwd / "child.out", cwd / "child.err"
-    with out.open("w") as fo, err.open("w") as fe:
-        proc = subprocess.Popen([sys.executable, "-m", "reciperl", *argv], cwd=cwd, env=_env(), stdout=fo, stderr=fe,
-                                start_new_session=True)  # a Ctrl-C on pytest is not also the child's
-        status: int | None = None
-        try:
-            deadline = time.monotonic() + timeout
-            while not ready():
-                if proc.poll() is not None:
-                    pytest.fail(f"the run ended (status {proc.returncode}) before it could be interrupted:\n"
-                                f"{out.read_text()}\n{err.read_text()}")
-                if time.monotonic() > deadline:
-                    pytest.fail("the run wrote no metrics in time")
-                time.sleep(0.005)
-            proc.send_signal(sig)
-            try:
-                status = proc.wait(timeout=timeout)
-            except subprocess.TimeoutExpired:
-                proc.send_signal(signal.SIGABRT)  # faulthandler: where every thread is stuck
-                proc.wait(timeout=10)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    return status, out.read_text() + err.read_text()
-
-
-def _tensors(obj: Any, prefix: str = "") -> dict[str, torch.Tensor]:
-    """Every tensor of a nested checkpoint structure, keyed by its path."""
-    out: dict[str, torch.Tensor] = {}
-    if isinstance(obj, torch.Tensor):
-        out[prefix] = obj
-    elif isinstance(obj, dict):
-        for k, v in obj.items():
-            out.update(_tensors(v, f"{prefix}.{k}"))
-    elif isinstance(obj, (list, tuple)):
-        for i, v in enumerate(obj):
-            out.update(_tensors(v, f"{prefix}.{i}"))
-    return out
-
-
-def _assert_equal_tensors(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor], what: str) -> None:
-    assert a.keys() == b.keys(), f"{what}: different entries"
-    differ = [k for k in a if not torch.equal(a[k], b[k])]
-    assert not differ, f"{what}: {len(differ)} tensors differ, e.g. {differ[:3]}"
 
 
 @pytest.fixture(scope="module")
@@ -131,10 +56,10 @@ def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_p
 
     def ready() -> bool:
         nonlocal seen
-        seen = len(_rows(run / "metrics.csv"))
+        seen = len(csv_rows(run / "metrics.csv"))
         return seen >= 2 and (sig != signal.SIGKILL or checkpoint_path(run).exists())
 
-    rc, output = _interrupt(["selfplay", *ARGS, *extra, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig,
+    rc, output = interrupt_cli(["selfplay", *ARGS, *extra, "--name", "cut", "--runs-dir", str(tmp_path)], tmp_path, ready, sig,
                             timeout=20)
     assert rc == status, f"exit status {rc}, not {status}:\n{output}"
     if sig != signal.SIGKILL:
@@ -150,18 +75,18 @@ def test_a_signalled_selfplay_process_resumes_to_the_uninterrupted_weights(tmp_p
     for side in SIDES:  # every side's latest policy, and the whole learner state of the run's checkpoint
         got = load_checkpoint(checkpoint_path(run / side))["learner"]["model"]
         want = load_checkpoint(checkpoint_path(uninterrupted / side))["learner"]["model"]
-        _assert_equal_tensors(got, want, f"{side} policy")
+        assert_equal_tensors(got, want, f"{side} policy")
     got, want = load_checkpoint(checkpoint_path(run)), load_checkpoint(checkpoint_path(uninterrupted))
     assert got["runner"]["counters"]["iteration"] == ITERS
     for side in SIDES:
-        _assert_equal_tensors(_tensors(got["agents"][side]["learner"]), _tensors(want["agents"][side]["learner"]),
+        assert_equal_tensors(nested_tensors(got["agents"][side]["learner"]), nested_tensors(want["agents"][side]["learner"]),
                               f"{side} learner state")
     assert [c["members"] for c in got["callbacks"]["selfplay"]["chunks"]] == \
         [c["members"] for c in want["callbacks"]["selfplay"]["chunks"]]
 
     steps = [BATCH * (i + 1) for i in range(ITERS)]
     for d in ("", *SIDES):  # one row per iteration, none repeated, none missing, the same losses
-        rows, ref = _rows(run / d / "metrics.csv"), _rows(uninterrupted / d / "metrics.csv")
+        rows, ref = csv_rows(run / d / "metrics.csv"), csv_rows(uninterrupted / d / "metrics.csv")
         assert [int(r["global_step"]) for r in rows] == steps, f"{d or 'run'} metrics.csv"
         losses = [k for k in ref[0] if "losses/" in k]
         assert losses and [[r[k] for k in losses] for r in rows] == [[r[k] for k in losses] for r in ref]
@@ -208,7 +133,7 @@ def test_a_signal_inside_a_tensorboard_write_does_not_delay_the_exit(tmp_path):
     script = tmp_path / "stall.py"
     script.write_text(STALL_SCRIPT)
     try:
-        res = subprocess.run([sys.executable, str(script), str(tmp_path / "run")], env=_env(), capture_output=True,
+        res = subprocess.run([sys.executable, str(script), str(tmp_path / "run")], env=child_env(), capture_output=True,
                              text=True, timeout=30, check=False)
     except subprocess.TimeoutExpired:
         pytest.fail("the run did not stop within 30 s of the SIGTERM")
