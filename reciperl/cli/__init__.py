@@ -45,7 +45,10 @@ _GROUPS = (_train, _imitate, _selfplay, _tournament, _infoplane, _recipe, _sweep
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from reciperl import __version__
+
     p = argparse.ArgumentParser(prog="reciperl", description="On-policy policy-gradient RL as recipes of ingredients.")
+    p.add_argument("--version", action="version", version=f"reciperl {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
     for group in _GROUPS:
         group.add_parser(sub)

@@ -125,3 +125,12 @@ def test_start_up_imports_only_the_standard_library():
 def test_python_dash_m(module):
     p = subprocess.run([sys.executable, "-m", module, "recipe", "diff", "ppo", "ppo"], capture_output=True, text=True)
     assert p.returncode == 0 and p.stdout == "ppo and ppo are identical\n", p.stderr
+
+
+def test_version(capsys):
+    from reciperl import __version__
+    from reciperl.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["--version"])
+    assert e.value.code == 0 and capsys.readouterr().out == f"reciperl {__version__}\n"
