@@ -65,3 +65,20 @@ def test_corrupt_checkpoint_via_cli(tmp_path, capsys):
     (run / "checkpoints" / "last.pt").write_bytes(b"junk")
     assert main(["eval", str(run)]) == 2
     assert "corrupt or truncated" in capsys.readouterr().err
+
+
+def test_eval_play_export_run_on_one_torch_thread_by_default(tmp_path, monkeypatch):
+    """As training does (train.torch_threads=1): two threads on small networks only contend on a small machine."""
+    import torch
+
+    from reciperl.cli import main
+
+    assert main(["train", "ppo", "--env", "reciperl/CartPole-v1", "--steps", "256", "--name", "t", "--runs-dir", str(tmp_path),
+                 "--no-progress", "--eval-episodes", "1", "--set", "rollout.num_envs=2", "--set", "rollout.steps_per_env=128"]) == 0
+    seen = []
+    real = torch.set_num_threads
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: (seen.append(n), real(n)))
+    assert main(["eval", "t", "--runs-dir", str(tmp_path), "--episodes", "1"]) == 0
+    assert main(["eval", "t", "--runs-dir", str(tmp_path), "--episodes", "1", "--threads", "2"]) == 0
+    assert seen[:2] == [1, 2]
+    assert main(["eval", "t", "--runs-dir", str(tmp_path), "--threads", "0"]) == 2

@@ -84,9 +84,21 @@ def resumed_recipe(sd: dict[str, Any], overrides: list[str]) -> tuple[Any, dict[
     return new, {k: {"from": old, "to": val} for k, old, val in diff(saved, new)}
 
 
+def set_threads(a: argparse.Namespace) -> None:
+    """Torch intra-op threads for a command that runs a policy: ``--threads`` (default 1, as a recipe's
+    ``train.torch_threads``): on a small machine, small networks and a second thread contend."""
+    import torch
+
+    from reciperl.api import check_count
+
+    check_count("--threads", a.threads, 1, "torch needs at least one thread")
+    torch.set_num_threads(a.threads)
+
+
 def cmd_eval(a: argparse.Namespace) -> int:
     from reciperl.api import evaluate
 
+    set_threads(a)
     ev = evaluate(a.run, episodes=a.episodes, seed=a.seed, env=a.env, runs_dir=a.runs_dir)
     print(json.dumps({k: v for k, v in ev.items() if k != "returns"}, indent=2))
     return 0
@@ -96,6 +108,7 @@ def cmd_play(a: argparse.Namespace) -> int:
     from reciperl.evaluate.play import play_run
     from reciperl.io.rundir import resolve_run
 
+    set_threads(a)
     out = play_run(resolve_run(a.run, a.runs_dir), a.gif, episodes=a.episodes, seed=a.seed, env=a.env)
     print(f"wrote {out['path']} ({out['frames']} frames, returns {out['returns']})")
     return 0
@@ -105,6 +118,7 @@ def cmd_export(a: argparse.Namespace) -> int:
     from reciperl.io.export import export_run
     from reciperl.io.rundir import resolve_run
 
+    set_threads(a)
     if not (a.onnx or a.torchscript):
         raise ValueError("choose --onnx and/or --torchscript")
     for rep in export_run(resolve_run(a.run, a.runs_dir), onnx=a.onnx, torchscript=a.torchscript, out_dir=a.out):
@@ -144,6 +158,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     e = sub.add_parser("eval", help="deterministic evaluation of a run; writes eval.json")
     e.add_argument("run")
+    e.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as training)")
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--seed", type=int, default=None)
     e.add_argument("--runs-dir", default="runs")
@@ -152,6 +167,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     pl = sub.add_parser("play", help="record the deterministic policy as a GIF")
     pl.add_argument("run")
+    pl.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as training)")
     pl.add_argument("--gif", required=True)
     pl.add_argument("--episodes", type=int, default=1)
     pl.add_argument("--seed", type=int, default=0)
@@ -161,6 +177,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     x = sub.add_parser("export", help="export the deterministic policy (normaliser inside) with a parity check")
     x.add_argument("run")
+    x.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as training)")
     x.add_argument("--onnx", action="store_true")
     x.add_argument("--torchscript", action="store_true")
     x.add_argument("--out", default=None, help="output directory (default: the run directory)")
