@@ -50,6 +50,8 @@ def cmd_tournament(a: argparse.Namespace) -> int:
     require_at_least("--matches", a.matches, 1)
     require_at_least("--envs", a.envs, 1, "leave it out for min(games, 4096)")
     require_at_least("--every", a.every, 1, "1 keeps every checkpoint")
+    if Path(a.out).exists() and not a.force:  # refused before any game: results of hours of play are not overwritten
+        raise ValueError(f"{a.out} exists (an earlier tournament's results); pass --out NEW.json, or --force to replace it")
     if a.threads is not None:
         torch.set_num_threads(a.threads)
     options = dict(_parse_option(kv) for kv in a.option)
@@ -172,7 +174,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                      "comma-separated list of runs, checkpoints and builtin:combat-attacker")
     t.add_argument("defenders", help="defender population, self-play run, or a comma-separated list (builtin:combat-defender)")
     t.add_argument("--matches", type=int, default=5, help="games per (attacker, defender) pair (the thesis: 5)")
-    t.add_argument("--out", default=DEFAULT_OUT, help=f"results file (JSON; default {DEFAULT_OUT})")
+    t.add_argument("--out", default=DEFAULT_OUT, help=f"results file (JSON; default {DEFAULT_OUT}); an existing one is refused")
+    t.add_argument("--force", action="store_true", help="replace an existing results file")
     t.add_argument("--envs", type=int, default=None, help="parallel envs (default: min(games, 4096))")
     t.add_argument("--seed", type=int, default=0, help="seed of the env's spawns")
     t.add_argument("--every", type=int, default=1, metavar="K",

@@ -107,3 +107,17 @@ def test_ratings_refuse_results_of_another_tournament(tmp_path):
         _run(["ratings", str(a), "--bootstrap", "0", "--defenders", str(run)])
     with pytest.raises(ValueError, match="--option 'x': write KEY=VALUE"):
         _run(["tournament", "builtin:combat-attacker", "builtin:combat-defender", "--option", "x", "--no-progress"])
+
+
+def test_an_existing_results_file_is_kept_unless_forced(tmp_path, capsys):
+    from reciperl.cli import main
+
+    out = tmp_path / "t.json"
+    args = ["tournament", "builtin:combat-attacker", "builtin:combat-defender", "--matches", "1", "--out", str(out),
+            "--no-progress"]
+    assert main(args) == 0
+    before = out.read_bytes()
+    capsys.readouterr()
+    assert main(args) == 2 and "--force to replace it" in capsys.readouterr().err
+    assert out.read_bytes() == before
+    assert main(args + ["--force"]) == 0
