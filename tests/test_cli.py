@@ -82,3 +82,20 @@ def test_eval_play_export_run_on_one_torch_thread_by_default(tmp_path, monkeypat
     assert main(["eval", "t", "--runs-dir", str(tmp_path), "--episodes", "1", "--threads", "2"]) == 0
     assert seen[:2] == [1, 2]
     assert main(["eval", "t", "--runs-dir", str(tmp_path), "--threads", "0"]) == 2
+
+
+def test_train_runs_selfplay_and_imitation_recipes_with_their_summaries(tmp_path, capsys):
+    from reciperl.cli import main
+
+    common = ["--runs-dir", str(tmp_path), "--no-progress"]
+    assert main(["train", "ippo", "--env", "reciperl/Combat-v0", "--steps", "256", "--set", "rollout.num_envs=4",
+                 "--set", "rollout.steps_per_env=8", "--set", "multiagent.chunk_steps=128", "--set", "multiagent.eval_episodes=1",
+                 "--set", "network.hidden=[16]", *common]) == 0
+    out = capsys.readouterr().out
+    assert "self-play finished" in out and "defender population" in out
+    assert main(["train", "dagger", "--env", "reciperl/CartPole-v1", "--expert", "lqr", "--set", "imitation.rounds=1",
+                 "--set", "rollout.num_envs=1", "--set", "imitation.epochs=2", "--eval-episodes", "1", *common]) == 0
+    out = capsys.readouterr().out
+    assert "imitation finished" in out and "expert labels" in out
+    assert main(["train", "ppo", "--env", "reciperl/CartPole-v1", "--steps", "3000", "--eval-episodes", "1", *common]) == 0
+    assert "4,096 (3,000 asked: rounded up to whole rollouts)" in capsys.readouterr().out

@@ -21,14 +21,21 @@ def summary(title: str, rows: list[tuple[str, str]]) -> str:
     return "\n".join(out)
 
 
-def print_result(res: Any, what: str) -> None:
-    """Print the summary table of a finished training (``train``, ``resume``)."""
+def print_result(res: Any, what: str, asked: int | None = None) -> None:
+    """Print the summary table of a finished training (``train``, ``resume``).
+
+    ``asked``: the step budget; a run trains whole rollouts, so a budget that is not a multiple of
+    one is rounded up, and the table says so next to the steps trained.
+    """
     ev = res.eval
+    steps = f"{res.steps:,}"
+    if asked is not None and res.steps > asked:
+        steps += f" ({asked:,} asked: rounded up to whole rollouts)"
     rows = [
         ("run", str(res.run_dir) if res.run_dir else "-"),
         ("recipe", res.trainer.recipe.name),
         ("env", res.trainer.env_id),
-        ("steps", f"{res.steps:,}"),
+        ("steps", steps),
         ("wall time", f"{res.wall_time:.1f} s"),
         ("SPS", f"{res.sps:,.0f}"),
         ("eval return", f"{ev['mean_return']:.1f} ± {ev['std_return']:.1f} ({ev['episodes']} det. episodes)"),

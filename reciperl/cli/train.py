@@ -10,27 +10,21 @@ from typing import Any
 from reciperl.cli.common import print_result, progress
 
 
-def announce_rounding(recipe_name: str, overrides: list[str], steps: int | None) -> None:
-    """Say so on stderr when a policy-gradient budget is not a whole number of rollouts: the run trains to the
-    next whole rollout (a budget of 100,000 with 2,048-step rollouts trains 100,352 steps)."""
-    from reciperl.recipe.registry import load_recipe
-
-    r = load_recipe(recipe_name, overrides)
-    total = steps if steps is not None else r.train.total_steps
-    batch = r.rollout.num_envs * r.rollout.steps_per_env
-    if r.train.learner != "imitation" and batch > 0 and total % batch:
-        rounded = -(-total // batch) * batch
-        print(f"note: {total:,} steps is not a whole number of rollouts of {batch:,} env steps "
-              f"(rollout.num_envs x rollout.steps_per_env): the run trains {rounded:,}", file=sys.stderr)
-
-
 def cmd_train(a: argparse.Namespace) -> int:
     from reciperl.api import train
 
-    announce_rounding(a.recipe, a.set, a.steps)
     res = train(a.recipe, env=a.env, steps=a.steps, seed=a.seed, name=a.name, overrides=a.set,
                 runs_dir=a.runs_dir, progress=progress(a), eval_episodes=a.eval_episodes, expert=a.expert)
-    print_result(res, "training finished")
+    if res.kind == "selfplay":  # a multi-agent env: the self-play summary, one yardstick per side
+        from reciperl.cli.selfplay import print_selfplay
+
+        print_selfplay(res, "self-play finished")
+    elif res.kind == "imitation":
+        from reciperl.cli.imitate import print_imitation
+
+        print_imitation({**res.info, "eval": res.eval, "wall_time": res.wall_time}, res.runner, "imitation finished")
+    else:
+        print_result(res, "training finished", asked=res.runner.recipe.train.total_steps)
     return 0
 
 
