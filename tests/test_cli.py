@@ -99,3 +99,18 @@ def test_train_runs_selfplay_and_imitation_recipes_with_their_summaries(tmp_path
     assert "imitation finished" in out and "expert labels" in out
     assert main(["train", "ppo", "--env", "reciperl/CartPole-v1", "--steps", "3000", "--eval-episodes", "1", *common]) == 0
     assert "4,096 (3,000 asked: rounded up to whole rollouts)" in capsys.readouterr().out
+
+
+def test_eval_prints_a_summary_table_or_json(tmp_path, capsys):
+    import json
+
+    from reciperl.cli import main
+
+    assert main(["train", "ppo", "--env", "reciperl/CartPole-v1", "--steps", "256", "--name", "e", "--runs-dir", str(tmp_path),
+                 "--no-progress", "--eval-episodes", "1", "--set", "rollout.num_envs=2", "--set", "rollout.steps_per_env=128"]) == 0
+    capsys.readouterr()
+    assert main(["eval", "e", "--runs-dir", str(tmp_path), "--episodes", "2"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith("evaluation finished") and "eval return" in out and "(2 det. episodes)" in out
+    assert main(["eval", "e", "--runs-dir", str(tmp_path), "--episodes", "2", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes"] == 2

@@ -107,9 +107,18 @@ def set_threads(a: argparse.Namespace) -> None:
 def cmd_eval(a: argparse.Namespace) -> int:
     from reciperl.api import evaluate
 
+    from reciperl.cli.common import summary
+
     set_threads(a)
     ev = evaluate(a.run, episodes=a.episodes, seed=a.seed, env=a.env, runs_dir=a.runs_dir)
-    print(json.dumps({k: v for k, v in ev.items() if k != "returns"}, indent=2))
+    if a.json:
+        print(json.dumps({k: v for k, v in ev.items() if k != "returns"}, indent=2))
+        return 0
+    rows = [("run", str(a.run)),
+            ("eval return", f"{ev['mean_return']:.1f} ± {ev['std_return']:.1f} ({ev['episodes']} det. episodes)"),
+            ("mean length", f"{ev['mean_length']:.1f}")]
+    rows += [(f"outcome {k}", f"{100 * v:.1f} %") for k, v in (ev.get("outcomes") or {}).items()]
+    print(summary("evaluation finished (eval.json written)", rows))
     return 0
 
 
@@ -168,6 +177,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     e = sub.add_parser("eval", help="deterministic evaluation of a run; writes eval.json")
     e.add_argument("run")
     e.add_argument("--threads", type=int, default=1, help="torch threads (default 1, as training)")
+    e.add_argument("--json", action="store_true", help="print the evaluation as JSON instead of the summary table")
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--seed", type=int, default=None)
     e.add_argument("--runs-dir", default="runs")
