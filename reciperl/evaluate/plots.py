@@ -7,8 +7,9 @@ from pathlib import Path
 from reciperl.io.logging import read_metrics
 
 
-def plot_curve(metrics_csv: str | Path, out: str | Path, title: str = "") -> Path:
-    """Episodic training return (and deterministic evaluations) against environment steps."""
+def plot_curve(metrics_csv: str | Path, out: str | Path, title: str = "", xlabel: str = "environment steps") -> Path:
+    """Episodic training return (and deterministic evaluations) against the run's step counter
+    (``xlabel`` names it: environment steps, or expert labels for an imitation run)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -23,7 +24,7 @@ def plot_curve(metrics_csv: str | Path, out: str | Path, title: str = "") -> Pat
     if ev:
         xs, ms, ss = zip(*ev)
         ax.errorbar(xs, ms, yerr=ss, fmt="o", capsize=3, label="deterministic evaluation")
-    ax.set_xlabel("environment steps")
+    ax.set_xlabel(xlabel)
     ax.set_ylabel("episodic return")
     ax.set_title(title)
     ax.grid(alpha=0.3)

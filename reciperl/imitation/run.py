@@ -297,7 +297,7 @@ def finish_imitation(run: ImitationRun, eval_episodes: int | None = None) -> dic
         write_eval(run.run_dir, ev)
         run.close_logger()
         plot_curve(run.run_dir / "metrics.csv", run.run_dir / "curve.png",
-                   title=f"{run.recipe.name} from {run.expert_name} on {run.env_id} (x: expert labels)")
+                   title=f"{run.recipe.name} from {run.expert_name} on {run.env_id}", xlabel="expert labels")
     return {**out, "eval": ev}
 
 

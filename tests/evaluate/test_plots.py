@@ -33,3 +33,23 @@ def test_no_episode_metric_is_a_clear_error(tmp_path):
     log.close()
     with pytest.raises(ValueError, match="reward_terms/"):
         plot_episode_metrics([d / "metrics.csv"], tmp_path / "x.png")
+
+
+def test_the_curve_plots_the_logged_values_against_the_named_x_axis(tmp_path, monkeypatch):
+    import matplotlib.pyplot as plt
+
+    from reciperl.evaluate.plots import plot_curve
+    from reciperl.io.logging import MetricLogger
+
+    lg = MetricLogger(tmp_path, tensorboard=False)
+    for step, ret in ((100, 10.0), (200, 20.0), (300, 35.0)):
+        lg.log(step, {"charts/episodic_return": ret})
+    lg.log(300, {"charts/episodic_return": 35.0, "eval/mean_return": 40.0, "eval/std_return": 2.0})
+    lg.close()
+    figs = []
+    monkeypatch.setattr(plt, "close", lambda fig=None: figs.append(fig))
+    plot_curve(tmp_path / "metrics.csv", tmp_path / "c.png", title="dagger", xlabel="expert labels")
+    ax = figs[0].axes[0]
+    assert ax.get_xlabel() == "expert labels" and ax.get_title() == "dagger"
+    line = ax.get_lines()[0]
+    assert list(line.get_xdata()) == [100, 200, 300, 300] and list(line.get_ydata()) == [10.0, 20.0, 35.0, 35.0]
