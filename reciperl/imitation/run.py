@@ -29,6 +29,7 @@ Labels: every visited state costs one expert query; ``imitation.label_budget`` b
 from __future__ import annotations
 
 import dataclasses
+import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -64,10 +65,11 @@ class RoundEnd(Callback):
     def on_iteration_end(self, runner: Any, stats: dict[str, float]) -> None:
         learner: ImitationLearner = runner.learner
         i = learner.round
+        t0 = time.perf_counter()
         ev = runner.evaluate(learner.cfg.eval_episodes)
         stats["eval/mean_return"] = ev["mean_return"]
         stats["eval/std_return"] = ev["std_return"]
-        stats["time/validate_s"] = ev.get("seconds", 0.0)
+        stats["time/validate_s"] = time.perf_counter() - t0
         learner.end_round(dict(stats), ev["mean_return"])
         if runner.run_dir is not None:  # before the checkpoint: a resume cuts a longer file back to it
             runner.guarded(lambda: learner.dataset.save(runner.run_dir / DATASET_FILE))

@@ -67,3 +67,9 @@ def test_the_recorder_follows_the_fit_epoch_by_epoch_and_changes_no_weight():
     assert len(rec.rows) == sum(int(h["fit/epochs"]) for h in run.history) == 2 * 4
     a, b = plain.model.state_dict(), run.model.state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_the_validation_time_is_measured():
+    run = ImitationRun(load_recipe("dagger", OVER), TWIN, CartPoleLQR(), seed=0)
+    run.learn()
+    assert all(h["time/validate_s"] > 0 for h in run.history)
