@@ -1,13 +1,55 @@
-"""reciperl: on-policy policy-gradient RL where every algorithm is a recipe of named ingredients."""
+"""reciperl: on-policy policy-gradient RL where every algorithm is a recipe of named ingredients.
+
+``import reciperl`` is cheap: it registers the native envs' Gymnasium ids and the ``env.opponent``
+resolver, and imports ``train``, ``evaluate``, ``load``, ... (and torch) on first use (PEP 562
+``__getattr__``), so that ``reciperl --help`` and ``reciperl recipe list`` start without torch.
+"""
 
 from __future__ import annotations
 
+import importlib
+from typing import Any
+
 __version__ = "0.1.0"
 
-from reciperl.api import evaluate, load_recipe, train  # noqa: E402
-from reciperl.envs import native as _native  # noqa: E402,F401  (registers the native envs)
-from reciperl.learn.callbacks import Callback  # noqa: E402
-from reciperl.policies import Policy, load  # noqa: E402
-from reciperl.selfplay import opponent_spec as _opponent_spec  # noqa: E402,F401  (registers the env.opponent resolver)
+#: public name -> the module defining it, imported when the name is first used
+_LAZY = {
+    "train": "reciperl.api",
+    "evaluate": "reciperl.api",
+    "load_recipe": "reciperl.api",
+    "Callback": "reciperl.learn.callbacks",
+    "Policy": "reciperl.policies",
+    "load": "reciperl.policies",
+}
 
 __all__ = ["train", "evaluate", "load", "load_recipe", "Callback", "Policy", "__version__"]
+
+
+def _register() -> None:
+    """What ``import reciperl`` promises: ``gymnasium.make("reciperl/...")`` and ``env.opponent=RUN`` work."""
+    from reciperl.envs.gym_ids import register_gym_ids
+    from reciperl.envs.options import register_option_resolver
+
+    register_gym_ids()
+
+    def opponent(spec: str, **context: Any) -> Any:  # the real resolver replaces this one when its module loads
+        from reciperl.selfplay.opponent_spec import resolve_opponent
+
+        return resolve_opponent(spec, **context)
+
+    register_option_resolver("opponent", opponent)
+
+
+_register()
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _LAZY:
+        raise AttributeError(f"module 'reciperl' has no attribute {name!r}")
+    value = getattr(importlib.import_module(_LAZY[name]), name)
+    globals()[name] = value  # later lookups skip this function
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -55,8 +55,9 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _user_errors() -> tuple[type[BaseException], ...]:
+    """The anticipated failures, printed as one ``error:`` line (imported once one happened: their
+    modules import torch, which ``--help`` and ``recipe list`` never need)."""
     from reciperl.envs.gym_adapter import EnvError
     from reciperl.imitation.dataset import DatasetError  # noqa: F401  (a ValueError: caught below)
     from reciperl.io.checkpoint import CheckpointError
@@ -64,22 +65,29 @@ def main(argv: list[str] | None = None) -> int:
     from reciperl.learn.updater import DivergenceError
     from reciperl.recipe.overrides import RecipeError
 
+    return (RecipeError, CheckpointError, EnvError, DivergenceError, ExportError, FileNotFoundError, ValueError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (RecipeError, CheckpointError, EnvError, DivergenceError, ExportError, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except BrokenPipeError:  # output piped into `head` and closed
-        return 0
-    except OSError as e:  # disk full, read-only file system, a path under a file, ...
-        from reciperl.io.checkpoint import os_error_hint
+    except Exception as e:  # noqa: BLE001 - sorted below, anything unanticipated is raised again
+        if isinstance(e, (FileNotFoundError, ValueError)) or isinstance(e, _user_errors()):
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        if isinstance(e, BrokenPipeError):  # output piped into `head` and closed
+            return 0
+        if isinstance(e, OSError):  # disk full, read-only file system, a path under a file, ...
+            from reciperl.io.checkpoint import os_error_hint
 
-        where = f" {e.filename}" if getattr(e, "filename", None) else ""
-        print(f"error: cannot write{where}: {e.strerror or e} ({os_error_hint(e)})", file=sys.stderr)
-        return 2
-    except ImportError as e:
-        print(f"error: a dependency is missing ({e}); install the matching extra, e.g. pip install -e '.[export]'", file=sys.stderr)
-        return 2
+            where = f" {e.filename}" if getattr(e, "filename", None) else ""
+            print(f"error: cannot write{where}: {e.strerror or e} ({os_error_hint(e)})", file=sys.stderr)
+            return 2
+        if isinstance(e, ImportError):
+            print(f"error: a dependency is missing ({e}); install the matching extra, e.g. pip install -e '.[export]'", file=sys.stderr)
+            return 2
+        raise
     except KeyboardInterrupt as e:
         from reciperl.learn.runner import TrainingInterrupted
 

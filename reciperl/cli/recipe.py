@@ -6,13 +6,16 @@ import argparse
 
 
 def cmd_recipe(a: argparse.Namespace) -> int:
-    from reciperl.recipe import diff, load_recipe, preset, preset_names, to_yaml
+    if a.action == "list":  # from the YAML files alone: listing the presets imports no torch
+        from reciperl.recipe.catalog import preset_description, preset_names
+
+        for n in preset_names():
+            print(f"{n:<24} {preset_description(n)}")
+        return 0
+    from reciperl.recipe import diff, load_recipe, to_yaml
     from reciperl.recipe.config import leaves
 
-    if a.action == "list":
-        for n in preset_names():
-            print(f"{n:<24} {preset(n).description}")
-    elif a.action == "show":
+    if a.action == "show":
         if not a.names:
             raise ValueError("usage: reciperl recipe show NAME [--set k=v ...] [--yaml]")
         r = load_recipe(a.names[0], a.set)

@@ -103,3 +103,7 @@ def check_spaces_match(policy: Any, vec: VecEnv, path: Any, env_id: str | None =
             raise EnvError(f"{where} does not fit the policy of {path}: its {what} space is {_space_text(theirs)}, "
                            f"the policy's is {_space_text(mine)}; evaluate on the env the run was trained on"
                            f"{' (' + str(policy.env_id) + ')' if getattr(policy, 'env_id', '') else ''}")
+
+# the native batched envs register themselves here: whoever can call make_vec_env sees them (this
+# import comes last because reciperl.envs.native imports register_native from this module)
+from reciperl.envs import native as _native  # noqa: E402,F401

@@ -12,15 +12,9 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
+from reciperl.recipe.catalog import PRESET_DIR, preset_names
 from reciperl.recipe.config import Recipe
 from reciperl.recipe.overrides import RecipeError, apply_overrides, from_dict, load_yaml, read_yaml_mapping
-
-PRESET_DIR = Path(__file__).parent / "presets"
-
-
-def preset_names() -> list[str]:
-    return sorted(p.stem for p in PRESET_DIR.glob("*.yaml"))
-
 
 @lru_cache(maxsize=None)
 def _raw(name: str) -> dict[str, Any]:

@@ -1,6 +1,7 @@
 """Native batched torch environments, registered with Gymnasium and with reciperl's env registry.
 
-``import reciperl`` registers them: ``gymnasium.make("reciperl/CartPole-v1")`` (single env with
+``import reciperl`` registers them (the Gymnasium ids: :mod:`reciperl.envs.gym_ids`; importing
+:mod:`reciperl.envs.registry` registers the batched envs here): ``gymnasium.make("reciperl/CartPole-v1")`` (single env with
 Gymnasium's TimeLimit), ``gymnasium.make_vec("reciperl/CartPole-v1", num_envs=N)`` (the batched
 numpy VectorEnv), and ``reciperl train ppo --env reciperl/CartPole-v1`` (the torch env directly).
 
@@ -19,6 +20,7 @@ import gymnasium as gym
 import torch
 
 from reciperl.envs.drones.combat import COMBAT_ATTACKER_ID, COMBAT_DEFENDER_ID
+from reciperl.envs.gym_ids import register_gym_ids
 from reciperl.envs.native.cartpole import BatchedCartPole, CartPoleParams
 from reciperl.envs.native.vector_view import BatchedVectorEnv
 from reciperl.envs.registry import register_native
@@ -118,27 +120,10 @@ make_nav_distill_vec = _vector_entry(NAV_DISTILL_ID, "make_nav_distill_vec")
 make_combat_defender_vec = _vector_entry(COMBAT_DEFENDER_ID, "make_combat_defender_vec")
 make_combat_attacker_vec = _vector_entry(COMBAT_ATTACKER_ID, "make_combat_attacker_vec")
 
-#: Gymnasium id -> (entry_point, vector_entry_point, max_episode_steps)
-_GYM_IDS = {
-    _ID: ("reciperl.envs.native.cartpole:CartPoleTwinEnv", "reciperl.envs.native.cartpole:CartPoleTwinVectorEnv", 500),
-    HOVER_ID: ("reciperl.envs.native:make_hover_view", "reciperl.envs.native:make_hover_vec", None),
-    NAV_ID: ("reciperl.envs.native:make_nav_view", "reciperl.envs.native:make_nav_vec", None),
-    NAV_LIDAR_ID: ("reciperl.envs.native:make_nav_lidar_view", "reciperl.envs.native:make_nav_lidar_vec", None),
-    NAV_CAMERA_ID: ("reciperl.envs.native:make_nav_camera_view", "reciperl.envs.native:make_nav_camera_vec", None),
-    NAV_DISTILL_ID: ("reciperl.envs.native:make_nav_distill_view", "reciperl.envs.native:make_nav_distill_vec", None),
-    COMBAT_DEFENDER_ID: ("reciperl.envs.drones.combat:make_combat_defender_view", "reciperl.envs.native:make_combat_defender_vec", None),
-    COMBAT_ATTACKER_ID: ("reciperl.envs.drones.combat:make_combat_attacker_view", "reciperl.envs.native:make_combat_attacker_vec", None),
-}
-
-
 def register_all() -> None:
-    """Register every native id with Gymnasium and reciperl (idempotent: an id Gymnasium knows already
-    keeps its spec, only gaining the vector entry point if it has none)."""
-    for env_id, (entry, vector_entry, max_steps) in _GYM_IDS.items():
-        if env_id not in gym.registry:
-            gym.register(id=env_id, entry_point=entry, vector_entry_point=vector_entry, max_episode_steps=max_steps)
-        elif gym.registry[env_id].vector_entry_point is None:
-            gym.registry[env_id].vector_entry_point = vector_entry
+    """Register every native id with Gymnasium (:func:`~reciperl.envs.gym_ids.register_gym_ids`) and
+    its batched torch env with reciperl's registry (idempotent)."""
+    register_gym_ids()
     register_native(_ID, lambda n, device, **kw: BatchedCartPole(n, device=device, **kw), options=lambda: BatchedCartPole)
     for env_id, factory in _DRONE_FACTORIES.items():
         target, fixed = _OPTION_TARGETS[env_id]
