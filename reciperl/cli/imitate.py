@@ -90,7 +90,8 @@ def cmd_collect(a: argparse.Namespace) -> int:
     dim = int(env.single_observation_space.shape[0])
     check_expert(expert, dim, env.single_action_space, a.env)
     g = torch.Generator().manual_seed(a.seed)
-    data, st = collect_round(env, expert, None, 1.0, math.ceil(a.episodes / a.envs), g, seed=a.seed)
+    data, st = collect_round(env, expert, None, 1.0, math.ceil(a.episodes / a.envs), g, seed=a.seed,
+                             progress=a.env if progress(a) else None)
     name = getattr(expert, "name", None) or Path(a.expert).name
     out = Path(a.out) if a.out else Path("datasets") / f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', name)}_{re.sub(r'[^A-Za-z0-9_.-]+', '_', a.env)}_s{a.seed}.npz"
     data.provenance.update({"expert": name, "env_id": a.env, "env_options": {}, "seed": a.seed, "observation_dim": dim,
@@ -129,4 +130,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", default=None, help="output .npz (default: datasets/<expert>_<env>_s<seed>.npz)")
     c.add_argument("--runs-dir", default="runs", help="where run names given as --expert are looked up")
+    c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=cmd_collect)

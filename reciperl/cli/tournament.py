@@ -31,12 +31,18 @@ def _parse_option(kv: str) -> tuple[str, Any]:
 
 
 def _progress(a: argparse.Namespace):  # noqa: ANN202 - a callback or None
+    """The tournament's progress display (games played, ETA), fed by play_tournament every ~5 s."""
     if a.no_progress:
         return None
+    from reciperl.io.progress import ProgressDisplay
+
+    display: list[ProgressDisplay] = []
 
     def report(p: dict[str, Any]) -> None:
-        print(f"[tournament] {p['games']:,}/{p['total']:,} games ({p['games'] / p['total']:.0%}), {p['elapsed']:.0f} s",
-              file=sys.stderr, flush=True)
+        if not display:
+            display.append(ProgressDisplay("tournament", p["total"], "game", interval=0.0))
+            display[0].t0 = display[0].clock() - p["elapsed"]  # the games started before the first report
+        display[0].update(p["games"])
 
     return report
 

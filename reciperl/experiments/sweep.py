@@ -32,6 +32,7 @@ from reciperl.experiments.backends import (BACKENDS, STOP_SIGNALS, Interrupt, ch
 from reciperl.experiments.spec import (RunSpec, SweepError, SweepSpec, base_recipe, build_recipe, expand, load_spec,
                                        make_check)
 from reciperl.experiments.store import HOST, Heartbeat, Store
+from reciperl.io.progress import eta_seconds, format_seconds
 from reciperl.recipe.overrides import to_dict, to_yaml
 
 DB_NAME = "results.sqlite"
@@ -236,8 +237,10 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
             done = n_done[0]
             if res["status"] == "done":
                 resumed = f", resumed from step {res['resumed_from']:,}" if res.get("resumed_from") else ""
+                eta = eta_seconds(time.time() - t0, done, total, initial=c["done"])  # this invocation's rate
                 log(f"[{done}/{total}] done   {rid} {r.env} seed {r.seed}: {res['score_mean']:.2f} ± "
-                    f"{res['score_std']:.2f} ({res['wall_time']:.1f} s{resumed})")
+                    f"{res['score_std']:.2f} ({res['wall_time']:.1f} s{resumed})"
+                    f"{f' | ETA {format_seconds(eta)}' if eta is not None and done < total else ''}")
             elif res["status"] == "interrupted":
                 if res["note"] is None:
                     return  # never trained: plain pending again

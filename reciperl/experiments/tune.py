@@ -26,6 +26,7 @@ import csv
 import math
 import os
 import re
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator
@@ -451,8 +452,12 @@ def _optimize(job: dict[str, Any], n_trials: int, study: Any = None) -> None:
         trial.set_user_attr("steps", trainer.global_step)
         return float(final)
 
+    from reciperl.io.progress import ProgressDisplay
+
+    display = ProgressDisplay(f"tune {job['study_name']}", n_trials, "trial", stream=sys.stdout, tty=False, interval=0.0)
+
     def report(study: Any, trial: Any) -> None:
-        """One progress line per finished trial (every worker prints its own), in logs and terminals alike."""
+        """One progress line per finished trial (every worker prints its own, with its ETA), in logs and terminals alike."""
         if not job.get("progress", True):
             return
         value = "-" if trial.value is None else f"{trial.value:.2f}"
@@ -462,8 +467,8 @@ def _optimize(job: dict[str, Any], n_trials: int, study: Any = None) -> None:
         except ValueError:  # no complete trial yet
             best = "-"
         params = ", ".join(f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in trial.params.items())
-        print(f"[tune {job['study_name']}] trial {trial.number} {trial.state.name.lower()}: {value} (best {best})"
-              f"{' | ' + why if why else ''} | {params}", flush=True)
+        display.update(display.done + 1, {"": f"#{trial.number} {trial.state.name.lower()}: {value} (best {best})"
+                                              f"{' | ' + why if why else ''} | {params}"})
 
     study.optimize(objective, n_trials=n_trials, gc_after_trial=False, callbacks=[report])
 

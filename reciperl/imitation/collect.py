@@ -22,6 +22,7 @@ import torch
 from torch import Tensor
 
 from reciperl.imitation.dataset import Dataset
+from reciperl.learn.callbacks import Callback
 
 
 @dataclass
@@ -165,23 +166,51 @@ class RoundCollector:
         pass
 
 
+class EpisodeProgress(Callback):
+    """The episodes a :class:`RoundCollector` completed (each env's first ``episodes``), as progress."""
+
+    def __init__(self, label: str, collector: RoundCollector) -> None:
+        from reciperl.io.progress import ProgressDisplay
+
+        self.collector = collector
+        self.display = ProgressDisplay(f"{label} collect", collector.episodes * collector.num_envs, "episode")
+        self.done = -1
+
+    def on_step(self, runner: Any, step: Any) -> None:
+        c = self.collector
+        done = int(c.counts.clamp(max=c.episodes).sum())
+        if done != self.done:  # a line only when an episode ended (and then every few seconds at most)
+            self.done = done
+            self.display.update(done, {"labels": f"{c.labels:,}"})
+
+    def close(self) -> None:
+        self.display.close()
+
+
 @torch.no_grad()
 def collect_round(env: Any, expert: Callable[[Tensor], Tensor], learner: Callable[[Tensor], Tensor] | None, beta: float,
                   episodes: int, generator: torch.Generator, round_index: int = 0, seed: int = 0,
                   expert_index: Tensor | None = None, label_budget: int | None = None,
-                  max_steps: int = 1_000_000) -> tuple[Dataset, RoundStats]:
+                  max_steps: int = 1_000_000, progress: str | None = None) -> tuple[Dataset, RoundStats]:
     """One round on ``env`` (reset with ``seed``; evaluation mode: whole episodes from the first step),
-    stepped by the :class:`~reciperl.learn.runner.Runner` (see :class:`RoundCollector`)."""
+    stepped by the :class:`~reciperl.learn.runner.Runner` (see :class:`RoundCollector`).
+
+    ``progress``: a label (the env id) to show the episodes completed in the commands' progress
+    display (:class:`~reciperl.io.progress.ProgressDisplay`); None shows nothing.
+    """
     from reciperl.learn.runner import Runner
 
     collector = RoundCollector(env.num_envs, getattr(env, "device", "cpu"), expert, learner, beta, episodes, generator,
                                round_index, seed, expert_index, label_budget, max_steps)
     if hasattr(env, "evaluation"):
         env.evaluation = True  # whole episodes: no random episode starts
-    runner = Runner(env, collector, total_steps=0, seed=seed)  # type: ignore[arg-type]
+    callbacks = [EpisodeProgress(progress, collector)] if progress is not None else []
+    runner = Runner(env, collector, total_steps=0, seed=seed, callbacks=callbacks)  # type: ignore[arg-type]
     data = runner.collect()
+    for cb in callbacks:
+        cb.close()
     assert collector.stats is not None
     return data, collector.stats  # type: ignore[return-value]
 
 
-__all__ = ["RoundCollector", "RoundStats", "collect_round"]
+__all__ = ["EpisodeProgress", "RoundCollector", "RoundStats", "collect_round"]

@@ -61,6 +61,14 @@ class RoundEnd(Callback):
 
     def __init__(self, progress: bool = False) -> None:
         self.progress = progress
+        self.display: Any = None  # the ProgressDisplay of the rounds (progress=True)
+
+    def on_training_start(self, runner: Any) -> None:
+        if self.progress:  # one line per round (rounds are long), with the run's ETA and the round's validation
+            from reciperl.io.progress import ProgressDisplay
+
+            self.display = ProgressDisplay(f"{runner.env_id} imitation", runner.learner.num_rounds, "round",
+                                           initial=runner.learner.round, interval=0.0)
 
     def on_iteration_end(self, runner: Any, stats: dict[str, float]) -> None:
         learner: ImitationLearner = runner.learner
@@ -73,11 +81,17 @@ class RoundEnd(Callback):
         learner.end_round(dict(stats), ev["mean_return"])
         if runner.run_dir is not None:  # before the checkpoint: a resume cuts a longer file back to it
             runner.guarded(lambda: learner.dataset.save(runner.run_dir / DATASET_FILE))
-        if self.progress:
+        if self.display is not None:
             res = learner.last_fit
-            print(f"round {i:3d}  β={learner.beta:.2f}  labels {learner.labels:>8,}  data {len(learner.dataset):>8,}  "
-                  f"val loss {res.val_loss if res else float('nan'):8.4f}  return {ev['mean_return']:8.1f}  "
-                  f"({stats['time/rollout_s'] + stats['time/update_s']:.1f} s)", flush=True)
+            self.display.update(i + 1, {"β": f"{learner.beta:.2f}", "labels": f"{learner.labels:,}",
+                                        "data": f"{len(learner.dataset):,}",
+                                        "val loss": f"{res.val_loss if res else float('nan'):.4f}"},
+                                evaluation=ev["mean_return"])
+
+    def close(self) -> None:
+        if self.display is not None:
+            self.display.close()
+            self.display = None
 
 
 class ImitationRun(Runner):

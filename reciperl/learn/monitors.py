@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
 
+from reciperl.io.progress import ProgressDisplay
 from reciperl.learn.callbacks import Callback
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -211,46 +212,34 @@ class PeriodicCheckpoint(Callback):
 
 
 class Progress(Callback):
-    """A live bar on a terminal; outside one (logs, ``nohup``, CI) one line every ``interval`` seconds."""
+    """The training runs' progress (:class:`~reciperl.io.progress.ProgressDisplay`): a live bar on a
+    terminal; outside one (logs, ``nohup``, CI) one line every ``interval`` seconds, with the ETA and
+    the latest evaluation."""
 
     def __init__(self, interval: float = 5.0, stream: TextIO | None = None, tty: bool | None = None) -> None:
         self.interval = interval
         self.stream = stream if stream is not None else sys.stderr
         self.tty = self.stream.isatty() if tty is None else tty
-        self.bar: Any = None
-        self._last = 0.0
-        self._t0 = 0.0
+        self.display: ProgressDisplay | None = None
 
     def on_training_start(self, runner: "Runner") -> None:
-        self._t0 = self._last = time.perf_counter()
-        if self.tty:
-            from tqdm import tqdm
-
-            self.bar = tqdm(total=runner.num_iterations * runner.batch_size, initial=runner.global_step, unit="step",
-                            dynamic_ncols=True, file=self.stream)
+        self.display = ProgressDisplay(str(runner.env_id), runner.num_iterations * runner.batch_size, "step",
+                                       initial=runner.global_step, interval=self.interval, stream=self.stream, tty=self.tty)
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        if self.display is None:
+            self.on_training_start(runner)
         ret = stats.get("charts/episodic_return", float("nan"))
         rets = " | ".join(f"{a} {stats[f'{a}/charts/episodic_return']:.1f}" for a in runner.learners
                           if f"{a}/charts/episodic_return" in stats) if runner.multi else f"{ret:.1f}"
-        if self.bar is not None:
-            self.bar.update(runner.batch_size)
-            self.bar.set_postfix(sps=f"{stats['charts/sps']:.0f}", ret=rets or "-")
-            return
-        now = time.perf_counter()
-        if now - self._last >= self.interval or runner.iteration == runner.num_iterations:
-            self._last = now
-            total = runner.num_iterations * runner.batch_size
-            line = (f"[{runner.env_id}] step {runner.global_step:,}/{total:,} ({100 * runner.global_step / max(1, total):.0f}%)"
-                    f" | {stats['charts/sps']:,.0f} SPS | return {rets or '-'} | {now - self._t0:.0f} s")
-            if "eval/mean_return" in stats:
-                line += f" | eval {stats['eval/mean_return']:.1f}"
-            print(line, file=self.stream, flush=True)
+        ev = stats.get("eval/mean_return")
+        assert self.display is not None
+        self.display.update(runner.global_step, {"SPS": f"{stats['charts/sps']:,.0f}", "return": rets or "-"}, evaluation=ev)
 
     def close(self) -> None:
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
+        if self.display is not None:
+            self.display.close()
+            self.display = None
 
 
 __all__ = ["AgentMetricLogging", "EpisodeStats", "MetricLogging", "PeriodicCheckpoint", "PeriodicEvaluation", "Progress"]
