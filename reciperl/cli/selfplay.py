@@ -79,6 +79,12 @@ def _rate(ev: dict, key: str) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{100 * v:.0f}%"
 
 
+def partial_chunk_steps(steps: int, chunk: int) -> int:
+    """The env steps of a trailing partial chunk: a budget that is not a multiple of the chunk ends
+    with one (``multiagent.chunk_steps`` is rounded up to whole iterations first: ``chunk``)."""
+    return steps % chunk if chunk > 0 else 0
+
+
 def print_selfplay(res, what: str) -> None:  # noqa: ANN001 - a SelfPlayResult
     r = res.runner
     pooled = sum(1 for c in r.chunks if c.get("pooled_side"))
@@ -91,6 +97,10 @@ def print_selfplay(res, what: str) -> None:  # noqa: ANN001 - a SelfPlayResult
         ("SPS", f"{res.sps:,.0f}"),
         ("chunks", f"{len(r.chunks)} ({pooled} against a frozen opponent)"),
     ]
+    tail = partial_chunk_steps(res.steps, r.chunk_iters * r.batch_size)
+    if tail:
+        rows.append(("last chunk", f"partial: {tail:,} steps after the last whole chunk trained both sides "
+                                   "(in each side's last.pt) but joined no population"))
     for s in r.sides:
         ev = res.eval.get(s)
         if ev:

@@ -131,3 +131,14 @@ def test_selfplay_sweep_on_the_local_and_ray_backends(tmp_path, backend):
     f = _sweep_file(tmp_path, seeds=2)
     res = sweep.run(f, backend=backend, workers=2, root=tmp_path / "sweeps")
     assert res["done"] == res["total"] == 2
+
+
+def test_a_budget_not_a_multiple_of_the_chunk_says_what_its_tail_did(main, tmp_path, capsys):
+    assert selfplay_cli.partial_chunk_steps(96, 64) == 32 and selfplay_cli.partial_chunk_steps(128, 64) == 0
+    runs = tmp_path / "runs"
+    # 4 envs x 8 steps = 32 per iteration, chunks of 64: 96 steps are one whole chunk and a 32-step tail
+    assert main(["selfplay", "ippo", "--steps", "96", "--name", "tail", "--runs-dir", str(runs), "--no-progress",
+                 "--eval-episodes", "0", *TINY]) == 0
+    out = capsys.readouterr().out
+    assert "partial: 32 steps after the last whole chunk" in out
+    assert len(Population.load(runs / "tail" / "defender" / "population")) == 1
