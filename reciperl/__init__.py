@@ -8,6 +8,8 @@ resolver, and imports ``train``, ``evaluate``, ``load``, ... (and torch) on firs
 from __future__ import annotations
 
 import importlib
+import sys
+import types
 from typing import Any
 
 __version__ = "0.1.0"
@@ -53,3 +55,18 @@ def __getattr__(name: str) -> Any:
 
 def __dir__() -> list[str]:
     return sorted(set(globals()) | set(__all__))
+
+
+class _Root(types.ModuleType):
+    """The package module: importing the subpackage ``reciperl.evaluate`` binds it as the package's
+    attribute ``evaluate``, which would hide the function ``reciperl.evaluate`` (imported on first use
+    above). The function keeps the name, as it did when this module imported it eagerly; the
+    subpackage stays importable by its full name (``from reciperl.evaluate.evaluation import ...``)."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name == "evaluate" and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Root

@@ -57,6 +57,10 @@ def check_env_id_from_checkpoint(env_id: Any, path: Any) -> None:
     working directory: a crafted run whose checkpoint names ``evil:Env`` would run a file lying beside
     it as soon as it is evaluated, resumed or played. So loading a run never imports code its files
     name; a user who trusts the module passes the id (``--env`` / ``env=``) themselves.
+
+    An id that is no registered env is refused as well, naming the fix: the run was trained on an env
+    object or factory (``env=MyEnv()``), whose class name is all its files hold (Gymnasium's own error
+    would suggest a similar-sounding registered id instead).
     """
     if is_module_env_id(env_id):
         from reciperl.envs.gym_adapter import EnvError
@@ -65,6 +69,23 @@ def check_env_id_from_checkpoint(env_id: Any, path: Any) -> None:
         raise EnvError(f"checkpoint {path} names the env {env_id!r}, which would import the module {module!r} from the "
                        f"working directory; a run's files never choose code to import: if you trust that module, pass the "
                        f"env yourself (--env {env_id} on eval/play, env= in Python)")
+    if isinstance(env_id, str) and env_id and not is_known_env_id(env_id):  # "" / None: no id recorded, nothing to check
+        from reciperl.envs.gym_adapter import EnvError
+
+        example = f", e.g. env={env_id}()" if env_id.isidentifier() else ""
+        raise EnvError(f"checkpoint {path} names the env {env_id!r}, which is no registered environment id: the run "
+                       f"was trained on an env object or factory (env=...), which its files cannot make again; pass "
+                       f"the env yourself: env= in Python (the same class or factory{example}), --env ID on "
+                       f"eval/play where the env has a registered id")
+
+
+def is_known_env_id(env_id: str) -> bool:
+    """Whether ``env_id`` names an env this process can make: native, multi-agent, or in Gymnasium's registry."""
+    import gymnasium as gym
+
+    from reciperl.envs.multiagent import MULTIAGENT_ENVS
+
+    return env_id in NATIVE or env_id in MULTIAGENT_ENVS or env_id in gym.registry
 
 
 def _space_text(space: Any) -> str:

@@ -73,11 +73,22 @@ def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cp
             return GymVecEnv(inst, n, device=device)
 
         return from_instance
+    from reciperl.envs.gym_adapter import EnvError
+
+    if isinstance(env, gym.vector.VectorEnv):  # reciperl makes its own copies: it needs one env to copy
+        one = f"env={env.spec.id!r}" if getattr(env, "spec", None) is not None else "a gym.Env or a factory () -> gym.Env"
+        raise EnvError(f"env= takes one environment, not a vector env ({type(env).__name__} of {env.num_envs}): reciperl "
+                       f"makes rollout.num_envs copies itself; pass {one} and set rollout.num_envs={env.num_envs}")
     if callable(env):
         if getattr(env, "__reciperl_vec__", False) or _takes_num_envs(env):
             return env  # type: ignore[return-value]  # num_envs -> VecEnv (a batched torch env)
         return lambda n: GymVecEnv(env, n, device=device)  # type: ignore[arg-type]
-    raise TypeError(f"cannot make an environment from {env!r}")
+    if all(hasattr(env, a) for a in ("num_envs", "reset", "step")):  # a batched env object: its size is the recipe's
+        cls = type(env).__name__
+        raise EnvError(f"env= takes a batched env's class or a factory num_envs -> VecEnv, not an instance ({cls} of "
+                       f"{env.num_envs}): pass env={cls} or env=lambda n: {cls}(n, ...) (rollout.num_envs sets n)")
+    raise EnvError(f"cannot make an environment from {env!r}: env= takes a Gymnasium id ('CartPole-v1'), a gym.Env, "
+                   "a factory () -> gym.Env, or a batched env factory num_envs -> VecEnv")
 
 
 def recipe_env_factory(env: str | Callable[..., Any], recipe: Recipe, device: str | None = None) -> EnvFactory:

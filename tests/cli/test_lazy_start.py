@@ -51,3 +51,15 @@ def test_the_lazy_names_are_the_real_ones():
     assert reciperl.train is reciperl.api.train and reciperl.load is reciperl.policies.load
     assert reciperl.recipe.load_recipe is reciperl.recipe.registry.load_recipe
     assert set(reciperl.__all__) <= set(dir(reciperl))
+
+
+def test_the_evaluate_subpackage_does_not_hide_the_evaluate_function(monkeypatch):
+    import sys
+
+    import reciperl
+    import reciperl.api
+    import reciperl.evaluate.evaluation  # noqa: F401  (the subpackage is loaded)
+
+    monkeypatch.delitem(vars(reciperl), "evaluate", raising=False)  # as before the first use of the name
+    setattr(reciperl, "evaluate", sys.modules["reciperl.evaluate"])  # what importing the subpackage does
+    assert reciperl.evaluate is reciperl.api.evaluate
