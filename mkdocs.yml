@@ -2,6 +2,11 @@
 # Everything needed at build time is local: no social cards, no privacy plugin, no web fonts.
 site_name: reciperl
 site_description: On-policy policy-gradient reinforcement learning as recipes of named ingredients
+# placeholders until the project has a public home (pyproject.toml names no URL yet)
+site_url: https://reciperl.github.io/reciperl/
+repo_url: https://github.com/reciperl/reciperl
+repo_name: reciperl/reciperl
+edit_uri: edit/main/docs/
 docs_dir: docs
 strict: true
 
@@ -19,9 +24,13 @@ theme:
     - content.code.copy
     - search.highlight
 
-# docs/_hooks/ holds build code, not pages (griffe_rst.py: reST markup in docstrings -> Markdown).
+# docs/_hooks/ holds build code, not pages (griffe_rst.py: reST markup in docstrings -> Markdown;
+# benchmarks.py: BENCHMARKS.md into the Benchmarks page).
 exclude_docs: |
   /_hooks/
+
+hooks:
+  - docs/_hooks/benchmarks.py
 
 # docs/studies/*.md are sweep outputs (written by `reciperl sweep analyze --out docs/studies`); the
 # Experiments page links them, so they are pages without a nav entry of their own.
@@ -71,7 +80,7 @@ plugins:
             show_root_full_path: true
             heading_level: 2
             extensions:
-              - !relative $config_dir/docs/_hooks/griffe_rst.py
+              - docs/_hooks/griffe_rst.py  # relative to the working directory: `make docs` runs from the repository root
 
 nav:
   - Home: index.md
@@ -86,6 +95,8 @@ nav:
       - Information Plane: infoplane.md
       - Experiments: experiments.md
       - Speed: speed.md
+      - Benchmarks: benchmarks.md
+      - Coming from SB3 / CleanRL: coming-from-sb3-cleanrl.md
       - Development: development.md
       - Changelog: changelog.md
   - API reference:

@@ -21,8 +21,10 @@ How it works (a small collector of our own, standard library only):
   :data:`STEPS_CAP` and the overrides :data:`SHORT` appended after the page's own (so they win):
   one small rollout, one DAgger round of two epochs, one-iteration self-play chunks, one evaluation
   episode. ``Runner.learn``
-  caps ``total_steps`` at :data:`STEPS_CAP` for the loops the docs drive themselves. Nothing else is
-  changed: the same recipes, envs, callbacks and names run.
+  caps ``total_steps`` at :data:`STEPS_CAP` for the loops the docs drive themselves, and
+  Stable-Baselines3's ``learn(total_timesteps=...)`` (the comparison page) is capped the same way
+  (SB3 still collects its one rollout of ``n_steps``). Nothing else is changed: the same recipes,
+  envs, callbacks and names run.
 - **Registries.** What a page registers (an estimator, an env id) is removed after the page
   (:func:`restore_registries`), so the rest of the suite sees the registries as shipped.
 - **Slow pages.** A page in :data:`SLOW_PAGES` is marked ``slow`` (``-m slow`` runs it); the default
@@ -138,6 +140,17 @@ def short_runs(monkeypatch: pytest.MonkeyPatch) -> None:
         self.total_steps = min(total_steps or self.total_steps, STEPS_CAP)
         return real_learn(self, self.total_steps, *args, **kwargs)
 
+    try:
+        from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+    except ImportError:  # a page that imports SB3 then fails on its import, naming the missing package
+        pass
+    else:
+        real_sb3_learn = OnPolicyAlgorithm.learn
+
+        def sb3_learn(self: Any, total_timesteps: int, *args: Any, **kwargs: Any) -> Any:
+            return real_sb3_learn(self, min(total_timesteps, STEPS_CAP), *args, **kwargs)
+
+        monkeypatch.setattr(OnPolicyAlgorithm, "learn", sb3_learn)
     monkeypatch.setattr(reciperl.api, "train", train)
     monkeypatch.setattr(reciperl, "train", train)
     monkeypatch.setattr(Runner, "learn", learn)
