@@ -92,8 +92,22 @@ def ingredient_impact(records: Iterable[Record], toggles: Sequence[str], j_rando
     return rows
 
 
-def plot_impact(rows: list[dict[str, Any]], out: str | Path, title: str = "Ingredient impact") -> Path:
-    """Per-environment horizontal bar chart of the impacts (the paper's Figure 1 layout)."""
+def impact_na_reason(row: dict[str, Any]) -> str:
+    """Why an impact is undefined (NaN): the ingredient was never on, never off, or the runs without
+    it were no better than random (the denominator J- - J_random <= 0)."""
+    if not row["n_plus"]:
+        return "never on"
+    if not row["n_minus"]:
+        return "never off"
+    return "J− ≤ random"
+
+
+def impact_figure(rows: list[dict[str, Any]], title: str = "Ingredient impact") -> Any:
+    """Per-environment horizontal bar chart of the impacts (the paper's Figure 1 layout), a Figure.
+
+    One row per ingredient in the order of ``rows``; an undefined impact has no bar but the
+    annotation ``n/a (why)`` at zero (:func:`impact_na_reason`), so it does not read as a zero impact.
+    """
     plt = _plt()
     envs = sorted({r["env"] for r in rows})
     fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 0.45 * max(4, len({r['ingredient'] for r in rows})) + 1.2),
@@ -101,18 +115,25 @@ def plot_impact(rows: list[dict[str, Any]], out: str | Path, title: str = "Ingre
     for ax, env in zip(axes[0], envs):
         rs = [r for r in rows if r["env"] == env]
         names = [r["ingredient"].split(".")[-1] for r in rs]
-        vals = [0.0 if math.isnan(r["impact_percent"]) else r["impact_percent"] for r in rs]
-        colors = ["#2a9d8f" if v >= 0 else "#e76f51" for v in vals]
-        ax.barh(names, vals, color=colors)
+        shown = [(y, r["impact_percent"]) for y, r in enumerate(rs) if not math.isnan(r["impact_percent"])]
+        ax.barh([y for y, _ in shown], [v for _, v in shown], color=["#2a9d8f" if v >= 0 else "#e76f51" for _, v in shown])
+        for y, r in enumerate(rs):
+            if math.isnan(r["impact_percent"]):
+                ax.annotate(f"n/a ({impact_na_reason(r)})", (0, y), xytext=(4, 0), textcoords="offset points",
+                            va="center", ha="left", color="0.35", fontstyle="italic", fontsize=9)
+        ax.set_yticks(range(len(rs)), names)
+        ax.set_ylim(len(rs) - 0.5, -0.5)  # the first ingredient on top
         ax.axvline(0, color="black", lw=0.8)
         ax.set_title(env)
         ax.set_xlabel("impact (%)")
-        ax.invert_yaxis()
     fig.suptitle(title)
     fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return Path(out)
+    return fig
+
+
+def plot_impact(rows: list[dict[str, Any]], out: str | Path, title: str = "Ingredient impact") -> Path:
+    """:func:`impact_figure` written to ``out``."""
+    return _save(impact_figure(rows, title), out)
 
 
 # --------------------------------------------------------------------------- Exp. B
@@ -203,6 +224,11 @@ def mean_ranks(records: Iterable[Record], group_key: str, match_keys: Sequence[s
 
 
 def plot_cdfs(cdfs: dict[str, np.ndarray], out: str | Path, title: str, ranks: dict[str, float] | None = None) -> Path:
+    """:func:`cdf_figure` written to ``out``."""
+    return _save(cdf_figure(cdfs, title, ranks), out)
+
+
+def cdf_figure(cdfs: dict[str, np.ndarray], title: str, ranks: dict[str, float] | None = None) -> Any:
     """Empirical CDFs of final scores per group (the paper's Exp. C figures); legend shows mean ranks."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(5.5, 3.6), dpi=100)
@@ -216,9 +242,7 @@ def plot_cdfs(cdfs: dict[str, np.ndarray], out: str | Path, title: str, ranks: d
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return Path(out)
+    return fig
 
 
 # --------------------------------------------------------------------------- curves
@@ -238,6 +262,12 @@ def curve_bands(curves: dict[str, list[tuple[np.ndarray, np.ndarray]]], grid_poi
 
 
 def plot_curve_bands(bands: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]], out: str | Path, title: str) -> Path:
+    """:func:`curve_bands_figure` written to ``out``."""
+    return _save(curve_bands_figure(bands, title), out)
+
+
+def curve_bands_figure(bands: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]], title: str) -> Any:
+    """Mean return per group with a ±1 std band, against environment steps."""
     plt = _plt()
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=100)
     for name, (x, m, s) in bands.items():
@@ -249,9 +279,7 @@ def plot_curve_bands(bands: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]]
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out)
-    plt.close(fig)
-    return Path(out)
+    return fig
 
 
 def write_rows_csv(rows: list[dict[str, Any]], path: str | Path) -> Path:
@@ -280,6 +308,13 @@ def impact_markdown(rows: list[dict[str, Any]]) -> str:
         out.append(f"| {r['env']} | {r['ingredient']} | {r['J_plus']:.1f} | {r['J_minus']:.1f} | {r['J_random']:.1f} | "
                    f"{r['n_plus']} / {r['n_minus']} | {imp} |")
     return "\n".join(out)
+
+
+def _save(fig: Any, out: str | Path) -> Path:
+    """Write ``fig`` to ``out`` and close it."""
+    fig.savefig(out)
+    _plt().close(fig)
+    return Path(out)
 
 
 def _plt():  # noqa: ANN202

@@ -9,7 +9,10 @@ from reciperl.experiments.analysis import (
     best_cells,
     best_cells_markdown,
     cached_random_score,
+    cdf_figure,
     curve_bands,
+    curve_bands_figure,
+    impact_figure,
     impact_markdown,
     ingredient_impact,
     mean_ranks,
@@ -72,6 +75,49 @@ def test_curve_bands_interpolate_on_a_common_grid():
     bands = curve_bands({"a": [(np.array([0, 10]), np.array([0, 10])), (np.array([0, 10]), np.array([10, 30]))]}, grid_points=3)
     x, m, s = bands["a"]
     assert x.tolist() == [0, 5, 10] and m.tolist() == [5, 12.5, 20] and s.tolist() == [5, 7.5, 10]
+
+
+def test_the_impact_figure_plots_each_impact_and_annotates_the_undefined_ones():
+    rs = [rec("E", 0, 300, x__a=True, x__b=True), rec("E", 1, 100, x__a=False, x__b=True), rec("E", 2, 200, x__a=True, x__b=True)]
+    rows = ingredient_impact(rs, ["x.a", "x.b"], {"E": 0.0})
+    # a: J+ = 250, J- = 100, random 0: +150 %; b is never off: undefined
+    fig = impact_figure(rows, "t")
+    (ax,) = fig.axes
+    bars = [p for p in ax.patches]
+    assert [round(b.get_width(), 6) for b in bars] == [150.0] and bars[0].get_y() + bars[0].get_height() / 2 == 0
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["a", "b"]
+    notes = [t for t in ax.texts if t.get_text().startswith("n/a")]
+    assert [n.get_text() for n in notes] == ["n/a (never off)"] and notes[0].xy == (0, 1)
+    assert ax.get_title() == "E" and ax.get_xlabel() == "impact (%)" and fig._suptitle.get_text() == "t"
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_an_impact_no_better_than_random_is_annotated_not_a_zero_bar():
+    rows = ingredient_impact([rec("E", 0, 50, a=True), rec("E", 1, 10, a=False)], ["a"], {"E": 20.0})
+    fig = impact_figure(rows)
+    (ax,) = fig.axes
+    assert not ax.patches and [t.get_text() for t in ax.texts] == ["n/a (J− ≤ random)"]
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+
+
+def test_cdf_and_band_figures_plot_the_values():
+    import matplotlib.pyplot as plt
+
+    fig = cdf_figure({"x": np.array([1.0, 2.0, 4.0])}, "t", {"x": 1.5})
+    (line,) = fig.axes[0].get_lines()
+    assert list(line.get_xdata()) == [1.0, 2.0, 4.0] and list(line.get_ydata()) == pytest.approx([1 / 3, 2 / 3, 1.0])
+    assert fig.axes[0].get_legend().get_texts()[0].get_text() == "x (mean rank 1.50)"
+    plt.close(fig)
+    bands = curve_bands({"a": [(np.array([0, 2]), np.array([0, 2])), (np.array([0, 2]), np.array([2, 4]))]}, grid_points=3)
+    fig = curve_bands_figure(bands, "t")
+    (line,) = fig.axes[0].get_lines()
+    assert list(line.get_xdata()) == [0, 1, 2] and list(line.get_ydata()) == [1, 2, 3]  # the mean of the two seeds
+    assert fig.axes[0].get_ylabel() == "episodic return"
+    plt.close(fig)
 
 
 def test_plots_are_written(tmp_path):
