@@ -74,3 +74,13 @@ def test_needs_a_learner_below_beta_one():
     env = make_vec_env("reciperl/CartPole-v1", 2)
     with pytest.raises(ValueError, match="needs a learner"):
         collect_round(env, EXPERT, None, 0.5, 1, torch.Generator())
+
+
+def test_progress_counts_the_episodes_each_env_completes(capsys):
+    env = make_vec_env("reciperl/CartPole-v1", 4)
+    d, st = collect_round(env, _learner, None, 1.0, 2, torch.Generator().manual_seed(0), progress="reciperl/CartPole-v1")
+    lines = capsys.readouterr().err.splitlines()
+    # the first update always writes (the first step: no episode done yet), the last one (8 of 8) too
+    assert lines[0].startswith("[reciperl/CartPole-v1 collect] episode 0/8 (0%) | labels 4 |")
+    assert lines[-1].startswith(f"[reciperl/CartPole-v1 collect] episode 8/8 (100%) | labels {len(d):,} |")
+    assert st.episodes >= 8
