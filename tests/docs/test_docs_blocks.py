@@ -151,8 +151,10 @@ def short_runs(monkeypatch: pytest.MonkeyPatch) -> None:
             return real_sb3_learn(self, min(total_timesteps, STEPS_CAP), *args, **kwargs)
 
         monkeypatch.setattr(OnPolicyAlgorithm, "learn", sb3_learn)
-    monkeypatch.setattr(reciperl.api, "train", train)
+    # reciperl.train first: the package resolves the name on first use from reciperl.api, so patching
+    # reciperl.api first would make monkeypatch record (and restore) the wrapper as the package's value
     monkeypatch.setattr(reciperl, "train", train)
+    monkeypatch.setattr(reciperl.api, "train", train)
     monkeypatch.setattr(Runner, "learn", learn)
 
 
