@@ -54,7 +54,10 @@ SHORT = [
     "multiagent.chunk_steps=128", "multiagent.eval_episodes=1",
 ]
 #: pages whose blocks take more than a few seconds even when shortened: page -> why
-SLOW_PAGES: dict[str, str] = {}
+SLOW_PAGES: dict[str, str] = {
+    "docs/coming-from-sb3-cleanrl.md": "Stable-Baselines3 collects its whole 2,048-step rollout and runs 10 epochs of "
+                                       "64-sample minibatches even when learn() is capped (~4 s of CPU)",
+}
 
 SKIP = re.compile(r"^\s*<!--\s*docs-test:\s*skip\b(.*?)-->\s*$")
 FENCE = re.compile(r"^(\s*)```(\w*)")
