@@ -63,8 +63,11 @@ Options for learning to engage (ours, all off by default, so the default game is
 for the attacker (d = ‖p_a − T‖, ``attacker_near_weight`` / ``attacker_near_scale``) and to eq. 10 for the
 defender (d = ‖p_d − p_a‖, ``defender_near_*``); ``timeout = attacker_timeout_reward`` to the attacker on
 a time-out (a training reward only: the outcome stays a draw for codes, flags, tournaments and Elo);
+``progress = w (d(t−1) − d(t))``, the distance closed in the step (attacker to T,
+``attacker_progress_weight``; defender to the attacker, ``defender_progress_weight``), the progress reward
+of Kaufmann et al. 2023, "Champion-level drone racing using deep reinforcement learning";
 and exploration-reward annealing (Bansal et al. 2018, "Emergent Complexity via Multi-Agent
-Competition"): ``distance``, ``lin_vel``, ``ang_vel`` and ``near`` × a factor falling linearly from 1 to
+Competition"): ``distance``, ``lin_vel``, ``ang_vel``, ``near`` and ``progress`` × a factor falling linearly from 1 to
 ``dense_anneal_floor`` over ``dense_anneal_steps`` env steps (``env_steps``, counted by the env and kept
 in ``state_dict``; ``dense_scale()``), the events never scaled. With the options off the reward is the
 six thesis terms' sum, bit for bit.
@@ -227,6 +230,15 @@ class CombatConfig:
     # [ours] scale s (m) of the defender's near-opponent term: ≈ 4 × intercept_radius (0.48 m), the
     # attacker's 4 × target_radius rule
     defender_near_scale: float = 0.5
+    # [ours] weight w (reward per metre) of the attacker's progress term w·(d_T(t−1) − d_T(t)), the
+    # distance closed to the target in the step (the progress reward of drone racing: Kaufmann et al.
+    # 2023, "Champion-level drone racing using deep reinforcement learning"); unlike eq. 12's level
+    # term it pays the approach itself, as much at the spawn as in the last metre, and nothing for a
+    # hover; 0 = off
+    attacker_progress_weight: float = 0.0
+    # [ours] the defender's progress term w·(d_a(t−1) − d_a(t)) on its attacker distance (closing speed
+    # on the attacker); 0 = off
+    defender_progress_weight: float = 0.0
     # [ours] added to the attacker's reward on a time-out (training rewards only: a time-out stays a draw
     # for outcome codes, episode_metrics, tournaments and Elo); without it a hover away from the
     # defender costs the attacker nothing; 0 = off (learning-to-engage presets: −300, a loss's penalty)
@@ -265,6 +277,9 @@ class CombatConfig:
                                  f"{getattr(CombatConfig, f'{side}_near_scale')}), not {sc!r}")
             if not (math.isfinite(w) and w >= 0):
                 raise ValueError(f"CombatConfig.{side}_near_weight must be >= 0 (0 = off; the engage presets use 15), not {w!r}")
+            pw = getattr(self, f"{side}_progress_weight")
+            if not (math.isfinite(pw) and pw >= 0):
+                raise ValueError(f"CombatConfig.{side}_progress_weight must be >= 0 reward per metre closed (0 = off), not {pw!r}")
         if not (math.isfinite(self.attacker_timeout_reward) and self.attacker_timeout_reward <= 0):
             raise ValueError(f"CombatConfig.attacker_timeout_reward is a cost: it must be <= 0 (0 = off; the engage presets "
                              f"use -300), not {self.attacker_timeout_reward!r}")
@@ -276,10 +291,11 @@ class CombatConfig:
 
 
 AGENTS: tuple[str, str] = ("attacker", "defender")
-TERMS: tuple[str, ...] = ("distance", "lin_vel", "ang_vel", "win", "loss", "crash", "near", "timeout")
-#: the rows of ``TERMS`` the exploration annealing scales (``dense_anneal_steps``): distance, velocities, near
-_DENSE_ROWS = (0, 1, 2, 6)
-_THESIS_TERMS = 6  # the first six are eqs. 9–12; "near" and "timeout" are the options' (zero when off)
+TERMS: tuple[str, ...] = ("distance", "lin_vel", "ang_vel", "win", "loss", "crash", "near", "timeout", "progress")
+#: the rows of ``TERMS`` the exploration annealing scales (``dense_anneal_steps``): distance, velocities, near,
+#: progress
+_DENSE_ROWS = (0, 1, 2, 6, 8)
+_THESIS_TERMS = 6  # the first six are eqs. 9–12; "near", "timeout" and "progress" are the options' (zero when off)
 OBS_DIM = 21
 STATE_DIM = 35
 
@@ -386,6 +402,9 @@ class BatchedCombat:
         self._near_k = torch.cat((torch.full((n,), c.attacker_near_weight * self.step_dt, device=dev, dtype=dtype),
                                   torch.full((n,), c.defender_near_weight * self.step_dt, device=dev, dtype=dtype)))
         self._timeout_on = c.attacker_timeout_reward != 0
+        self._progress_on = c.attacker_progress_weight > 0 or c.defender_progress_weight > 0
+        self._progress_k = torch.cat((torch.full((n,), c.attacker_progress_weight, device=dev, dtype=dtype),
+                                      torch.full((n,), c.defender_progress_weight, device=dev, dtype=dtype)))
         self._anneal_on = c.dense_anneal_steps > 0
         #: env steps stepped so far (each ``step`` adds ``num_envs``): the annealing's clock, in ``state_dict``
         self.env_steps = 0
@@ -519,8 +538,9 @@ class BatchedCombat:
         # closest approaches over the step: [0] attacker–defender, [1] attacker–target
         tgt_t = target.t()
         r1 = p[:, :n] - torch.stack((p[:, n:], tgt_t))  # [2, 3, N]
+        r0 = prev[:, :n] - torch.stack((prev[:, n:], tgt_t)) if c.swept or self._progress_on else None
         if c.swept:
-            dmin = segment_min_distance(prev[:, :n] - torch.stack((prev[:, n:], tgt_t)), r1, dim=1)
+            dmin = segment_min_distance(r0, r1, dim=1)
         else:
             dmin = r1.square().sum(1).sqrt()
         intercept = dmin[0] < c.intercept_radius
@@ -550,6 +570,9 @@ class BatchedCombat:
             # the options' sharp near terms, added to eqs. 12 (attackers: d_T, scale s_a) and 10 (defenders: d_a, s_d)
             (1 - torch.tanh(d_end * self._inv_near)) * self._near_k if self._near_on else torch.zeros_like(d_end),
             torch.zeros_like(d_end),  # timeout: paid in ``step`` (it needs the step counter)
+            # progress: the distance closed in the step, attackers to T (r0[1]), defenders to the attacker (r0[0])
+            (r0.flip(0).square().sum(1).sqrt().reshape(-1) - d_end) * self._progress_k if self._progress_on
+            else torch.zeros_like(d_end),
         ))
         terms = torch.nan_to_num(terms, nan=0.0, posinf=0.0, neginf=0.0)  # a non-finite drone: only its crash (and loss) terms
         if self._anneal_on:  # Bansal et al.'s exploration annealing: the dense rows × the factor, events untouched
@@ -558,6 +581,8 @@ class BatchedCombat:
         reward = terms[:_THESIS_TERMS].sum(0)  # eqs. 9–12 (the six rows alone, as before the options: bit for bit)
         if self._near_on:
             reward = reward + terms[6]
+        if self._progress_on:
+            reward = reward + terms[8]
         return s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, obs, terms, reward, terminated, intercept, reached, crash, d_end
 
     def step(self, actions: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor, Tensor, dict[str, Any]]:

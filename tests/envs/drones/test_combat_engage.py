@@ -85,6 +85,7 @@ def test_the_default_game_is_pinned():
         "crash_reward": -10.0, "crash_counts_as_loss": True,
         # the options: all off
         "attacker_near_weight": 0.0, "attacker_near_scale": 0.8, "defender_near_weight": 0.0, "defender_near_scale": 0.5,
+        "attacker_progress_weight": 0.0, "defender_progress_weight": 0.0,
         "attacker_timeout_reward": 0.0, "dense_anneal_steps": 0, "dense_anneal_floor": 0.0,
         "randomize_episode_start": True, "compile": False,
     }
@@ -152,6 +153,38 @@ def test_near_terms_are_reported_and_zero_for_a_non_finite_drone():
     nan.drones.pos[0, 0] = float("nan")
     _, r, _, _, info = nan.step({a: _hover(1) for a in AGENTS})
     assert info["episode_metrics"]["reward_terms/attacker/near"][0] == 0 and torch.isfinite(r["attacker"]).all()
+
+
+# ---------------------------------------------------------------------------------------- progress terms
+def test_progress_terms_by_hand():
+    # the attacker 1 m from T flying at it at 2 m/s, the defender at rest 2.06 m away: one plain step
+    att, dfn = (1.0, 0.0, 1.0), (-1.0, 0.5, 1.0)
+    cfg = _cfg(attacker_progress_weight=20.0, defender_progress_weight=5.0)
+    env, off = _placed(cfg, att, dfn), _placed(_cfg(), att, dfn)
+    for e in (env, off):
+        e.drones.lin_vel[0] = torch.tensor([-2.0, 0.0, 0.0])
+    _, r, te, tr, info = env.step({a: _hover(1) for a in AGENTS})
+    _, r_off, *_ = off.step({a: _hover(1) for a in AGENTS})
+    assert not info and not te[0] and not tr[0]
+    h = _dense_by_hand(env.state()[0])
+    d_a0 = math.hypot(2.0, 0.5)  # the attacker distance before the step
+    prog_a = 20.0 * (1.0 - h["attacker"]["d"])  # ≈ 20 × 0.04 m (2 m/s × 0.02 s)
+    prog_d = 5.0 * (d_a0 - h["defender"]["d"])
+    assert 0.7 < prog_a < 0.9 and prog_d > 0
+    assert (r["attacker"] - r_off["attacker"]).item() == pytest.approx(prog_a, abs=1e-5)
+    assert (r["defender"] - r_off["defender"]).item() == pytest.approx(prog_d, abs=1e-5)
+    # a hover pays nothing, and a retreat costs what an approach pays
+    still = _placed(cfg, att, dfn)
+    _, r_still, *_ = still.step({a: _hover(1) for a in AGENTS})
+    _, r_still_off, *_ = _placed(_cfg(), att, dfn).step({a: _hover(1) for a in AGENTS})
+    assert abs((r_still["attacker"] - r_still_off["attacker"]).item()) < 1e-4
+    back = _placed(cfg, att, dfn)
+    back.drones.lin_vel[0] = torch.tensor([2.0, 0.0, 0.0])
+    _, r_back, *_ = back.step({a: _hover(1) for a in AGENTS})
+    hb = _dense_by_hand(back.state()[0])
+    assert 20.0 * (1.0 - hb["attacker"]["d"]) == pytest.approx(-prog_a, rel=0.02)
+    ep = env.term_sums[TERMS.index("progress")]
+    assert ep[0].item() == pytest.approx(prog_a, abs=1e-5) and ep[1].item() == pytest.approx(prog_d, abs=1e-5)
 
 
 # ---------------------------------------------------------------------------------------- time-out cost
@@ -261,6 +294,7 @@ def test_an_old_env_state_without_the_new_terms_still_loads():
     ("attacker_near_scale", -0.8, "attacker_near_scale must be a distance > 0"),
     ("defender_near_scale", 0.0, "defender_near_scale must be a distance > 0"),
     ("attacker_near_weight", -1.0, "attacker_near_weight must be >= 0"),
+    ("defender_progress_weight", float("nan"), "defender_progress_weight must be >= 0"),
     ("attacker_timeout_reward", 300.0, "attacker_timeout_reward is a cost: it must be <= 0"),
     ("dense_anneal_steps", -5, "dense_anneal_steps must be >= 0"),
     ("dense_anneal_floor", 1.5, r"dense_anneal_floor must lie in \[0, 1\]"),
