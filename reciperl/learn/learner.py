@@ -38,6 +38,7 @@ from reciperl.nn.distributions import Categorical, DiagGaussian
 from reciperl.nn.encoders import ImageBlock
 from reciperl.nn.flat import FlatParameters
 from reciperl.nn.normalizers import RewardScaler
+from reciperl.objectives.bounds import ActionBounds
 from reciperl.optim.schedules import annealed_std
 from reciperl.recipe.config import Recipe
 
@@ -122,6 +123,8 @@ class Learner:
         self.generator = generator
         # optimisers, adaptive beta, KL-adaptive rate and early stop, each from its axis's registry entry
         self.state = UpdateState.for_recipe(r, policy_flat, value_flat, generator)
+        if r.code_level.bounds_loss_coef > 0:  # the soft action box the bounds penalty measures against
+            self.state.bounds = ActionBounds(action_space, r.code_level.bounds_loss_margin, self.device)
         self.reward_scaler = RewardScaler(num_envs, r.rollout.gamma, r.code_level.reward_clip).to(self.device) if r.code_level.reward_scale else None
         self.storage = Rollout.allocate(self.steps_per_env, num_envs, self.obs_shape, self.dist.action_shape,
                                         self.dist.param_dim, self.dist.discrete, self.device)

@@ -24,6 +24,7 @@ from reciperl.learn.kl_hooks import KLHooks
 from reciperl.learn.storage import Batch
 from reciperl.nn.actor_critic import ActorCritic
 from reciperl.nn.flat import FlatParameters
+from reciperl.objectives.bounds import ActionBounds
 from reciperl.objectives.policy import SURROGATES, AdaptiveKLBeta, SurrogateInputs
 from reciperl.objectives.value import value_loss
 from reciperl.optim.factory import make_optimizer
@@ -51,6 +52,7 @@ class UpdateState:
     generator: torch.Generator | None = None  # minibatch shuffling; owned by the trainer, saved in checkpoints
     policy_flat: FlatParameters | None = None  # contiguous policy parameters / gradients
     value_flat: FlatParameters | None = None  # contiguous value parameters / gradients
+    bounds: ActionBounds | None = None  # the action box of code_level.bounds_loss_coef (set by the Learner)
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
@@ -103,6 +105,16 @@ def _check_finite(name: str, x: Tensor) -> None:
             "Continue from it with a lower learning rate: reciperl resume RUN --set lr.lr=<smaller> (e.g. a third of "
             "the recipe's); or enable code_level.grad_clip, or standardise observations/advantages, in a new run."
         )
+
+
+def _bounds(r: Recipe, st: UpdateState) -> ActionBounds | None:
+    """The action box of the bounds penalty, or ``None`` when it is off."""
+    if r.code_level.bounds_loss_coef <= 0:
+        return None
+    if st.bounds is None:
+        raise ValueError("code_level.bounds_loss_coef needs the action bounds: build the update state through a Learner "
+                         "(or set UpdateState.bounds to reciperl.objectives.bounds.ActionBounds(action_space, margin))")
+    return st.bounds
 
 
 def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbacks: CallbackList | None = None,
@@ -173,6 +185,7 @@ class _MinibatchLoop:
         self.joint = r.value.optimizer == "joint"
         self.surrogate, self.hooks = SURROGATES[r.objective.kind], KLHooks(model, batch, r, st)
         self.beta = st.kl_beta.beta if st.kl_beta is not None else 0.0  # adapted only after the loop
+        self.bounds = _bounds(r, st)
         # the flat buffers: one tensor each instead of one per layer
         self.clip_policy, self.clip_value = [st.policy_flat.param], [st.value_flat.param] if self.joint else None
         self.clip_modules = model.policy_modules() + (model.value_modules() if self.joint else [])
@@ -203,6 +216,8 @@ class _MinibatchLoop:
         kl = lambda: m.dist.kl(mb.dist_params, params).mean()  # noqa: E731  (computed only if the objective asks)
         pg, clipfrac = self.surrogate(SurrogateInputs(logp, mb.logp, a, kl, r.objective.clip_eps, self.beta))
         loss = pg - code.entropy_coef * entropy if code.entropy_coef > 0 else pg
+        if self.bounds is not None:  # rl_games' bounds loss on the Gaussian mean
+            loss = loss + code.bounds_loss_coef * self.bounds.loss(m.dist.mode(params))
         vl = None
         if self.joint:
             vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
@@ -303,9 +318,13 @@ def _full_batch_step(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, s
         kl_at = lambda: dist.kl(batch.dist_params, params).mean()  # noqa: E731
         return objective(SurrogateInputs(dist.log_prob(params, batch.actions), batch.logp, adv, kl_at, obj.clip_eps, beta))[0]
 
+    bounds = _bounds(r, st)
+
     def surrogate() -> Tensor:
         params = model.dist_params(batch.obs)
         s = -loss(params)
+        if bounds is not None:
+            s = s - r.code_level.bounds_loss_coef * bounds.loss(dist.mode(params))
         return s + ent * dist.entropy(params).mean() if ent > 0 else s
 
     def kl() -> Tensor:

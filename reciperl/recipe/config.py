@@ -138,6 +138,8 @@ class CodeLevelConfig:
     grad_clip: float = _f(0.0, "max gradient norm (0 = off)")
     grad_clip_scope: str = _f("global", "parameters the gradient clip covers", choices=GRAD_CLIP_SCOPES)
     entropy_coef: float = _f(0.0, "entropy bonus coefficient (no effect on a fixed Gaussian std)")
+    bounds_loss_coef: float = _f(0.0, "weight of the penalty on a Gaussian mean beyond the Box action bounds (rl_games' bounds loss; 0 = off)")
+    bounds_loss_margin: float = _f(0.1, "soft bound of that penalty, in half-ranges beyond each bound (0.1: rl_games' 1.1 on [-1, 1])")
 
 
 @dataclass(frozen=True)

@@ -342,6 +342,8 @@ RANGES: dict[str, tuple[str, str]] = {
     "code_level.reward_clip": (">= 0", "0 = no clip"),
     "code_level.grad_clip": (">= 0", "0 = off"),
     "code_level.entropy_coef": (">= 0", "a negative one penalises exploration"),
+    "code_level.bounds_loss_coef": (">= 0", "0 = off; a negative one pushes the mean out of the action box"),
+    "code_level.bounds_loss_margin": (">= 0", ""),
     "noise.std_init": ("> 0", ""),
     "noise.std_final": ("> 0", ""),
     "lr.lr": ("> 0", ""),
