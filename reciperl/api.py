@@ -171,6 +171,9 @@ def finish(trainer: Trainer, eval_episodes: int | None = None, steps: int | None
     check_count("--eval-episodes (eval_episodes=)", eval_episodes, 1, EVAL_EPISODES_FIX)
     out = trainer.learn(steps)
     ev = trainer.evaluate(eval_episodes)
+    best = getattr(trainer, "best_checkpoint", None)
+    if best is not None:  # the final evaluation competes for checkpoints/best.pt too
+        best.consider(trainer, ev)
     if trainer.metric_logging is not None:
         trainer.metric_logging.log(trainer.global_step, {"eval/mean_return": ev["mean_return"], "eval/std_return": ev["std_return"]})
         trainer.close_logger()
@@ -184,8 +187,9 @@ def finish(trainer: Trainer, eval_episodes: int | None = None, steps: int | None
 
 
 def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: str | Callable[..., Any] | None = None,
-             runs_dir: str | Path = "runs") -> dict[str, Any]:
-    """Deterministic evaluation of a run's last checkpoint; writes ``eval.json``.
+             runs_dir: str | Path = "runs", which: str = "last") -> dict[str, Any]:
+    """Deterministic evaluation of a run's last checkpoint (``which="best"``: its ``best.pt``); writes
+    ``eval.json`` (``eval_best.json`` for the best one).
 
     ``env`` overrides the checkpoint's env id (a custom env factory or instance, or a module-imported id).
     The checkpoint's own id is never a ``module:Env`` import (that would run code found beside the run):
@@ -195,14 +199,14 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     from reciperl.envs.registry import check_env_id_from_checkpoint, check_spaces_match
     from reciperl.evaluate.evaluation import evaluate_policy
     from reciperl.io.checkpoint import load_checkpoint
-    from reciperl.io.rundir import checkpoint_path, resolve_run
+    from reciperl.io.rundir import resolve_run, run_checkpoint
     from reciperl.learn.runner import env_factory, recipe_env_factory
     from reciperl.policies import policy_from_state
 
     check_count("--episodes (episodes=)", episodes, 1, "evaluate at least one episode")
     check_count("--seed (seed=)", seed, 0, "Gymnasium seeds are non-negative")
     run_dir = resolve_run(run, runs_dir)
-    path = checkpoint_path(run_dir)
+    path = run_checkpoint(run_dir, which)
     sd = load_checkpoint(path)
     if env is None:
         check_env_id_from_checkpoint(sd.get("env_id"), path)
@@ -217,7 +221,7 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
         ev = evaluate_policy(policy.model, vec, episodes, seed)
     finally:
         vec.close()
-    write_eval(run_dir, ev)
+    write_eval(run_dir, ev, which)
     return ev
 
 

@@ -304,30 +304,37 @@ class AgentPolicies(dict):  # dict[str, TrainedPolicy]
         return f"AgentPolicies({self.run_dir}: {', '.join(self)})"
 
 
-def _checkpoint_file(run: str | Path, runs_dir: str | Path) -> Path:
-    """The checkpoint a run reference means: a file as given, a run directory's ``checkpoints/last.pt``, or a run name's."""
-    from reciperl.io.rundir import checkpoint_path, resolve_run
+def _checkpoint_file(run: str | Path, runs_dir: str | Path, which: str = "last") -> Path:
+    """The checkpoint a run reference means: a file as given, a run directory's ``checkpoints/<which>.pt``, or a run name's."""
+    from reciperl.io.rundir import checkpoint_path, resolve_run, run_checkpoint
 
+    checkpoint_path(".", which)  # an unknown which= is refused first, whatever the run reference
     p = Path(run)
     if p.is_file() or p.suffix == ".pt":
+        if which != "last":
+            raise ValueError(f"which={which!r} picks a run directory's checkpoint, but {p} is a checkpoint file already; "
+                             "pass the run directory, or the file without which=")
         return p
-    if p.is_dir():
-        return checkpoint_path(p)
-    return checkpoint_path(resolve_run(run, runs_dir))
+    return run_checkpoint(p if p.is_dir() else resolve_run(run, runs_dir), which)
 
 
 @overload
-def load(run: str | Path, device: str | torch.device = ..., runs_dir: str | Path = ..., *, agent: str) -> TrainedPolicy: ...
+def load(run: str | Path, device: str | torch.device = ..., runs_dir: str | Path = ..., *, agent: str,
+         which: str = ...) -> TrainedPolicy: ...
 
 
 @overload
 def load(run: str | Path, device: str | torch.device = ..., runs_dir: str | Path = ...,
-         agent: None = ...) -> TrainedPolicy | AgentPolicies: ...
+         agent: None = ..., which: str = ...) -> TrainedPolicy | AgentPolicies: ...
 
 
 def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Path = "runs",
-         agent: str | None = None) -> TrainedPolicy | AgentPolicies:
+         agent: str | None = None, which: str = "last") -> TrainedPolicy | AgentPolicies:
     """The policy of a run (name under ``runs_dir``, run directory, or checkpoint file), ready to act.
+
+    ``which`` picks the run directory's checkpoint: ``"last"`` (``checkpoints/last.pt``, the latest
+    state) or ``"best"`` (``checkpoints/best.pt``, the evaluation with the highest mean return; a
+    run that has not evaluated yet has none, and is refused in one line saying so).
 
     A self-play run (``reciperl selfplay``: its checkpoint holds ``agents``) has one policy per side,
     so it loads as ``{agent: policy}`` (an :class:`AgentPolicies`), each side's latest policy read
@@ -352,16 +359,16 @@ def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Pa
     """
     from reciperl.io.checkpoint import load_checkpoint
 
-    path = _checkpoint_file(run, runs_dir)
+    path = _checkpoint_file(run, runs_dir, which)
     sd = load_checkpoint(path)
     if "agents" in sd:  # a self-play run: <run>/checkpoints/last.pt
         run_dir = path.parent.parent
         sides = list(sd["agents"])
         if agent is None:
-            return AgentPolicies({s: load(run_dir / s, device) for s in sides}, run_dir)
+            return AgentPolicies({s: load(run_dir / s, device, which=which) for s in sides}, run_dir)
         if agent not in sides:
             raise ValueError(f"the self-play run {run_dir} has no agent {agent!r}; its agents: {', '.join(sides)}")
-        return load(run_dir / agent, device)
+        return load(run_dir / agent, device, which=which)
     if agent is not None:
         side = sd.get("side")  # a self-play side's sub-run or population member: it holds that side alone
         if side is None:

@@ -110,15 +110,15 @@ def cmd_eval(a: argparse.Namespace) -> int:
     from reciperl.cli.common import summary
 
     set_threads(a)
-    ev = evaluate(a.run, episodes=a.episodes, seed=a.seed, env=a.env, runs_dir=a.runs_dir)
+    ev = evaluate(a.run, episodes=a.episodes, seed=a.seed, env=a.env, runs_dir=a.runs_dir, which=a.which)
     if a.json:
         print(json.dumps({k: v for k, v in ev.items() if k != "returns"}, indent=2))
         return 0
-    rows = [("run", str(a.run)),
+    rows = [("run", str(a.run) + (" (checkpoints/best.pt)" if a.which == "best" else "")),
             ("eval return", f"{ev['mean_return']:.1f} ± {ev['std_return']:.1f} ({ev['episodes']} det. episodes)"),
             ("mean length", f"{ev['mean_length']:.1f}")]
     rows += [(f"outcome {k}", f"{100 * v:.1f} %") for k, v in (ev.get("outcomes") or {}).items()]
-    print(summary("evaluation finished (eval.json written)", rows))
+    print(summary(f"evaluation finished ({'eval_best.json' if a.which == 'best' else 'eval.json'} written)", rows))
     return 0
 
 
@@ -127,7 +127,7 @@ def cmd_play(a: argparse.Namespace) -> int:
     from reciperl.io.rundir import resolve_run
 
     set_threads(a)
-    out = play_run(resolve_run(a.run, a.runs_dir), a.gif, episodes=a.episodes, seed=a.seed, env=a.env)
+    out = play_run(resolve_run(a.run, a.runs_dir), a.gif, episodes=a.episodes, seed=a.seed, env=a.env, which=a.which)
     print(f"wrote {out['path']} ({out['frames']} frames, returns {out['returns']})")
     return 0
 
@@ -139,9 +139,15 @@ def cmd_export(a: argparse.Namespace) -> int:
     set_threads(a)
     if not (a.onnx or a.torchscript):
         raise ValueError("choose --onnx and/or --torchscript")
-    for rep in export_run(resolve_run(a.run, a.runs_dir), onnx=a.onnx, torchscript=a.torchscript, out_dir=a.out):
+    for rep in export_run(resolve_run(a.run, a.runs_dir), onnx=a.onnx, torchscript=a.torchscript, out_dir=a.out,
+                          which=a.which):
         print(json.dumps(rep))
     return 0
+
+
+#: the help of ``--which`` (eval, play, export)
+WHICH_HELP = ("the checkpoint to use: last (checkpoints/last.pt, default) or best (checkpoints/best.pt, the evaluation "
+              "with the highest mean return; its files get a _best suffix)")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -181,6 +187,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--episodes", type=int, default=10)
     e.add_argument("--seed", type=int, default=None)
     e.add_argument("--runs-dir", default="runs")
+    e.add_argument("--which", choices=("last", "best"), default="last", help=WHICH_HELP)
     e.add_argument("--env", default=None, help="env id to evaluate on instead of the run's (e.g. module:EnvId-v0)")
     e.set_defaults(func=cmd_eval)
 
@@ -191,6 +198,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     pl.add_argument("--episodes", type=int, default=1)
     pl.add_argument("--seed", type=int, default=0)
     pl.add_argument("--runs-dir", default="runs")
+    pl.add_argument("--which", choices=("last", "best"), default="last", help=WHICH_HELP)
     pl.add_argument("--env", default=None, help="env id to play on instead of the run's (e.g. module:EnvId-v0)")
     pl.set_defaults(func=cmd_play)
 
@@ -201,4 +209,5 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     x.add_argument("--torchscript", action="store_true")
     x.add_argument("--out", default=None, help="output directory (default: the run directory)")
     x.add_argument("--runs-dir", default="runs")
+    x.add_argument("--which", choices=("last", "best"), default="last", help=WHICH_HELP)
     x.set_defaults(func=cmd_export)

@@ -209,14 +209,17 @@ def play_run(
     fps: float = 30,
     seed: int = 0,
     env: str | Callable[[], gym.Env] | None = None,
+    which: str = "last",
 ) -> dict[str, Any]:
     """Record ``run_dir/checkpoints/last.pt``'s deterministic policy to ``gif_path`` (default ``run_dir/play.gif``).
+
+    ``which="best"`` plays ``checkpoints/best.pt`` instead (default GIF ``run_dir/play_best.gif``).
 
     ``env`` overrides the checkpoint's environment id (needed for runs on a custom env factory,
     which must then make its env with ``render_mode="rgb_array"``). A checkpoint id of the form
     ``module:Env`` is refused unless ``env`` is given: making it would import a module found beside the run.
     """
-    from reciperl.io.rundir import checkpoint_path
+    from reciperl.io.rundir import artefact_name, run_checkpoint
     from reciperl.policies import load
 
     from reciperl.envs.registry import check_env_id_from_checkpoint
@@ -224,9 +227,10 @@ def play_run(
     if seed < 0:
         raise ValueError(f"--seed must be >= 0 (got {seed}); Gymnasium seeds are non-negative")
     run_dir = Path(run_dir)
-    policy = load(checkpoint_path(run_dir))
+    path = run_checkpoint(run_dir, which)
+    policy = load(path)
     if env is None:  # a run's files never choose a module to import (``module:Env``): the caller names it
-        check_env_id_from_checkpoint(policy.env_id, checkpoint_path(run_dir))
-    gif_path = run_dir / "play.gif" if gif_path is None else gif_path
+        check_env_id_from_checkpoint(policy.env_id, path)
+    gif_path = run_dir / artefact_name("play.gif", which) if gif_path is None else gif_path
     return record_gif(policy.model, env or policy.env_id, gif_path, episodes=episodes, max_frames=max_frames,
                       fps=fps, seed=seed)

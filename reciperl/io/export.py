@@ -246,13 +246,16 @@ def export_run(
     out_dir: str | Path | None = None,
     opset: int = 17,
     env: Any = None,
+    which: str = "last",
 ) -> list[dict[str, Any]]:
     """Export ``run_dir/checkpoints/last.pt`` to ``policy.onnx`` / ``policy.pt`` (in ``out_dir`` or the run dir).
+
+    ``which="best"`` exports ``checkpoints/best.pt`` to ``policy_best.onnx`` / ``policy_best.pt``.
 
     ``env`` is only needed for runs trained on a custom (non-registered) environment factory.
     Returns one parity report per written file.
     """
-    from reciperl.io.rundir import checkpoint_path
+    from reciperl.io.rundir import artefact_name, run_checkpoint
     from reciperl.policies import load
 
     if not (onnx or torchscript):
@@ -260,11 +263,11 @@ def export_run(
     run_dir = Path(run_dir)
     if onnx:
         _require_onnx()  # fail before the (slower) checkpoint load
-    policy = load(checkpoint_path(run_dir))  # the policy spec rebuilds the model: no env is needed (``env`` is kept for old callers)
+    policy = load(run_checkpoint(run_dir, which))  # the policy spec rebuilds the model: no env is needed (``env`` is kept for old callers)
     dest = Path(out_dir) if out_dir is not None else run_dir
     reports: list[dict[str, Any]] = []
     if onnx:
-        reports.append(export_onnx(policy.model, dest / "policy.onnx", opset=opset))
+        reports.append(export_onnx(policy.model, dest / artefact_name("policy.onnx", which), opset=opset))
     if torchscript:
-        reports.append(export_torchscript(policy.model, dest / "policy.pt"))
+        reports.append(export_torchscript(policy.model, dest / artefact_name("policy.pt", which)))
     return reports

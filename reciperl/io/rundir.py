@@ -12,6 +12,10 @@ from typing import Any
 
 CHECKPOINT_DIR = "checkpoints"
 LAST_CHECKPOINT = "last.pt"
+#: the training state at the evaluation with the highest mean return so far (policy-gradient runs)
+BEST_CHECKPOINT = "best.pt"
+#: what ``which=`` (``--which``) may name: the latest checkpoint, or the best evaluation's
+CHECKPOINTS = {"last": LAST_CHECKPOINT, "best": BEST_CHECKPOINT}
 
 
 def default_name(recipe_name: str, env_id: str, seed: int) -> str:
@@ -81,19 +85,46 @@ class RunLock:
             self._fd = None
 
 
-def write_eval(run_dir: str | Path, ev: dict[str, Any]) -> Path:
-    """``<run>/eval.json`` (atomically: a failed write leaves the previous file whole)."""
+def write_eval(run_dir: str | Path, ev: dict[str, Any], which: str = "last") -> Path:
+    """``<run>/eval.json`` (``eval_best.json`` for the best checkpoint's), atomically: a failed write leaves
+    the previous file whole."""
     import json
 
     from reciperl.io.checkpoint import write_atomic
 
-    path = Path(run_dir) / "eval.json"
+    path = Path(run_dir) / artefact_name("eval.json", which)
     write_atomic(path, json.dumps(ev, indent=2).encode(), what="evaluation file")
     return path
 
 
-def checkpoint_path(run_dir: str | Path) -> Path:
-    return Path(run_dir) / CHECKPOINT_DIR / LAST_CHECKPOINT
+def checkpoint_path(run_dir: str | Path, which: str = "last") -> Path:
+    """``<run>/checkpoints/last.pt`` (``which="last"``) or ``best.pt`` (``which="best"``); the file may not exist."""
+    if which not in CHECKPOINTS:
+        raise ValueError(f"which={which!r} names no checkpoint: choose 'last' (the latest) or 'best' (the best evaluation's)")
+    return Path(run_dir) / CHECKPOINT_DIR / CHECKPOINTS[which]
+
+
+def run_checkpoint(run_dir: str | Path, which: str = "last") -> Path:
+    """:func:`checkpoint_path`, refusing ``which="best"`` in one line when the run has no ``best.pt`` yet.
+
+    (A missing ``last.pt`` is left to :func:`~reciperl.io.checkpoint.load_checkpoint`, whose message
+    already names the file.)
+    """
+    path = checkpoint_path(run_dir, which)
+    if which == "best" and not path.is_file():
+        raise FileNotFoundError(f"{run_dir} has no {CHECKPOINT_DIR}/{BEST_CHECKPOINT}: it is written by a policy-gradient run's "
+                                "evaluations (every train.eval_every iterations, and the final one) and this run has not "
+                                "evaluated yet; use the last checkpoint (--which last, which='last')")
+    return path
+
+
+def artefact_name(name: str, which: str = "last") -> str:
+    """The file a command writes from a checkpoint: ``name`` for the last one, ``<stem>_best<suffix>`` for the best,
+    so an evaluation or export of the best policy never overwrites the last one's."""
+    if which == "last":
+        return name
+    p = Path(name)
+    return f"{p.stem}_{which}{p.suffix}"
 
 
 def resolve_run(run: str | Path, root: str | Path = "runs") -> Path:

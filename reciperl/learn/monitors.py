@@ -60,16 +60,72 @@ class EpisodeStats(Callback):
         self.metrics = {k: deque(v, maxlen=self.window) for k, v in sd.get("metrics", {}).items()}
 
 
-class PeriodicEvaluation(Callback):
-    """A deterministic evaluation every ``every`` iterations (not on the last: the caller evaluates then)."""
+class BestCheckpoint:
+    """``checkpoints/best.pt``: the training state at the evaluation with the highest mean return so far.
 
-    def __init__(self, every: int) -> None:
+    :class:`PeriodicEvaluation` hands it every periodic evaluation (``train.eval_every``) and
+    :func:`reciperl.api.finish` the final one; an evaluation whose mean return beats every earlier
+    one (strictly, as Stable-Baselines3's ``EvalCallback`` keeps its ``best_model``) writes the
+    runner's whole state there, through the same atomic, checksummed path as ``last.pt``, with
+    ``best: {mean_return, std_return, episodes, global_step, iteration}`` added. The score to beat is
+    read back from an existing ``best.pt`` the first time, so a resumed run keeps the best of its
+    whole history (the final evaluation included, which no ``last.pt`` records). Nothing else of
+    training changes: the file is written between iterations from a read-only state dict.
+    """
+
+    def __init__(self) -> None:
+        self.best: float | None = None  # the mean return to beat (None: nothing evaluated yet)
+        self._read = False
+
+    def _score_on_disk(self, path: Path) -> float | None:
+        from reciperl.io.checkpoint import CheckpointError, load_checkpoint
+
+        if not path.is_file():
+            return None
+        try:
+            return float(load_checkpoint(path, check_finite=False)["best"]["mean_return"])
+        except (CheckpointError, KeyError, TypeError, ValueError):  # unreadable: the next evaluation replaces it
+            return None
+
+    def consider(self, runner: "Runner", ev: dict[str, Any]) -> bool:
+        """Write ``best.pt`` if ``ev`` (an evaluation of the runner's current policy) is the best so far."""
+        if runner.run_dir is None:
+            return False
+        from reciperl.io.checkpoint import save_checkpoint
+        from reciperl.io.rundir import checkpoint_path
+
+        path = checkpoint_path(runner.run_dir, "best")
+        if not self._read:
+            self._read = True
+            self.best = self._score_on_disk(path)
+        score = float(ev["mean_return"])
+        if not np.isfinite(score) or (self.best is not None and score <= self.best):
+            return False
+        sd = runner.state_dict()
+        sd["best"] = {"mean_return": score, "std_return": float(ev.get("std_return", float("nan"))),
+                      "episodes": int(ev.get("episodes", 0)), "global_step": int(runner.global_step),
+                      "iteration": int(runner.iteration)}
+        runner.guarded(lambda: save_checkpoint(sd, path))
+        self.best = score
+        return True
+
+
+class PeriodicEvaluation(Callback):
+    """A deterministic evaluation every ``every`` iterations (not on the last: the caller evaluates then).
+
+    ``best``: a :class:`BestCheckpoint` that sees each evaluation (``checkpoints/best.pt``).
+    """
+
+    def __init__(self, every: int, best: BestCheckpoint | None = None) -> None:
         self.every = every
+        self.best = best
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
         if not self.every or runner.iteration % self.every or runner.iteration == runner.num_iterations:
             return
         ev = runner.evaluate()
+        if self.best is not None:
+            self.best.consider(runner, ev)
         stats["eval/mean_return"] = ev["mean_return"]
         stats["eval/std_return"] = ev["std_return"]
         stats.update({f"eval/{k}": v for k, v in ev["metrics"].items()})
@@ -253,4 +309,4 @@ class Progress(Callback):
             self.bar = None
 
 
-__all__ = ["AgentMetricLogging", "EpisodeStats", "MetricLogging", "PeriodicCheckpoint", "PeriodicEvaluation", "Progress"]
+__all__ = ["AgentMetricLogging", "BestCheckpoint", "EpisodeStats", "MetricLogging", "PeriodicCheckpoint", "PeriodicEvaluation", "Progress"]

@@ -39,7 +39,7 @@ from reciperl.learn.callbacks import Callback, CallbackList, StepData, callback_
 from reciperl.learn.interrupts import SignalGuard, TrainingInterrupted  # noqa: F401  (TrainingInterrupted: importable from here)
 from reciperl.learn.rng import global_rng_state, restore_global_rng_state, seed_everything
 from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
-from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress
+from reciperl.learn.monitors import BestCheckpoint, EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress
 from reciperl.learn.storage import Rollout
 from reciperl.nn.encoders import image_block
 from reciperl.recipe.config import Recipe, env_options
@@ -616,7 +616,8 @@ class Trainer(Runner):
         image = image_block(vec, r.network.cnn_block) if r.network.encoder == "cnn" else None
         learner = Learner(r, obs_space, vec.single_action_space, r.rollout.num_envs, device=r.train.device,
                           seed=seed, image=image, layout=getattr(vec, "obs_layout", None), name=env_id)
-        own: list[Callback] = [PeriodicEvaluation(r.train.eval_every)]
+        self.best_checkpoint = BestCheckpoint()  # checkpoints/best.pt (with a run directory)
+        own: list[Callback] = [PeriodicEvaluation(r.train.eval_every, best=self.best_checkpoint)]
         self.metric_logging = MetricLogging(run_dir) if run_dir is not None else None
         if self.metric_logging is not None:
             own.append(self.metric_logging)
