@@ -22,6 +22,26 @@ class NaNAfter(gym.Wrapper):
         return o, r, te, tr, i
 
 
+class CoinEnv(gym.Env):
+    """One-step episodes: action 1 succeeds (``info["is_success"]``, SB3's Monitor convention), action 0 fails;
+    ``report_every`` > 1 leaves the key out of all but every that-many episodes' infos."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+    action_space = gym.spaces.Discrete(2)
+
+    def __init__(self, report_every: int = 1) -> None:
+        self.report_every, self.n = report_every, 0
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(1, np.float32), {}
+
+    def step(self, action):
+        self.n += 1
+        info = {"is_success": bool(action == 1)} if self.n % self.report_every == 0 else {}
+        return np.zeros(1, np.float32), float(action), True, False, info
+
+
 def estimator_trajectory() -> dict[str, torch.Tensor]:
     """T=5, N=2 with a termination, two truncations, a terminal on the last row and a rollout cut.
 

@@ -4,6 +4,11 @@ Python environments step one at a time, so this adapter loops over copies, writi
 numpy buffers and handing torch tensors to the learner (one conversion per step, not per env). Box
 actions are clipped to the space at this boundary; the learner stores the unclipped sample, so
 log-probabilities stay those of the distribution that produced it.
+
+An env that says at an episode's end whether it succeeded (``info["is_success"]``, the convention of
+Stable-Baselines3's ``Monitor`` and of goal-conditioned envs) has it reported as the episode metric
+``is_success`` (1.0 / 0.0; NaN for an episode whose last info lacks the key), which training logs as
+``rollout/success_rate`` and evaluation as ``eval/success_rate``.
 """
 
 from __future__ import annotations
@@ -108,6 +113,8 @@ class GymVecEnv:
         self._trunc = np.zeros(num_envs, dtype=bool)
         self._ep_ret = np.zeros(num_envs, dtype=np.float64)
         self._ep_len = np.zeros(num_envs, dtype=np.int64)
+        self._success = np.full(num_envs, np.nan)  # info["is_success"] at each copy's last episode end
+        self._reports_success = False  # some episode's last info held is_success: report it from then on
         self._discrete = isinstance(act_space, gym.spaces.Discrete)
         # Step the base env directly when gym.make added only its standard wrappers: the time
         # limit is then kept here (same rule as TimeLimit: truncate once elapsed >= max steps),
@@ -141,14 +148,17 @@ class GymVecEnv:
             a = int(acts[i]) if self._discrete else acts[i]
             fast = self._fast[i]
             if fast is None:
-                o, r, te, tr, _ = e.step(a)
+                o, r, te, tr, inf = e.step(a)
             else:
-                o, r, te, tr, _ = fast[0].step(a)
+                o, r, te, tr, inf = fast[0].step(a)
                 tr = tr or (fast[1] is not None and self._elapsed[i] >= fast[1])
             self._rew[i] = r
             self._term[i] = te
             self._trunc[i] = tr
             if te or tr:
+                ok = inf.get("is_success") if isinstance(inf, dict) else None
+                self._success[i] = np.nan if ok is None else float(ok)
+                self._reports_success = self._reports_success or ok is not None
                 self._final[i] = o
                 o, _ = e.reset()
                 self._elapsed[i] = 0
@@ -164,6 +174,8 @@ class GymVecEnv:
                 "episode_return": torch.as_tensor(self._ep_ret.copy(), device=self.device),
                 "episode_length": torch.as_tensor(self._ep_len.copy(), device=self.device),
             }
+            if self._reports_success:
+                info["episode_metrics"] = {"is_success": torch.as_tensor(self._success.copy(), device=self.device)}
             self._ep_ret[done] = 0
             self._ep_len[done] = 0
         return (

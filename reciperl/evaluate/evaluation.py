@@ -87,6 +87,13 @@ def _seed_list(seed: int | Sequence[int], episodes: int, num_envs: int) -> list[
     return seeds
 
 
+def _reported_mean(values: list[float]) -> float:
+    """The mean over the episodes that reported a metric (NaN: an episode whose env did not, e.g. no
+    ``is_success`` in its last info); NaN when none did."""
+    got = [x for x in values if x == x]
+    return float(np.mean(got)) if got else float("nan")
+
+
 @torch.no_grad()
 def evaluate_policy(model: ActorCritic | Any, env: VecEnv, episodes: int, seed: int | Sequence[int],
                     deterministic: bool = True, max_steps: int = 1_000_000) -> dict[str, Any]:
@@ -174,7 +181,7 @@ def evaluate_policy(model: ActorCritic | Any, env: VecEnv, episodes: int, seed: 
         "episodes": len(returns),
         "deterministic": deterministic,
         "returns": returns,
-        "metrics": {k: float(np.mean(v)) for k, v in metrics.items()},
+        "metrics": {k: _reported_mean(v) for k, v in metrics.items()},
     }
     if seeds is not None:
         out["lengths"] = lengths

@@ -18,6 +18,15 @@ checkpoint, never the file. The rules:
   on disk with it.
 * **Resume.** :meth:`MetricLogger.truncate_after` cuts both files, by byte offset, after the last row
   whose step is at most the checkpoint's (the header stays): a resumed run repeats no row.
+
+Beside the CSV file, every row goes to the run's *sinks* (``train.loggers``: ``tensorboard``, the
+default, and ``wandb``), which all take the same calls (:class:`Sink`). The CSV columns are
+reciperl's own names, kept stable for every reader (plots, sweeps, the experiment store); the sinks
+show the names CleanRL and Stable-Baselines3 users know, where the meaning is theirs
+(:data:`PUBLIC_TAGS`): ``charts/SPS``, ``losses/policy_loss``, ``losses/value_loss``,
+``eval/mean_reward``, ``rollout/ep_rew_mean`` (the mean over the last 100 episodes, the CSV's
+``charts/episodic_return``), and, as CleanRL logs them, ``charts/episodic_return`` /
+``charts/episodic_length`` once per finished episode at the env step it ended.
 """
 
 from __future__ import annotations
@@ -27,7 +36,7 @@ import io
 import math
 import os
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any, Iterable, Iterator, Protocol, Sequence
 
 EXTRA_SUFFIX = "_extra"
 EXTRA_HEADER = ["row", "global_step", "key", "value"]
@@ -37,6 +46,87 @@ def extra_path(path: str | Path) -> Path:
     """The late-key file that belongs to a metrics CSV: ``metrics.csv`` -> ``metrics_extra.csv``."""
     path = Path(path)
     return path.with_name(f"{path.stem}{EXTRA_SUFFIX}{path.suffix}")
+
+
+#: CSV column (reciperl's name) -> the tag the sinks log it under: CleanRL's names for the iteration's
+#: charts and losses (``ppo_continuous_action.py``), Stable-Baselines3's for the rolling episode means and
+#: the evaluation (``rollout/ep_rew_mean``, ``eval/mean_reward``: its ``Monitor`` and ``EvalCallback``).
+#: Keys not listed (``losses/entropy``, ``losses/approx_kl``, ``losses/clipfrac``, ``charts/learning_rate``,
+#: ``losses/explained_variance``, ``rollout/success_rate``, ...) already have those names and keep them.
+PUBLIC_TAGS = {
+    "charts/sps": "charts/SPS",
+    "losses/policy": "losses/policy_loss",
+    "losses/value": "losses/value_loss",
+    "charts/episodic_return": "rollout/ep_rew_mean",
+    "charts/episodic_length": "rollout/ep_len_mean",
+    "eval/mean_return": "eval/mean_reward",
+    "eval/std_return": "eval/std_reward",  # the name of SB3's evaluate_policy's second value (it logs no std tag)
+}
+#: the tags of one finished training episode (CleanRL's), logged at the env step where it ended
+EPISODE_RETURN_TAG = "charts/episodic_return"
+EPISODE_LENGTH_TAG = "charts/episodic_length"
+#: what ``train.loggers`` may name (metrics.csv is always written)
+LOGGERS = ("tensorboard", "wandb")
+
+
+def public_tag(key: str) -> str:
+    """The sink tag of a CSV column (:data:`PUBLIC_TAGS`; other keys unchanged)."""
+    return PUBLIC_TAGS.get(key, key)
+
+
+def scalar_items(metrics: dict[str, Any]) -> list[tuple[str, float]]:
+    """``(tag, value)`` for every finite number of an iteration's metrics, under its public tag."""
+    return [(public_tag(k), float(v)) for k, v in metrics.items()
+            if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)]
+
+
+class Sink(Protocol):
+    """Where the rows of a :class:`MetricLogger` go besides ``metrics.csv`` (TensorBoard, Weights & Biases).
+
+    ``scalars``: one iteration's metrics under their CSV names (a sink maps them with
+    :func:`public_tag`); ``episodes``: the training episodes that ended since the last call as
+    ``(env step, return, length)``; ``hparams``: the run's recipe once, flat (``{"lr.lr": 3e-4, ...}``),
+    and as the YAML ``reciperl recipe show`` prints.
+    """
+
+    def scalars(self, step: int, metrics: dict[str, float]) -> None: ...
+
+    def episodes(self, rows: Sequence[tuple[int, float, float]]) -> None: ...
+
+    def hparams(self, flat: dict[str, Any], text: str) -> None: ...
+
+    def flush(self) -> None: ...
+
+    def close(self) -> None: ...
+
+
+def check_loggers(names: Iterable[str]) -> None:
+    """Refuse, before any work, a ``train.loggers`` name that is unknown or whose package is missing."""
+    for name in names:
+        if name not in LOGGERS:
+            raise ValueError(f"train.loggers names {name!r}; choose from {', '.join(LOGGERS)} (metrics.csv is always written)")
+        if name == "wandb":
+            from reciperl.io.wandb_sink import _wandb
+
+            _wandb()
+
+
+def make_sinks(run_dir: str | Path, names: Iterable[str] = ("tensorboard",)) -> list[Sink]:
+    """The sinks ``train.loggers`` names, writing under ``run_dir``."""
+    check_loggers(names)
+    out: list[Sink] = []
+    for name in dict.fromkeys(names):
+        if name == "tensorboard":
+            from reciperl.io.tensorboard_sink import TensorBoardSink
+
+            sink = TensorBoardSink.open(run_dir)
+            if sink is not None:
+                out.append(sink)
+        elif name == "wandb":
+            from reciperl.io.wandb_sink import WandbSink
+
+            out.append(WandbSink(run_dir))
+    return out
 
 
 def _line(values: list[Any]) -> bytes:
@@ -58,9 +148,13 @@ def _fsync(path: Path) -> None:
 
 
 class MetricLogger:
-    """Writes ``metrics.csv`` (append-only, constant memory) and TensorBoard events under a run directory."""
+    """Writes ``metrics.csv`` (append-only, constant memory) and its sinks (TensorBoard events, W&B) under a run directory.
 
-    def __init__(self, run_dir: str | Path, tensorboard: bool = True, columns: Iterable[str] = ()) -> None:
+    ``sinks``: the sinks to feed (default: TensorBoard when ``tensorboard``, else none).
+    """
+
+    def __init__(self, run_dir: str | Path, tensorboard: bool = True, columns: Iterable[str] = (),
+                 sinks: list[Sink] | None = None) -> None:
         self.path = Path(run_dir) / "metrics.csv"
         self.extra = extra_path(self.path)
         self.declared = [c for c in dict.fromkeys(columns) if c != "global_step"]
@@ -76,14 +170,9 @@ class MetricLogger:
                     r = csv.reader(f)
                     next(r, None)
                     self.late = {row[2] for row in r if len(row) == 4}
-        self.tb = None
-        if tensorboard:
-            try:
-                from torch.utils.tensorboard import SummaryWriter
-
-                self.tb = SummaryWriter(str(Path(run_dir)))
-            except ImportError:  # tensorboard is a core dependency, but stay usable without it
-                self.tb = None
+        if sinks is None:
+            sinks = make_sinks(run_dir) if tensorboard else []
+        self.sinks: list[Sink] = list(sinks)
 
     @property
     def known(self) -> list[str]:
@@ -105,17 +194,26 @@ class MetricLogger:
             _append(self.extra, (_line(EXTRA_HEADER) if new_file else b"") + data)
             self.late.update(k for k, _ in late)
         self.n_rows += 1
-        if self.tb is not None:
-            for k, v in metrics.items():
-                if isinstance(v, (int, float)) and math.isfinite(v):
-                    self.tb.add_scalar(k, v, step)
+        for sink in self.sinks:
+            sink.scalars(step, metrics)
+
+    def episodes(self, rows: Sequence[tuple[int, float, float]]) -> None:
+        """Finished training episodes ``(env step, return, length)`` to the sinks (the CSV has a row per iteration)."""
+        if rows:
+            for sink in self.sinks:
+                sink.episodes(rows)
+
+    def hparams(self, flat: dict[str, Any], text: str) -> None:
+        """The run's recipe to the sinks (TensorBoard's HParams and a text panel, W&B's config)."""
+        for sink in self.sinks:
+            sink.hparams(flat, text)
 
     def sync(self) -> None:
         """fsync ``metrics.csv`` (and its late-key file): called with every checkpoint, so its rows survive a crash."""
         _fsync(self.path)
         _fsync(self.extra)
-        if self.tb is not None:
-            self.tb.flush()
+        for sink in self.sinks:
+            sink.flush()
 
     def truncate_after(self, step: int) -> None:
         """Drop rows logged after ``step`` (a resumed run repeats the iterations after its checkpoint).
@@ -170,9 +268,10 @@ class MetricLogger:
             self.late = {row[2] for row in rd if len(row) == 4}
 
     def close(self) -> None:
-        if self.tb is not None:
-            self.tb.flush()
-            self.tb.close()
+        for sink in self.sinks:
+            sink.flush()
+            sink.close()
+        self.sinks = []
 
 
 def _extra_rows(path: Path) -> Iterator[tuple[int, str, str]]:

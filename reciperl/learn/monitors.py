@@ -21,8 +21,21 @@ if TYPE_CHECKING:  # pragma: no cover
     from reciperl.learn.runner import Runner
 
 
+#: an env's per-episode info key -> the metric it is logged as: Stable-Baselines3's ``Monitor`` convention
+#: (``info["is_success"]`` at an episode's end) gives ``rollout/success_rate`` over the last 100 episodes
+#: in training and ``eval/success_rate`` in evaluations, SB3's own names
+EPISODE_METRIC_NAMES = {"is_success": "rollout/success_rate"}
+EVAL_METRIC_NAMES = {"is_success": "success_rate"}
+
+
 class EpisodeStats(Callback):
-    """Returns, lengths and env-reported metrics of the last 100 finished training episodes."""
+    """Returns, lengths and env-reported metrics of the last 100 finished training episodes.
+
+    An episode whose metric is NaN (an env reporting ``is_success`` on some episodes only) does not
+    count toward that metric's mean, as SB3 counts only the episodes whose info holds the key.
+    ``finished`` lists ``(env step, return, length)`` of the episodes that ended in the current
+    rollout (emptied when the next one starts): what the loggers write per episode.
+    """
 
     def __init__(self, window: int = 100) -> None:
         self.window = window
@@ -30,16 +43,23 @@ class EpisodeStats(Callback):
         self.returns: deque[float] = deque(maxlen=window)
         self.lengths: deque[float] = deque(maxlen=window)
         self.metrics: dict[str, deque[float]] = {}
+        self.finished: list[tuple[int, float, float]] = []
 
-    def record(self, info: dict) -> None:
-        """The episodes that ended at this step (the runner calls it only on such steps)."""
+    def record(self, info: dict, step: int | None = None) -> None:
+        """The episodes that ended at this step (the runner calls it only on such steps); ``step``: the env
+        steps counted once this step is (CleanRL's ``global_step`` at the step), kept in :attr:`finished`."""
         d = info["done"].cpu()
         rets = info["episode_return"].cpu()[d].tolist()
+        lens = info["episode_length"].cpu()[d].tolist()
         self.returns.extend(rets)
-        self.lengths.extend(info["episode_length"].cpu()[d].tolist())
+        self.lengths.extend(lens)
         self.episodes += len(rets)
+        if step is not None:
+            self.finished.extend((step, float(r), float(n)) for r, n in zip(rets, lens))
         for k, v in info.get("episode_metrics", {}).items():
-            self.metrics.setdefault(k, deque(maxlen=self.window)).extend(v.cpu()[d].tolist())
+            vals = [x for x in v.cpu()[d].tolist() if x == x]  # NaN: this episode did not report it
+            if vals or k in self.metrics:
+                self.metrics.setdefault(k, deque(maxlen=self.window)).extend(vals)
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
         if self.returns:
@@ -47,7 +67,7 @@ class EpisodeStats(Callback):
             stats["charts/episodic_length"] = float(np.mean(self.lengths))
         for k, v in self.metrics.items():
             if v:
-                stats[k] = float(np.mean(v))
+                stats[EPISODE_METRIC_NAMES.get(k, k)] = float(np.mean(v))
 
     def state_dict(self) -> dict[str, Any]:
         return {"episodes": self.episodes, "returns": list(self.returns), "lengths": list(self.lengths),
@@ -128,7 +148,7 @@ class PeriodicEvaluation(Callback):
             self.best.consider(runner, ev)
         stats["eval/mean_return"] = ev["mean_return"]
         stats["eval/std_return"] = ev["std_return"]
-        stats.update({f"eval/{k}": v for k, v in ev["metrics"].items()})
+        stats.update({f"eval/{EVAL_METRIC_NAMES.get(k, k)}": v for k, v in ev["metrics"].items()})
 
 
 #: keys a training run logs only after its first rows (the first finished episode, the first evaluation):
@@ -136,23 +156,46 @@ class PeriodicEvaluation(Callback):
 LATE_KEYS = ("charts/episodic_return", "charts/episodic_length", "eval/mean_return", "eval/std_return")
 
 
+def log_recipe(logger: Any, recipe: Any) -> None:
+    """The recipe to a logger's sinks as hyperparameters (flat keys) and as its YAML."""
+    from reciperl.recipe.overrides import flatten, to_dict, to_yaml
+
+    logger.hparams(flatten(to_dict(recipe)), to_yaml(recipe))
+
+
 class MetricLogging(Callback):
-    """One ``metrics.csv`` row and TensorBoard scalars per iteration, under the run directory.
+    """One ``metrics.csv`` row per iteration under the run directory, and the same row to the sinks
+    ``train.loggers`` names (TensorBoard events by default; W&B), with each finished episode and,
+    once per run, the recipe as hyperparameters.
 
     The file is append-only (see :mod:`reciperl.io.logging`); it is fsynced whenever the runner
-    writes a checkpoint, so every row the checkpoint counts is on disk with it.
+    writes a checkpoint, so every row the checkpoint counts is on disk with it. ``loggers`` None
+    reads ``train.loggers`` from the runner's recipe at the start.
     """
 
-    def __init__(self, run_dir: str | Path) -> None:
+    def __init__(self, run_dir: str | Path, loggers: tuple[str, ...] | None = None) -> None:
         self.run_dir = Path(run_dir)
+        self.loggers_names = loggers
+        if loggers is not None:
+            from reciperl.io.logging import check_loggers
+
+            check_loggers(loggers)  # an unknown name or a missing package fails before training starts
         self.logger: Any = None
+
+    def _names(self, runner: "Runner") -> tuple[str, ...]:
+        if self.loggers_names is not None:
+            return self.loggers_names
+        recipe = getattr(runner, "recipe", None)
+        return tuple(getattr(getattr(recipe, "train", None), "loggers", ("tensorboard",)))
 
     def on_training_start(self, runner: "Runner") -> None:
         if self.logger is None:
-            from reciperl.io.logging import MetricLogger
+            from reciperl.io.logging import MetricLogger, make_sinks
 
-            self.logger = MetricLogger(self.run_dir, columns=LATE_KEYS)
+            self.logger = MetricLogger(self.run_dir, columns=LATE_KEYS, sinks=make_sinks(self.run_dir, self._names(runner)))
             self.logger.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
+            if self.logger.n_rows == 0:  # a fresh run: its recipe, once
+                log_recipe(self.logger, runner.recipe)
 
     def on_checkpoint(self, runner: "Runner", path: Path) -> None:
         self.sync()
@@ -169,7 +212,11 @@ class MetricLogging(Callback):
         if self.logger is not None:
             # signals held while the row and its TensorBoard events are written: a signal raised inside the
             # event writer's queue can leave its thread asleep for a whole flush interval at close
-            runner.guarded(lambda: self.logger.log(runner.global_step, stats))
+            def write() -> None:
+                self.logger.episodes(finished_episodes(runner.episode_stats, runner.global_step))
+                self.logger.log(runner.global_step, stats)
+
+            runner.guarded(write)
 
     def log(self, step: int, stats: dict[str, float]) -> None:
         if self.logger is not None:
@@ -181,28 +228,39 @@ class MetricLogging(Callback):
             self.logger = None
 
 
+def finished_episodes(stats: EpisodeStats, step: int) -> list[tuple[int, float, float]]:
+    """The episodes of the iteration that just ended, their steps capped at the iteration's (an imitation
+    round counts labels, not env steps)."""
+    return [(min(s, step), r, n) for s, r, n in stats.finished]
+
+
 class AgentMetricLogging(MetricLogging):
     """A multi-agent run's metrics: ``<run>/metrics.csv`` with every key (``<agent>/...`` prefixed) and one
-    sub-run per agent, ``<run>/<agent>/metrics.csv`` + TensorBoard events, holding that agent's keys
-    without the prefix and the run's shared keys (so TensorBoard overlays the agents)."""
+    sub-run per agent, ``<run>/<agent>/metrics.csv`` + its sinks (TensorBoard events, W&B), holding that
+    agent's keys without the prefix and the run's shared keys (so TensorBoard overlays the agents)."""
 
-    def __init__(self, run_dir: str | Path, agents: tuple[str, ...]) -> None:
-        super().__init__(run_dir)
+    def __init__(self, run_dir: str | Path, agents: tuple[str, ...], loggers: tuple[str, ...] | None = None) -> None:
+        super().__init__(run_dir, loggers)
         self.agents = agents
         self.loggers: dict[str, Any] = {}
 
     def on_training_start(self, runner: "Runner") -> None:
         if self.loggers:
             return
-        from reciperl.io.logging import MetricLogger
+        from reciperl.io.logging import MetricLogger, make_sinks
 
         self.loggers[""] = MetricLogger(self.run_dir, tensorboard=False,
                                         columns=[f"{a}/{k}" for a in self.agents for k in LATE_KEYS])
+        names = self._names(runner)
         for a in self.agents:
             (self.run_dir / a).mkdir(parents=True, exist_ok=True)
-            self.loggers[a] = MetricLogger(self.run_dir / a, columns=LATE_KEYS)
+            self.loggers[a] = MetricLogger(self.run_dir / a, columns=LATE_KEYS, sinks=make_sinks(self.run_dir / a, names))
         for lg in self.loggers.values():
             lg.truncate_after(runner.global_step)  # a resumed run repeats nothing it logged
+        for a in self.agents:
+            if self.loggers[a].n_rows == 0:
+                lr = runner.learners.get(a) if hasattr(runner, "learners") else None
+                log_recipe(self.loggers[a], lr.recipe if lr is not None else runner.recipe)
         self.logger = self.loggers[""]
 
     def log(self, step: int, stats: dict[str, float]) -> None:
@@ -215,7 +273,13 @@ class AgentMetricLogging(MetricLogging):
             self.loggers[a].log(step, {**{k[len(p):]: v for k, v in stats.items() if k.startswith(p)}, **shared})
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
-        runner.guarded(lambda: self.log(runner.global_step, stats))  # signals held, as in MetricLogging
+        def write() -> None:
+            for a in self.agents:
+                if a in self.loggers and a in getattr(runner, "agent_stats", {}):
+                    self.loggers[a].episodes(finished_episodes(runner.agent_stats[a], runner.global_step))
+            self.log(runner.global_step, stats)
+
+        runner.guarded(write)  # signals held, as in MetricLogging
 
     def _loggers(self) -> list[Any]:
         return list(self.loggers.values())
@@ -309,4 +373,4 @@ class Progress(Callback):
             self.bar = None
 
 
-__all__ = ["AgentMetricLogging", "BestCheckpoint", "EpisodeStats", "MetricLogging", "PeriodicCheckpoint", "PeriodicEvaluation", "Progress"]
+__all__ = ["AgentMetricLogging", "BestCheckpoint", "EPISODE_METRIC_NAMES", "EVAL_METRIC_NAMES", "EpisodeStats", "MetricLogging", "PeriodicCheckpoint", "PeriodicEvaluation", "Progress"]

@@ -296,13 +296,15 @@ class Runner(SignalGuard):
             if reset_seed is not None:
                 self.obs = env.reset(seed=reset_seed)
             obs, t = self.obs, 0
+            episodes.finished.clear()  # the episodes the loggers write per episode: this rollout's
+            start, n = self.global_step, env.num_envs
             while not learner.rollout_full:
                 a = learner.act(obs)
                 nobs, rew, term, trunc, info = env.step(a)
                 final = info.get("final_obs")
                 learner.observe(rew, term, trunc, final, info)
                 if final is not None:  # some episode ended at this step
-                    episodes.record(info)
+                    episodes.record(info, start + (t + 1) * n)
                 if on_step and not cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info, learner.agent)):
                     self.stop_requested = True  # the iteration completes first
                 obs = nobs
@@ -319,6 +321,8 @@ class Runner(SignalGuard):
         env, cbs, rows = self.env, self.callbacks, self.rows
         on_step = cbs.has("on_step")
         obs = self.obs
+        for e in self.agent_stats.values():
+            e.finished.clear()  # this rollout's episodes only
         for t in range(self.recipe.rollout.steps_per_env):
             actions = self._actions(obs, active)
             nobs, rew, term, trunc, info = env.step(actions)
@@ -327,7 +331,7 @@ class Runner(SignalGuard):
                 sl = rows[s]
                 self.learners[s].observe(rew[s][sl], term[sl], trunc[sl], None if final is None else final[s][sl])
             if final is not None:
-                self._record(info, active)
+                self._record(info, active, self.global_step + (t + 1) * env.num_envs)
             if on_step:
                 for s in active:
                     sl = rows[s]
@@ -356,7 +360,7 @@ class Runner(SignalGuard):
                 out[s] = torch.cat((frozen, live) if fr.start == 0 else (live, frozen))
         return out
 
-    def _record(self, info: dict[str, Any], active: tuple[str, ...]) -> None:
+    def _record(self, info: dict[str, Any], active: tuple[str, ...], step: int | None = None) -> None:
         """Finished episodes of a multi-agent step: outcome counts over all envs, statistics per active learner."""
         done = info["done"]
         metrics = info.get("episode_metrics", {})
@@ -369,7 +373,7 @@ class Runner(SignalGuard):
             sl = self.rows[s]
             self.agent_stats[s].record({"done": done[sl], "episode_return": info["episode_return"][s][sl],
                                         "episode_length": info["episode_length"][sl],
-                                        "episode_metrics": {k: v[sl] for k, v in metrics.items()}})
+                                        "episode_metrics": {k: v[sl] for k, v in metrics.items()}}, step)
 
     def iterate(self) -> dict[str, float]:
         """One policy iteration (schedules, rollout, update of every active learner); returns its statistics."""
@@ -618,7 +622,7 @@ class Trainer(Runner):
                           seed=seed, image=image, layout=getattr(vec, "obs_layout", None), name=env_id)
         self.best_checkpoint = BestCheckpoint()  # checkpoints/best.pt (with a run directory)
         own: list[Callback] = [PeriodicEvaluation(r.train.eval_every, best=self.best_checkpoint)]
-        self.metric_logging = MetricLogging(run_dir) if run_dir is not None else None
+        self.metric_logging = MetricLogging(run_dir, r.train.loggers) if run_dir is not None else None
         if self.metric_logging is not None:
             own.append(self.metric_logging)
         own.append(PeriodicCheckpoint(r.train.checkpoint_every))

@@ -212,6 +212,7 @@ class TrainConfig:
     checkpoint_minutes: float = _f(5.0, "also write a checkpoint when this many minutes of wall time passed since the last one, so a kill -9 or a crash loses at most that much (0 = off; each costs one checkpoint write)")
     torch_threads: int = _f(1, "torch intra-op threads (1 is fastest for small nets on 2 cores)")
     device: str = _f("cpu", "torch device")
+    loggers: tuple[str, ...] = _f(("tensorboard",), "where metrics go besides metrics.csv (always written): tensorboard, wandb (pip install 'reciperl[wandb]'; WANDB_MODE=offline works without network); empty = the CSV only")
 
 
 #: DAgger's beta schedules for the rounds i >= 1 (round 0 is the expert's alone)

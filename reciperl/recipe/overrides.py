@@ -465,6 +465,11 @@ def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
         if key in RANGES:
             spec, note = RANGES[key]
             need(_in_range(v, spec), f"{key} must be {spec} (got {_fmt(v)}{'; ' + note if note else ''}){example}")
+    from reciperl.io.logging import LOGGERS
+
+    bad = [x for x in r.train.loggers if x not in LOGGERS]
+    need(not bad, f"train.loggers={','.join(r.train.loggers)} names {', '.join(map(repr, bad))}; choose from {', '.join(LOGGERS)} "
+                  "(metrics.csv is always written; train.loggers= with nothing after it logs the CSV only)")
     need(r.noise.log_std_min < r.noise.log_std_max,
          f"noise.log_std_min must be < noise.log_std_max (got {_fmt(r.noise.log_std_min)} and {_fmt(r.noise.log_std_max)})")
     # the model clamps the log std to [log_std_min, log_std_max] in every std mode

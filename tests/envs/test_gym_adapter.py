@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from reciperl.envs.gym_adapter import EnvError, GymVecEnv
+from reciperl_test_data import CoinEnv
 
 
 def test_matches_independent_gym_envs_with_final_obs():
@@ -82,3 +83,23 @@ def test_instance_without_spec_is_copied_and_an_uncopyable_one_is_a_clear_error(
     env.lock = threading.Lock()  # an attribute deepcopy cannot copy
     with pytest.raises(EnvError, match="no registration spec and cannot be deep-copied"):
         GymVecEnv(env, 2)
+
+
+def test_is_success_at_an_episode_end_becomes_an_episode_metric():
+    env = GymVecEnv(CoinEnv, 3)
+    env.reset(seed=0)
+    *_, info = env.step(torch.tensor([1, 0, 1]))
+    assert info["episode_metrics"]["is_success"].tolist() == [1.0, 0.0, 1.0]
+    quiet = GymVecEnv(lambda: CoinEnv(report_every=2), 2)  # the first episode reports nothing, the second does
+    quiet.reset(seed=0)
+    *_, info = quiet.step(torch.tensor([1, 1]))
+    assert "episode_metrics" not in info
+    *_, info = quiet.step(torch.tensor([1, 0]))
+    assert info["episode_metrics"]["is_success"].tolist() == [1.0, 0.0]
+    *_, info = quiet.step(torch.tensor([0, 0]))  # reported once: from then on, NaN where an episode says nothing
+    assert np.isnan(info["episode_metrics"]["is_success"].numpy()).all()
+    plain = GymVecEnv("CartPole-v1", 1)  # an env without the key reports no such metric
+    plain.reset(seed=0)
+    for _ in range(200):
+        *_, info = plain.step(torch.tensor([0]))
+        assert "episode_metrics" not in info

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
 
@@ -14,7 +15,7 @@ from reciperl.learn.monitors import BestCheckpoint
 from reciperl.learn.runner import Trainer
 from reciperl.recipe import load_recipe
 
-TINY = {"train.total_steps": 512, "rollout.num_envs": 2, "rollout.steps_per_env": 64, "train.eval_episodes": 2,
+TINY = {"train.total_steps": 256, "rollout.num_envs": 2, "rollout.steps_per_env": 32, "train.eval_episodes": 2,
         "network.hidden": [16]}
 
 
@@ -88,3 +89,53 @@ def test_a_run_without_best_is_refused_in_one_line(tmp_path, capsys):
         assert main(cmd) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error: ") and "best.pt" in err[0]
+
+
+def test_episode_stats_success_rate_over_the_reporting_episodes_of_the_last_window():
+    from reciperl.learn.monitors import EpisodeStats
+
+    es = EpisodeStats(window=4)
+    nan = float("nan")
+
+    def ended(success: list[float], step: int) -> None:
+        n = len(success)
+        es.record({"done": torch.ones(n, dtype=torch.bool), "episode_return": torch.arange(n, dtype=torch.float64),
+                   "episode_length": torch.full((n,), 7), "episode_metrics": {"is_success": torch.tensor(success)}}, step)
+
+    ended([1.0, nan, 0.0], 10)
+    stats: dict[str, float] = {}
+    es.on_iteration_end(None, stats)
+    assert stats["rollout/success_rate"] == 0.5  # the NaN episode did not report: 1 of 2
+    ended([1.0, 1.0, 1.0], 20)  # window 4: the last four reports are 0, 1, 1, 1
+    es.on_iteration_end(None, stats)
+    assert stats["rollout/success_rate"] == 0.75
+    assert es.finished[:2] == [(10, 0.0, 7.0), (10, 1.0, 7.0)] and len(es.finished) == 6
+
+
+def test_training_and_evaluation_log_the_success_rate(tmp_path):
+    """CoinEnv's one-step episodes succeed exactly when the action is 1: the logged rates are action counts."""
+    from reciperl_test_data import CoinEnv
+
+    class Actions(Callback):
+        def __init__(self) -> None:
+            self.ones: list[float] = []
+
+        def on_step(self, runner, step) -> None:
+            self.ones.extend((step.actions == 1).to(torch.float64).tolist())
+
+    acts = Actions()
+    recipe = load_recipe("ppo", {"train.total_steps": 256, "rollout.num_envs": 2, "rollout.steps_per_env": 32,
+                                 "train.eval_every": 2, "train.eval_episodes": 4, "network.hidden": [8]})
+    t = Trainer(recipe, CoinEnv, run_dir=tmp_path / "run", callbacks=[acts])
+    t.learn()
+    t.close_logger()
+    from reciperl.io.logging import read_metrics
+
+    rows = read_metrics(tmp_path / "run" / "metrics.csv")
+    # after iteration i, 64 * i one-step episodes have ended: the rate is over the last 100 of them
+    for i, row in enumerate(rows, start=1):
+        assert row["rollout/success_rate"] == pytest.approx(float(np.mean(acts.ones[: 64 * i][-100:])))
+    ev = t.evaluate(4)
+    det = float(t.model.act_deterministic(torch.zeros(1, 1))[0] == 1)  # every eval episode starts from obs 0
+    assert ev["metrics"]["is_success"] == det
+    assert rows[1]["eval/success_rate"] == pytest.approx(rows[1]["eval/mean_return"])  # return 1 exactly on success
