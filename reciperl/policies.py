@@ -127,7 +127,7 @@ class TrainedPolicy:
     def __init__(self, model: Any, observation_space: gym.Space, action_space: gym.Space, recipe: Any = None,
                  env_id: str = "", path: Path | None = None, image: ImageBlock | None = None,
                  device: str | torch.device = "cpu", generator: torch.Generator | None = None,
-                 plain_observation_dim: int | None = None) -> None:
+                 plain_observation_dim: int | None = None, layout: dict[str, tuple[int, int]] | None = None) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         for p in self.model.parameters():
@@ -135,6 +135,7 @@ class TrainedPolicy:
         self.observation_space, self.action_space = observation_space, action_space
         self.observation_dim = int(observation_space.shape[0])
         self.recipe, self.env_id, self.path, self.image = recipe, env_id, path, image
+        self.layout: dict[str, tuple[int, int]] = dict(layout or {})  # named observation groups: {name: (start, stop)}
         # trained with the env's global state appended (the ``state`` group) and an actor that reads none
         # of it: the policy also acts on the env's plain observation
         self.accepted_dims: tuple[int, ...] = (self.observation_dim,)
@@ -258,7 +259,7 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
     if spec is not None and "state" in (spec.get("layout") or {}) and "obs" in spec["layout"]:
         plain = int(spec["layout"]["obs"][1])  # the env's own observation: [0, D)
     return TrainedPolicy(model, obs_space, act_space, recipe, sd.get("env_id", ""), path, image, device,
-                         plain_observation_dim=plain)
+                         plain_observation_dim=plain, layout={k: (v.start, v.stop) for k, v in layout.items()})
 
 
 class NotOnePolicyError(ValueError, AttributeError):

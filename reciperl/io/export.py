@@ -12,6 +12,16 @@ fsynced path as checkpoints (:func:`reciperl.io.checkpoint.write_atomic`): a ful
 limit or a kill mid-write leaves the previous ``policy.onnx`` / ``policy.pt`` whole and raises one
 :class:`~reciperl.io.checkpoint.CheckpointError` naming the file and the cause.
 
+Given the policy's action space (:func:`export_run` always gives it), a Box policy's actions are
+clipped to the space's bounds inside the graph: the exported policy outputs what the environment
+receives in reciperl's own training and evaluation, where the env boundary clips (the Python
+policy, :class:`~reciperl.policies.TrainedPolicy`, returns the unclipped Gaussian mean and leaves
+the clipping to that boundary). Discrete actions are indices already. Each file also says what it
+is: the ONNX file in its ``metadata_props``, the TorchScript file in an extra file
+``metadata.json`` (``torch.jit.load(path, _extra_files={"metadata.json": ""})``), both holding
+:func:`policy_metadata`: action space and bounds, observation shape and layout, recipe, env and
+reciperl version.
+
 ONNX uses PyTorch's TorchScript-based exporter (``dynamo=False``): it needs only ``onnx`` for
 checking and ``onnxruntime`` for the parity run. Should that exporter be unavailable (it is
 deprecated upstream), the ``torch.export``-based one is used when ``onnxscript`` is installed.
@@ -22,6 +32,7 @@ from __future__ import annotations
 import copy
 import inspect
 import io
+import json
 import tempfile
 import warnings
 from pathlib import Path
@@ -44,14 +55,89 @@ class ExportError(RuntimeError):
 
 
 # ---------------------------------------------------------------------------- helpers
-def _cpu_policy(model: ActorCritic) -> DeterministicPolicy:
-    """A frozen CPU copy: exporting neither moves nor switches the mode of the caller's model."""
+class BoundedPolicy(DeterministicPolicy):
+    """The deterministic policy with its Box actions clipped to ``[low, high]`` (per dimension; an
+    infinite bound leaves that side open), as the env boundary clips them in training and evaluation."""
+
+    def __init__(self, model: ActorCritic, low: Tensor, high: Tensor) -> None:
+        super().__init__(model)
+        self.register_buffer("low", torch.as_tensor(low, dtype=torch.float32).reshape(-1))
+        self.register_buffer("high", torch.as_tensor(high, dtype=torch.float32).reshape(-1))
+
+    def forward(self, obs: Tensor) -> Tensor:
+        return torch.maximum(torch.minimum(super().forward(obs), self.high), self.low)
+
+
+def _box_bounds(action_space: Any) -> tuple[Tensor, Tensor] | None:
+    """``(low, high)`` of a Box action space with some finite bound; None for Discrete, None and unbounded Boxes."""
+    import gymnasium as gym
+    import numpy as np
+
+    if not isinstance(action_space, gym.spaces.Box):
+        return None
+    low, high = np.asarray(action_space.low, np.float64), np.asarray(action_space.high, np.float64)
+    if not (np.isfinite(low).any() or np.isfinite(high).any()):
+        return None
+    return torch.as_tensor(low), torch.as_tensor(high)
+
+
+def _cpu_policy(model: ActorCritic, action_space: Any = None) -> DeterministicPolicy:
+    """A frozen CPU copy: exporting neither moves nor switches the mode of the caller's model.
+
+    With a bounded Box ``action_space`` the copy clips its actions to the bounds (:class:`BoundedPolicy`).
+    """
     if not isinstance(model, ActorCritic):
         raise TypeError(f"export needs an ActorCritic, got {type(model).__name__}")
     m = copy.deepcopy(model).cpu().eval()
     for p in m.parameters():
         p.requires_grad_(False)
+    bounds = None if _discrete(m) else _box_bounds(action_space)
+    if bounds is not None:
+        with torch.no_grad():
+            dims = int(DeterministicPolicy(m)(torch.zeros(1, m.obs_dim)).shape[-1])
+        if bounds[0].numel() != dims:
+            raise ExportError(f"the action space {action_space} does not fit the policy's {dims} action dimensions")
+        return BoundedPolicy(m, *bounds).eval()
     return DeterministicPolicy(m).eval()
+
+
+def _json_floats(x: Any) -> Any:
+    return [float(v) for v in torch.as_tensor(x).reshape(-1).tolist()]
+
+
+def policy_metadata(policy: Any) -> dict[str, str]:
+    """What an exported file says about itself (every value a string; structured ones as JSON, with
+    ``Infinity`` for an unbounded side): ``reciperl_version``, ``recipe``, ``env_id``,
+    ``observation_shape``, ``observation_dtype``, ``observation_layout`` (``{group: [start, stop]}`` of
+    the flat observation; ``{}`` when it has no named groups), ``action_space`` (``discrete`` / ``box``),
+    ``action_shape``, ``action_n`` (Discrete) or ``action_low`` / ``action_high`` (Box), ``action_clipped``
+    (``true`` when the file clips Box actions to those bounds), and the tensor names ``input`` / ``output``.
+
+    ``policy``: a :class:`~reciperl.policies.TrainedPolicy` (what :func:`reciperl.load` returns).
+    """
+    import gymnasium as gym
+
+    from reciperl import __version__
+
+    obs, act = policy.observation_space, policy.action_space
+    recipe = getattr(policy, "recipe", None)
+    meta = {
+        "reciperl_version": __version__,
+        "recipe": getattr(recipe, "name", "") or "",
+        "env_id": getattr(policy, "env_id", "") or "",
+        "observation_shape": json.dumps([int(d) for d in obs.shape]),
+        "observation_dtype": str(obs.dtype),
+        "observation_layout": json.dumps({k: [int(a), int(b)] for k, (a, b) in (getattr(policy, "layout", None) or {}).items()}),
+        "input": "obs",
+        "output": "action",
+    }
+    if isinstance(act, gym.spaces.Discrete):
+        meta.update(action_space="discrete", action_shape="[]", action_n=str(int(act.n)), action_clipped="false")
+    else:
+        meta.update(action_space="box", action_shape=json.dumps([int(d) for d in act.shape]),
+                    action_low=json.dumps(_json_floats(act.low)), action_high=json.dumps(_json_floats(act.high)),
+                    action_clipped=json.dumps(_box_bounds(act) is not None))
+    return meta
 
 
 def _discrete(model: ActorCritic) -> bool:
@@ -168,18 +254,29 @@ def _torch_onnx_export(policy: DeterministicPolicy, dummy: Tensor, path: Path, o
     raise ExportError("ONNX export failed with every available exporter:\n  " + "\n  ".join(errors))
 
 
-def export_onnx(model: ActorCritic, path: str | Path, opset: int = 17) -> dict[str, Any]:
+def export_onnx(model: ActorCritic, path: str | Path, opset: int = 17, action_space: Any = None,
+                metadata: dict[str, str] | None = None) -> dict[str, Any]:
     """Write the deterministic policy as ONNX (input ``obs`` float32 [batch, obs_dim], output ``action``).
 
-    Returns the parity report ``{"path", "format": "onnx", "samples", "max_abs_diff" | "action_agreement", ...}``.
+    ``action_space``: a bounded Box clips the actions to its bounds in the graph (see the module notes).
+    ``metadata``: strings stored in the model's ``metadata_props`` (``onnx.load(p).metadata_props``,
+    ``onnxruntime``'s ``session.get_modelmeta().custom_metadata_map``); :func:`export_run` stores
+    :func:`policy_metadata`. Returns the parity report ``{"path", "format": "onnx", "samples",
+    "max_abs_diff" | "action_agreement", ...}``.
     """
     onnx, ort = _require_onnx()
     path = _prepare_path(path)
-    policy = _cpu_policy(model)
+    policy = _cpu_policy(model, action_space)
     discrete = _discrete(policy.model)
     dummy = parity_observations(policy.model, n=2, seed=1)
     with torch.no_grad():
         data, exporter = _torch_onnx_export(policy, dummy, path, opset)
+    if metadata:
+        proto = onnx.load_model_from_string(data)
+        for k, v in metadata.items():
+            entry = proto.metadata_props.add()
+            entry.key, entry.value = str(k), str(v)
+        data = proto.SerializeToString()
     obs = parity_observations(policy.model)
     with torch.no_grad():
         expected = policy(obs)
@@ -203,10 +300,15 @@ def export_onnx(model: ActorCritic, path: str | Path, opset: int = 17) -> dict[s
 
 
 # ---------------------------------------------------------------------------- TorchScript
-def export_torchscript(model: ActorCritic, path: str | Path) -> dict[str, Any]:
-    """Write the deterministic policy as a traced TorchScript module (``torch.jit.load`` reads it)."""
+def export_torchscript(model: ActorCritic, path: str | Path, action_space: Any = None,
+                       metadata: dict[str, str] | None = None) -> dict[str, Any]:
+    """Write the deterministic policy as a traced TorchScript module (``torch.jit.load`` reads it).
+
+    ``action_space`` and ``metadata`` as in :func:`export_onnx`; the metadata goes into the extra file
+    ``metadata.json`` of the archive.
+    """
     path = _prepare_path(path)
-    policy = _cpu_policy(model)
+    policy = _cpu_policy(model, action_space)
     discrete = _discrete(policy.model)
     dummy = parity_observations(policy.model, n=2, seed=1)
     try:
@@ -215,7 +317,8 @@ def export_torchscript(model: ActorCritic, path: str | Path) -> dict[str, Any]:
             warnings.simplefilter("ignore", FutureWarning)
             traced = torch.jit.trace(policy, (dummy,), check_trace=False)
             buf = io.BytesIO()
-            torch.jit.save(traced, buf)
+            extra = {"metadata.json": json.dumps(metadata, indent=1)} if metadata else None
+            torch.jit.save(traced, buf, _extra_files=extra)
             data = buf.getvalue()
     except Exception as e:  # noqa: BLE001
         raise ExportError(f"TorchScript export to {path} failed: {type(e).__name__}: {e}") from None
@@ -265,9 +368,12 @@ def export_run(
         _require_onnx()  # fail before the (slower) checkpoint load
     policy = load(run_checkpoint(run_dir, which))  # the policy spec rebuilds the model: no env is needed (``env`` is kept for old callers)
     dest = Path(out_dir) if out_dir is not None else run_dir
+    meta = policy_metadata(policy)
     reports: list[dict[str, Any]] = []
     if onnx:
-        reports.append(export_onnx(policy.model, dest / artefact_name("policy.onnx", which), opset=opset))
+        reports.append(export_onnx(policy.model, dest / artefact_name("policy.onnx", which), opset=opset,
+                                   action_space=policy.action_space, metadata=meta))
     if torchscript:
-        reports.append(export_torchscript(policy.model, dest / artefact_name("policy.pt", which)))
+        reports.append(export_torchscript(policy.model, dest / artefact_name("policy.pt", which),
+                                          action_space=policy.action_space, metadata=meta))
     return reports

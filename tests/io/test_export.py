@@ -140,6 +140,8 @@ def test_export_run_writes_files(tmp_path):
     reps = export_run(run, onnx=True, torchscript=True)
     assert [r["format"] for r in reps] == ["onnx", "torchscript"]
     assert (run / "policy.onnx").is_file() and (run / "policy.pt").is_file()
+    meta = {p.key: p.value for p in onnx.load(str(run / "policy.onnx")).metadata_props}
+    assert (meta["action_space"], meta["action_n"], meta["action_clipped"], meta["observation_shape"]) == ("discrete", "2", "false", "[4]")
     out = tmp_path / "out"
     reps = export_run(run, onnx=False, torchscript=True, out_dir=out)
     assert len(reps) == 1 and (out / "policy.pt").is_file() and not (out / "policy.onnx").exists()
@@ -245,3 +247,42 @@ def test_a_file_size_limit_keeps_the_previous_export(tmp_path):
     assert err and err[-1].startswith("error: ") and "policy.pt" in err[-1] and "file-size limit" in err[-1], out.stderr
     assert (run / "policy.pt").read_bytes() == old
     assert not [n for n in os.listdir(run) if n.endswith(".tmp")]
+
+
+def test_exports_carry_metadata_and_clip_box_actions_to_the_bounds(tmp_path):
+    """Pendulum's torque is bounded to [-2, 2]: the exported policy outputs the Python policy's deterministic
+    action clipped to those bounds (what the env boundary does in training), in and out of bounds."""
+    import json
+
+    import reciperl
+    from reciperl.io.export import policy_metadata
+
+    run = tmp_path / "run"
+    _train("Pendulum-v1", run_dir=run)
+    export_run(run)
+    policy = reciperl.load(run)
+    meta = {p.key: p.value for p in onnx.load(str(run / "policy.onnx")).metadata_props}
+    assert meta == policy_metadata(policy)
+    assert (meta["reciperl_version"], meta["recipe"], meta["env_id"]) == (reciperl.__version__, "ppo", "Pendulum-v1")
+    assert (meta["action_space"], meta["action_clipped"], meta["input"], meta["output"]) == ("box", "true", "obs", "action")
+    assert json.loads(meta["observation_shape"]) == [3] and json.loads(meta["observation_layout"]) == {}
+    assert (json.loads(meta["action_shape"]), json.loads(meta["action_low"]), json.loads(meta["action_high"])) == ([1], [-2.0], [2.0])
+    sess = ort.InferenceSession(str(run / "policy.onnx"), providers=["CPUExecutionProvider"])
+    assert sess.get_modelmeta().custom_metadata_map == meta
+    extra = {"metadata.json": ""}
+    torch.jit.load(str(run / "policy.pt"), _extra_files=extra)
+    assert json.loads(extra["metadata.json"]) == meta
+    # move the policy's mean so that the median action sits on the upper bound: half the actions leave it
+    obs = parity_observations(policy.model, n=64, seed=4)
+    raw0 = policy.predict(obs.numpy(), deterministic=True)[0]
+    with torch.no_grad():
+        policy.model.actor_head.bias += float(2.0 - np.median(raw0))
+    raw = policy.predict(obs.numpy(), deterministic=True)[0]
+    assert (raw > 2.0 + 1e-3).sum() >= 16 and (raw < 2.0 - 1e-3).sum() >= 16
+    onnx_rep = export_onnx(policy.model, tmp_path / "moved.onnx", action_space=policy.action_space, metadata=meta)
+    ts_rep = export_torchscript(policy.model, tmp_path / "moved.pt", action_space=policy.action_space)
+    want = np.clip(raw, -2.0, 2.0)
+    np.testing.assert_allclose(_onnx_run(onnx_rep["path"], obs), want, atol=1e-5, rtol=0)
+    np.testing.assert_allclose(torch.jit.load(ts_rep["path"])(obs).numpy(), want, atol=1e-5, rtol=0)
+    # without the action space the file keeps the unclipped mean (the Python policy's own output)
+    np.testing.assert_allclose(_onnx_run(export_onnx(policy.model, tmp_path / "raw.onnx")["path"], obs), raw, atol=1e-5, rtol=0)
