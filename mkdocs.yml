@@ -71,7 +71,7 @@ plugins:
             show_root_full_path: true
             heading_level: 2
             extensions:
-              - !relative $config_dir/docs/_hooks/griffe_rst.py
+              - docs/_hooks/griffe_rst.py  # from the repository root (make docs); a !relative tag fails mkdocstrings' pydantic validation
 
 nav:
   - Home: index.md
@@ -105,5 +105,5 @@ nav:
       - Self-play: api/selfplay.md
       - Information Plane: api/analysis.md
       - Evaluation: api/evaluate.md
-      - Checkpoints and export: api/io.md
+      - Checkpoints, export and logging: api/io.md
       - Experiments: api/experiments.md
