@@ -437,10 +437,12 @@ def test_engage_presets_depart_from_ippo_only_where_described():
         assert "ours" in r.description and "thesis" in r.description
         changed = {k for k, _, _ in diff(preset(base), r)}
         assert changed == {"env.observation", "env.attacker_near_weight", "env.attacker_near_scale", "env.defender_near_weight",
-                           "env.defender_near_scale", "env.attacker_timeout_reward", "env.dense_anneal_steps",
-                           "env.dense_anneal_floor"}, changed
+                           "env.defender_near_scale", "env.attacker_progress_weight", "env.defender_progress_weight",
+                           "env.attacker_timeout_reward", "env.dense_anneal_steps", "env.dense_anneal_floor",
+                           "noise.std_init"}, changed
         env = dict(r.env)
         assert env["attacker_near_scale"] == 0.8 and env["attacker_near_weight"] == 15.0
+        assert env["attacker_progress_weight"] == 10.0 and r.noise.std_init == 0.5
         assert env["attacker_timeout_reward"] == 0.0 and env["dense_anneal_steps"] == 0  # measured: both hurt from scratch
         assert r.network.actor_obs == r.network.critic_obs == ()  # actor and critic on the body-frame observation
     assert preset("s-ippo-engage").multiagent == preset("s-ippo").multiagent
