@@ -138,6 +138,8 @@ class CodeLevelConfig:
     grad_clip: float = _f(0.0, "max gradient norm (0 = off)")
     grad_clip_scope: str = _f("global", "parameters the gradient clip covers", choices=GRAD_CLIP_SCOPES)
     entropy_coef: float = _f(0.0, "entropy bonus coefficient (no effect on a fixed Gaussian std)")
+    bounds_loss_coef: float = _f(0.0, "weight of the penalty on a Gaussian mean beyond the Box action bounds (rl_games' bounds loss; 0 = off)")
+    bounds_loss_margin: float = _f(0.1, "soft bound of that penalty, in half-ranges beyond each bound (0.1: rl_games' 1.1 on [-1, 1])")
 
 
 @dataclass(frozen=True)
@@ -212,6 +214,7 @@ class TrainConfig:
     checkpoint_minutes: float = _f(5.0, "also write a checkpoint when this many minutes of wall time passed since the last one, so a kill -9 or a crash loses at most that much (0 = off; each costs one checkpoint write)")
     torch_threads: int = _f(1, "torch intra-op threads (1 is fastest for small nets on 2 cores)")
     device: str = _f("cpu", "torch device")
+    loggers: tuple[str, ...] = _f(("tensorboard",), "where metrics go besides metrics.csv (always written): tensorboard, wandb (pip install 'reciperl[wandb]'; WANDB_MODE=offline works without network); empty = the CSV only")
 
 
 #: DAgger's beta schedules for the rounds i >= 1 (round 0 is the expert's alone)

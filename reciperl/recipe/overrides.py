@@ -342,6 +342,8 @@ RANGES: dict[str, tuple[str, str]] = {
     "code_level.reward_clip": (">= 0", "0 = no clip"),
     "code_level.grad_clip": (">= 0", "0 = off"),
     "code_level.entropy_coef": (">= 0", "a negative one penalises exploration"),
+    "code_level.bounds_loss_coef": (">= 0", "0 = off; a negative one pushes the mean out of the action box"),
+    "code_level.bounds_loss_margin": (">= 0", ""),
     "noise.std_init": ("> 0", ""),
     "noise.std_final": ("> 0", ""),
     "lr.lr": ("> 0", ""),
@@ -465,6 +467,11 @@ def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
         if key in RANGES:
             spec, note = RANGES[key]
             need(_in_range(v, spec), f"{key} must be {spec} (got {_fmt(v)}{'; ' + note if note else ''}){example}")
+    from reciperl.io.logging import LOGGERS
+
+    bad = [x for x in r.train.loggers if x not in LOGGERS]
+    need(not bad, f"train.loggers={','.join(r.train.loggers)} names {', '.join(map(repr, bad))}; choose from {', '.join(LOGGERS)} "
+                  "(metrics.csv is always written; train.loggers= with nothing after it logs the CSV only)")
     need(r.noise.log_std_min < r.noise.log_std_max,
          f"noise.log_std_min must be < noise.log_std_max (got {_fmt(r.noise.log_std_min)} and {_fmt(r.noise.log_std_max)})")
     # the model clamps the log std to [log_std_min, log_std_max] in every std mode
