@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable
 
 from reciperl.io.rundir import create_run_dir, default_name, write_eval
+from reciperl.learn import distributed
 from reciperl.learn.callbacks import Callback
 from reciperl.learn.runner import Trainer
 from reciperl.recipe.config import Recipe
@@ -112,6 +113,10 @@ def train(
     if steps is not None:
         r = apply_overrides(r, {"train.total_steps": steps})
     kind = r.train.learner
+    ctx = distributed.context(r.train.device)  # under torchrun: this process's rank (the process group starts here)
+    if ctx.active and (kind != "policy_gradient" or (isinstance(env, str) and env in MULTIAGENT_ENVS)):
+        what = "self-play" if isinstance(env, str) and env in MULTIAGENT_ENVS else f"train.learner={kind}"
+        raise distributed.DistributedError(f"{what} does not run data-parallel yet; train it in one process (without torchrun)")
     if isinstance(env, str) and env in MULTIAGENT_ENVS:
         if kind != "policy_gradient" or expert is not None or dataset is not None:
             raise ValueError(f"{env} is a multi-agent env: it trains self-play recipes from rewards (ippo, mappo, s-ippo); "
@@ -130,7 +135,7 @@ def train(
         expert = make_expert(str(expert), runs_dir=runs_dir or "runs")
     env_id = env_name(env)
     run_dir = None
-    if runs_dir is not None:
+    if runs_dir is not None and ctx.is_main:  # rank 0 alone writes the run directory
         run_dir = create_run_dir(name or default_name(r.name, env_id, seed), runs_dir)
         save_yaml(r, run_dir / "recipe.yaml")
     try:
@@ -170,7 +175,11 @@ def finish(trainer: Trainer, eval_episodes: int | None = None, steps: int | None
     """
     check_count("--eval-episodes (eval_episodes=)", eval_episodes, 1, EVAL_EPISODES_FIX)
     out = trainer.learn(steps)
-    ev = trainer.evaluate(eval_episodes)
+    dist = getattr(trainer.learner, "parallel", None)
+    if dist is None:
+        ev = trainer.evaluate(eval_episodes)
+    else:  # the ranks hold the same weights: rank 0 evaluates, the others receive its result
+        ev = dist.broadcast_object(trainer.evaluate(eval_episodes) if dist.is_main else None)
     if trainer.metric_logging is not None:
         trainer.metric_logging.log(trainer.global_step, {"eval/mean_return": ev["mean_return"], "eval/std_return": ev["std_return"]})
         trainer.close_logger()

@@ -62,9 +62,13 @@ def main(argv: list[str] | None = None) -> int:
     from reciperl.io.checkpoint import CheckpointError
     from reciperl.io.export import ExportError
     from reciperl.learn.updater import DivergenceError
+    from reciperl.learn import distributed
     from reciperl.recipe.overrides import RecipeError
 
     try:
+        if distributed.launched() and getattr(args.func, "__name__", "") not in ("cmd_train", "cmd_resume"):
+            raise distributed.DistributedError("only reciperl train and reciperl resume run data-parallel under torchrun; "
+                                               "run this command in one process (without torchrun)")
         return args.func(args)
     except (RecipeError, CheckpointError, EnvError, DivergenceError, ExportError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
@@ -91,3 +95,5 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n{what}", file=sys.stderr)
         signum = getattr(e, "signum", None)
         return 128 + signum if signum else 130
+    finally:
+        distributed.shutdown()  # a torchrun rank leaves its process group (nothing in one process)

@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from reciperl.cli.common import print_result, progress
+from reciperl.learn import distributed
 
 
 def cmd_train(a: argparse.Namespace) -> int:
@@ -15,6 +16,8 @@ def cmd_train(a: argparse.Namespace) -> int:
 
     res = train(a.recipe, env=a.env, steps=a.steps, seed=a.seed, name=a.name, overrides=a.set,
                 runs_dir=a.runs_dir, progress=progress(a), eval_episodes=a.eval_episodes, expert=a.expert)
+    if res.run_dir is None and distributed.launched() and not distributed.context().is_main:
+        return 0  # a data-parallel run: rank 0 reports
     if res.kind == "selfplay":  # a multi-agent env: the self-play summary, one yardstick per side
         from reciperl.cli.selfplay import print_selfplay
 
@@ -38,6 +41,9 @@ def cmd_resume(a: argparse.Namespace) -> int:
 
     sd = load_checkpoint(checkpoint_path(run_dir))
     overrides = getattr(a, "set", None) or []
+    if distributed.launched() and ("imitation" in sd or "agents" in sd or "selfplay" in sd):
+        raise distributed.DistributedError(f"{run_dir} is an {'imitation' if 'imitation' in sd else 'self-play'} run, which "
+                                           "does not run data-parallel yet; resume it in one process (without torchrun)")
     if overrides and ("imitation" in sd or "agents" in sd or "selfplay" in sd):
         raise ValueError(f"--set on resume changes training runs only; {run_dir} is an "
                          f"{'imitation' if 'imitation' in sd else 'self-play'} run: continue it without --set")
@@ -63,12 +69,15 @@ def cmd_resume(a: argparse.Namespace) -> int:
         raise ValueError(f"--steps {a.steps} is below the {trainer.global_step} steps already done")
     if a.steps is not None and a.steps != trainer.total_steps:
         changes["steps"] = {"from": trainer.total_steps, "to": a.steps}
+    main = trainer.run_dir is not None or not distributed.launched()  # a data-parallel run: rank 0 reports
     if changes:
         record.entry = (trainer.global_step, trainer.iteration, changes)
         for k, c in changes.items():
-            print(f"resuming with {k} {c['from']} -> {c['to']} from step {trainer.global_step}", file=sys.stderr)
+            if main:
+                print(f"resuming with {k} {c['from']} -> {c['to']} from step {trainer.global_step}", file=sys.stderr)
     res = finish(trainer, a.eval_episodes, steps=a.steps)
-    print_result(res, "resumed run finished")
+    if main:
+        print_result(res, "resumed run finished")
     return 0
 
 

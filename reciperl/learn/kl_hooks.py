@@ -40,15 +40,19 @@ class KLHooks:
         # which hooks have work: the loop skips the others (a call per minibatch is not free here)
         self.has_before = "minibatch" in (self.scope_lr, self.scope_stop)
         self.has_after = self.scope_stop == "step"
+        # a data-parallel run measures every KL over all ranks' data (each rank holds an equal share), so
+        # every rank makes the same decision; one process reads its own measure
+        ctx = getattr(state, "parallel", None)
+        self.reduce = ctx.mean if ctx is not None else (lambda t: t)
 
     @torch.no_grad()
     def before_step(self, mb: Batch, params: Tensor, approx_kl: Tensor) -> bool:
         """Minibatch scope, on this minibatch's pre-step KL; True = do not step, end the loop."""
         if self.scope_lr == "minibatch":
-            kl = float(self.model.dist.kl(mb.dist_params, params).mean())
+            kl = float(self.reduce(self.model.dist.kl(mb.dist_params, params).mean()))
             set_lr(self.optimizer, self.kl_lr.step(kl, get_lr(self.optimizer)))
         if self.scope_stop == "minibatch":
-            kl = float(approx_kl) if self.tr.kl_estimator == "k3" else float(self.model.dist.kl(mb.dist_params, params).mean())
+            kl = float(self.reduce(approx_kl if self.tr.kl_estimator == "k3" else self.model.dist.kl(mb.dist_params, params).mean()))
             return self.early_stop.should_stop(kl, "minibatch")
         return False
 
@@ -60,18 +64,19 @@ class KLHooks:
         m, b = self.model, self.batch
         params = m.dist_params(b.obs)
         if self.tr.kl_estimator == "k3":
-            kl = float(k3_kl(b.logp, m.dist.log_prob(params, b.actions)).mean())
+            kl = float(self.reduce(k3_kl(b.logp, m.dist.log_prob(params, b.actions)).mean()))
         else:
-            kl = float(m.dist.kl(b.dist_params, params).mean())
+            kl = float(self.reduce(m.dist.kl(b.dist_params, params).mean()))
         return self.early_stop.should_stop(kl, "step")
 
     def end_of_epoch(self, epoch_kls: list[Tensor]) -> bool:
         """Epoch scope, on the epoch's k3 KLs (one per minibatch step); True = end the loop."""
-        if not epoch_kls:
+        if not epoch_kls or (self.scope_lr != "epoch" and self.scope_stop != "epoch"):
             return False
+        kls = self.reduce(torch.stack(epoch_kls))
         if self.scope_lr == "epoch":
-            set_lr(self.optimizer, self.kl_lr.step(float(torch.stack(epoch_kls).mean()), get_lr(self.optimizer)))
-        return self.scope_stop == "epoch" and self.early_stop.should_stop(float(epoch_kls[-1]), "epoch")
+            set_lr(self.optimizer, self.kl_lr.step(float(kls.mean()), get_lr(self.optimizer)))
+        return self.scope_stop == "epoch" and self.early_stop.should_stop(float(kls[-1]), "epoch")
 
 
 __all__ = ["KLHooks"]

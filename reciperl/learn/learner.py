@@ -31,6 +31,7 @@ from torch import Tensor
 from reciperl.estimators import estimate
 from reciperl.estimators.truncation import apply_truncation
 from reciperl.learn.callbacks import Callback, CallbackList, as_callback_list
+from reciperl.learn.distributed import DistContext, DistributedError
 from reciperl.learn.storage import Batch, Rollout
 from reciperl.learn.updater import DivergenceError, UpdateState, update
 from reciperl.nn.actor_critic import ActorCritic
@@ -96,6 +97,9 @@ class Learner:
         image: the observation's image block for ``network.encoder=cnn``.
         layout: named slices of the observation (``network.actor_obs`` / ``critic_obs`` pick from them).
         name: how error messages name the data source (the env id).
+        parallel: this process's place in a data-parallel run (:mod:`reciperl.learn.distributed`): ``num_envs``
+            is then this rank's share, and moments, advantage statistics, gradients and KL measures are
+            global. None or one process: a single-process learner.
     """
 
     #: the learner's key in the runner that drives it (set by the runner; events carry it)
@@ -104,7 +108,7 @@ class Learner:
     def __init__(self, recipe: Recipe, observation_space: gym.Space, action_space: gym.Space, num_envs: int, *,
                  device: str | torch.device = "cpu", generator: torch.Generator | None = None, seed: int = 0,
                  image: ImageBlock | None = None, layout: dict[str, slice] | None = None,
-                 name: str = "the environment") -> None:
+                 name: str = "the environment", parallel: DistContext | None = None) -> None:
         r = self.recipe = recipe
         self.device = torch.device(device)
         self.name = name
@@ -123,10 +127,29 @@ class Learner:
         # optimisers, adaptive beta, KL-adaptive rate and early stop, each from its axis's registry entry
         self.state = UpdateState.for_recipe(r, policy_flat, value_flat, generator)
         self.reward_scaler = RewardScaler(num_envs, r.rollout.gamma, r.code_level.reward_clip).to(self.device) if r.code_level.reward_scale else None
+        #: the data-parallel context, or None for a single process (then nothing below consults it)
+        self.parallel = parallel if parallel is not None and parallel.active else None
+        self.world_size = self.parallel.world_size if self.parallel is not None else 1
+        if self.parallel is not None:
+            self._join(self.parallel, policy_flat, value_flat)
         self.storage = Rollout.allocate(self.steps_per_env, num_envs, self.obs_shape, self.dist.action_shape,
                                         self.dist.param_dim, self.dist.discrete, self.device)
         self._reset_rollout()
         self.batch: Batch | None = None
+
+    def _join(self, ctx: DistContext, *flats: FlatParameters) -> None:
+        """Make this learner one rank of a data-parallel run: rank 0's initial weights, global moments and updates."""
+        if self.state.optimizer is None:
+            raise DistributedError(f"trust_region.kind={self.recipe.trust_region.kind} takes full-batch natural-gradient steps, "
+                                   "which do not run data-parallel yet; train it in one process (without torchrun)")
+        with torch.no_grad():
+            for f in flats:
+                ctx.broadcast_(f.data)  # every rank starts from rank 0's weights
+        m = self.model
+        for rms in (m.obs_norm, m.value_norm, self.reward_scaler.rms if self.reward_scaler is not None else None):
+            if rms is not None:
+                rms.batch_moments = ctx.moments
+        self.state.parallel = ctx
 
     # ------------------------------------------------------------------ schedules
     @property
@@ -172,8 +195,8 @@ class Learner:
 
     # ------------------------------------------------------------------ the runner's protocol
     def planned_iterations(self, total_steps: int) -> int:
-        """Iterations (rollouts) a budget of ``total_steps`` env steps takes."""
-        return math.ceil(total_steps / self.batch_size)
+        """Iterations (rollouts) a budget of ``total_steps`` env steps (of all ranks together) takes."""
+        return math.ceil(total_steps / (self.batch_size * self.world_size))
 
     def begin_rollout(self) -> int | None:
         """Before a rollout: a seed to reset the env with, or None to go on from the last observation (always None here)."""
@@ -186,8 +209,8 @@ class Learner:
 
     @property
     def collected(self) -> int:
-        """Env steps of the last finished rollout (the runner's step counter advances by it)."""
-        return self.batch_size
+        """Env steps of the last finished rollout, of all ranks (the runner's step counter advances by it)."""
+        return self.batch_size * self.world_size
 
     def end_training(self) -> None:
         """After the last iteration of a run's budget (a policy-gradient learner has nothing to do)."""

@@ -36,6 +36,7 @@ from reciperl.evaluate.evaluation import evaluate_policy
 from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
 from reciperl.io.rundir import RunLock, checkpoint_path
 from reciperl.learn.callbacks import Callback, CallbackList, StepData, callback_states, load_callback_states
+from reciperl.learn import distributed
 from reciperl.learn.interrupts import SignalGuard, TrainingInterrupted  # noqa: F401  (TrainingInterrupted: importable from here)
 from reciperl.learn.rng import global_rng_state, restore_global_rng_state, seed_everything
 from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
@@ -218,6 +219,10 @@ class Runner(SignalGuard):
         self.seed, self.env_id, self.eval_episodes = seed, env_id, eval_episodes
         self.run_dir = Path(run_dir) if run_dir is not None else None
         first = next(iter(self.learners.values()))
+        # a data-parallel run (its learner's context, reciperl.learn.distributed); None: one process
+        self._dist = getattr(first, "parallel", None) if not self.multi else None
+        self._sync = False  # every rank's own state is gathered into rank 0's checkpoints (set by learn)
+        self._rank_states: list[dict[str, Any]] | None = None
         self.total_steps = total_steps if total_steps is not None else first.recipe.train.total_steps
         self.agent_stats = {a: EpisodeStats() for a in self.learners}
         self.agent_steps = {a: 0 for a in self.learners}  # env steps each learner has learned from
@@ -228,7 +233,7 @@ class Runner(SignalGuard):
         # the iteration-end snapshot falls between the two: the runner's own work (statistics, chunk ends,
         # evaluation, the metrics row) belongs to the iteration; a user callback that raises keeps it
         self._own_list, self._user_list = CallbackList(self.own_callbacks), CallbackList(self.user_callbacks)
-        self.obs = env.reset(seed=seed)
+        self.obs = env.reset(seed=self._env_seed(seed))
         self.global_step = 0
         self.iteration = 0
         self.wall_time = 0.0
@@ -239,6 +244,10 @@ class Runner(SignalGuard):
         self.stop_requested = False  # a callback returned False: stop after the current iteration
         self._in_iteration_end = False  # the runner's own on_iteration_end callbacks are running
         SignalGuard.__init__(self)
+
+    def _env_seed(self, seed: int) -> int:
+        """The training env's reset seed: ``seed``, offset by the envs of lower ranks in a data-parallel run."""
+        return seed if self._dist is None else self._dist.env_seed(seed, self.env.num_envs)
 
     # ------------------------------------------------------------------ shortcuts to the learner(s)
     @property
@@ -258,9 +267,9 @@ class Runner(SignalGuard):
 
     @property
     def batch_size(self) -> int:
-        """Env steps per iteration (every env row steps once per rollout step)."""
+        """Env steps per iteration (every env row steps once per rollout step), of all ranks together."""
         if not self.multi:
-            return self.learner.batch_size
+            return self.learner.batch_size * getattr(self.learner, "world_size", 1)
         return self.env.num_envs * next(iter(self.learners.values())).steps_per_env
 
     @property
@@ -382,6 +391,8 @@ class Runner(SignalGuard):
         stats = self.learner.update(self.callbacks)
         t2 = time.perf_counter()
         self.iteration += 1
+        if self._sync:
+            self._gather_rank_states()
         self.agent_steps[self.learner.agent] += self.batch_size
         self.wall_time += t2 - t0
         stats["charts/learning_rate"] = lr
@@ -461,6 +472,10 @@ class Runner(SignalGuard):
         done_here = 0
         self.stop_requested = False
         try:
+            if self._dist is not None:  # rank 0 keeps a run directory: its checkpoints hold every rank's own state
+                self._sync = self._dist.any(keep)
+                if self._sync:
+                    self._gather_rank_states()
             if keep:
                 self._take_snapshot()
             restore = self._install_signal_handlers()
@@ -478,6 +493,8 @@ class Runner(SignalGuard):
                 if keep:
                     self._take_snapshot()  # the iteration is complete, its own callbacks included: what an interruption keeps
                 go = self._user_list.on_iteration_end(self, stats) and go
+                if self._dist is not None and self._dist.any(not go or self.stop_requested):
+                    go = False  # a stop asked for on one rank (rank 0's evaluation, a callback) stops every rank
                 if not go or self.stop_requested:  # a callback asked to stop: cleanly, after this iteration
                     self.stop_requested = True
                     break
@@ -540,9 +557,41 @@ class Runner(SignalGuard):
         if states:
             sd["callbacks"] = states
         sd["version"] = library_version()
+        sd["world_size"] = self._dist.world_size if self._dist is not None else 1
+        if self._dist is not None:
+            if self._rank_states is None:
+                raise RuntimeError("a data-parallel run's state is written by rank 0 of learn() with a run directory")
+            sd["distributed"] = {"ranks": self._rank_states}
         return sd
 
+    # ------------------------------------------------------------------ a data-parallel run's per-rank state
+    def _rank_state(self) -> dict[str, Any]:
+        """What differs between ranks: the envs and their observations, episode statistics, RNG streams."""
+        lr = self.learner
+        return {"rng": global_rng_state(), "env": self.env.state_dict(), "obs": self.obs.cpu(),
+                "episode_stats": self.episode_stats.state_dict(), "generator": lr.generator.get_state(),
+                "reward_scaler": lr.reward_scaler.state_dict() if lr.reward_scaler is not None else None}
+
+    def _gather_rank_states(self) -> None:
+        """Every rank's :meth:`_rank_state` onto rank 0 (a collective: every rank calls it at the same points)."""
+        self._rank_states = self._dist.gather_object(self._rank_state())
+
+    def _for_this_rank(self, sd: dict[str, Any]) -> dict[str, Any]:
+        """``sd`` with this rank's own parts in place of rank 0's; refuses a checkpoint of another world size."""
+        saved, world = int(sd.get("world_size", 1)), self._dist.world_size if self._dist is not None else 1
+        if saved != world:
+            how = "in one process (without torchrun)" if saved == 1 else f"on {saved} processes (torchrun with nnodes x nproc_per_node = {saved})"
+            raise ValueError(f"the checkpoint was written by {saved} process(es) and this run has {world}; resume it {how}")
+        if world == 1:
+            return sd
+        part = sd["distributed"]["ranks"][self._dist.rank]
+        learner = {**sd["learner"], "generator": part["generator"], "reward_scaler": part["reward_scaler"]}
+        runner = {**sd["runner"], **{k: part[k] for k in ("rng", "env", "obs", "episode_stats")}}
+        return {**sd, "learner": learner, "runner": runner}
+
     def load_state_dict(self, sd: dict[str, Any]) -> None:
+        if not self.multi:
+            sd = self._for_this_rank(sd)
         rs = sd["runner"]
         c = rs["counters"]
         if self.multi:
@@ -564,7 +613,7 @@ class Runner(SignalGuard):
         elif self.multi:
             raise ValueError(f"{self.env_id} cannot restore its state; a multi-agent run resumes only on an env that can")
         else:
-            self.obs = self.env.reset(seed=self.seed + self.iteration)
+            self.obs = self.env.reset(seed=self._env_seed(self.seed + self.iteration))
         restore_global_rng_state(rs["rng"])
         load_callback_states(self.callbacks, sd.get("callbacks", {}))
 
@@ -592,6 +641,10 @@ class Trainer(Runner):
     ``progress``: a bar on a terminal, a line every few seconds elsewhere. ``callbacks`` run after
     the trainer's own. It seeds the global RNGs and sets the torch thread count from the recipe
     (``train.torch_threads``), as a whole training process should; the learner does neither.
+
+    Under ``torchrun`` (or in a process group the caller initialised) the trainer is one rank of a
+    data-parallel run (:mod:`reciperl.learn.distributed`): it steps ``rollout.num_envs / world_size``
+    envs, and only rank 0 keeps ``run_dir`` (logs, checkpoints), evaluates and shows progress.
     """
 
     def __init__(
@@ -608,15 +661,19 @@ class Trainer(Runner):
         torch.set_num_threads(r.train.torch_threads)
         seed_everything(seed)
         env_id = env_id or env_name(env)
+        ctx = distributed.context(r.train.device)
+        num_envs = ctx.shard(r.rollout.num_envs) if ctx.active else r.rollout.num_envs
+        if not ctx.is_main:  # rank 0 alone writes the run directory, evaluates and reports progress
+            run_dir, progress = None, False
         make_env = recipe_env_factory(env, r)
-        vec = make_env(r.rollout.num_envs)
+        vec = make_env(num_envs)
         obs_space = vec.single_observation_space
         if not isinstance(obs_space, gym.spaces.Box) or len(obs_space.shape) != 1:
             raise ValueError(f"{env_id}: observations of shape {obs_space.shape} need a flat (1-D) Box for the MLP policy")
         image = image_block(vec, r.network.cnn_block) if r.network.encoder == "cnn" else None
-        learner = Learner(r, obs_space, vec.single_action_space, r.rollout.num_envs, device=r.train.device,
-                          seed=seed, image=image, layout=getattr(vec, "obs_layout", None), name=env_id)
-        own: list[Callback] = [PeriodicEvaluation(r.train.eval_every)]
+        learner = Learner(r, obs_space, vec.single_action_space, num_envs, device=r.train.device,
+                          seed=ctx.rank_seed(seed), image=image, layout=getattr(vec, "obs_layout", None), name=env_id, parallel=ctx)
+        own: list[Callback] = [PeriodicEvaluation(r.train.eval_every)] if ctx.is_main else []
         self.metric_logging = MetricLogging(run_dir) if run_dir is not None else None
         if self.metric_logging is not None:
             own.append(self.metric_logging)

@@ -20,6 +20,7 @@ import torch
 from torch import Tensor
 
 from reciperl.learn.callbacks import CallbackList, OptimizerStep
+from reciperl.learn.distributed import DistContext
 from reciperl.learn.kl_hooks import KLHooks
 from reciperl.learn.storage import Batch
 from reciperl.nn.actor_critic import ActorCritic
@@ -51,6 +52,7 @@ class UpdateState:
     generator: torch.Generator | None = None  # minibatch shuffling; owned by the trainer, saved in checkpoints
     policy_flat: FlatParameters | None = None  # contiguous policy parameters / gradients
     value_flat: FlatParameters | None = None  # contiguous value parameters / gradients
+    parallel: DistContext | None = None  # a data-parallel run's context (global statistics and gradients); None: one process
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
@@ -117,7 +119,7 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
     code, tr = r.code_level, r.trust_region
     adv = batch.advantages
     if code.adv_norm == "batch":
-        adv = standardize(adv, code.adv_norm_mean)
+        adv = standardize(adv, code.adv_norm_mean) if st.parallel is None else st.parallel.standardize(adv, code.adv_norm_mean)
         batch = dataclasses.replace(batch, advantages=adv)
     var_y = batch.returns.var()
     explained_variance = float(1 - (batch.returns - batch.values).var() / var_y) if var_y > 0 else float("nan")
@@ -140,7 +142,8 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
 
     with torch.no_grad():
         params_new = model.dist_params(batch.obs)
-        full_kl = float(dist.kl(batch.dist_params, params_new).mean())
+        kl_mean = dist.kl(batch.dist_params, params_new).mean()
+        full_kl = float(kl_mean if st.parallel is None else st.parallel.mean_(kl_mean))  # every rank's batch is the same size
     if st.kl_beta is not None:  # the adaptive-beta hook (objective.kind=kl_penalty), on the full-batch KL
         st.kl_beta.update(full_kl)
         stats["kl_beta"] = [st.kl_beta.beta]  # type: ignore[list-item]
@@ -177,6 +180,7 @@ class _MinibatchLoop:
         self.clip_policy, self.clip_value = [st.policy_flat.param], [st.value_flat.param] if self.joint else None
         self.clip_modules = model.policy_modules() + (model.value_modules() if self.joint else [])
         self.step_params = ("policy", "value") if self.joint else ("policy",)  # the flat buffers this optimiser steps
+        self.flats = [st.policy_flat, st.value_flat] if self.joint else [st.policy_flat]
         self.rec: dict[str, list[Tensor]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
         self.steps = 0
         n = len(batch)
@@ -187,7 +191,9 @@ class _MinibatchLoop:
     def step(self, mb: Batch, epoch: int) -> bool:
         """One minibatch: forward, pre-step KL hook, objective, backward, clip, step, post-step hook; True = stop."""
         m, r, st, code = self.model, self.r, self.st, self.r.code_level
-        a = standardize(mb.advantages, code.adv_norm_mean) if code.adv_norm == "minibatch" else mb.advantages
+        a = mb.advantages
+        if code.adv_norm == "minibatch":
+            a = standardize(a, code.adv_norm_mean) if st.parallel is None else st.parallel.standardize(a, code.adv_norm_mean)
         params, v = m(mb.obs) if self.joint else (m.dist_params(mb.obs), None)
         if code.entropy_coef > 0:
             logp, entropy = m.dist.log_prob_entropy(params, mb.actions)
@@ -209,6 +215,9 @@ class _MinibatchLoop:
             loss = loss + r.value.coef * vl
         st.zero_grad("joint")
         loss.backward()
+        if st.parallel is not None:  # the global minibatch's gradient (equal shares: the mean of the ranks' means), before clipping
+            for f in self.flats:
+                st.parallel.mean_(f.grad)
         grads = _gradients(st, *self.step_params) if self.cbs is not None and self.cbs.wants_gradients else None  # before clipping
         gn = clip_gradients(code.grad_clip_scope, code.grad_clip, self.clip_policy, self.clip_value, self.clip_modules)
         st.optimizer.step()
@@ -348,6 +357,8 @@ def _value_update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, 
             _check_finite("the value loss", loss)
             st.zero_grad("value")
             loss.backward()
+            if st.parallel is not None:
+                st.parallel.mean_(st.value_flat.grad)
             grads = _gradients(st, "value") if cbs is not None and cbs.wants_gradients else None
             if r.code_level.grad_clip > 0 and r.code_level.grad_clip_scope == "per_module":
                 for m in model.value_modules():

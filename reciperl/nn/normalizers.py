@@ -7,12 +7,18 @@ and exported with the ONNX / TorchScript graph.
 
 from __future__ import annotations
 
+from typing import Callable
+
 import torch
 from torch import Tensor, nn
 
 
 class RunningMeanStd(nn.Module):
     """Streaming mean / variance over the leading batch dimension (Chan et al. 1979 parallel merge)."""
+
+    #: ``x -> (mean, population variance, count)`` of a batch over every process of a data-parallel
+    #: run (:meth:`reciperl.learn.distributed.DistContext.moments`); None: this process's batch alone
+    batch_moments: Callable[[Tensor], tuple[Tensor, Tensor, float]] | None = None
 
     def __init__(self, shape: tuple[int, ...], eps: float = 1e-8, clip: float = 0.0, prior_count: float = 1e-4) -> None:
         super().__init__()
@@ -27,6 +33,11 @@ class RunningMeanStd(nn.Module):
     @torch.no_grad()
     def update(self, x: Tensor) -> None:
         x = x.reshape(-1, *self.mean.shape).to(torch.float64)
+        if self.batch_moments is not None:
+            b_mean, b_var, total = self.batch_moments(x)
+            if total > 0:
+                self.merge(b_mean, b_var, total)
+            return
         n = x.shape[0]
         if n == 0:
             return

@@ -1,0 +1,121 @@
+"""One rank of the data-parallel checks in ``test_distributed.py``, launched with ``torchrun --standalone``.
+
+``python -m torch.distributed.run --standalone --nproc_per_node 2 distributed_worker.py OUT`` runs, on
+every rank, (1) one scripted update (both ranks learn from their half of a fixed batch),
+(2) a seeded CartPole run through :func:`reciperl.train` recording the weights after every
+update, (3) the same run interrupted after two iterations and resumed from its checkpoint; each rank
+saves what it saw to ``OUT/rank<r>.pt``. The test module imports :func:`scripted_update` from here
+to compute the one-process reference.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import gymnasium as gym
+import torch
+
+#: the scripted update's recipe: one minibatch (a mean over the whole batch: the ranks' mean of
+#: means is the same quantity), every globally reduced statistic switched on
+UPDATE_OVERRIDES = ["network.hidden=[16,16]", "rollout.steps_per_env=16", "update.epochs=3", "update.minibatches=1", "code_level.obs_norm=true",
+                    "code_level.reward_scale=true", "code_level.adv_norm=batch", "code_level.value_norm=true",
+                    "lr.schedule=kl_adaptive", "lr.kl_variant=rsl_rl"]
+#: the CartPole run: 4 envs in all (2 per rank), 4 iterations of 2 minibatches
+RUN_OVERRIDES = ["network.hidden=[16,16]", "rollout.num_envs=4", "rollout.steps_per_env=32", "update.epochs=2",
+                 "update.minibatches=2", "train.total_steps=512", "train.eval_episodes=1", "train.eval_every=0",
+                 "code_level.reward_scale=true", "trust_region.kind=early_stop", "trust_region.target_kl=0.02"]
+
+
+def flat_weights(learner) -> torch.Tensor:  # noqa: ANN001
+    return torch.cat([learner.state.policy_flat.data, learner.state.value_flat.data]).clone()
+
+
+def scripted_update(parallel=None) -> dict:  # noqa: ANN001
+    """One rollout of fixed data (8 envs x 16 steps, 4-dim observations) and one update; rank r of
+    ``parallel`` plays envs [4r, 4r + 4). Actions are scripted so both set-ups learn from the same batch."""
+    from reciperl.learn.learner import Learner
+    from reciperl.recipe.registry import load_recipe
+
+    world, rank = (parallel.world_size, parallel.rank) if parallel is not None else (1, 0)
+    N, T, D = 8, 16, 4
+    g = torch.Generator().manual_seed(123)
+    obs = torch.randn(T + 1, N, D, generator=g) * 3 + 1
+    rew = torch.randn(T, N, generator=g)
+    term = torch.rand(T, N, generator=g) < 0.1
+    trunc = (torch.rand(T, N, generator=g) < 0.05) & ~term
+    final = torch.randn(T, N, D, generator=g)
+    actions = torch.randint(0, 2, (T, N), generator=g)
+    n = N // world
+    cols = slice(rank * n, (rank + 1) * n)
+    torch.manual_seed(0)
+    r = load_recipe("ppo", UPDATE_OVERRIDES)
+    space = gym.spaces.Box(-float("inf"), float("inf"), (D,))
+    lr = Learner(r, space, gym.spaces.Discrete(2), n, seed=0, parallel=parallel)
+    for t in range(T):
+        lr._sample = lambda o, t=t: actions[t, cols]  # noqa: E731  (the scripted actions instead of samples)
+        lr.act(obs[t, cols])
+        lr.observe(rew[t, cols], term[t, cols], trunc[t, cols], final[t, cols])
+    lr.finish_rollout(obs[T, cols])
+    stats = lr.update()
+    m = lr.model
+    return {"weights": flat_weights(lr), "obs_mean": m.obs_norm.mean.clone(), "obs_var": m.obs_norm.var.clone(),
+            "value_mean": m.value_norm.mean.clone(), "reward_var": lr.reward_scaler.rms.var.clone(),
+            "kl": stats["losses/kl"], "lr": lr.state.optimizer.param_groups[0]["lr"]}
+
+
+class Weights:
+    """Records the flat weights after every update (a callback on every rank)."""
+
+    def __init__(self) -> None:
+        self.after: list[torch.Tensor] = []
+
+    def on_iteration_end(self, runner, stats) -> bool:  # noqa: ANN001
+        self.after.append(flat_weights(runner.learner))
+        return True
+
+
+def main(out: Path) -> None:
+    import reciperl
+    from reciperl.io.rundir import checkpoint_path, create_run_dir
+    from reciperl.learn import distributed
+    from reciperl.learn.callbacks import Callback
+    from reciperl.learn.runner import Trainer
+    from reciperl.recipe.registry import load_recipe
+
+    torch.set_num_threads(1)
+    ctx = distributed.context()
+    res: dict = {"world_size": ctx.world_size, "rank": ctx.rank, "update": scripted_update(ctx)}
+
+    class Rec(Weights, Callback):
+        pass
+
+    rec = Rec()
+    run = reciperl.train("ppo", env="CartPole-v1", seed=3, overrides=RUN_OVERRIDES, runs_dir=out / "runs", name="a",
+                         callbacks=[rec])
+    res["run_dir"] = None if run.run_dir is None else str(run.run_dir)
+    res["after"] = rec.after
+    res["generator"] = run.trainer.learner.generator.get_state()
+    res["eval"] = run.eval["mean_return"]
+
+    # the same run, interrupted after two iterations and resumed from rank 0's checkpoint
+    r = load_recipe("ppo", RUN_OVERRIDES)
+    b = out / "runs" / "b"
+    if ctx.is_main:
+        create_run_dir("b", out / "runs")
+    torch.distributed.barrier()
+    first = Trainer(r, "CartPole-v1", seed=3, run_dir=b)
+    first.learn(stop_after_iterations=2)
+    first.env.close()
+    torch.distributed.barrier()  # rank 0's checkpoint is on disk
+    resumed = Trainer.from_checkpoint(checkpoint_path(b), run_dir=b)
+    resumed.learn()
+    res["resumed"] = flat_weights(resumed.learner)
+    res["resumed_generator"] = resumed.learner.generator.get_state()
+    res["resumed_steps"] = resumed.global_step
+    torch.save(res, out / f"rank{ctx.rank}.pt")
+    distributed.shutdown()
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]))
