@@ -99,18 +99,8 @@ class DistContext:
         mine = torch.cat([torch.full((1,), float(n), dtype=x.dtype, device=x.device), mean.reshape(-1), m2.reshape(-1)])
         parts = [torch.empty_like(mine) for _ in range(self.world_size)]
         torch.distributed.all_gather(parts, mine)
-        k = mean.numel()
-        tot, g_mean, g_m2 = 0.0, torch.zeros_like(mean.reshape(-1)), torch.zeros_like(mean.reshape(-1))
-        for p in parts:  # the pairwise merge, rank by rank
-            n_i, mean_i, m2_i = float(p[0]), p[1 : 1 + k], p[1 + k :]
-            if n_i == 0:
-                continue
-            new = tot + n_i
-            delta = mean_i - g_mean
-            g_mean = g_mean + delta * (n_i / new)
-            g_m2 = g_m2 + m2_i + delta.pow(2) * (tot * n_i / new)
-            tot = new
-        return g_mean.reshape(mean.shape), (g_m2 / max(tot, 1.0)).reshape(mean.shape), tot
+        g_mean, g_var, tot = merge_moments(parts, mean.numel())
+        return g_mean.reshape(mean.shape), g_var.reshape(mean.shape), tot
 
     def standardize(self, x: Tensor, with_mean: bool, eps: float = 1e-8) -> Tensor:
         """Advantage standardisation with the global mean and (unbiased) standard deviation of ``x``'s ranks."""
@@ -149,6 +139,25 @@ class DistContext:
         if torch.distributed.is_initialized() and torch.distributed.get_backend() == "nccl":
             return torch.device("cuda", torch.cuda.current_device())
         return torch.device("cpu")
+
+
+def merge_moments(parts: list[Tensor], k: int) -> tuple[Tensor, Tensor, float]:
+    """Merge batches' moments ``[n, mean (k values), M2 (k values)]`` in order: the mean, population
+    variance and count of all their rows together (the pairwise update of Chan, Golub and LeVeque:
+    ``delta = mean_b - mean_a``, ``M2 = M2_a + M2_b + delta^2 n_a n_b / (n_a + n_b)``)."""
+    tot = 0.0
+    g_mean = torch.zeros(k, dtype=parts[0].dtype, device=parts[0].device)
+    g_m2 = torch.zeros_like(g_mean)
+    for p in parts:
+        n_i, mean_i, m2_i = float(p[0]), p[1 : 1 + k], p[1 + k : 1 + 2 * k]
+        if n_i == 0:
+            continue
+        new = tot + n_i
+        delta = mean_i - g_mean
+        g_mean = g_mean + delta * (n_i / new)
+        g_m2 = g_m2 + m2_i + delta.pow(2) * (tot * n_i / new)
+        tot = new
+    return g_mean, g_m2 / max(tot, 1.0), tot
 
 
 def context(device: str | torch.device = "cpu") -> DistContext:
@@ -203,4 +212,4 @@ def shutdown() -> None:
     _STARTED = False
 
 
-__all__ = ["DistContext", "DistributedError", "context", "launched", "shutdown"]
+__all__ = ["DistContext", "DistributedError", "context", "merge_moments", "launched", "shutdown"]

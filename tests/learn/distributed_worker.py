@@ -1,7 +1,8 @@
-"""One rank of the data-parallel checks in ``test_distributed.py``, launched with ``torchrun --standalone``.
+"""One rank of the data-parallel checks in ``test_distributed.py``.
 
-``python -m torch.distributed.run --standalone --nproc_per_node 2 distributed_worker.py OUT`` runs, on
-every rank, (1) one scripted update (both ranks learn from their half of a fixed batch),
+The test spawns two ranks with :func:`spawned` (``torch.multiprocessing``, torchrun's environment
+variables); ``torchrun --standalone --nproc_per_node 2 distributed_worker.py OUT`` runs the same. On
+every rank it runs (1) one scripted update (both ranks learn from their half of a fixed batch),
 (2) a seeded CartPole run through :func:`reciperl.train` recording the weights after every
 update, (3) the same run interrupted after two iterations and resumed from its checkpoint; each rank
 saves what it saw to ``OUT/rank<r>.pt``. The test module imports :func:`scripted_update` from here
@@ -115,6 +116,15 @@ def main(out: Path) -> None:
     res["resumed_steps"] = resumed.global_step
     torch.save(res, out / f"rank{ctx.rank}.pt")
     distributed.shutdown()
+
+
+def spawned(rank: int, world: int, port: int, out: str) -> None:
+    """``torch.multiprocessing.spawn``'s entry: torchrun's environment variables, then :func:`main`."""
+    import os
+
+    os.environ.update(WORLD_SIZE=str(world), RANK=str(rank), LOCAL_RANK=str(rank), MASTER_ADDR="127.0.0.1",
+                      MASTER_PORT=str(port))
+    main(Path(out))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,130 @@
+"""Data-parallel training (reciperl.learn.distributed): two Gloo ranks on the CPU against one process.
+
+One spawn of two ranks (``distributed_worker.py``) runs every multi-process check; the tests read
+what each rank saved. NCCL (CUDA) cannot be exercised on this machine: the same code paths run with
+Gloo here, only the backend differs.
+"""
+
+from __future__ import annotations
+
+import socket
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from reciperl.io.checkpoint import CheckpointError, load_checkpoint
+from reciperl.learn.distributed import DistContext, DistributedError, merge_moments
+
+HERE = Path(__file__).resolve().parent
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def worker():  # noqa: ANN201
+    sys.path.insert(0, str(HERE))
+    try:
+        import distributed_worker
+    finally:
+        sys.path.remove(str(HERE))
+    return distributed_worker
+
+
+@pytest.fixture(scope="module")
+def ranks(tmp_path_factory, worker):  # noqa: ANN001, ANN201
+    """What each of the two ranks saw (the spawn runs once for the module)."""
+    import torch.multiprocessing as mp
+
+    out = tmp_path_factory.mktemp("dist")
+    sys.path.insert(0, str(HERE))  # the spawned children import distributed_worker by name
+    try:
+        mp.spawn(worker.spawned, args=(2, _free_port(), str(out)), nprocs=2, join=True)
+    finally:
+        sys.path.remove(str(HERE))
+    return out, [torch.load(out / f"rank{r}.pt", weights_only=False) for r in range(2)]
+
+
+# ---------------------------------------------------------------- the formulas, by hand (no process group)
+def test_merge_moments_by_hand() -> None:
+    # rank 0 holds [1, 3] (n 2, mean 2, M2 2), rank 1 holds [5] (n 1, mean 5, M2 0): all of [1, 3, 5]
+    # have mean 3 and population variance ((1-3)^2 + 0 + (5-3)^2) / 3 = 8/3
+    parts = [torch.tensor([2.0, 2.0, 2.0], dtype=torch.float64), torch.tensor([1.0, 5.0, 0.0], dtype=torch.float64)]
+    mean, var, n = merge_moments(parts, 1)
+    assert n == 3.0
+    assert mean.item() == pytest.approx(3.0, abs=1e-15)
+    assert var.item() == pytest.approx(8.0 / 3.0, abs=1e-15)
+
+
+def test_merge_moments_skips_an_empty_rank() -> None:
+    parts = [torch.tensor([0.0, 0.0, 0.0], dtype=torch.float64), torch.tensor([2.0, 4.0, 8.0], dtype=torch.float64)]
+    mean, var, n = merge_moments(parts, 1)
+    assert (n, mean.item(), var.item()) == (2.0, 4.0, 4.0)  # [2, 6]: mean 4, variance 4
+
+
+def test_shares_and_seeds() -> None:
+    ctx = DistContext(world_size=2, rank=1)
+    assert ctx.shard(8) == 4
+    with pytest.raises(DistributedError, match="rollout.num_envs=5 is not divisible by the 2 ranks"):
+        ctx.shard(5)
+    assert ctx.env_seed(10, 4) == 14  # rank 1's envs are global envs 4..7: seeds 14..17
+    assert DistContext(world_size=2, rank=0).rank_seed(7) == 7  # rank 0 samples as a single process would
+    assert ctx.rank_seed(7) != 7 and ctx.rank_seed(7) == DistContext(world_size=2, rank=1).rank_seed(7)
+    assert not DistContext().active and DistContext().is_main
+
+
+# ---------------------------------------------------------------- two ranks
+def test_ranks_hold_identical_weights_after_every_update(ranks) -> None:  # noqa: ANN001
+    _, (r0, r1) = ranks
+    assert len(r0["after"]) == len(r1["after"]) == 4  # 512 steps / (4 envs x 32 steps)
+    for a, b in zip(r0["after"], r1["after"]):
+        assert torch.equal(a, b)
+    assert not torch.equal(r0["after"][0], r0["after"][-1])  # and they did learn
+    assert torch.equal(r0["update"]["weights"], r1["update"]["weights"])
+
+
+def test_two_ranks_match_one_process_on_the_same_batch(ranks, worker) -> None:  # noqa: ANN001
+    # One minibatch, global observation / value / reward moments, global advantage standardisation and
+    # a global KL for the adaptive rate: the two ranks' averaged gradient is the one process's
+    # gradient of the mean loss over the same 128 samples. Only the order of float reductions
+    # differs (a mean of two 64-sample means, float64 merged moments), hence the tolerance.
+    _, (r0, _) = ranks
+    torch.set_num_threads(1)
+    one = worker.scripted_update(None)
+    two = r0["update"]
+    for k in ("obs_mean", "obs_var", "value_mean", "reward_var"):
+        torch.testing.assert_close(two[k], one[k], rtol=0, atol=1e-12)
+    assert two["kl"] == pytest.approx(one["kl"], rel=1e-5)
+    assert two["lr"] == one["lr"]
+    torch.testing.assert_close(two["weights"], one["weights"], rtol=0, atol=1e-5)
+
+
+def test_rank0_alone_writes_and_records_world_size(ranks) -> None:  # noqa: ANN001
+    out, (r0, r1) = ranks
+    assert r1["run_dir"] is None and Path(r0["run_dir"]).name == "a"
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["a", "b"]  # no run of rank 1 ("a-1")
+    assert r0["eval"] == r1["eval"]  # rank 0 evaluated; rank 1 received its result
+    sd = load_checkpoint(out / "runs" / "a" / "checkpoints" / "last.pt")
+    assert sd["world_size"] == 2 and len(sd["distributed"]["ranks"]) == 2
+    assert torch.equal(sd["distributed"]["ranks"][1]["generator"], r1["generator"])
+
+
+def test_resume_on_two_ranks_is_bit_exact(ranks) -> None:  # noqa: ANN001
+    _, rs = ranks
+    for r in rs:  # interrupted after 2 of 4 iterations, resumed: the uninterrupted run's weights and RNG
+        assert r["resumed_steps"] == 512
+        assert torch.equal(r["resumed"], r["after"][-1])
+        assert torch.equal(r["resumed_generator"], r["generator"])
+
+
+def test_a_two_rank_checkpoint_is_refused_in_one_process(ranks) -> None:  # noqa: ANN001
+    from reciperl.learn.runner import Trainer
+
+    out, _ = ranks
+    with pytest.raises(CheckpointError, match="written by 2 process.*resume it on 2 processes"):
+        Trainer.from_checkpoint(out / "runs" / "a" / "checkpoints" / "last.pt")
