@@ -79,6 +79,7 @@ nav:
       - Recipes: recipes.md
       - Adding an ingredient: ingredients.md
       - Training and runs: training.md
+      - Data-parallel (torchrun): distributed.md
       - Python API: python-api.md
       - Environments: environments.md
       - Imitation: imitation.md
