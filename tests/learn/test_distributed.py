@@ -128,3 +128,44 @@ def test_a_two_rank_checkpoint_is_refused_in_one_process(ranks) -> None:  # noqa
     out, _ = ranks
     with pytest.raises(CheckpointError, match="written by 2 process.*resume it on 2 processes"):
         Trainer.from_checkpoint(out / "runs" / "a" / "checkpoints" / "last.pt")
+
+
+# ---------------------------------------------------------------- refusals (no process group started)
+def test_world_size_without_torchrun_is_refused_in_one_line(monkeypatch) -> None:  # noqa: ANN001
+    import reciperl
+
+    for k in ("RANK", "MASTER_ADDR", "MASTER_PORT"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    with pytest.raises(DistributedError, match="RANK, MASTER_ADDR, MASTER_PORT not set; launch with torchrun"):
+        reciperl.train("ppo", env="CartPole-v1", steps=64, runs_dir=None)
+
+
+def test_commands_other_than_train_and_resume_are_refused_under_torchrun(monkeypatch, capsys) -> None:  # noqa: ANN001
+    from reciperl.cli import main
+
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    assert main(["recipe", "list"]) == 2
+    assert "only reciperl train and reciperl resume run data-parallel" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_torchrun_cli_train_and_resume(tmp_path) -> None:  # noqa: ANN001
+    """The real launcher: ``torchrun -m reciperl train`` then ``resume``, rank 0 printing the summary once."""
+    import os
+    import subprocess
+
+    env = {**os.environ, "PYTHONPATH": str(HERE.parents[1])}
+    base = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2", "-m", "reciperl"]
+    common = ["--runs-dir", str(tmp_path), "--no-progress"]
+    out = subprocess.run(base + ["train", "ppo", "--env", "CartPole-v1", "--steps", "512", "--name", "t", *common,
+                                 "--set", "rollout.num_envs=4", "--set", "rollout.steps_per_env=64", "--set", "train.eval_episodes=1"],
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.count("training finished") == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["t"]
+    out = subprocess.run(base + ["resume", "t", "--steps", "1024", *common], env=env, capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.count("resumed run finished") == 1
+    sd = load_checkpoint(tmp_path / "t" / "checkpoints" / "last.pt")
+    assert sd["world_size"] == 2 and sd["runner"]["counters"]["global_step"] == 1024
