@@ -22,10 +22,11 @@ import torch
 UPDATE_OVERRIDES = ["network.hidden=[16,16]", "rollout.steps_per_env=16", "update.epochs=3", "update.minibatches=1", "code_level.obs_norm=true",
                     "code_level.reward_scale=true", "code_level.adv_norm=batch", "code_level.value_norm=true",
                     "lr.schedule=kl_adaptive", "lr.kl_variant=rsl_rl"]
-#: the CartPole run: 4 envs in all (2 per rank), 4 iterations of 2 minibatches
+#: the CartPole run: 4 envs in all (2 per rank), 4 iterations of 2 minibatches; a KL target small enough that
+#: early stopping ends some updates before their last step (the ranks must agree where)
 RUN_OVERRIDES = ["network.hidden=[16,16]", "rollout.num_envs=4", "rollout.steps_per_env=32", "update.epochs=2",
                  "update.minibatches=2", "train.total_steps=512", "train.eval_episodes=1", "train.eval_every=0",
-                 "code_level.reward_scale=true", "trust_region.kind=early_stop", "trust_region.target_kl=0.02"]
+                 "code_level.reward_scale=true", "lr.lr=3e-3", "trust_region.kind=early_stop", "trust_region.target_kl=1e-4"]
 
 
 def flat_weights(learner) -> torch.Tensor:  # noqa: ANN001
@@ -70,9 +71,11 @@ class Weights:
 
     def __init__(self) -> None:
         self.after: list[torch.Tensor] = []
+        self.steps: list[float] = []  # optimiser steps of each update (fewer than 4: stopped early)
 
     def on_iteration_end(self, runner, stats) -> bool:  # noqa: ANN001
         self.after.append(flat_weights(runner.learner))
+        self.steps.append(stats["trust_region/optimizer_steps"])
         return True
 
 
@@ -96,6 +99,7 @@ def main(out: Path) -> None:
                          callbacks=[rec])
     res["run_dir"] = None if run.run_dir is None else str(run.run_dir)
     res["after"] = rec.after
+    res["optimizer_steps"] = rec.steps
     res["generator"] = run.trainer.learner.generator.get_state()
     res["eval"] = run.eval["mean_return"]
 

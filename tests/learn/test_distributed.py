@@ -85,6 +85,8 @@ def test_ranks_hold_identical_weights_after_every_update(ranks) -> None:  # noqa
     for a, b in zip(r0["after"], r1["after"]):
         assert torch.equal(a, b)
     assert not torch.equal(r0["after"][0], r0["after"][-1])  # and they did learn
+    # early stopping on the global KL: the ranks stop after the same step (some update stops early)
+    assert r0["optimizer_steps"] == r1["optimizer_steps"] and min(r0["optimizer_steps"]) < 4
     assert torch.equal(r0["update"]["weights"], r1["update"]["weights"])
 
 
