@@ -61,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     from reciperl.imitation.dataset import DatasetError  # noqa: F401  (a ValueError: caught below)
     from reciperl.io.checkpoint import CheckpointError
     from reciperl.io.export import ExportError
-    from reciperl.learn.updater import DivergenceError
     from reciperl.learn import distributed
+    from reciperl.learn.updater import DivergenceError
     from reciperl.recipe.overrides import RecipeError
 
     try:

@@ -27,7 +27,6 @@ from typing import Any
 import torch
 from torch import Tensor
 
-
 #: whether :func:`context` started this process's group (then :func:`shutdown` ends it)
 _STARTED = False
 
@@ -212,4 +211,4 @@ def shutdown() -> None:
     _STARTED = False
 
 
-__all__ = ["DistContext", "DistributedError", "context", "merge_moments", "launched", "shutdown"]
+__all__ = ["DistContext", "DistributedError", "context", "launched", "merge_moments", "shutdown"]

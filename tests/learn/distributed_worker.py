@@ -29,11 +29,11 @@ RUN_OVERRIDES = ["network.hidden=[16,16]", "rollout.num_envs=4", "rollout.steps_
                  "code_level.reward_scale=true", "lr.lr=3e-3", "trust_region.kind=early_stop", "trust_region.target_kl=1e-4"]
 
 
-def flat_weights(learner) -> torch.Tensor:  # noqa: ANN001
+def flat_weights(learner) -> torch.Tensor:
     return torch.cat([learner.state.policy_flat.data, learner.state.value_flat.data]).clone()
 
 
-def scripted_update(parallel=None) -> dict:  # noqa: ANN001
+def scripted_update(parallel=None) -> dict:
     """One rollout of fixed data (8 envs x 16 steps, 4-dim observations) and one update; rank r of
     ``parallel`` plays envs [4r, 4r + 4). Actions are scripted so both set-ups learn from the same batch."""
     from reciperl.learn.learner import Learner
@@ -55,7 +55,7 @@ def scripted_update(parallel=None) -> dict:  # noqa: ANN001
     space = gym.spaces.Box(-float("inf"), float("inf"), (D,))
     lr = Learner(r, space, gym.spaces.Discrete(2), n, seed=0, parallel=parallel)
     for t in range(T):
-        lr._sample = lambda o, t=t: actions[t, cols]  # noqa: E731  (the scripted actions instead of samples)
+        lr._sample = lambda o, t=t: actions[t, cols]  # the scripted actions instead of samples
         lr.act(obs[t, cols])
         lr.observe(rew[t, cols], term[t, cols], trunc[t, cols], final[t, cols])
     lr.finish_rollout(obs[T, cols])
@@ -73,7 +73,7 @@ class Weights:
         self.after: list[torch.Tensor] = []
         self.steps: list[float] = []  # optimiser steps of each update (fewer than 4: stopped early)
 
-    def on_iteration_end(self, runner, stats) -> bool:  # noqa: ANN001
+    def on_iteration_end(self, runner, stats) -> bool:
         self.after.append(flat_weights(runner.learner))
         self.steps.append(stats["trust_region/optimizer_steps"])
         return True

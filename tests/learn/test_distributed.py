@@ -27,7 +27,7 @@ def _free_port() -> int:
 
 
 @pytest.fixture(scope="module")
-def worker():  # noqa: ANN201
+def worker():
     sys.path.insert(0, str(HERE))
     try:
         import distributed_worker
@@ -37,7 +37,7 @@ def worker():  # noqa: ANN201
 
 
 @pytest.fixture(scope="module")
-def ranks(tmp_path_factory, worker):  # noqa: ANN001, ANN201
+def ranks(tmp_path_factory, worker):
     """What each of the two ranks saw (the spawn runs once for the module)."""
     import torch.multiprocessing as mp
 
@@ -79,7 +79,7 @@ def test_shares_and_seeds() -> None:
 
 
 # ---------------------------------------------------------------- two ranks
-def test_ranks_hold_identical_weights_after_every_update(ranks) -> None:  # noqa: ANN001
+def test_ranks_hold_identical_weights_after_every_update(ranks) -> None:
     _, (r0, r1) = ranks
     assert len(r0["after"]) == len(r1["after"]) == 4  # 512 steps / (4 envs x 32 steps)
     for a, b in zip(r0["after"], r1["after"]):
@@ -90,7 +90,7 @@ def test_ranks_hold_identical_weights_after_every_update(ranks) -> None:  # noqa
     assert torch.equal(r0["update"]["weights"], r1["update"]["weights"])
 
 
-def test_two_ranks_match_one_process_on_the_same_batch(ranks, worker) -> None:  # noqa: ANN001
+def test_two_ranks_match_one_process_on_the_same_batch(ranks, worker) -> None:
     # One minibatch, global observation / value / reward moments, global advantage standardisation and
     # a global KL for the adaptive rate: the two ranks' averaged gradient is the one process's
     # gradient of the mean loss over the same 128 samples. Only the order of float reductions
@@ -106,7 +106,7 @@ def test_two_ranks_match_one_process_on_the_same_batch(ranks, worker) -> None:  
     torch.testing.assert_close(two["weights"], one["weights"], rtol=0, atol=1e-5)
 
 
-def test_rank0_alone_writes_and_records_world_size(ranks) -> None:  # noqa: ANN001
+def test_rank0_alone_writes_and_records_world_size(ranks) -> None:
     out, (r0, r1) = ranks
     assert r1["run_dir"] is None and Path(r0["run_dir"]).name == "a"
     assert sorted(p.name for p in (out / "runs").iterdir()) == ["a", "b"]  # no run of rank 1 ("a-1")
@@ -116,7 +116,7 @@ def test_rank0_alone_writes_and_records_world_size(ranks) -> None:  # noqa: ANN0
     assert torch.equal(sd["distributed"]["ranks"][1]["generator"], r1["generator"])
 
 
-def test_resume_on_two_ranks_is_bit_exact(ranks) -> None:  # noqa: ANN001
+def test_resume_on_two_ranks_is_bit_exact(ranks) -> None:
     _, rs = ranks
     for r in rs:  # interrupted after 2 of 4 iterations, resumed: the uninterrupted run's weights and RNG
         assert r["resumed_steps"] == 512
@@ -124,7 +124,7 @@ def test_resume_on_two_ranks_is_bit_exact(ranks) -> None:  # noqa: ANN001
         assert torch.equal(r["resumed_generator"], r["generator"])
 
 
-def test_a_two_rank_checkpoint_is_refused_in_one_process(ranks) -> None:  # noqa: ANN001
+def test_a_two_rank_checkpoint_is_refused_in_one_process(ranks) -> None:
     from reciperl.learn.runner import Trainer
 
     out, _ = ranks
@@ -133,7 +133,7 @@ def test_a_two_rank_checkpoint_is_refused_in_one_process(ranks) -> None:  # noqa
 
 
 # ---------------------------------------------------------------- refusals (no process group started)
-def test_world_size_without_torchrun_is_refused_in_one_line(monkeypatch) -> None:  # noqa: ANN001
+def test_world_size_without_torchrun_is_refused_in_one_line(monkeypatch) -> None:
     import reciperl
 
     for k in ("RANK", "MASTER_ADDR", "MASTER_PORT"):
@@ -143,7 +143,7 @@ def test_world_size_without_torchrun_is_refused_in_one_line(monkeypatch) -> None
         reciperl.train("ppo", env="CartPole-v1", steps=64, runs_dir=None)
 
 
-def test_commands_other_than_train_and_resume_are_refused_under_torchrun(monkeypatch, capsys) -> None:  # noqa: ANN001
+def test_commands_other_than_train_and_resume_are_refused_under_torchrun(monkeypatch, capsys) -> None:
     from reciperl.cli import main
 
     monkeypatch.setenv("WORLD_SIZE", "2")
@@ -152,7 +152,7 @@ def test_commands_other_than_train_and_resume_are_refused_under_torchrun(monkeyp
 
 
 @pytest.mark.slow
-def test_torchrun_cli_train_and_resume(tmp_path) -> None:  # noqa: ANN001
+def test_torchrun_cli_train_and_resume(tmp_path) -> None:
     """The real launcher: ``torchrun -m reciperl train`` then ``resume``, rank 0 printing the summary once."""
     import os
     import subprocess
@@ -162,11 +162,11 @@ def test_torchrun_cli_train_and_resume(tmp_path) -> None:  # noqa: ANN001
     common = ["--runs-dir", str(tmp_path), "--no-progress"]
     out = subprocess.run(base + ["train", "ppo", "--env", "CartPole-v1", "--steps", "512", "--name", "t", *common,
                                  "--set", "rollout.num_envs=4", "--set", "rollout.steps_per_env=64", "--set", "train.eval_episodes=1"],
-                         env=env, capture_output=True, text=True, timeout=600)
+                         env=env, capture_output=True, text=True, timeout=600, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.count("training finished") == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["t"]
-    out = subprocess.run(base + ["resume", "t", "--steps", "1024", *common], env=env, capture_output=True, text=True, timeout=600)
+    out = subprocess.run(base + ["resume", "t", "--steps", "1024", *common], env=env, capture_output=True, text=True, timeout=600, check=False)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.count("resumed run finished") == 1
     sd = load_checkpoint(tmp_path / "t" / "checkpoints" / "last.pt")
