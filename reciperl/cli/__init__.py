@@ -62,6 +62,7 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from reciperl.imitation.dataset import DatasetError  # noqa: F401  (a ValueError: caught below)
     from reciperl.io.checkpoint import CheckpointError
     from reciperl.io.export import ExportError
+    from reciperl.learn import distributed
     from reciperl.learn.updater import DivergenceError
     from reciperl.recipe.overrides import RecipeError
 
@@ -71,6 +72,9 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if distributed.launched() and getattr(args.func, "__name__", "") not in ("cmd_train", "cmd_resume"):
+            raise distributed.DistributedError("only reciperl train and reciperl resume run data-parallel under torchrun; "
+                                               "run this command in one process (without torchrun)")
         return args.func(args)
     except Exception as e:  # noqa: BLE001 - sorted below, anything unanticipated is raised again
         if isinstance(e, (FileNotFoundError, ValueError)) or isinstance(e, _user_errors()):
@@ -99,3 +103,5 @@ def main(argv: list[str] | None = None) -> int:
             print(f"\n{what}", file=sys.stderr)
         signum = getattr(e, "signum", None)
         return 128 + signum if signum else 130
+    finally:
+        distributed.shutdown()  # a torchrun rank leaves its process group (nothing in one process)
