@@ -14,6 +14,7 @@ each command imports the heavy modules it needs when it runs.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 
 from reciperl.cli import imitate as _imitate
@@ -62,7 +63,6 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from reciperl.imitation.dataset import DatasetError  # noqa: F401  (a ValueError: caught below)
     from reciperl.io.checkpoint import CheckpointError
     from reciperl.io.export import ExportError
-    from reciperl.learn import distributed
     from reciperl.learn.updater import DivergenceError
     from reciperl.recipe.overrides import RecipeError
 
@@ -72,7 +72,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
-        if distributed.launched() and getattr(args.func, "__name__", "") not in ("cmd_train", "cmd_resume"):
+        # torchrun sets WORLD_SIZE; read here without importing torch (``--help`` and ``recipe list`` stay light)
+        if int(os.environ.get("WORLD_SIZE", "1") or 1) > 1 and getattr(args.func, "__name__", "") not in ("cmd_train", "cmd_resume"):
+            from reciperl.learn import distributed
+
             raise distributed.DistributedError("only reciperl train and reciperl resume run data-parallel under torchrun; "
                                                "run this command in one process (without torchrun)")
         return args.func(args)
@@ -104,4 +107,5 @@ def main(argv: list[str] | None = None) -> int:
         signum = getattr(e, "signum", None)
         return 128 + signum if signum else 130
     finally:
-        distributed.shutdown()  # a torchrun rank leaves its process group (nothing in one process)
+        if "reciperl.learn.distributed" in sys.modules:  # a torchrun rank leaves its process group (nothing in one process)
+            sys.modules["reciperl.learn.distributed"].shutdown()

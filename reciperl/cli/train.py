@@ -8,11 +8,11 @@ import sys
 from typing import Any
 
 from reciperl.cli.common import print_result, progress
-from reciperl.learn import distributed
 
 
 def cmd_train(a: argparse.Namespace) -> int:
     from reciperl.api import train
+    from reciperl.learn import distributed
 
     res = train(a.recipe, env=a.env, steps=a.steps, seed=a.seed, name=a.name, overrides=a.set,
                 runs_dir=a.runs_dir, progress=progress(a), eval_episodes=a.eval_episodes, expert=a.expert)
@@ -34,6 +34,7 @@ def cmd_train(a: argparse.Namespace) -> int:
 def cmd_resume(a: argparse.Namespace) -> int:
     from reciperl.api import finish
     from reciperl.io.rundir import checkpoint_path, resolve_run
+    from reciperl.learn import distributed
     from reciperl.learn.runner import Trainer
 
     run_dir = resolve_run(a.run, a.runs_dir)
