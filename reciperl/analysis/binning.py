@@ -155,3 +155,38 @@ def mi_binned(x: Any, t: Any, edges: Any = None, bins: int = 30, low: float = -1
     h_t_given_x = _plugin_entropy_nats(torch.unique(joint, return_inverse=True)[1]) - _plugin_entropy_nats(sx)
     return BinnedEstimate(value=to_base(h_t - h_t_given_x, base), n=n, patterns=patterns, base=base,
                           ceiling=to_base(math.log(n), base), flags=_flags(patterns, n, outside))
+
+
+#: binning width for unbounded variables (logits, values): the bin width of 30 edges on [−1, 1]
+UNBOUNDED_WIDTH = 2.0 / 29.0
+
+
+def binned_pairs(variables: dict[str, Any], pairs: list[tuple[str, str]], bounded: set[str],
+                 symbols: set[str] = frozenset({"X", "Y"}), base: float = 2) -> dict[str, Any]:
+    """Binned plug-in MI for many pairs of one batch (the Information Plane recorder's ``"binning"``).
+
+    Each variable is binned once: names in ``symbols`` (raw inputs X, labels Y) take each distinct
+    row as its own symbol, names in ``bounded`` (tanh layers) 30 edges on [−1, 1], the rest (logits,
+    values) a fixed width :data:`UNBOUNDED_WIDTH`. I(a;b) = H(a) + H(b) − H(a, b). Returns
+    ``{"n", "null": {} (no shuffle test), "values": (P,) numpy in log(base) units, "patterns": {bounded
+    name: distinct patterns}}``.
+    """
+    ids: dict[str, Tensor] = {}
+    n = next(iter(variables.values())).shape[0]
+    used = {x for p in pairs for x in p}
+    for name, t in variables.items():
+        if name not in used:
+            continue
+        if name in symbols:
+            ids[name] = _symbols(t)
+        elif name in bounded:
+            ids[name] = bin_layer(t, bins=30, low=-1.0, high=1.0)
+        else:
+            ids[name] = bin_layer(t, width=UNBOUNDED_WIDTH)
+    h = {name: _plugin_entropy_nats(i) for name, i in ids.items()}
+
+    def joint(a: Tensor, b: Tensor) -> Tensor:
+        return torch.unique(a * (int(b.max()) + 1) + b, return_inverse=True)[1]
+
+    vals = [to_base(h[a] + h[b] - _plugin_entropy_nats(joint(ids[a], ids[b])), base) for a, b in pairs]
+    return {"n": n, "null": {}, "values": np.array(vals), "patterns": {name: int(i.max()) + 1 for name, i in ids.items() if name in bounded}}

@@ -22,9 +22,12 @@ Implementation choices (each one guards against an artefact the paper above repo
 * **Strict radius.** n_x counts distances ``<= nextafter(ε, 0)`` (the largest double below ε), not
   ``< ε − 1e-15``: once ε is large (> 8, say unnormalised CartPole velocities) ε − 1e-15 rounds back
   to ε and the k-th neighbour itself is counted.
-* **z-score each dimension** by default: the max-norm compares coordinates directly, so CartPole-scale
-  inputs against tanh activations collapse the estimate to exactly 0 (the joint ε is set by the
-  larger-scale variable, n_y = N, n_x = k). Constant dimensions are left at 0, never divided by 0.
+* **Raw values by default**, as NPEET (and so the paper above) computes: ``mi(x, y)`` is NPEET's
+  ``mi(x, y)`` (k = 3, base 2, 1e-10·U[0, 1) noise on the raw values, max-norm). ``zscore=True``
+  standardises each dimension first: the max-norm compares coordinates directly, so on the raw scale
+  the variable of larger spread sets the joint ε, and CartPole-scale inputs (|s| ≤ 0.05) against a
+  tanh layer spread over (−1, 1) give exactly 0 (n_y = N, n_x = k). Constant dimensions are left at 0,
+  never divided by 0. The one deliberate difference from NPEET is the strict radius above.
 * **Report, don't hide** (:class:`~reciperl.analysis.estimate.MIEstimate`): the saturation ceiling
   ψ(N) − ψ(k+1) that a deterministic relation y = f(x) reaches (4.18 bits at N = 64, k = 3), slightly
   negative values, discrete or constant inputs, and a shuffle-test null interval. The estimator's
@@ -33,8 +36,8 @@ Implementation choices (each one guards against an artefact the paper above repo
 Backends: a brute-force torch path (all-pairs Chebyshev distances in row chunks, so memory stays at
 O(chunk·N)), and for large N a :class:`scipy.spatial.cKDTree` path (``query`` for ε,
 ``query_ball_point(r=array, p=inf, return_length=True)`` for the counts). scipy is optional.
-:func:`mi_pairs` is the batched path for many pairs on one small minibatch (the Information Plane
-after every optimiser step).
+:class:`BatchKSG` (and :func:`mi_pairs`, built on it) is the batched numpy path for many pairs on one
+small minibatch (the Information Plane after every optimiser step).
 """
 
 from __future__ import annotations
@@ -321,7 +324,7 @@ def _interval(values_nats: Tensor, base: float, quantiles: tuple[float, float]) 
     return to_base(float(q[0]), base), to_base(float(q[1]), base)
 
 
-def mi(x: Any, y: Any, k: int = 3, base: float = 2, zscore: bool = True, noise: float = 1e-10,
+def mi(x: Any, y: Any, k: int = 3, base: float = 2, zscore: bool = False, noise: float = 1e-10,
        generator: torch.Generator | None = None, null: int = 0, estimate: bool = False, *,
        method: Method = "auto", null_quantiles: tuple[float, float] = (0.05, 0.95),
        warn: bool = True) -> float | MIEstimate:
@@ -333,7 +336,8 @@ def mi(x: Any, y: Any, k: int = 3, base: float = 2, zscore: bool = True, noise: 
         x, y: ``(N,)`` or ``(N, d)`` samples (numpy, torch or sequences); computed in float64.
         k: neighbours (KSG recommend 2–4; 3 as in NPEET).
         base: logarithm base of the result (2: bits).
-        zscore: standardise every dimension first (default; see the module doc for why).
+        zscore: standardise every dimension first (off by default, as in NPEET; see the module doc
+            for when to turn it on).
         noise: scale of the ``noise · U[0,1)`` added to each variable independently to break ties.
         generator: source of the noise and of the permutations; None → a fresh generator seeded 0 for
             this call. Draw order: x's noise, y's noise, then the permutations. The global RNG is never
@@ -372,24 +376,184 @@ def mi(x: Any, y: Any, k: int = 3, base: float = 2, zscore: bool = True, noise: 
                       flags=finish_flags(value, ceiling, flags))
 
 
-def mi_pairs(variables: Mapping[str, Any], pairs: Sequence[tuple[str, str]], k: int = 3,
-             base: float = 2, zscore: bool = True, generator: torch.Generator | None = None, *,
-             noise: float = 1e-10, warn: bool = True) -> dict[tuple[str, str], float]:
-    """KSG estimates for many pairs of variables of one small batch, in one batched operation.
+class BatchKSG:
+    """KSG for a fixed list of pairs of a fixed set of variables, on one small batch at a time.
 
-    Built for the Information Plane after every optimiser step (X, h1, h2, Ŷ, Y of a 64-sample
-    minibatch, 12 pairs): each variable is z-scored and noised once, its Chebyshev distance matrix is
-    computed once, the joint distance of pair (a, b) is ``max(D_a, D_b)``, and all pairs go through
-    one ``(P, N, N)`` top-k and two comparisons (:func:`ksg_from_distances`). For the same noise
-    the numbers equal :func:`mi`'s.
+    The per-step engine of the Information Plane (X, h1, h2, Ŷ, Y of a 64-sample minibatch after every
+    optimiser step) and the implementation of :func:`mi_pairs`. Each variable is prepared once
+    (z-scored if asked, noised), its Chebyshev distance matrix is computed once, the joint distance of
+    pair (a, b) is ``max(D_a, D_b)``, and all pairs go through one selection of the k-th neighbour
+    and two comparisons. The numbers are KSG algorithm 1 exactly as :func:`mi` computes them (same
+    noise layout as :func:`prepare_many`, the same strict radius): on 64 samples the cost is the
+    per-call overhead of ~20 array operations, so the work runs in numpy on one ``(V, N, N)`` stack.
+
+    Args:
+        names: the variables to prepare, in noise-draw order (every name used by ``pairs``, plus any
+            whose distances a caller needs for other estimators, e.g. the x side of a label pair).
+        pairs: the KSG pairs (a, b), both in ``names``.
+        k, base, zscore, noise: as :func:`mi` (defaults: NPEET's k = 3, bits, raw values, 1e-10).
+    """
+
+    def __init__(self, names: Sequence[str], pairs: Sequence[tuple[str, str]], k: int = 3, base: float = 2,
+                 zscore: bool = False, noise: float = 1e-10) -> None:
+        missing = {x for p in pairs for x in p} - set(names)
+        if missing:
+            raise KeyError(f"pairs name variables that are not given: {sorted(missing)}")
+        if k < 1:
+            raise ValueError(f"k must be >= 1, got {k}")
+        self.names, self.pairs = list(names), [tuple(p) for p in pairs]
+        self.k, self.zscore, self.noise = k, zscore, noise
+        self.log_base = math.log(base) if to_base(1.0, base) else 1.0  # to_base validates the base
+        index = {name: i for i, name in enumerate(self.names)}
+        self.ia = np.array([index[a] for a, _ in self.pairs], dtype=np.int64)
+        self.ib = np.array([index[b] for _, b in self.pairs], dtype=np.int64)
+        self._layouts: dict[tuple[int, ...], dict[str, Any]] = {}
+        self._tables: dict[int, np.ndarray] = {}
+
+    def table(self, n: int) -> np.ndarray:
+        """ψ(0 … n) as a numpy array (cached per n)."""
+        t = self._tables.get(n)
+        if t is None:
+            t = self._tables[n] = _psi_table(n).numpy()
+        return t
+
+    def _layout(self, n: int, dims: tuple[int, ...]) -> dict[str, Any]:
+        key = (n, *dims)
+        lay = self._layouts.get(key)
+        if lay is None:
+            bounds = np.concatenate([[0], np.cumsum(dims)]).astype(np.int64)
+            spans = list(zip(bounds[:-1].tolist(), bounds[1:].tolist()))
+            # prepare_many's noise layout: variable j takes the block [N·lo_j, N·hi_j) viewed as (N, d_j)
+            gidx = np.concatenate([np.arange(n * lo, n * hi).reshape(n, hi - lo) for lo, hi in spans], 1)
+            lay = self._layouts[key] = {"spans": spans, "starts": bounds[:-1], "gidx": gidx}
+        return lay
+
+    def prepare(self, variables: Mapping[str, Any], generator: torch.Generator | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """The ``(V, N, N)`` Chebyshev distance matrices of the prepared variables (in ``names``
+        order) and a ``(V,)`` bool of constant variables. Draws the noise from ``generator``
+        (None → a fresh one seeded 0): one block of N·D numbers, whatever the data."""
+        gen = own_generator(generator)
+        cols = [_as_np_2d(variables[name], name) for name in self.names]
+        n = cols[0].shape[0]
+        if any(c.shape[0] != n for c in cols):
+            raise ValueError(f"all variables need the same number of samples, got {[c.shape[0] for c in cols]}")
+        if not 1 <= self.k < n:
+            raise ValueError(f"k must satisfy 1 <= k < N, got k={self.k}, N={n}")
+        lay = self._layout(n, tuple(c.shape[1] for c in cols))
+        z = np.concatenate(cols, 1) if len(cols) > 1 else cols[0]
+        if not np.isfinite(z).all():
+            bad = [name for name, c in zip(self.names, cols) if not np.isfinite(c).all()]
+            raise ValueError(f"NaN or infinite values in {bad}")
+        const_cols = z.max(0) == z.min(0)
+        if self.zscore:  # as prepare_many: constant columns become exactly 0, never divided by 0
+            std = z.std(0)
+            std[const_cols] = 1.0
+            z = (z - z.mean(0)) / std
+            z[:, const_cols] = 0.0
+        if self.noise:
+            u = torch.rand((n * z.shape[1],), generator=gen, dtype=F64, device=gen.device).cpu().numpy()
+            z = z + self.noise * u[lay["gidx"]]
+        # Each variable's Chebyshev matrix, exact (max and |a − b| do not round): torch.cdist for wide
+        # variables (3–10× faster than numpy broadcasting over (N, N, d), and faster than one batched
+        # call over variables zero-padded to the widest), a running max of per-column |a − b| for
+        # narrow ones (X, logits, a label), where cdist's per-call overhead dominates.
+        zt = torch.from_numpy(z)
+        dist = np.empty((len(cols), n, n))
+        for j, (lo, hi) in enumerate(lay["spans"]):
+            if hi - lo > NARROW_DIM:
+                dist[j] = torch.cdist(zt[:, lo:hi], zt[:, lo:hi], p=INF).numpy()
+            else:
+                np.abs(z[:, None, lo] - z[None, :, lo], out=dist[j])
+                for c in range(lo + 1, hi):
+                    np.maximum(dist[j], np.abs(z[:, None, c] - z[None, :, c]), out=dist[j])
+        constant = np.logical_and.reduceat(const_cols, lay["starts"])
+        return dist, constant
+
+    def nats_from_distances(self, dist: np.ndarray, ia: np.ndarray | None = None, ib: np.ndarray | None = None
+                            ) -> np.ndarray:
+        """KSG algorithm 1 in nats for the pairs (``ia``, ``ib`` index ``dist``; default: all pairs)."""
+        ia = self.ia if ia is None else ia
+        ib = self.ib if ib is None else ib
+        k, n = self.k, dist.shape[-1]
+        table = self.table(n)
+        out = np.empty(len(ia))
+        step = max(1, BATCH_ELEMS // (n * n))  # matrices per batch: memory stays O(batch · N²)
+        for s0 in range(0, len(ia), step):
+            da, db = dist[ia[s0:s0 + step]], dist[ib[s0:s0 + step]]
+            joint = np.maximum(da, db)
+            # the (k+1)-th smallest joint distance: self (exactly 0) is the first, as NPEET's query(k+1)
+            eps = np.partition(joint, k, axis=-1)[..., k]
+            radius = np.nextafter(eps, 0.0)[..., None]  # strictly closer than ε_i
+            nx = np.count_nonzero(da <= radius, axis=-1)
+            ny = np.count_nonzero(db <= radius, axis=-1)
+            out[s0:s0 + step] = table[k] + table[n] - table[nx].mean(-1) - table[ny].mean(-1)
+        return out
+
+    def estimate(self, dist: np.ndarray, constant: np.ndarray) -> np.ndarray:
+        """Every pair's estimate in ``log(base)`` units; 0 for a pair with a constant variable."""
+        if not len(self.ia):
+            return np.zeros(0)
+        nats = self.nats_from_distances(dist)
+        return np.where(constant[self.ia] | constant[self.ib], 0.0, nats) / self.log_base
+
+    def null(self, dist: np.ndarray, constant: np.ndarray, permutations: int, generator: torch.Generator,
+             quantiles: tuple[float, float] = (0.05, 0.95)) -> np.ndarray:
+        """Shuffle test: ``(P, 2)`` quantiles of the estimates with b's rows permuted (a permutation
+        of b permutes rows and columns of its distance matrix); 0 for a constant pair."""
+        n = dist.shape[-1]
+        perms = torch.stack([torch.randperm(n, generator=generator, device=generator.device).cpu()
+                             for _ in range(permutations)]).numpy()  # (R, N)
+        table = torch.from_numpy(self.table(n))
+        out = np.zeros((len(self.ia), 2))
+        for p, (a, b) in enumerate(zip(self.ia, self.ib)):
+            if constant[a] or constant[b]:
+                continue
+            dbp = torch.from_numpy(dist[b][perms[:, :, None], perms[:, None, :]])  # (R, N, N)
+            da = torch.from_numpy(dist[a]).expand_as(dbp)
+            nats = ksg_from_distances(da, dbp, self.k, table)
+            out[p] = torch.quantile(nats, torch.tensor(quantiles, dtype=F64)).numpy() / self.log_base
+        return out
+
+    def __call__(self, variables: Mapping[str, Any], generator: torch.Generator | None = None) -> np.ndarray:
+        """Every pair's estimate (``(P,)``, ``log(base)`` units) for one batch of the variables."""
+        dist, constant = self.prepare(variables, generator)
+        return self.estimate(dist, constant)
+
+
+#: :class:`BatchKSG` computes the distances of a variable of at most this many dimensions column by
+#: column in numpy, of a wider one by torch.cdist (measured at N = 64, 1 thread, CPU time: 1-d 5 vs
+#: 17 µs, 2-d 17 vs 27 µs, 4-d a tie at 24 µs, 32-d 192 vs 78 µs)
+NARROW_DIM = 2
+#: float64 elements per batch of (N, N) matrices in :class:`BatchKSG` (64 MiB): every pair of a
+#: 64-sample minibatch at once, one pair at a time for a 2048-sample probe
+BATCH_ELEMS = 2**23
+
+
+def _as_np_2d(a: Any, name: str) -> np.ndarray:
+    """numpy / torch / sequence → a float64 ``(N, d)`` numpy array (1-D becomes a column)."""
+    t = a.detach().cpu().numpy() if isinstance(a, Tensor) else np.asarray(a)
+    t = t.astype(np.float64, copy=False)
+    if t.ndim == 1:
+        return t[:, None]
+    if t.ndim == 0 or t.shape[0] == 0:
+        raise ValueError(f"{name} has no samples")
+    return t.reshape(t.shape[0], -1)
+
+
+def mi_pairs(variables: Mapping[str, Any], pairs: Sequence[tuple[str, str]], k: int = 3,
+             base: float = 2, zscore: bool = False, generator: torch.Generator | None = None, *,
+             noise: float = 1e-10, warn: bool = True) -> dict[tuple[str, str], float]:
+    """KSG estimates for many pairs of variables of one small batch, in one batched operation
+    (:class:`BatchKSG`).
 
     Noise is drawn from ``generator`` (None → a fresh one seeded 0) for the variables that occur in
     ``pairs``, in the order of ``variables``; so ``mi_pairs({"x": x, "y": y}, [("x", "y")], g)`` and
-    ``mi(x, y, generator=g')`` with ``g'`` in the same state use identical noise. A pair with a
-    constant variable gets 0. Returns ``{(a, b): value in log(base) units}``; use :func:`mi` with
-    ``estimate=True`` on a pair for the ceiling, flags and a shuffle test.
+    ``mi(x, y, generator=g')`` with ``g'`` in the same state use identical noise and give the same
+    number. A pair with a constant variable gets 0. ``warn``: a :class:`DegenerateInputWarning` for a
+    discrete-looking variable, as :func:`mi`. Returns ``{(a, b): value in log(base) units}``; use
+    :func:`mi` with ``estimate=True`` on a pair for the ceiling, flags and a shuffle test.
     """
-    gen = own_generator(generator)
     used = {name for pair in pairs for name in pair}
     missing = used - set(variables)
     if missing:
@@ -397,24 +561,14 @@ def mi_pairs(variables: Mapping[str, Any], pairs: Sequence[tuple[str, str]], k: 
     names = [name for name in variables if name in used]
     if not names:
         return {}
-    raw = {name: as_2d(variables[name], name) for name in names}
-    n = _check(k, *raw.values())
-    prepared, flags = prepare_many(list(raw.values()), names, zscore=zscore, noise=noise, generator=gen,
-                                   warn=warn)
-    constant = {name for name, f in zip(names, flags) if f"constant_{name}" in f}
-    index = {name: i for i, name in enumerate(names)}
-    dist = torch.stack([torch.cdist(t, t, p=INF) for t in prepared])  # (V, N, N), one matrix per variable
-    ia = torch.tensor([index[a] for a, _ in pairs], device=dist.device)
-    ib = torch.tensor([index[b] for _, b in pairs], device=dist.device)
-    # index_select: half the cost of dist[ia] (the generic advanced-indexing kernel) on small batches
-    nats = ksg_from_distances(dist.index_select(0, ia), dist.index_select(0, ib), k,
-                              _psi_table(n, dist.device)).tolist()
-    log_base = math.log(base) if to_base(1.0, base) else 1.0  # to_base validates the base
-    return {(a, b): (0.0 if (a in constant or b in constant) else v / log_base)
-            for (a, b), v in zip(pairs, nats)}
+    if warn:  # the discreteness screen of prepare_many, on the raw values (no noise drawn)
+        raw = [as_2d(variables[name], name) for name in names]
+        prepare_many(raw, names, zscore=False, noise=0.0, generator=torch.Generator(), warn=True)
+    values = BatchKSG(names, pairs, k=k, base=base, zscore=zscore, noise=noise)(variables, generator)
+    return {tuple(p): float(v) for p, v in zip(pairs, values)}
 
 
-def conditional_mi(x: Any, y: Any, z: Any, k: int = 3, base: float = 2, zscore: bool = True,
+def conditional_mi(x: Any, y: Any, z: Any, k: int = 3, base: float = 2, zscore: bool = False,
                    noise: float = 1e-10, generator: torch.Generator | None = None,
                    estimate: bool = False, *, method: Method = "auto",
                    warn: bool = True) -> float | MIEstimate:

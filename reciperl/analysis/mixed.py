@@ -26,6 +26,7 @@ measures distances in label space: the label only selects the neighbour set.
 from __future__ import annotations
 
 import warnings
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,7 @@ from reciperl.analysis.ksg import (
     CHUNK_ELEMS,
     F64,
     INF,
+    BatchKSG,
     _interval,
     _psi_table,
     as_2d,
@@ -176,4 +178,139 @@ def mi_mixed(x: Any, labels: Any, k: int = 3, base: float = 2, zscore: bool = Tr
                       flags=finish_flags(value, ceiling, flags))
 
 
-__all__ = ["entropy_discrete", "mi_mixed"]
+def ross_from_distances(dist: np.ndarray, ids: np.ndarray, k: int, table: np.ndarray
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """Ross's estimator (nats) for a batch of distance matrices: :func:`mi_mixed`'s formula.
+
+    ``dist`` ``(M, N, N)``: each variable's Chebyshev distances (self exactly 0); ``ids`` ``(N,)`` or
+    ``(R, N)`` integer label ids (every label at least twice; ``R`` permutations of one labelling for a
+    shuffle test); ``table`` ψ(0 … N). k is clipped to N_l − 1 per label. Returns the values
+    ``(M,)`` or ``(M, R)`` and the ceilings ψ(N) − ⟨ψ(N_l)⟩ (``()`` or ``(R,)``).
+    """
+    n = dist.shape[-1]
+    counts = np.bincount(ids.reshape(-1)[:n])  # permutations keep the counts
+    n_label = counts[ids]  # (…, N)
+    k_i = np.minimum(n_label - 1, k)
+    kk = int(k_i.max())
+    same = ids[..., :, None] == ids[..., None, :]  # (…, N, N)
+    d = dist if ids.ndim == 1 else dist[:, None]  # (M, 1, N, N) against (R, N, N)
+    near = np.where(same, d, INF)  # distances to the samples of the same label only; self (0) first
+    if int(k_i.min()) == kk:  # every label has more than k samples: one selection
+        d_k = np.partition(near, kk, axis=-1)[..., kk]
+    else:
+        part = np.partition(near, list(range(kk + 1)), axis=-1)
+        idx = np.broadcast_to(k_i[..., None], near.shape[:-1] + (1,))
+        d_k = np.take_along_axis(part, idx, -1)[..., 0]
+    m = np.count_nonzero(d <= np.nextafter(d_k, 0.0)[..., None], axis=-1)  # any label closer, self included
+    ceiling = table[n] - table[n_label].mean(-1)
+    return ceiling + table[k_i].mean(-1) - table[m].mean(-1), ceiling
+
+
+def label_ids(labels: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Integer ids 0..C−1 of the distinct labels (rows, for 2-D labels) and their counts (numpy)."""
+    t = labels.detach().cpu().numpy() if isinstance(labels, Tensor) else np.asarray(labels)
+    if t.ndim == 1 and t.size and np.issubdtype(t.dtype, np.integer) and 0 <= t.min() and t.max() < 64:
+        counts = np.bincount(t)  # small non-negative integers (actions): counted directly
+        if counts.all():
+            return t.astype(np.int64, copy=False), counts
+    flat = t.reshape(t.shape[0], -1)
+    _, ids = np.unique(flat, axis=0, return_inverse=True)
+    ids = ids.reshape(-1).astype(np.int64)
+    return ids, np.bincount(ids)
+
+
+class BatchMixed:
+    """KSG on the pairs of continuous variables and Ross's estimator on the pairs (a, label), for one
+    small batch at a time, sharing one preparation (z-scoring, noise, distance matrices).
+
+    The Information Plane's per-step engine (:class:`~reciperl.analysis.recorder.InformationPlaneRecorder`):
+    with ``label=None`` (or no pair naming it) every pair is KSG (:class:`~reciperl.analysis.ksg.BatchKSG`),
+    the label included as a variable. The numbers equal :func:`~reciperl.analysis.ksg.mi_pairs` and
+    :func:`mi_mixed` for the same noise.
+
+    Args:
+        names: the variables, in noise-draw order (the label, when Ross's, is not among them).
+        pairs: every pair, in output order; those naming ``label`` go to Ross's estimator.
+        label: the name of the discrete label variable, or None (every pair KSG).
+        k, base, zscore, noise: as :func:`~reciperl.analysis.ksg.mi`.
+    """
+
+    def __init__(self, names: Sequence[str], pairs: Sequence[tuple[str, str]], label: str | None = None,
+                 k: int = 3, base: float = 2, zscore: bool = False, noise: float = 1e-10) -> None:
+        self.pairs = [tuple(p) for p in pairs]
+        self.label = label
+        self.label_pairs = [p for p in self.pairs if label is not None and label in p]
+        self.ksg_pairs = [p for p in self.pairs if p not in self.label_pairs]
+        x_side = [a if b == label else b for a, b in self.label_pairs]
+        used = {x for p in self.ksg_pairs for x in p} | set(x_side)
+        self.names = [name for name in names if name in used]
+        self.k, self.base, self.zscore, self.noise = k, base, zscore, noise
+        self.engine = BatchKSG(self.names, self.ksg_pairs, k=k, base=base, zscore=zscore, noise=noise)
+        index = {name: i for i, name in enumerate(self.names)}
+        self.im = np.array([index[x] for x in x_side], dtype=np.int64)
+        self.order = np.array([self.pairs.index(p) for p in self.ksg_pairs + self.label_pairs], dtype=np.int64)
+
+    def __call__(self, variables: Mapping[str, Any], labels: Any = None, generator: torch.Generator | None = None,
+                 null: int = 0, null_quantiles: tuple[float, float] = (0.05, 0.95)) -> dict[str, Any]:
+        """Estimates of every pair on one batch.
+
+        Returns ``{"values": (P,) numpy in log(base) units, "null": {pair: (lo, hi)} (when null > 0),
+        "label_ceiling": Ross's ψ(N) − ⟨ψ(N_l)⟩ in log(base) units (when there are label pairs)}``.
+        Draw order from ``generator``: the variables' noise, then the KSG permutations, then the label
+        permutations.
+        """
+        gen = own_generator(generator)
+        dist, constant = self.engine.prepare(variables, gen)
+        n = dist.shape[-1]
+        out: dict[str, Any] = {"n": n, "null": {}}
+        vals = [self.engine.estimate(dist, constant)]
+        if null > 0 and self.ksg_pairs:
+            q = self.engine.null(dist, constant, null, gen, null_quantiles)
+            out["null"].update({p: (float(lo), float(hi)) for p, (lo, hi) in zip(self.ksg_pairs, q)})
+        if self.label_pairs:
+            vals.append(self._ross(out, dist, constant, variables, labels, gen, null, null_quantiles))
+        v = np.concatenate(vals)
+        res = np.empty_like(v)
+        res[self.order] = v
+        out["values"] = res
+        return out
+
+    def _ross(self, out: dict[str, Any], dist: np.ndarray, constant: np.ndarray, variables: Mapping[str, Any],
+              labels: Any, gen: torch.Generator, null: int, quantiles: tuple[float, float]) -> np.ndarray:
+        if labels is None:
+            raise ValueError(f"pairs with the label {self.label!r} need labels")
+        ids, counts = label_ids(labels)
+        log_base = self.engine.log_base
+        pairs = self.label_pairs
+        if len(counts) == 1:  # one label in this batch: no information, ceiling 0
+            out["label_ceiling"] = 0.0
+            if null > 0:
+                out["null"].update({p: (0.0, 0.0) for p in pairs})
+            return np.zeros(len(pairs))
+        if counts.min() == 1:
+            # a label seen once is dropped and x prepared again without it: mi_mixed itself (rare)
+            vals = []
+            for a, b in pairs:
+                x = variables[a if b == self.label else b]
+                e = mi_mixed(x, labels, k=self.k, base=self.base, zscore=self.zscore, noise=self.noise, generator=gen,
+                             null=null, estimate=True, warn=False)
+                vals.append(e.value)
+                if null > 0:
+                    out["null"][(a, b)] = e.null
+                out["label_ceiling"] = e.ceiling
+            return np.array(vals)
+        table = self.engine.table(ids.size)
+        dm = dist[self.im]
+        keep = ~constant[self.im]
+        vals, ceiling = ross_from_distances(dm, ids, self.k, table)
+        out["label_ceiling"] = float(ceiling) / log_base
+        if null > 0:
+            perms = torch.stack([torch.randperm(ids.size, generator=gen, device=gen.device).cpu()
+                                 for _ in range(null)]).numpy()
+            nv, _ = ross_from_distances(dm, ids[perms], self.k, table)  # (M, R)
+            qs = np.quantile(nv * keep[:, None] / log_base, quantiles, axis=1).T
+            out["null"].update({p: (float(lo), float(hi)) for p, (lo, hi) in zip(pairs, qs)})
+        return vals * keep / log_base
+
+
+__all__ = ["BatchMixed", "entropy_discrete", "label_ids", "mi_mixed", "ross_from_distances"]

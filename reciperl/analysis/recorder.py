@@ -64,10 +64,10 @@ import torch
 from torch import Tensor, nn
 
 from reciperl.io.checkpoint import write_atomic
-from reciperl.analysis.binning import bin_layer
+from reciperl.analysis.binning import binned_pairs
 from reciperl.analysis.estimate import SATURATION_FRACTION
-from reciperl.analysis.ksg import INF, _psi_table, ksg_from_distances
-from reciperl.analysis.mixed import mi_mixed
+from reciperl.analysis.ksg import _psi_table
+from reciperl.analysis.mixed import BatchMixed
 from reciperl.learn.callbacks import Callback, OptimizerStep
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -78,9 +78,9 @@ if TYPE_CHECKING:  # pragma: no cover
 
 F64 = torch.float64
 LN2 = math.log(2.0)
-ESTIMATORS = ("mixed", "ksg", "binning")
-#: binning width for unbounded variables: the bin width of 30 edges on [-1, 1]
-UNBOUNDED_WIDTH = 2.0 / 29.0
+ESTIMATORS = ("ksg", "mixed", "binning")
+#: estimator settings by short name: the estimator, with "-z" for per-dimension z-scoring
+ESTIMATOR_SPECS = ("ksg", "ksg-z", "mixed", "mixed-z", "binning")
 
 
 def pair_key(a: str, b: str) -> str:
@@ -107,299 +107,59 @@ def ksg_ceiling_bits(n: int, k: int) -> float:
     return float(t[n] - t[k + 1]) / LN2
 
 
-# ----------------------------------------------------------------------------- batched estimators
-def ross_from_distances(D: Tensor, ids: Tensor, k: int, table: Tensor) -> tuple[Tensor, Tensor]:
-    """Ross's continuous–discrete estimator (nats) for a batch of distance matrices.
-
-    ``D`` ``(M, N, N)``: each variable's Chebyshev distances; ``ids`` ``(N,)`` or ``(R, N)`` label ids
-    (every label at least twice; ``R`` label permutations for a shuffle test). Returns values
-    ``(M,)`` or ``(M, R)`` and the ceilings ψ(N) − ⟨ψ(N_l)⟩ (``()`` or ``(R,)``), exactly
-    :func:`reciperl.analysis.mixed.mi_mixed`'s formula (k clipped to N_l − 1 per label).
-    """
-    n = D.shape[-1]
-    counts = torch.bincount(ids.reshape(-1)[:n])  # permutations keep the counts
-    n_label = counts[ids]  # (…, N)
-    k_i = torch.clamp(n_label - 1, max=k)
-    kmax = int(k_i.max())
-    same = ids[..., :, None] == ids[..., None, :]  # (…, N, N)
-    if ids.dim() == 2:
-        D = D[:, None]  # (M, 1, N, N) against (R, N, N)
-    near = D.masked_fill(~same, INF).topk(kmax + 1, dim=-1, largest=False, sorted=True).values
-    idx = k_i.expand(near.shape[:-1]).unsqueeze(-1)
-    d_k = near.gather(-1, idx)
-    radius = torch.nextafter(d_k, torch.zeros_like(d_k))
-    m = (D <= radius).sum(-1)  # (M, [R,] N), self included
-    ceiling = table[n] - table[n_label].mean(-1)
-    return ceiling + table[k_i].mean(-1) - table.take(m).mean(-1), ceiling
+# ------------------------------------------------------------------------------------ estimators
+def parse_estimator(spec: str) -> tuple[str, bool]:
+    """``"ksg"`` → ("ksg", raw values); ``"mixed-z"`` → ("mixed", z-scored); ``"binning"``."""
+    name, _, suffix = spec.partition("-")
+    if name not in ESTIMATORS or suffix not in ("", "z") or (name == "binning" and suffix):
+        raise ValueError(f"estimator must be one of {', '.join(ESTIMATOR_SPECS)}, got {spec!r}")
+    return name, suffix == "z"
 
 
-def _label_ids(labels: Tensor) -> tuple[Tensor, list[int]]:
-    """Ids 0..C−1 of the distinct labels (rows) and their counts."""
-    if labels.dim() == 1 and not torch.is_floating_point(labels) and labels.device.type == "cpu":
-        lab = labels.numpy()
-        if lab.size and 0 <= lab.min() and lab.max() < 64:  # small non-negative integers (actions): counted directly
-            counts = np.bincount(lab)
-            if counts.all():
-                return labels, counts.tolist()
-    flat = labels.reshape(labels.shape[0], -1)
-    ids = torch.unique(flat, dim=0, return_inverse=True)[1] if flat.shape[1] > 1 else torch.unique(flat[:, 0], return_inverse=True)[1]
-    return ids, torch.bincount(ids).tolist()
+def estimator_label(estimator: str, zscore: bool) -> str:
+    """The short name of an estimator setting, as in file columns and figure titles: ``"ksg"`` (the
+    paper's), ``"ksg-z"``, ``"mixed"``, ``"mixed-z"``, ``"binning"``."""
+    return estimator + ("-z" if zscore and estimator != "binning" else "")
 
 
-def _binned_ids(t: Tensor, bounded: bool) -> Tensor:
-    return bin_layer(t, bins=30, low=-1.0, high=1.0) if bounded else bin_layer(t, width=UNBOUNDED_WIDTH)
-
-
-def _plugin_entropy(ids: Tensor) -> float:
-    p = torch.bincount(ids).to(F64)
-    p = p[p > 0] / ids.numel()
-    return float(-(p * p.log()).sum())
-
-
-def _joint_ids(a: Tensor, b: Tensor) -> Tensor:
-    return torch.unique(a * (int(b.max()) + 1) + b, return_inverse=True)[1]
+def estimator_description(estimator: str, zscore: bool, k: int) -> str:
+    """One line saying what an estimator setting computes."""
+    scale = "per-dimension z-scored values" if zscore else "raw values"
+    if estimator == "ksg":
+        what = f"KSG (Kraskov et al. algorithm 1, as NPEET's mi) on every pair, {scale}, 1e-10 noise, max-norm, k={k}, bits"
+    elif estimator == "mixed":
+        what = (f"KSG on continuous pairs and Ross's estimator on the discrete label, {scale}, 1e-10 noise, "
+                f"max-norm, k={k}, bits")
+    else:
+        return "binning (Shwartz-Ziv & Tishby): 30 edges on [-1, 1] for tanh layers, plug-in entropies, bits"
+    return what + (" (the paper's estimator)" if estimator == "ksg" and not zscore else "")
 
 
 class _Measure:
-    """One set of variables → MI of the pairs (bits, a ``(P,)`` tensor in the order of ``pairs``)."""
+    """One estimator setting → MI of the recorder's pairs (bits, a ``(P,)`` array in pair order).
+
+    A dispatcher only: the estimates come from :class:`~reciperl.analysis.mixed.BatchMixed` (KSG, and
+    Ross's estimator for a discrete label) and :func:`~reciperl.analysis.binning.binned_pairs`.
+    """
 
     def __init__(self, pairs: Sequence[tuple[str, str]], estimator: str, label_discrete: bool, k: int,
                  zscore: bool, noise: float, generator: torch.Generator) -> None:
         self.pairs, self.estimator, self.k, self.zscore, self.noise, self.gen = list(pairs), estimator, k, zscore, noise, generator
         # which pairs go to Ross's estimator: those with a discrete label, unless plain KSG is asked for
         self.label_pairs = [p for p in self.pairs if "Y" in p and label_discrete and estimator == "mixed"]
-        self.ksg_pairs = [p for p in self.pairs if p not in self.label_pairs]
-        self._tables: dict[int, Tensor] = {}
-        self._layout: dict[tuple, dict[str, Any]] = {}
-
-    def table(self, n: int) -> Tensor:
-        t = self._tables.get(n)
-        if t is None:
-            t = self._tables[n] = _psi_table(n)
-        return t
+        self.label_as_variable = estimator != "mixed" or not label_discrete
+        self.label = estimator_label(estimator, zscore)
+        self._engine: BatchMixed | None = None
 
     def __call__(self, v: dict[str, Tensor], labels: Tensor | None, null: int = 0) -> dict[str, Any]:
+        if self.label_as_variable and labels is not None and "Y" not in v:
+            v = dict(v, Y=labels.to(F64).reshape(labels.shape[0], -1))  # the label as a variable like any other
         if self.estimator == "binning":
-            return self._binning(v, labels)
-        return self._knn(v, labels, null)
-
-    def layout(self, v: dict[str, Tensor]) -> dict[str, Any]:
-        """Index tensors for this set of variable shapes (cached: they are the same every step)."""
-        n = next(iter(v.values())).shape[0]
-        key = (n,) + tuple((name, t.numel() // max(1, n)) for name, t in v.items())
-        lay = self._layout.get(key)
-        if lay is not None:
-            return lay
-        used = {x for p in self.ksg_pairs for x in p} | {a for a, _ in self.label_pairs}
-        cont = [name for name in v if name in used]
-        dims = [int(v[name][0].numel()) for name in cont]
-        bounds = [0]
-        for d in dims:
-            bounds.append(bounds[-1] + d)
-        spans = list(zip(bounds[:-1], bounds[1:]))
-        # the noise of prepare_many: variable j takes the consecutive block [N·lo_j, N·hi_j) as (N, d_j)
-        gidx = torch.cat([torch.arange(n * lo, n * hi).view(n, hi - lo) for lo, hi in spans], 1)
-        col_var = torch.zeros(bounds[-1], len(cont), dtype=F64)
-        for j, (lo, hi) in enumerate(spans):
-            col_var[lo:hi, j] = 1.0
-        index = {name: j for j, name in enumerate(cont)}
-        lay = {"n": n, "cont": cont, "spans": spans, "gidx": gidx, "col_var": col_var, "dims": torch.tensor(dims, dtype=F64),
-               "ia": torch.tensor([index[a] for a, _ in self.ksg_pairs], dtype=torch.long),
-               "ib": torch.tensor([index[b] for _, b in self.ksg_pairs], dtype=torch.long),
-               "im": torch.tensor([index[a] for a, _ in self.label_pairs], dtype=torch.long),
-               "order": torch.tensor([self.pairs.index(p) for p in self.ksg_pairs + self.label_pairs], dtype=torch.long)}
-        for name in ("ia", "ib", "im", "order", "gidx", "col_var", "dims"):
-            lay[f"{name}_np"] = lay[name].numpy()
-        self._layout[key] = lay
-        return lay
-
-    def prepare(self, v: dict[str, Tensor], lay: dict[str, Any]) -> tuple[Tensor, Tensor]:
-        """z-score and noise every variable at once, exactly as :func:`~reciperl.analysis.ksg.prepare_many`
-        (same operations, same noise layout); returns the ``(V, N, N)`` Chebyshev distances and a
-        ``(V,)`` bool of constant variables."""
-        n = lay["n"]
-        z = torch.cat([v[name].reshape(n, -1) for name in lay["cont"]], 1).to(F64)
-        if not bool(torch.isfinite(z).all()):
-            bad = [name for name in lay["cont"] if not bool(torch.isfinite(v[name]).all())]
-            raise ValueError(f"NaN or infinite values in {bad}")
-        const_cols = z.amax(0) == z.amin(0)
-        if self.zscore:
-            std = z.std(0, correction=0)
-            std = torch.where(const_cols, torch.ones_like(std), std)
-            z = ((z - z.mean(0)) / std).masked_fill(const_cols, 0.0)
-        if self.noise:
-            u = self.noise * torch.rand((n * z.shape[1],), generator=self.gen, dtype=F64)
-            z = z + u[lay["gidx"]]
-        D = torch.stack([torch.cdist(z[:, lo:hi], z[:, lo:hi], p=INF) for lo, hi in lay["spans"]])
-        constant = (const_cols.to(F64) @ lay["col_var"]) == lay["dims"]
-        return D, constant
-
-    # -- KSG + Ross on shared distance matrices
-    def _knn(self, v: dict[str, Tensor], labels: Tensor | None, null: int) -> dict[str, Any]:
-        k, lay = self.k, self.layout(v)
-        n = lay["n"]
-        ids = counts = None
-        if self.label_pairs:
-            assert labels is not None
-            ids, counts = _label_ids(labels)
-        if null == 0 and (not self.label_pairs or (len(counts) > 1 and min(counts) > 1)):
-            return self._fast(v, lay, ids, counts)  # the per-step path
-        D, constant = self.prepare(v, lay)
-        table = self.table(n)
-        out: dict[str, Any] = {"n": n, "null": {}}
-        parts = []
-        if self.ksg_pairs:
-            Da, Db = D.index_select(0, lay["ia"]), D.index_select(0, lay["ib"])
-            keep = ~(constant[lay["ia"]] | constant[lay["ib"]])
-            parts.append(ksg_from_distances(Da, Db, k, table) * keep / LN2)
-            if null > 0:
-                self._ksg_null(out, D, constant, lay, table, null)
-        if self.label_pairs:
-            assert labels is not None
-            parts.append(self._ross(out, D, lay, constant, labels, null, v, ids=ids, counts=counts))
-        vals = torch.cat(parts) if len(parts) > 1 else parts[0]
-        out["values"] = torch.empty_like(vals).index_copy_(0, lay["order"], vals)
-        return out
-
-    def _fast(self, v: dict[str, Tensor], lay: dict[str, Any], ids: Tensor | None, counts: list[int] | None) -> dict[str, Any]:
-        """Every KSG pair and every Ross label pair of one set of variables, with their numbers equal
-        to :func:`~reciperl.analysis.ksg.mi_pairs` and :func:`~reciperl.analysis.mixed.mi_mixed` (same
-        z-scoring, same noise from the same generator, the same neighbour counts; a value may differ
-        in its last bit only, from numpy's instead of torch's summation order).
-
-        On 64 samples the work is ~25 array operations, so their per-call overhead is the cost: numpy
-        here (half torch's time per step), torch's ``cdist`` for the Chebyshev distances, and
-        ``np.partition`` for the k-th neighbour (one O(N) selection instead of a top-k).
-        """
-        k, n = self.k, lay["n"]
-        z = np.concatenate([v[name].detach().cpu().numpy().reshape(n, -1) for name in lay["cont"]], 1).astype(np.float64)
-        if not np.isfinite(z).all():
-            bad = [name for name in lay["cont"] if not bool(torch.isfinite(v[name]).all())]
-            raise ValueError(f"NaN or infinite values in {bad}")
-        cc = z.max(0) == z.min(0)
-        if self.zscore:  # as prepare_many: constant columns stay exactly 0, never divided by 0
-            std = z.std(0)
-            std[cc] = 1.0
-            z = (z - z.mean(0)) / std
-            z[:, cc] = 0.0
-        if self.noise:
-            u = torch.rand((n * z.shape[1],), generator=self.gen, dtype=F64).numpy()
-            z = z + self.noise * u[lay["gidx_np"]]
-        zt = torch.from_numpy(z)
-        D = np.stack([torch.cdist(zt[:, lo:hi], zt[:, lo:hi], p=INF).numpy() for lo, hi in lay["spans"]])  # (V, N, N)
-        constant = (cc.astype(np.float64) @ lay["col_var_np"]) == lay["dims_np"]
-        table = self.table(n).numpy()
-        ia, ib, im = lay["ia_np"], lay["ib_np"], lay["im_np"]
-        P, M = len(ia), len(im)
-        diag = np.arange(n)
-        out: dict[str, Any] = {"n": n, "null": {}}
-        step = max(1, _BATCH_ELEMS // (n * n))  # matrices per batch: memory stays O(batch · N²)
-        parts = []
-        if P:
-            nx, ny = [], []
-            for s0 in range(0, P, step):
-                Da, Db = D[ia[s0:s0 + step]], D[ib[s0:s0 + step]]
-                J = np.maximum(Da, Db)  # the joint max-norm distances
-                J[:, diag, diag] = INF  # self (distance exactly 0) is no neighbour
-                r = np.nextafter(np.partition(J, k - 1, axis=-1)[..., k - 1], 0.0)[..., None]  # strict radius below ε_i
-                nx.append((Da <= r).sum(-1))
-                ny.append((Db <= r).sum(-1))
-            ksg = table[k] + table[n] - table[np.concatenate(nx)].mean(-1) - table[np.concatenate(ny)].mean(-1)
-            parts.append(np.where(constant[ia] | constant[ib], 0.0, ksg))
-        if M:
-            assert ids is not None and counts is not None
-            idn = ids.numpy()
-            n_label = np.asarray(counts)[idn]
-            k_i = np.minimum(n_label - 1, k)  # Ross: the k-th same-label neighbour, k clipped to N_l − 1
-            kk = int(k_i.max())
-            same = idn[:, None] == idn[None, :]
-            ross = []
-            for s0 in range(0, M, step):
-                Dm = D[im[s0:s0 + step]]
-                J = np.where(same, Dm, INF)  # distances to the samples of the same label only
-                J[:, diag, diag] = INF
-                if int(k_i.min()) == kk:  # every label has more than k samples: one selection
-                    d_k = np.partition(J, kk - 1, axis=-1)[..., kk - 1]
-                else:
-                    part = np.partition(J, list(range(kk)), axis=-1)
-                    d_k = np.take_along_axis(part, np.broadcast_to((k_i - 1)[None, :, None], (J.shape[0], n, 1)), -1)[..., 0]
-                m = (Dm <= np.nextafter(d_k, 0.0)[..., None]).sum(-1)  # samples of any label closer, self included
-                ross.append(table[m].mean(-1))
-            ceiling = table[n] - table[n_label].mean()
-            vals = ceiling + table[k_i].mean() - np.concatenate(ross)
-            parts.append(np.where(constant[im], 0.0, vals))
-            out["label_ceiling"] = ceiling / LN2
-        vals = np.concatenate(parts) / LN2
-        res = np.empty_like(vals)
-        res[lay["order_np"]] = vals
-        out["values"] = torch.from_numpy(res)
-        return out
-
-    def _ksg_null(self, out: dict[str, Any], D: Tensor, constant: Tensor, lay: dict[str, Any], table: Tensor, null: int) -> None:
-        n = lay["n"]
-        Da, Db = D.index_select(0, lay["ia"]), D.index_select(0, lay["ib"])
-        keep = ~(constant[lay["ia"]] | constant[lay["ib"]])
-        perms = torch.stack([torch.randperm(n, generator=self.gen) for _ in range(null)])  # (R, N)
-        Dbp = Db[:, perms[:, :, None], perms[:, None, :]]  # (P, R, N, N)
-        nv = ksg_from_distances(Da[:, None].expand_as(Dbp), Dbp, self.k, table) * keep[:, None] / LN2
-        for p, (lo, hi) in zip(self.ksg_pairs, torch.quantile(nv, _Q, dim=1).T.tolist()):
-            out["null"][p] = (lo, hi)
-
-    def _ross(self, out: dict[str, Any], D: Tensor, lay: dict[str, Any], constant: Tensor, labels: Tensor,
-              null: int, v: dict[str, Tensor], ids: Tensor | None = None, counts: list[int] | None = None) -> Tensor:
-        """Ross's estimator on the label pairs (and their shuffle test when ``null``)."""
-        pairs = self.label_pairs
-        if ids is None or counts is None:
-            ids, counts = _label_ids(labels)
-        c = counts
-        if len(c) == 1:  # one label in this minibatch: no information, ceiling 0
-            out["label_ceiling"] = 0.0
-            if null > 0:
-                out["null"].update({p: (0.0, 0.0) for p in pairs})
-            return torch.zeros(len(pairs), dtype=F64)
-        if min(c) == 1:
-            # a label seen once is dropped and x z-scored again without it: mi_mixed itself (rare)
-            vals = []
-            for a, _ in pairs:
-                e = mi_mixed(v[a], labels, k=self.k, zscore=self.zscore, noise=self.noise, generator=self.gen,
-                             null=null, estimate=True, warn=False)
-                vals.append(e.value)
-                if null > 0:
-                    out["null"][(a, "Y")] = e.null
-                out["label_ceiling"] = e.ceiling
-            return torch.tensor(vals, dtype=F64)
-        table = self.table(ids.numel())
-        Dm = D.index_select(0, lay["im"])
-        keep = ~constant[lay["im"]]
-        vals, ceiling = ross_from_distances(Dm, ids, self.k, table)
-        out["label_ceiling"] = ceiling / LN2
-        if null > 0:
-            perms = torch.stack([torch.randperm(ids.numel(), generator=self.gen) for _ in range(null)])
-            nv, _ = ross_from_distances(Dm, ids[perms], self.k, table)  # (M, R)
-            nv = nv * keep[:, None] / LN2
-            for p, (lo, hi) in zip(pairs, torch.quantile(nv, _Q, dim=1).T.tolist()):
-                out["null"][p] = (lo, hi)
-        return vals * keep / LN2
-
-    # -- binning
-    def _binning(self, v: dict[str, Tensor], labels: Tensor | None) -> dict[str, Any]:
-        ids: dict[str, Tensor] = {}
-        n = next(iter(v.values())).shape[0]
-        for name, t in v.items():
-            if name in ("X", "Y"):
-                ids[name] = torch.unique(t.to(F64).reshape(n, -1), dim=0, return_inverse=True)[1]  # each distinct row a symbol
-            else:
-                ids[name] = _binned_ids(t, bounded=name[0] in "hc")
-        h = {name: _plugin_entropy(i) for name, i in ids.items()}
-        vals = [(h[a] + h[b] - _plugin_entropy(_joint_ids(ids[a], ids[b]))) / LN2 for a, b in self.pairs]
-        return {"n": n, "null": {}, "values": torch.tensor(vals, dtype=F64),
-                "patterns": {name: int(i.max()) + 1 for name, i in ids.items() if name[0] in "hc"}}
-
-
-_Q = torch.tensor([0.05, 0.95], dtype=F64)
-#: float64 elements per batch of distance matrices in the per-step path (64 MiB): 2048 pairs of
-#: 64 samples at once, one pair at a time for a 2048-state probe
-_BATCH_ELEMS = 2**23
+            return binned_pairs(v, self.pairs, bounded={name for name in v if name[0] in "hc"})
+        if self._engine is None:
+            self._engine = BatchMixed(list(v), self.pairs, label=None if self.label_as_variable else "Y",
+                                      k=self.k, base=2, zscore=self.zscore, noise=self.noise)
+        return self._engine(v, labels, self.gen, null=null)
 
 
 # ----------------------------------------------------------------------------------- the recorder
@@ -440,16 +200,21 @@ class InformationPlaneRecorder(Callback):
 
     wants_gradients = True
 
-    def __init__(self, reference: Callable[[Tensor], Tensor] | str | None = "auto", estimator: str = "mixed",
-                 k: int = 3, zscore: bool = True, critic: bool = False, null: int = 16,
+    def __init__(self, reference: Callable[[Tensor], Tensor] | str | None = "auto", estimator: str = "ksg",
+                 k: int = 3, zscore: bool = False, critic: bool = False, null: int = 16,
                  probe: Tensor | int | None = 512, probe_every: int | None = None,
                  test_stage: "TestStageRecorder | None" = None, path: str | Path | None = None, seed: int = 0,
-                 noise: float = 1e-10, env_id: str | None = None, agent: str | None = None) -> None:
+                 noise: float = 1e-10, env_id: str | None = None, agent: str | None = None,
+                 compare: Sequence[str] = ()) -> None:
         if estimator not in ESTIMATORS:
             raise ValueError(f"estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
         if k < 1:
             raise ValueError(f"k must be >= 1, got {k}")
         self.reference_spec, self.estimator, self.k, self.zscore, self.critic = reference, estimator, k, zscore, critic
+        self.compare = [parse_estimator(c) for c in compare]  # (estimator, zscore) measured beside the primary
+        labels = [estimator_label(estimator, zscore)] + [estimator_label(e, z) for e, z in self.compare]
+        if len(set(labels)) != len(labels):
+            raise ValueError(f"compare repeats an estimator: {labels}; name each setting once")
         self.null, self.probe_spec, self.probe_every, self.test_stage = null, probe, probe_every, test_stage
         self.path = Path(path) if path is not None else None
         self.seed, self.noise, self.env_id, self.agent = seed, noise, env_id, agent
@@ -523,8 +288,13 @@ class InformationPlaneRecorder(Callback):
         self.critic_hidden = len(model.critic_activations(torch.zeros(1, model.obs_dim))) if self.critic else 0
         self.pairs = information_pairs(self.hidden, self.reference is not None, self.critic_hidden)
         self.measure = _Measure(self.pairs, self.estimator, self.label_discrete, self.k, self.zscore, self.noise, self.generator)
-        self.label_estimator = "" if self.reference is None else (
-            "binning" if self.estimator == "binning" else ("mixed" if self.measure.label_pairs else "ksg"))
+        self.label_estimator = self._label_estimator(self.measure)
+        # the compared settings: their own generators, so the primary's numbers do not depend on them
+        self.measures = [("", self.measure)] + [
+            (estimator_label(e, z).replace("-", "_") + "_",
+             _Measure(self.pairs, e, self.label_discrete, self.k, z, self.noise,
+                      torch.Generator().manual_seed(self.seed + 1_000_003 * (j + 1))))
+            for j, (e, z) in enumerate(self.compare)]
         # layers: names, and per flat parameter buffer its segments (one per parameter, in the
         # buffer's order, which is policy_parameters() / value_parameters()) and their layers
         self.layers = _linear_layers(model, False) + _linear_layers(model, True)
@@ -538,6 +308,11 @@ class InformationPlaneRecorder(Callback):
                 sizes = np.array([p.numel() for p in params])
                 starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
                 self._segments[which] = (starts, np.array([owner.get(id(p), extra) for p in params]), int(sizes.sum()))
+
+    def _label_estimator(self, m: _Measure) -> str:
+        if self.reference is None:
+            return ""
+        return "binning" if m.estimator == "binning" else ("mixed" if m.label_pairs else "ksg")
 
     # ------------------------------------------------------------------ per iteration
     def on_rollout_end(self, runner: "Runner", rollout: "Rollout") -> None:
@@ -579,9 +354,7 @@ class InformationPlaneRecorder(Callback):
                     v[f"c{i}"] = c
                 v["V"] = model.critic_head(cs[-1] if cs else obs)
             labels = self._labels(obs)
-            if labels is not None and (self.estimator != "mixed" or not self.label_discrete):
-                v["Y"] = labels.to(F64).reshape(obs.shape[0], -1)  # a variable like any other
-        return v, labels
+        return v, labels  # each estimator adds Y as a variable when it treats the label as one
 
     def on_optimizer_step(self, event: OptimizerStep) -> None:
         if self.agent is not None and event.agent != self.agent:
@@ -608,14 +381,16 @@ class InformationPlaneRecorder(Callback):
         if obs.shape[0] > self.k:
             v, labels = self.variables(model, obs)
             # the shuffle-test null: on the first minibatch of each update (its cost is ~15 steps')
-            res = self.measure(v, labels, null=self.null if acc["steps"] == 0 and event.epoch == 0 else 0)
-            acc["mi"] = res["values"] if acc["mi"] is None else acc["mi"] + res["values"]
-            if res["null"]:
-                acc["null"] = res["null"]
-            if "label_ceiling" in res:
-                acc["label_ceiling"].append(res["label_ceiling"])
-            for name, c in res.get("patterns", {}).items():
-                acc["patterns"].setdefault(name, []).append(c)
+            null = self.null if acc["steps"] == 0 and event.epoch == 0 else 0
+            for (_, measure), m in zip(self.measures, acc["m"]):  # every setting on the same minibatch
+                res = measure(v, labels, null=null)
+                m["mi"] = res["values"] if m["mi"] is None else m["mi"] + res["values"]
+                if res["null"]:
+                    m["null"] = res["null"]
+                if "label_ceiling" in res:
+                    m["label_ceiling"].append(res["label_ceiling"])
+                for name, c in res.get("patterns", {}).items():
+                    m["patterns"].setdefault(name, []).append(c)
             acc["n"].append(res["n"])
             acc["mi_steps"] += 1
         acc["steps"] += 1
@@ -641,7 +416,7 @@ class InformationPlaneRecorder(Callback):
         if event.which in ("policy", "natural", "supervised"):
             spe, epochs = event.steps_per_epoch, event.epochs
         return {"epoch": event.epoch, "steps": 0, "mi_steps": 0, "steps_per_epoch": spe, "epochs": epochs, "model": event.model,
-                "mi": None, "null": {}, "label_ceiling": [], "patterns": {}, "n": [],
+                "m": [{"mi": None, "null": {}, "label_ceiling": [], "patterns": {}} for _ in self.measures], "n": [],
                 "stats": {}, "grads": []}
 
     def _grad_norms(self, grads: dict[str, Tensor]) -> np.ndarray:
@@ -680,17 +455,23 @@ class InformationPlaneRecorder(Callback):
             "global_step": self._global_step if self._global_step is not None else "",
             "optimizer_steps": acc["steps"], "N": n, "N_min": min(acc["n"]) if acc["n"] else 0, "k": self.k,
             "estimator": self.estimator, "label_estimator": self.label_estimator, "zscore": int(self.zscore),
-            "ceiling": self._ceiling(n),
-            "label_ceiling": float(sum(acc["label_ceiling"]) / len(acc["label_ceiling"])) if acc["label_ceiling"] else math.nan,
+            "estimator_name": self.measure.label,
         }
-        mi = (acc["mi"] / steps).tolist() if acc["mi"] is not None else [math.nan] * len(self.pairs)
-        for (a, b), x in zip(self.pairs, mi):
-            row[f"mi_{pair_key(a, b)}"] = x
-        for a, b in self.pairs:
-            lo, hi = acc["null"].get((a, b), (math.nan, math.nan))
-            row[f"null_lo_{pair_key(a, b)}"], row[f"null_hi_{pair_key(a, b)}"] = lo, hi
-        for name, cs in sorted(acc["patterns"].items()):
-            row[f"patterns_{name}"] = sum(cs) / len(cs)
+        for prefix, measure in self.measures:
+            m = acc["m"][[p for p, _ in self.measures].index(prefix)]
+            if prefix:
+                row[f"{prefix}estimator_name"] = measure.label
+            row[f"{prefix}ceiling"] = self._ceiling(n, measure.estimator)
+            lc = m["label_ceiling"]
+            row[f"{prefix}label_ceiling"] = float(sum(lc) / len(lc)) if lc else math.nan
+            mi = (m["mi"] / steps).tolist() if m["mi"] is not None else [math.nan] * len(self.pairs)
+            for (a, b), x in zip(self.pairs, mi):
+                row[f"{prefix}mi_{pair_key(a, b)}"] = x
+            for a, b in self.pairs:
+                lo, hi = m["null"].get((a, b), (math.nan, math.nan))
+                row[f"{prefix}null_lo_{pair_key(a, b)}"], row[f"{prefix}null_hi_{pair_key(a, b)}"] = lo, hi
+            for name, cs in sorted(m["patterns"].items()):
+                row[f"{prefix}patterns_{name}"] = sum(cs) / len(cs)
         for key, col in (("policy", "loss_policy"), ("value", "loss_value"), ("entropy", "entropy"),
                          ("approx_kl", "approx_kl"), ("clipfrac", "clipfrac"), ("grad_norm", "grad_norm")):
             xs = acc["stats"].get(key)
@@ -711,19 +492,20 @@ class InformationPlaneRecorder(Callback):
         self._pending.append(row)
         self._global_epoch += 1
 
-    def _ceiling(self, n: int) -> float:
+    def _ceiling(self, n: int, estimator: str | None = None) -> float:
         if n <= self.k:
             return math.nan
-        return math.log2(n) if self.estimator == "binning" else ksg_ceiling_bits(n, self.k)
+        return math.log2(n) if (estimator or self.estimator) == "binning" else ksg_ceiling_bits(n, self.k)
 
     def _probe_columns(self, row: dict[str, Any], model: "ActorCritic", last_epoch: bool) -> None:
         probe, every = self.probe, self.probe_every
         due = probe is not None and (last_epoch if every is None else (self._global_epoch + 1) % every == 0)
         row["probe_N"] = int(probe.shape[0]) if probe is not None else 0
-        row["probe_ceiling"] = self._ceiling(int(probe.shape[0])) if probe is not None else math.nan
-        row["probe_label_ceiling"] = math.nan
-        for a, b in self.pairs:
-            row[f"probe_mi_{pair_key(a, b)}"] = math.nan
+        for prefix, measure in self.measures:
+            row[f"{prefix}probe_ceiling"] = self._ceiling(int(probe.shape[0]), measure.estimator) if probe is not None else math.nan
+            row[f"{prefix}probe_label_ceiling"] = math.nan
+            for a, b in self.pairs:
+                row[f"{prefix}probe_mi_{pair_key(a, b)}"] = math.nan
         if due:
             self._measure_probe(row, model)
 
@@ -731,10 +513,11 @@ class InformationPlaneRecorder(Callback):
         assert self.probe is not None
         t0 = time.perf_counter()
         v, labels = self.variables(model, self.probe)
-        res = self.measure(v, labels, null=0)
-        row["probe_label_ceiling"] = float(res.get("label_ceiling", math.nan))
-        for (a, b), x in zip(self.pairs, res["values"].tolist()):
-            row[f"probe_mi_{pair_key(a, b)}"] = x
+        for prefix, measure in self.measures:
+            res = measure(v, labels, null=0)
+            row[f"{prefix}probe_label_ceiling"] = float(res.get("label_ceiling", math.nan))
+            for (a, b), x in zip(self.pairs, res["values"].tolist()):
+                row[f"{prefix}probe_mi_{pair_key(a, b)}"] = x
         row["_probed"] = True
         self.probe_seconds += time.perf_counter() - t0
 
@@ -796,15 +579,30 @@ class InformationPlaneRecorder(Callback):
         return path
 
     def meta(self) -> dict[str, Any]:
-        """What the table's columns mean: pairs, estimators, N, k, ceilings, probe, cost."""
+        """What the table's columns mean: pairs, estimators (the primary and the compared ones, with
+        their column prefixes), N, k, ceilings, probe, cost."""
         pairs = getattr(self, "pairs", [])
-        label_pairs = getattr(self, "measure", None).label_pairs if getattr(self, "measure", None) else []
+        measures = getattr(self, "measures", None) or [("", None)]
+
+        def describe(prefix: str, m: "_Measure | None", estimator: str, zscore: bool) -> dict[str, Any]:
+            label_pairs = m.label_pairs if m is not None else []
+            return {"name": estimator_label(estimator, zscore), "estimator": estimator, "zscore": zscore,
+                    "description": estimator_description(estimator, zscore, self.k), "column_prefix": prefix,
+                    "label_estimator": self._label_estimator(m) if m is not None else "",
+                    "pairs": [{"a": a, "b": b, "column": f"{prefix}mi_{pair_key(a, b)}",
+                               "estimator": ("mixed (Ross)" if (a, b) in label_pairs else
+                                             ("binning" if estimator == "binning" else "ksg"))} for a, b in pairs]}
+
+        settings = [(self.estimator, self.zscore)] + list(self.compare)
+        described = [describe(prefix, m, e, z) for (prefix, m), (e, z) in zip(measures, settings)]
+        primary = described[0]
         return {
-            "pairs": [{"a": a, "b": b, "column": f"mi_{pair_key(a, b)}",
-                       "estimator": ("mixed (Ross)" if (a, b) in label_pairs else
-                                     ("binning" if self.estimator == "binning" else "ksg"))} for a, b in pairs],
-            "estimator": self.estimator, "label_estimator": getattr(self, "label_estimator", ""),
-            "k": self.k, "zscore": self.zscore, "noise": self.noise, "null_permutations": self.null,
+            "pairs": primary["pairs"],
+            "estimator": self.estimator, "estimator_name": primary["name"], "estimator_description": primary["description"],
+            "label_estimator": getattr(self, "label_estimator", ""),
+            "compare": described[1:],
+            "k": self.k, "zscore": self.zscore, "noise": self.noise, "base": 2, "units": "bits",
+            "null_permutations": self.null,
             "null_quantiles": [0.05, 0.95], "saturation_fraction": SATURATION_FRACTION,
             "reference": self.reference_name, "env_id": self.env_id,
             "probe_N": int(self.probe.shape[0]) if self.probe is not None else 0,
@@ -830,5 +628,5 @@ def _fmt(x: Any) -> Any:
     return x
 
 
-__all__ = ["ESTIMATORS", "InformationPlaneRecorder", "information_pairs", "ksg_ceiling_bits", "pair_key",
-           "ross_from_distances"]
+__all__ = ["ESTIMATORS", "ESTIMATOR_SPECS", "InformationPlaneRecorder", "estimator_description", "estimator_label",
+           "information_pairs", "ksg_ceiling_bits", "pair_key", "parse_estimator"]

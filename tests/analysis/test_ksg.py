@@ -62,14 +62,16 @@ def test_identity_saturates_at_ceiling() -> None:
     # the independent noise puts the k-th neighbour inside exactly one of the two marginal radii
     assert est.value == pytest.approx(exact, abs=1e-6)
     assert "saturated" in est.flags and float(est) == est.value
-    # y = f(x) with f affine: z-scoring makes y ≡ ±x, so it saturates just the same
-    assert mi(x, 1 - 2 * x) == pytest.approx(exact, abs=1e-6)
+    # y = f(x) with f affine: z-scoring makes y ≡ ±x, so it saturates just the same; on the raw
+    # scale the max-norm is not affine-invariant and the estimate is lower
+    assert mi(x, 1 - 2 * x, zscore=True) == pytest.approx(exact, abs=1e-6)
+    assert mi(x, 1 - 2 * x) < exact - 0.5
 
 
 def test_zscore_gives_scale_invariance() -> None:
     x, y = gaussian_pair(500, 0.6, 1)
-    assert mi(1000 * x, y) == pytest.approx(mi(x, y), abs=1e-9)
-    assert mi(1e-6 * x - 5, y) == pytest.approx(mi(x, y), abs=1e-9)
+    assert mi(1000 * x, y, zscore=True) == pytest.approx(mi(x, y, zscore=True), abs=1e-9)
+    assert mi(1e-6 * x - 5, y, zscore=True) == pytest.approx(mi(x, y, zscore=True), abs=1e-9)
 
 
 def test_scale_mismatch_collapses_without_zscore() -> None:
@@ -78,8 +80,8 @@ def test_scale_mismatch_collapses_without_zscore() -> None:
     g = torch.Generator().manual_seed(3)
     x = (torch.rand(64, 4, generator=g, dtype=F64) - 0.5) * 0.1
     h = torch.tanh(x @ (10 * torch.randn(4, 32, generator=g, dtype=F64)) + torch.randn(32, generator=g, dtype=F64))
-    assert abs(mi(x, h, zscore=False)) < 1e-12
-    assert mi(x, h) > 1.5
+    assert abs(mi(x, h)) < 1e-12  # the default, NPEET's raw values
+    assert mi(x, h, zscore=True) > 1.5
 
 
 def test_strict_radius_uses_nextafter() -> None:

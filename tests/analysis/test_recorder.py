@@ -64,12 +64,14 @@ def test_one_row_per_epoch_with_n_k_ceiling_and_every_pair(tmp_path):
     pairs = information_pairs(2)
     assert len(pairs) == 9 and ("X", "Y") in pairs and ("h2", "Yhat") in pairs and ("h1", "X") not in pairs
     for r in rec.rows:
-        assert r["N"] == 64 and r["k"] == 3 and r["optimizer_steps"] == 4 and r["label_estimator"] == "mixed"
+        # the default: the paper's estimator, KSG on raw values for every pair, the label included
+        assert r["N"] == 64 and r["k"] == 3 and r["optimizer_steps"] == 4 and r["label_estimator"] == "ksg"
+        assert r["estimator_name"] == "ksg" and r["zscore"] == 0
         assert r["ceiling"] == pytest.approx(4.1765, abs=1e-4) == ksg_ceiling_bits(64, 3)
-        assert 0.5 < r["label_ceiling"] <= 1.0 + 1e-9  # about H(Y) of the LQR label
+        assert math.isnan(r["label_ceiling"])  # no Ross estimator, no label ceiling
         for a, b in pairs:
             v = r[f"mi_{a}_{b}"]
-            assert math.isfinite(v) and v <= (r["label_ceiling"] if b == "Y" else r["ceiling"]) + 1e-9, (a, b)
+            assert math.isfinite(v) and v <= r["ceiling"] + 1e-9, (a, b)
         for key in ("loss_policy", "loss_value", "entropy", "grad_norm", "grad_actor.0", "grad_critic.head",
                     "weight_actor.0", "weight_actor.1", "weight_actor.head", "weight_critic.0", "test_return"):
             assert math.isfinite(r[key]), key
@@ -80,7 +82,8 @@ def test_one_row_per_epoch_with_n_k_ceiling_and_every_pair(tmp_path):
     assert rec.rows[1]["probe_N"] == 128 and rec.rows[1]["probe_ceiling"] == pytest.approx(ksg_ceiling_bits(128, 3))
     assert rec.rows[-1]["weight_actor.0"] == pytest.approx(float(t.model.actor_trunk[0].weight.detach().abs().mean()))
     meta = rec.meta()
-    assert meta["reference"] == "lqr" and {p["estimator"] for p in meta["pairs"] if p["b"] == "Y"} == {"mixed (Ross)"}
+    assert meta["reference"] == "lqr" and {p["estimator"] for p in meta["pairs"] if p["b"] == "Y"} == {"ksg"}
+    assert meta["estimator_name"] == "ksg" and "NPEET" in meta["estimator_description"] and meta["units"] == "bits"
     assert (tmp_path / "infoplane.json").exists()
 
 
@@ -103,7 +106,7 @@ def test_batched_estimates_equal_mi_pairs_and_mi_mixed():
     cont = [p for p in pairs if "Y" not in p]
     for labels in ((x[:, 2] > 0.2).long(), torch.cat([torch.zeros(63), torch.ones(1)]).long()):  # a singleton label: mi_mixed itself
         out = _Measure(pairs, "mixed", True, 3, True, 1e-10, torch.Generator().manual_seed(7))(v, labels)["values"]
-        ref = mi_pairs(v, cont, generator=torch.Generator().manual_seed(7), warn=False)
+        ref = mi_pairs(v, cont, zscore=True, generator=torch.Generator().manual_seed(7), warn=False)
         for p in cont:
             assert out[pairs.index(p)].item() == pytest.approx(ref[p], abs=1e-12), p
         no_noise = _Measure(pairs, "mixed", True, 3, True, 0.0, torch.Generator())(v, labels)["values"]
@@ -112,17 +115,17 @@ def test_batched_estimates_equal_mi_pairs_and_mi_mixed():
     # a label with fewer than k + 1 samples (k clipped to N_l − 1), and one matrix per batch (a large probe)
     few = (x[:, 2] > 0.2).long()
     few[torch.nonzero(few == 1).squeeze(-1)[3:]] = 2  # label 1 keeps 3 samples
-    import reciperl.analysis.recorder as R
+    import reciperl.analysis.ksg as K
 
     full = _Measure(pairs, "mixed", True, 3, True, 0.0, torch.Generator())(v, few)["values"]
     for a in ("X", "h1", "h2"):
         assert full[pairs.index((a, "Y"))].item() == pytest.approx(mi_mixed(v[a], few, noise=0.0, warn=False), abs=1e-12)
-    batch, R._BATCH_ELEMS = R._BATCH_ELEMS, 64 * 64
+    batch, K.BATCH_ELEMS = K.BATCH_ELEMS, 64 * 64
     try:
         one_by_one = _Measure(pairs, "mixed", True, 3, True, 0.0, torch.Generator())(v, few)["values"]
     finally:
-        R._BATCH_ELEMS = batch
-    assert torch.equal(full, one_by_one)
+        K.BATCH_ELEMS = batch
+    assert np.array_equal(full, one_by_one)
     # plain KSG on the label, as NPEET: the artefact (a 32-neuron layer against a binary label gives ~0)
     labels = (x[:, 2] > 0.2).long()
     vk = dict(v, Y=labels.double()[:, None])
@@ -134,16 +137,43 @@ def test_batched_estimates_equal_mi_pairs_and_mi_mixed():
     assert one["values"][pairs.index(("h1", "Y"))].item() == 0.0 and one["label_ceiling"] == 0.0
 
 
-def test_ksg_and_binning_estimators_and_no_zscore():
+def test_ksg_and_binning_estimators_and_zscore():
     ksg = InformationPlaneRecorder(estimator="ksg", probe=None, null=0)
     binning = InformationPlaneRecorder(estimator="binning", probe=None)
-    raw = InformationPlaneRecorder(zscore=False, probe=None, null=0)
-    _train([ksg, binning, raw], ["rollout.steps_per_env=128", "update.epochs=1", "train.total_steps=128"])
+    zs = InformationPlaneRecorder(estimator="mixed", zscore=True, probe=None, null=0)
+    _train([ksg, binning, zs], ["rollout.steps_per_env=128", "update.epochs=1", "train.total_steps=128"])
     assert ksg.rows[0]["label_estimator"] == "ksg" and math.isfinite(ksg.rows[0]["mi_h1_Y"])
     b = binning.rows[0]
-    assert b["estimator"] == "binning" and b["ceiling"] == 6.0 and b["k"] == 3
+    assert b["estimator"] == "binning" and b["ceiling"] == 6.0 and b["k"] == 3 and b["estimator_name"] == "binning"
     assert b["mi_X_h1"] <= 6.0 + 1e-9 and 1 <= b["patterns_h1"] <= 64 and b["mi_X_h1"] >= b["mi_h1_h2"] - 1e-9
-    assert raw.rows[0]["zscore"] == 0 and raw.rows[0]["mi_X_h1"] != ksg.rows[0]["mi_X_h1"]
+    z = zs.rows[0]
+    assert z["zscore"] == 1 and z["estimator_name"] == "mixed-z" and z["label_estimator"] == "mixed"
+    assert z["mi_X_h1"] != ksg.rows[0]["mi_X_h1"] and 0.5 < z["label_ceiling"] < 1.1  # about H(Y) of the LQR label
+
+
+def test_compared_estimators_run_on_the_same_minibatches():
+    tiny = ["rollout.steps_per_env=128", "update.epochs=2", "train.total_steps=256"]
+    alone = InformationPlaneRecorder(probe=64, null=4, seed=1)
+    zs = InformationPlaneRecorder(estimator="mixed", zscore=True, probe=64, null=4, seed=1)
+    both = InformationPlaneRecorder(probe=64, null=4, seed=1, compare=["mixed-z", "binning"])
+    _train([alone, zs, both], tiny)
+    assert len(both.rows) == len(alone.rows) == 4
+    for ra, rz, rb in zip(alone.rows, zs.rows, both.rows):
+        for a, b in information_pairs(2):
+            key = f"{a}_{b}"
+            for col in (f"mi_{key}", f"null_hi_{key}", f"probe_mi_{key}"):  # the primary: unchanged by the others
+                assert rb[col] == ra[col] or (math.isnan(rb[col]) and math.isnan(ra[col])), col
+            # the compared setting: the numbers of that estimator alone (its noise differs, not its counts)
+            assert rb[f"mixed_z_mi_{key}"] == pytest.approx(rz[f"mi_{key}"], abs=1e-9), key
+            assert math.isfinite(rb[f"binning_mi_{key}"])
+        assert rb["mixed_z_estimator_name"] == "mixed-z" and rb["mixed_z_label_ceiling"] == pytest.approx(rz["label_ceiling"])
+    meta = both.meta()
+    assert [c["name"] for c in meta["compare"]] == ["mixed-z", "binning"]
+    assert meta["compare"][0]["column_prefix"] == "mixed_z_" and meta["compare"][0]["label_estimator"] == "mixed"
+    with pytest.raises(ValueError, match="estimator must be one of"):
+        InformationPlaneRecorder(compare=["npeet"])
+    with pytest.raises(ValueError, match="repeats"):
+        InformationPlaneRecorder(compare=["ksg"])
 
 
 def test_without_a_reference_the_label_pairs_are_skipped_and_the_critic_is_optional():
