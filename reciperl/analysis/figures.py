@@ -11,7 +11,11 @@ Policy Optimization", from the per-epoch table of
   and the shuffle-test null band (grey) drawn, since a KSG estimate on 64 samples cannot exceed
   ψ(N) − ψ(k+1) = 4.18 bits and can be that high for any deterministic layer;
 * :func:`plot_test_stage`: the Fibonacci-seed test stage's returns and entropies over training;
+* :func:`plot_control`: every layer's curves over epochs beside the control I(X;Y), per estimator;
 * :func:`plot_compare`: one run measured several ways (estimators, z-scoring) or several seeds.
+
+Every Information Plane figure names its estimator setting in the title (``ksg``: the paper's, NPEET's
+KSG on raw values; ``-z``: z-scored; ``mixed``: Ross's estimator on the label; ``binning``).
 
 :func:`make_figures` writes all of them for a run directory.
 """
@@ -143,27 +147,47 @@ def plot_gradients_weights(table: Any, path: str | Path, title: str = "") -> Pat
     return _save(fig, path)
 
 
-def _band(t: dict[str, np.ndarray], pair: str, prefix: str) -> tuple[float, float] | None:
+def _band(t: dict[str, np.ndarray], pair: str, prefix: str, cp: str = "") -> tuple[float, float] | None:
     if prefix:  # the probe has no shuffle test
         return None
-    lo, hi = t.get(f"null_lo_{pair}"), t.get(f"null_hi_{pair}")
+    lo, hi = t.get(f"{cp}null_lo_{pair}"), t.get(f"{cp}null_hi_{pair}")
     if lo is None or hi is None or not np.isfinite(hi).any():
         return None
     return float(np.nanmin(lo)), float(np.nanmax(hi))
 
 
-def _ceiling(t: dict[str, np.ndarray], pair: str, prefix: str, meta: dict[str, Any]) -> float:
-    label = pair.endswith("_Y") and any(p["column"] == f"mi_{pair}" and "mixed" in p["estimator"] for p in meta.get("pairs", []))
-    key = f"{prefix}label_ceiling" if label else f"{prefix}ceiling"
+def _ceiling(t: dict[str, np.ndarray], pair: str, prefix: str, meta: dict[str, Any], cp: str = "") -> float:
+    # a label pair measured by Ross's estimator has its own ceiling (finite only for that estimator)
+    lc = t.get(f"{cp}{prefix}label_ceiling")
+    label = pair.endswith("_Y") and lc is not None and bool(np.isfinite(lc).any())
+    key = f"{cp}{prefix}label_ceiling" if label else f"{cp}{prefix}ceiling"
     if key not in t:
         return math.nan
     v = t[key]
     return float(np.nanmax(v)) if np.isfinite(v).any() else math.nan
 
 
+def estimator_name(t: dict[str, np.ndarray] | Any, cp: str = "") -> str:
+    """The estimator setting of a table's columns (``cp``: a compared estimator's column prefix)."""
+    t = _as_table(t)
+    name = _first(t, f"{cp}estimator_name", "")
+    if isinstance(name, str) and name:
+        return name
+    if cp:
+        return cp.rstrip("_").replace("_", "-")
+    est = _first(t, "estimator", "")  # tables written before the name column
+    return f"{est}{'-z' if est != 'binning' and _first(t, 'zscore', 0) else ''}"
+
+
+def compared_prefixes(t: dict[str, np.ndarray] | Any) -> list[str]:
+    """Column prefixes of the estimators measured beside the primary (``"mixed_z_"`` …)."""
+    t = _as_table(t)
+    return [c[: -len("estimator_name")] for c in t if c.endswith("_estimator_name")]
+
+
 def plot_information_plane(table: Any, path: str | Path, meta: dict[str, Any] | None = None, probe: bool = False,
                            panels: Sequence[tuple[str, str, str, str]] = PANELS, title: str = "", zoom: bool = True,
-                           smooth: int = 10) -> Path:
+                           smooth: int = 10, compared: str = "") -> Path:
     """The Information Plane trajectories, one panel per pair of pairs, coloured by epoch.
 
     ``probe=True`` plots the probe-set estimates (``probe_mi_*`` columns, rows where it was measured).
@@ -172,11 +196,14 @@ def plot_information_plane(table: Any, path: str | Path, meta: dict[str, Any] | 
     log2 N for binning); grey bands: the shuffle-test null interval (min of the 5 % to max of the
     95 % quantiles over the run). ``zoom`` adds a second row on the trajectory's own scale, with its
     running mean over ``smooth`` epochs (one update of ``infoplane-ppo``) marked start to end.
+    ``compared``: the column prefix of an estimator measured beside the primary one (``"mixed_z_"``);
+    the estimator's name is in the title either way.
     """
     t = _as_table(table)
     meta = meta or {}
     plt = _plt()
-    prefix = "probe_" if probe else ""
+    cp = compared
+    prefix = cp + ("probe_" if probe else "")
     have = [p for p in panels if f"{prefix}mi_{p[0]}" in t and f"{prefix}mi_{p[1]}" in t]
     if not have:
         raise ValueError("the table has none of the Information Plane columns" + (" of the probe" if probe else ""))
@@ -191,18 +218,19 @@ def plot_information_plane(table: Any, path: str | Path, meta: dict[str, Any] | 
         e = ep[keep]
         ax = axes[0, j]
         for pair, draw in ((px, ax.axvspan), (py, ax.axhspan)):
-            b = _band(t, pair, prefix)
+            b = _band(t, pair, "probe_" if probe else "", cp)
             if b is not None:
                 draw(b[0], b[1], color="0.6", alpha=0.25, lw=0)
-        cx, cy = _ceiling(t, px, prefix, meta), _ceiling(t, py, prefix, meta)
+        cx, cy = (_ceiling(t, px, "probe_" if probe else "", meta, cp), _ceiling(t, py, "probe_" if probe else "", meta, cp))
         if math.isfinite(cx):
             ax.axvline(cx, ls="--", color="0.3", lw=0.8)
         if math.isfinite(cy):
             ax.axhline(cy, ls="--", color="0.3", lw=0.8)
         ax.plot(x, y, color="0.7", lw=0.5, zorder=1)
         sc = ax.scatter(x, y, c=e, cmap="viridis", s=9, zorder=2)
-        est = [p["estimator"] for p in meta.get("pairs", []) if p["column"] == f"mi_{py}"]
-        ax.set_title(f"{lx} vs {ly}" + (f" ({est[0]})" if est else ""), fontsize=9)
+        lc = t.get(f"{prefix}label_ceiling" if not probe else f"{cp}probe_label_ceiling")
+        ross = py.endswith("_Y") and lc is not None and bool(np.isfinite(lc).any())
+        ax.set_title(f"{lx} vs {ly}" + (" (Ross)" if ross else ""), fontsize=9)
         if zoom:  # the same trajectory, zoomed, with its running mean over one update
             z = axes[1, j]
             xs, ys, es = x, y, e
@@ -220,20 +248,70 @@ def plot_information_plane(table: Any, path: str | Path, meta: dict[str, Any] | 
             a.set_xlabel(f"{lx} [bits]")
             a.set_ylabel(f"{ly} [bits]")
             a.grid(alpha=0.3)
-    n = _first(t, f"{prefix}N" if probe else "N")
+    n = _first(t, "probe_N" if probe else "N")
     k = _first(t, "k")
-    est = _first(t, "estimator", meta.get("estimator", ""))
-    z = _first(t, "zscore", 1)
+    est = estimator_name(t, cp)
     ceil = _first(t, f"{prefix}ceiling")
-    sub = (f"N = {int(n) if math.isfinite(n) else '?'}, k = {int(k) if math.isfinite(k) else '?'}, estimator {est}"
-           f"{'' if est == 'binning' else (', z-scored' if z else ', raw scale')}, ceiling {ceil:.2f} bits (dashed)"
-           f"{'' if probe else ', shuffle-test null (grey)'}")
+    scale = "" if est == "binning" else (", z-scored" if est.endswith("-z") else ", raw values")
+    sub = (f"estimator {est}{scale}, N = {int(n) if math.isfinite(n) else '?'}, k = {int(k) if math.isfinite(k) else '?'}, "
+           f"ceiling {ceil:.2f} bits (dashed){'' if probe else ', shuffle-test null (grey)'}")
     fig.suptitle((title or ("Information Plane on the probe set" if probe else "Information Plane (minibatch of 64, mean per epoch)"))
                  + "\n" + sub, fontsize=10)
     fig.tight_layout()
     if sc is not None:
         cb = fig.colorbar(sc, ax=list(axes.ravel()), shrink=0.85, pad=0.01)
         cb.set_label("epoch")
+    return _save(fig, path)
+
+
+def plot_control(table: Any, path: str | Path, smooth: int = 10, probe: bool = False, title: str = "") -> Path:
+    """Every layer's curves over epochs beside the control I(X;Y), for every estimator of the table.
+
+    One row per estimator (the primary, then each compared one), one column per hidden layer h_i:
+    I(X;h_i), I(h_i;Ŷ) and I(h_i;Y) (running mean over ``smooth`` epochs) and, dashed black, I(X;Y).
+    I(X;Y) depends on no weight, only on which states the minibatches hold (and on the estimator):
+    a layer curve that moves with it shows the on-policy state distribution moving, not the layer.
+    """
+    t = _as_table(table)
+    plt = _plt()
+    layers = sorted({c.split("_")[2] for c in t if c.startswith("mi_X_h")}, key=lambda h: int(h[1:]))
+    if not layers:
+        raise ValueError("the table has no I(X; h_i) columns")
+    cps = [""] + compared_prefixes(t)
+    fig, axes = plt.subplots(len(cps), len(layers), figsize=(4.6 * len(layers), 3.3 * len(cps) + 0.5), squeeze=False)
+    w = 1 if probe else smooth
+    ep = _epochs(t)
+
+    def curve(col: str) -> tuple[np.ndarray, np.ndarray] | None:
+        if col not in t:
+            return None
+        y, e = t[col], ep
+        ok = np.isfinite(y)
+        y, e = y[ok], e[ok]
+        if w > 1 and len(y) > w:
+            y, e = np.convolve(y, np.ones(w) / w, "valid"), e[w - 1:]
+        return e, y
+
+    for r, cp in enumerate(cps):
+        p = cp + ("probe_" if probe else "")
+        name = estimator_name(t, cp)
+        for j, h in enumerate(layers):
+            ax = axes[r, j]
+            for i, (pair, label) in enumerate(((f"X_{h}", f"I(X; {h})"), (f"{h}_Yhat", f"I({h}; Ŷ)"), (f"{h}_Y", f"I({h}; Y)"))):
+                c = curve(f"{p}mi_{pair}")
+                if c is not None:
+                    ax.plot(*c, color=f"C{i}", lw=1.3, label=label)
+            c = curve(f"{p}mi_X_Y")
+            if c is not None:
+                ax.plot(*c, color="k", ls="--", lw=1.1, label="I(X; Y) (control)")
+            ax.set_title(f"{h}, estimator {name}" + (" (probe)" if probe else ""), fontsize=9)
+            ax.set_xlabel("epoch")
+            ax.set_ylabel("bits")
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.suptitle(title or f"layer curves beside the control I(X; Y){'' if w == 1 else f', running mean over {w} epochs'}",
+                 fontsize=10)
+    fig.tight_layout()
     return _save(fig, path)
 
 
@@ -326,13 +404,17 @@ def make_figures(run_dir: str | Path, out_dir: str | Path | None = None, title: 
     paths = [plot_losses(table, out / "losses.png", title=f"{title} loss components".strip()),
              plot_gradients_weights(table, out / "gradients_weights.png", title=f"{title} gradients and weights".strip()),
              plot_information_plane(table, out / "information_plane.png", meta, title=title)]
+    for cp in compared_prefixes(table):
+        paths.append(plot_information_plane(table, out / f"information_plane_{cp.rstrip('_')}.png", meta, title=title, compared=cp))
     if "probe_mi_X_h1" in table and np.isfinite(table["probe_mi_X_h1"]).any():
         paths.append(plot_information_plane(table, out / "information_plane_probe.png", meta, probe=True,
                                             title=f"{title} Information Plane on the probe set".strip()))
+    if "mi_X_h1" in table:
+        paths.append(plot_control(table, out / "control.png", title=f"{title}: layer curves beside the control I(X; Y)".strip(": ")))
     if (run_dir / "test_stage.npz").exists():
         paths.append(plot_test_stage(run_dir / "test_stage.npz", out / "test_stage.png", title=f"{title} test stage".strip()))
     return paths
 
 
-__all__ = ["PANELS", "make_figures", "plot_compare", "plot_gradients_weights", "plot_information_plane", "plot_losses",
+__all__ = ["PANELS", "compared_prefixes", "estimator_name", "make_figures", "plot_compare", "plot_control", "plot_gradients_weights", "plot_information_plane", "plot_losses",
            "plot_test_stage", "read_table"]

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from reciperl.io.checkpoint import write_atomic
-from reciperl.analysis.recorder import ESTIMATORS, InformationPlaneRecorder
+from reciperl.analysis.recorder import ESTIMATOR_SPECS, ESTIMATORS, InformationPlaneRecorder, estimator_label
 from reciperl.analysis.test_stage import CARTPOLE_IDS, TestStage, TestStageRecorder
 
 #: the preset of the paper's Table II
@@ -62,10 +62,11 @@ def train_env_for(env: str, twin: bool = True) -> str:
 
 def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFAULT_RECIPE, env: str = "CartPole-v1",
                   runs_dir: str | Path | None = "runs", name: str | None = None, overrides: list[str] | None = None,
-                  test_stage: bool = True, probe: int = 512, estimator: str = "mixed", zscore: bool = True,
+                  test_stage: bool = True, probe: int = 512, estimator: str = "ksg", zscore: bool = False,
                   critic: bool = False, k: int = 3, null: int = 16, reference: str | None = "auto",
                   record: bool = True, figures: bool = True, twin: bool = False, progress: bool = False,
-                  trajectory_stages: int | None = 20, test_every: int = 1) -> InfoPlaneResult:
+                  trajectory_stages: int | None = 20, test_every: int = 1, compare: list[str] | tuple[str, ...] = ()
+                  ) -> InfoPlaneResult:
     """Train with the Information Plane recorder and the test stage; write the run directory.
 
     Args:
@@ -75,9 +76,11 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
         runs_dir, name: where the run directory goes (``runs_dir=None``: nothing written).
         test_stage: run the 100 Fibonacci-seed episodes before every collection.
         probe: probe-set size (test-stage states; 0: no probe).
-        estimator, zscore, k, null, critic, reference: the recorder's options
-            (:class:`~reciperl.analysis.recorder.InformationPlaneRecorder`); ``reference``: "auto" (LQR
-            on CartPole), an expert name (``reciperl imitate --expert``), or None.
+        estimator, zscore, k, null, critic, reference, compare: the recorder's options
+            (:class:`~reciperl.analysis.recorder.InformationPlaneRecorder`); the default estimator is
+            the paper's, NPEET's KSG on raw values; ``reference``: "auto" (LQR on CartPole), an expert
+            name (``reciperl imitate --expert``), or None; ``compare``: more estimator settings
+            ("ksg-z", "mixed", "mixed-z", "binning") measured on the same minibatches.
         record: False trains the same run without the recorder (the overhead baseline).
         twin: train CartPole-v1 on the batched twin ``reciperl/CartPole-v1`` (see the module doc).
         trajectory_stages: test stages whose full trajectories are kept (None: all).
@@ -91,6 +94,9 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
 
     if estimator not in ESTIMATORS:
         raise ValueError(f"--estimator must be one of {', '.join(ESTIMATORS)}, got {estimator!r}")
+    for c in compare:
+        if c not in ESTIMATOR_SPECS:
+            raise ValueError(f"--compare must be one of {', '.join(ESTIMATOR_SPECS)}, got {c!r}")
     if probe < 0:
         raise ValueError(f"--probe must be >= 0, got {probe}")
     r = load_recipe(recipe, overrides or [])
@@ -110,7 +116,7 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
     if record:
         ref: Any = reference
         rec = InformationPlaneRecorder(reference=ref, estimator=estimator, k=k, zscore=zscore, critic=critic, null=null,
-                                       probe=probe or None, test_stage=ts, seed=seed,
+                                       probe=probe or None, test_stage=ts, seed=seed, compare=list(compare),
                                        path=run_dir / "infoplane.csv" if run_dir is not None else None)
         callbacks.append(rec)
     try:
@@ -140,7 +146,8 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
             if figures and rec.rows:
                 from reciperl.analysis.figures import make_figures
 
-                res.figures = make_figures(run_dir, title=f"{r.name}, {env}, seed {seed}, {res.steps:,} steps")
+                res.figures = make_figures(run_dir, title=f"{r.name}, {env}, seed {seed}, {res.steps:,} steps, "
+                                                          f"estimator {estimator_label(estimator, zscore)}")
         else:
             write_atomic(run_dir / "infoplane.json", json.dumps(info, indent=2).encode(), what="Information Plane metadata")
     return res

@@ -19,7 +19,7 @@ def cmd_infoplane(a: argparse.Namespace) -> int:
     require_at_least("--probe", a.probe, 0, "0 means no probe set")
     res = run_infoplane(steps=a.steps, seed=a.seed, recipe=a.recipe, env=a.env, runs_dir=a.runs_dir, name=a.name,
                         overrides=a.set, test_stage=not a.no_test_stage, test_every=a.test_every, probe=a.probe, estimator=a.estimator,
-                        zscore=not a.no_zscore, critic=a.critic, k=a.k, reference=None if a.reference == "none" else a.reference,
+                        zscore=a.zscore, compare=a.compare, critic=a.critic, k=a.k, reference=None if a.reference == "none" else a.reference,
                         figures=not a.no_figures, twin=a.twin, progress=progress(a))
     rec, ts = res.recorder, res.test_stage
     rows = [("run", str(res.run_dir) if res.run_dir else "-"),
@@ -31,8 +31,8 @@ def cmd_infoplane(a: argparse.Namespace) -> int:
         rows += [("epochs (rows)", f"{len(rec.rows):,}"),
                  ("optimiser steps measured", f"{m['optimizer_steps_measured']:,}"),
                  ("recorder", f"{m['recorder_seconds']:.1f} s ({m['ms_per_step']:.2f} ms/step, probe {m['probe_seconds']:.1f} s)"),
-                 ("estimator", f"{m['estimator']} (labels: {m['label_estimator'] or 'none'}), k={m['k']}, "
-                               f"{'z-scored' if m['zscore'] else 'raw scale'}")]
+                 ("estimator", f"{m['estimator_name']}: {m['estimator_description']}")]
+        rows += [("compared", f"{c['name']} (columns {c['column_prefix']}*)") for c in m["compare"]]
     if ts is not None and ts.summaries:
         last = ts.summaries[-1]
         rows += [("test stage", f"{len(ts.summaries)} stages x {ts.stage.episodes} episodes, {ts.seconds:.1f} s"),
@@ -53,10 +53,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--name", default=None, help="run name under --runs-dir")
     p.add_argument("--runs-dir", default="runs")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe key")
-    p.add_argument("--estimator", choices=("mixed", "ksg", "binning"), default="mixed",
-                   help="mixed: KSG, and Ross's estimator for the discrete label (default); ksg: KSG on every pair "
-                        "(the paper's NPEET); binning: Shwartz-Ziv & Tishby")
-    p.add_argument("--no-zscore", action="store_true", help="KSG on the raw scale (no per-dimension z-scoring)")
+    p.add_argument("--estimator", choices=("ksg", "mixed", "binning"), default="ksg",
+                   help="ksg: KSG on every pair, as the paper's NPEET (default); mixed: KSG, and Ross's estimator for "
+                        "the discrete label; binning: Shwartz-Ziv & Tishby")
+    z = p.add_mutually_exclusive_group()
+    z.add_argument("--zscore", action="store_true", help="z-score every dimension before KSG (default: raw values, as NPEET)")
+    z.add_argument("--no-zscore", dest="zscore", action="store_false", help="raw values (the default; kept for old scripts)")
+    p.add_argument("--compare", action="append", default=[], choices=("ksg", "ksg-z", "mixed", "mixed-z", "binning"),
+                   metavar="EST", help="also measure this estimator setting on the same minibatches (repeatable): "
+                                       "ksg, ksg-z, mixed, mixed-z (-z: z-scored), binning; columns <EST>_mi_*")
     p.add_argument("--probe", type=int, default=512, help="probe-set size in test-stage states, measured once per update (0: none)")
     p.add_argument("--no-test-stage", action="store_true", help="skip the 100-episode test stage before each collection")
     p.add_argument("--test-every", type=int, default=1, metavar="N",

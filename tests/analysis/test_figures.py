@@ -64,8 +64,8 @@ def test_all_figures_of_a_run_directory(tmp_path, monkeypatch):
              returns=np.array([[10.0, 12.0], [50, 60], [200, 300], [500, 500]]), mean_entropy=np.full((4, 2), 0.6))
     paths = make_figures(tmp_path, title="test")
     names = sorted(p.name for p in paths)
-    assert names == ["gradients_weights.png", "information_plane.png", "information_plane_probe.png", "losses.png",
-                     "test_stage.png"]
+    assert names == ["control.png", "gradients_weights.png", "information_plane.png", "information_plane_probe.png",
+                     "losses.png", "test_stage.png"]
     assert drawn == [False, True]  # drawn by the test above; here only the choice of panels
     for p in paths:
         if p.name.startswith("information_plane"):
@@ -98,3 +98,32 @@ def test_compare_draws_one_line_per_table(tmp_path):
     binned = [dict(r, estimator="binning", ceiling=6.0) for r in rows]
     out = plot_compare({"mixed": rows, "binning": binned}, tmp_path / "c.png", pairs=("X_h1", "h1_Y"), smooth=3)
     assert out.stat().st_size > 5_000
+
+
+def test_control_beside_every_layer_and_the_estimator_named(tmp_path, monkeypatch):
+    import reciperl.analysis.figures as F
+
+    rows = _rows(n=12)
+    for e, r in enumerate(rows):
+        r["estimator_name"], r["mixed_z_estimator_name"] = "ksg", "mixed-z"
+        r["mi_X_Y"] = 0.5 + 0.01 * e
+        for col in [c for c in r if c.startswith("mi_")]:
+            r[f"mixed_z_{col}"] = r[col] + 1.0
+    saved = []
+    monkeypatch.setattr(F, "_save", lambda fig, path: saved.append(fig) or path)
+    F.plot_control(rows, tmp_path / "control.png", smooth=1)
+    F.plot_information_plane(rows, tmp_path / "ip.png", compared="mixed_z_", zoom=False)
+    import matplotlib.pyplot as plt
+
+    control, ip = saved
+    axes = control.axes
+    assert [a.get_title() for a in axes] == ["h1, estimator ksg", "h2, estimator ksg", "h1, estimator mixed-z",
+                                             "h2, estimator mixed-z"]
+    for i, ax in enumerate(axes):  # I(X;Y) drawn in every layer's panel, from that estimator's columns
+        lines = {ln.get_label(): ln.get_ydata() for ln in ax.get_lines()}
+        assert set(lines) == {f"I(X; h{i % 2 + 1})", f"I(h{i % 2 + 1}; Ŷ)", f"I(h{i % 2 + 1}; Y)", "I(X; Y) (control)"}
+        np.testing.assert_allclose(lines["I(X; Y) (control)"], [r["mi_X_Y"] + (1.0 if i >= 2 else 0.0) for r in rows])
+    assert "estimator mixed-z" in ip._suptitle.get_text()
+    assert F.compared_prefixes(rows) == ["mixed_z_"] and F.estimator_name(rows) == "ksg"
+    plt.close(control)
+    plt.close(ip)

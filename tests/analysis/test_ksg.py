@@ -46,6 +46,65 @@ def test_correlated_gaussian_known_answer() -> None:
     assert all(abs(v - truth) < 0.07 for v in values)
 
 
+def npeet_data(case: int) -> tuple[np.ndarray, np.ndarray]:
+    """The data of the NPEET reference values below (columns on unequal scales, raw values)."""
+    rng = np.random.default_rng(case)
+    if case == 0:  # 2-d against 3-d
+        x = rng.standard_normal((200, 2)) * np.array([1.0, 0.05])
+        y = np.c_[x[:, 0] + 0.5 * rng.standard_normal(200), 0.4 * x[:, 1] / 0.05 + rng.standard_normal(200) * 0.3,
+                  2.0 * rng.standard_normal(200)]
+        return x, y
+    if case == 1:  # CartPole-like 4-d states against a tanh layer of 32, N = 64 (the Information Plane)
+        x = rng.standard_normal((64, 4)) * np.array([0.5, 0.3, 0.05, 0.4])
+        w = rng.standard_normal((4, 32)) * 2.0
+        return x, np.tanh(x @ w + 0.1 * rng.standard_normal(32))
+    if case == 2:  # 1-d against 1-d on scales 1e-3 and 1: the raw-scale collapse
+        x = 1e-3 * rng.standard_normal(500)
+        return x, np.sin(1e3 * x) + 0.2 * rng.standard_normal(500)
+    x, h = npeet_data(1)  # case 3: the tanh layer against a binary label, given to KSG as 0/1 values
+    return h, (x[:, 2] > 0).astype(float)
+
+
+#: ``npeet.entropy_estimators.mi(x, y)`` and ``mi(x, y, k=5)`` on :func:`npeet_data`, after
+#: ``np.random.seed(0)``: NPEET (github.com/gregversteeg/NPEET, commit 8b0d948, MIT licence, by Greg
+#: Ver Steeg) run with scikit-learn 1.9.1, numpy 2.4.6, scipy 1.17.1. Its ``mi`` adds
+#: ``1e-10 * np.random.random_sample`` to x, then to y, and returns bits (base 2).
+NPEET_MI = {0: (0.9178457901589346, 0.8386097836888663), 1: (0.883948276164754, 0.47456105209348737),
+            2: (0.047689916552324955, 0.0086647588970243), 3: (0.08750637925583733, 0.1225496099318232)}
+
+
+def test_default_is_npeet_mi_on_raw_values() -> None:
+    for case, (k3, k5) in NPEET_MI.items():
+        x, y = npeet_data(case)
+        x2, y2 = x.reshape(len(x), -1), y.reshape(len(y), -1)
+        # NPEET's own noise (np.random.seed(0): x's block, then y's), then no noise of ours: the same number
+        rs = np.random.RandomState(0)
+        xn, yn = x2 + 1e-10 * rs.random_sample(x2.shape), y2 + 1e-10 * rs.random_sample(y2.shape)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # case 3: the label looks discrete (it is)
+            assert mi(xn, yn, noise=0) == pytest.approx(k3, abs=1e-12), case
+            assert mi_pairs({"x": xn, "y": yn}, [("x", "y")], noise=0)[("x", "y")] == pytest.approx(k3, abs=1e-12), case
+            if HAVE_SCIPY:
+                assert mi(xn, yn, noise=0, method="kdtree") == pytest.approx(k3, abs=1e-12), case
+            if case < 3:
+                # continuous data: the value does not depend on which 1e-10 noise is drawn, so the
+                # defaults (our own generator's noise) give NPEET's numbers, for k = 3 and k = 5
+                assert mi(x, y) == pytest.approx(k3, abs=1e-12) and mi(x, y, k=5) == pytest.approx(k5, abs=1e-12), case
+            else:
+                # a 0/1 label: cross-class joint distances are 1 ± 1e-10, so the noise decides counts
+                # (the artefact that the mixed estimator avoids); another noise draw, another number
+                assert abs(mi(x, y) - k3) > 1e-3
+
+
+def test_unequal_scales_change_the_raw_estimate_not_the_z_scored_one() -> None:
+    rho = 0.8
+    truth = -0.5 * math.log2(1 - rho**2)
+    x, y = gaussian_pair(2000, rho, 0)
+    assert abs(mi(x, 10 * y) - truth) < 0.07  # the joint max-norm: y's scale sets ε, still close here
+    assert mi(x, 100 * y) < truth - 0.05  # ... but biased low once one scale dominates
+    assert mi(x, 100 * y, zscore=True) == pytest.approx(mi(x, y, zscore=True), abs=1e-9)
+
+
 def test_independent_is_near_zero() -> None:
     x, _ = gaussian_pair(1000, 0.0, 10)
     _, y = gaussian_pair(1000, 0.0, 11)

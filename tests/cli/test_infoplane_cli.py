@@ -37,7 +37,8 @@ def test_infoplane_writes_the_run_directory(tmp_path, capsys):
     assert not (run / "figures").exists()  # tests/analysis/test_figures.py draws them
     meta = json.loads((run / "infoplane.json").read_text())
     rows = _read(run / "infoplane.csv")
-    assert len(rows) == 4 and rows[0]["N"] == "64" and rows[0]["estimator"] == "mixed"
+    assert len(rows) == 4 and rows[0]["N"] == "64" and rows[0]["estimator"] == "ksg"
+    assert rows[0]["estimator_name"] == "ksg" and meta["estimator_name"] == "ksg" and meta["zscore"] is False
     assert meta["train_env"] == "CartPole-v1" and meta["seed"] == 1 and meta["probe_N"] == 64
     with np.load(run / "test_stage.npz") as z:
         assert z["returns"].shape == (3, 100) and z["seeds"][99] == "573147844013817084101"
@@ -50,15 +51,19 @@ def test_options_reach_the_recorder(tmp_path):
     rows = _read(run / "infoplane.csv")
     assert rows[0]["estimator"] == "binning" and rows[0]["probe_N"] == "0"
     assert not (run / "test_stage.npz").exists() and not (run / "figures").exists()
-    assert _cli(["infoplane", "--runs-dir", str(tmp_path), "--name", "z", "--no-zscore", "--reference", "none",
-                 "--no-test-stage", "--no-figures", "--twin"] + FAST) == 0
-    assert json.loads((tmp_path / "z" / "infoplane.json").read_text())["train_env"] == "reciperl/CartPole-v1"
+    assert _cli(["infoplane", "--runs-dir", str(tmp_path), "--name", "z", "--zscore", "--reference", "none",
+                 "--no-test-stage", "--no-figures", "--twin", "--compare", "ksg"] + FAST) == 0
+    meta = json.loads((tmp_path / "z" / "infoplane.json").read_text())
+    assert meta["train_env"] == "reciperl/CartPole-v1" and meta["estimator_name"] == "ksg-z"
+    assert [c["name"] for c in meta["compare"]] == ["ksg"]
     rows = _read(tmp_path / "z" / "infoplane.csv")
-    assert rows[0]["zscore"] == "0" and "mi_h1_Y" not in rows[0]
+    assert rows[0]["zscore"] == "1" and "mi_h1_Y" not in rows[0] and rows[0]["ksg_mi_X_h1"] != rows[0]["mi_X_h1"]
 
 
 def test_bad_options(tmp_path):
     with pytest.raises(SystemExit):
         _cli(["infoplane", "--estimator", "npeet"])
+    with pytest.raises(SystemExit):
+        _cli(["infoplane", "--zscore", "--no-zscore"])
     with pytest.raises(ValueError, match="--probe"):
         _cli(["infoplane", "--runs-dir", str(tmp_path), "--probe", "-1"] + FAST[:-3])
