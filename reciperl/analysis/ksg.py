@@ -409,6 +409,7 @@ class BatchKSG:
         self.ib = np.array([index[b] for _, b in self.pairs], dtype=np.int64)
         self._layouts: dict[tuple[int, ...], dict[str, Any]] = {}
         self._tables: dict[int, np.ndarray] = {}
+        self._dims: dict[tuple[int, int], tuple[int, ...]] = {}  # (N, D) of columns() → each variable's d
 
     def table(self, n: int) -> np.ndarray:
         """ψ(0 … n) as a numpy array (cached per n)."""
@@ -428,74 +429,97 @@ class BatchKSG:
             lay = self._layouts[key] = {"spans": spans, "starts": bounds[:-1], "gidx": gidx}
         return lay
 
-    def prepare(self, variables: Mapping[str, Any], generator: torch.Generator | None = None
-                ) -> tuple[np.ndarray, np.ndarray]:
-        """The ``(V, N, N)`` Chebyshev distance matrices of the prepared variables (in ``names``
-        order) and a ``(V,)`` bool of constant variables. Draws the noise from ``generator``
-        (None → a fresh one seeded 0): one block of N·D numbers, whatever the data."""
-        gen = own_generator(generator)
+    def columns(self, variables: Mapping[str, Any]) -> np.ndarray:
+        """The variables of one batch side by side, as a float64 ``(N, D)`` array in ``names`` order."""
         cols = [_as_np_2d(variables[name], name) for name in self.names]
         n = cols[0].shape[0]
         if any(c.shape[0] != n for c in cols):
             raise ValueError(f"all variables need the same number of samples, got {[c.shape[0] for c in cols]}")
         if not 1 <= self.k < n:
             raise ValueError(f"k must satisfy 1 <= k < N, got k={self.k}, N={n}")
-        lay = self._layout(n, tuple(c.shape[1] for c in cols))
         z = np.concatenate(cols, 1) if len(cols) > 1 else cols[0]
         if not np.isfinite(z).all():
             bad = [name for name, c in zip(self.names, cols) if not np.isfinite(c).all()]
             raise ValueError(f"NaN or infinite values in {bad}")
-        const_cols = z.max(0) == z.min(0)
+        self._dims[z.shape] = tuple(c.shape[1] for c in cols)
+        return z
+
+    def prepare(self, variables: Mapping[str, Any], generator: torch.Generator | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+        """The ``(V, N, N)`` Chebyshev distance matrices of the prepared variables (in ``names``
+        order) and a ``(V,)`` bool of constant variables. Draws the noise from ``generator``
+        (None → a fresh one seeded 0): one block of N·D numbers, whatever the data."""
+        dist, constant = self.prepare_stack([self.columns(variables)], generator)
+        return dist[0], constant[0]
+
+    def prepare_stack(self, batches: Sequence[np.ndarray], generator: torch.Generator | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`prepare` for S batches of equal shape at once (from :meth:`columns`): ``(S, V, N, N)``
+        distances and ``(S, V)`` constant flags, numerically what S calls of :meth:`prepare` give
+        (the noise is drawn batch by batch, in order). One array operation covers all S batches, so
+        the per-call overhead that dominates a 64-sample minibatch is paid once per stack.
+        """
+        gen = own_generator(generator)
+        z = np.stack(batches)  # (S, N, D)
+        s_, n, width = z.shape
+        lay = self._layout(n, self._dims.get((n, width), (width,)))
+        const_cols = z.max(1) == z.min(1)  # (S, D)
         if self.zscore:  # as prepare_many: constant columns become exactly 0, never divided by 0
-            std = z.std(0)
+            std = z.std(1)
             std[const_cols] = 1.0
-            z = (z - z.mean(0)) / std
-            z[:, const_cols] = 0.0
+            z = (z - z.mean(1, keepdims=True)) / std[:, None, :]
+            z = np.where(const_cols[:, None, :], 0.0, z)
         if self.noise:
-            u = torch.rand((n * z.shape[1],), generator=gen, dtype=F64, device=gen.device).cpu().numpy()
-            z = z + self.noise * u[lay["gidx"]]
+            u = np.stack([torch.rand((n * width,), generator=gen, dtype=F64, device=gen.device).cpu().numpy()
+                          for _ in range(s_)])
+            z = z + self.noise * u[:, lay["gidx"]]
         # Each variable's Chebyshev matrix, exact (max and |a − b| do not round): torch.cdist for wide
         # variables (3–10× faster than numpy broadcasting over (N, N, d), and faster than one batched
         # call over variables zero-padded to the widest), a running max of per-column |a − b| for
         # narrow ones (X, logits, a label), where cdist's per-call overhead dominates.
         zt = torch.from_numpy(z)
-        dist = np.empty((len(cols), n, n))
+        dist = np.empty((s_, len(lay["spans"]), n, n))
         for j, (lo, hi) in enumerate(lay["spans"]):
+            out = dist[:, j]
             if hi - lo > NARROW_DIM:
-                dist[j] = torch.cdist(zt[:, lo:hi], zt[:, lo:hi], p=INF).numpy()
+                out[...] = torch.cdist(zt[..., lo:hi], zt[..., lo:hi], p=INF).numpy()
             else:
-                np.abs(z[:, None, lo] - z[None, :, lo], out=dist[j])
+                np.abs(z[:, :, None, lo] - z[:, None, :, lo], out=out)
                 for c in range(lo + 1, hi):
-                    np.maximum(dist[j], np.abs(z[:, None, c] - z[None, :, c]), out=dist[j])
-        constant = np.logical_and.reduceat(const_cols, lay["starts"])
+                    np.maximum(out, np.abs(z[:, :, None, c] - z[:, None, :, c]), out=out)
+        constant = np.logical_and.reduceat(const_cols, lay["starts"], axis=1)
         return dist, constant
 
     def nats_from_distances(self, dist: np.ndarray, ia: np.ndarray | None = None, ib: np.ndarray | None = None
                             ) -> np.ndarray:
-        """KSG algorithm 1 in nats for the pairs (``ia``, ``ib`` index ``dist``; default: all pairs)."""
+        """KSG algorithm 1 in nats for the pairs (``ia``, ``ib`` index the variable axis of ``dist``,
+        ``(…, V, N, N)``; default: all pairs); returns ``(…, P)``."""
         ia = self.ia if ia is None else ia
         ib = self.ib if ib is None else ib
         k, n = self.k, dist.shape[-1]
+        lead = dist.shape[:-3]
+        d4 = dist.reshape((-1,) + dist.shape[-3:])  # (S, V, N, N)
         table = self.table(n)
-        out = np.empty(len(ia))
-        step = max(1, BATCH_ELEMS // (n * n))  # matrices per batch: memory stays O(batch · N²)
+        out = np.empty((d4.shape[0], len(ia)))
+        step = max(1, BATCH_ELEMS // (n * n * d4.shape[0]))  # pairs per batch: memory stays O(batch · N²)
         for s0 in range(0, len(ia), step):
-            da, db = dist[ia[s0:s0 + step]], dist[ib[s0:s0 + step]]
+            da, db = d4[:, ia[s0:s0 + step]], d4[:, ib[s0:s0 + step]]
             joint = np.maximum(da, db)
             # the (k+1)-th smallest joint distance: self (exactly 0) is the first, as NPEET's query(k+1)
             eps = np.partition(joint, k, axis=-1)[..., k]
             radius = np.nextafter(eps, 0.0)[..., None]  # strictly closer than ε_i
             nx = np.count_nonzero(da <= radius, axis=-1)
             ny = np.count_nonzero(db <= radius, axis=-1)
-            out[s0:s0 + step] = table[k] + table[n] - table[nx].mean(-1) - table[ny].mean(-1)
-        return out
+            out[:, s0:s0 + step] = table[k] + table[n] - table[nx].mean(-1) - table[ny].mean(-1)
+        return out.reshape(lead + (len(ia),))
 
     def estimate(self, dist: np.ndarray, constant: np.ndarray) -> np.ndarray:
-        """Every pair's estimate in ``log(base)`` units; 0 for a pair with a constant variable."""
+        """Every pair's estimate in ``log(base)`` units (``(…, P)`` for ``(…, V, N, N)`` distances and
+        ``(…, V)`` flags); 0 for a pair with a constant variable."""
         if not len(self.ia):
-            return np.zeros(0)
+            return np.zeros(dist.shape[:-3] + (0,))
         nats = self.nats_from_distances(dist)
-        return np.where(constant[self.ia] | constant[self.ib], 0.0, nats) / self.log_base
+        return np.where(constant[..., self.ia] | constant[..., self.ib], 0.0, nats) / self.log_base
 
     def null(self, dist: np.ndarray, constant: np.ndarray, permutations: int, generator: torch.Generator,
              quantiles: tuple[float, float] = (0.05, 0.95)) -> np.ndarray:

@@ -178,23 +178,27 @@ def mi_mixed(x: Any, labels: Any, k: int = 3, base: float = 2, zscore: bool = Tr
                       flags=finish_flags(value, ceiling, flags))
 
 
-def ross_from_distances(dist: np.ndarray, ids: np.ndarray, k: int, table: np.ndarray
+def ross_from_distances(dist: np.ndarray, ids: np.ndarray, k: int, table: np.ndarray, stacked: bool = False
                         ) -> tuple[np.ndarray, np.ndarray]:
     """Ross's estimator (nats) for a batch of distance matrices: :func:`mi_mixed`'s formula.
 
-    ``dist`` ``(M, N, N)``: each variable's Chebyshev distances (self exactly 0); ``ids`` ``(N,)`` or
-    ``(R, N)`` integer label ids (every label at least twice; ``R`` permutations of one labelling for a
-    shuffle test); ``table`` ψ(0 … N). k is clipped to N_l − 1 per label. Returns the values
-    ``(M,)`` or ``(M, R)`` and the ceilings ψ(N) − ⟨ψ(N_l)⟩ (``()`` or ``(R,)``).
+    ``dist`` ``(M, N, N)``: each variable's Chebyshev distances (self exactly 0); ``ids`` integer label
+    ids, every label at least twice: ``(N,)``, or ``(R, N)`` permutations of one labelling for a
+    shuffle test (values ``(M, R)``); with ``stacked``, ``dist`` ``(S, M, N, N)`` holds S batches and
+    ``ids`` ``(S, N)`` their labellings (values ``(S, M)``). ``table``: ψ(0 … N). k is clipped to
+    N_l − 1 per label. Returns the values and the ceilings ψ(N) − ⟨ψ(N_l)⟩ (one per labelling).
     """
     n = dist.shape[-1]
-    counts = np.bincount(ids.reshape(-1)[:n])  # permutations keep the counts
-    n_label = counts[ids]  # (…, N)
-    k_i = np.minimum(n_label - 1, k)
-    kk = int(k_i.max())
     same = ids[..., :, None] == ids[..., None, :]  # (…, N, N)
-    d = dist if ids.ndim == 1 else dist[:, None]  # (M, 1, N, N) against (R, N, N)
-    near = np.where(same, d, INF)  # distances to the samples of the same label only; self (0) first
+    n_label = same.sum(-1)  # N_{l_i}, (…, N)
+    if stacked:
+        d, same_b, n_label_b = dist, same[:, None], n_label[:, None]  # (S, M, N, N) against (S, 1, N, N)
+    else:
+        d = dist if ids.ndim == 1 else dist[:, None]  # (M, 1, N, N) against (R, N, N)
+        same_b, n_label_b = same, n_label
+    k_i = np.minimum(n_label_b - 1, k)
+    kk = int(k_i.max())
+    near = np.where(same_b, d, INF)  # distances to the samples of the same label only; self (0) first
     if int(k_i.min()) == kk:  # every label has more than k samples: one selection
         d_k = np.partition(near, kk, axis=-1)[..., kk]
     else:
@@ -203,7 +207,8 @@ def ross_from_distances(dist: np.ndarray, ids: np.ndarray, k: int, table: np.nda
         d_k = np.take_along_axis(part, idx, -1)[..., 0]
     m = np.count_nonzero(d <= np.nextafter(d_k, 0.0)[..., None], axis=-1)  # any label closer, self included
     ceiling = table[n] - table[n_label].mean(-1)
-    return ceiling + table[k_i].mean(-1) - table[m].mean(-1), ceiling
+    base = (ceiling[:, None] if stacked else ceiling) + table[k_i].mean(-1)
+    return base - table[m].mean(-1), ceiling
 
 
 def label_ids(labels: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -274,6 +279,46 @@ class BatchMixed:
         res[self.order] = v
         out["values"] = res
         return out
+
+    def many(self, batches: Sequence[tuple[Mapping[str, Any], Any]], generator: torch.Generator | None = None
+             ) -> dict[str, Any]:
+        """The estimates of S batches of equal shape (``[(variables, labels), …]``) at once: what S
+        calls of ``self(variables, labels, generator)`` without a shuffle test give, in one stacked
+        operation (:meth:`~reciperl.analysis.ksg.BatchKSG.prepare_stack`). Returns ``{"values":
+        (S, P), "label_ceiling": (S,) (NaN without label pairs)}``.
+        """
+        gen = own_generator(generator)
+        zs = [self.engine.columns(v) for v, _ in batches]
+        if len({z.shape for z in zs}) > 1:  # batches of different sizes: one at a time
+            rows = [self(v, lab, gen) for v, lab in batches]
+            return {"values": np.stack([r["values"] for r in rows]),
+                    "label_ceiling": np.array([r.get("label_ceiling", np.nan) for r in rows])}
+        dist, constant = self.engine.prepare_stack(zs, gen)
+        s_ = len(batches)
+        vals = [self.engine.estimate(dist, constant)]  # (S, P_ksg)
+        ceilings = np.full(s_, np.nan)
+        if self.label_pairs:
+            if any(lab is None for _, lab in batches):
+                raise ValueError(f"pairs with the label {self.label!r} need labels")
+            ross = np.empty((s_, len(self.label_pairs)))
+            parsed = [label_ids(lab) for _, lab in batches]
+            regular = [i for i, (_, c) in enumerate(parsed) if len(c) > 1 and c.min() > 1]
+            if regular:
+                ids = np.stack([parsed[i][0] for i in regular])  # (S', N)
+                dm = dist[regular][:, self.im]  # (S', M, N, N)
+                v, c = ross_from_distances(dm, ids, self.k, self.engine.table(ids.shape[1]), stacked=True)
+                keep = ~constant[regular][:, self.im]
+                ross[regular] = v * keep / self.engine.log_base
+                ceilings[regular] = c / self.engine.log_base
+            for i in sorted(set(range(s_)) - set(regular)):  # one label, or a label seen once: as __call__
+                out: dict[str, Any] = {"null": {}}
+                ross[i] = self._ross(out, dist[i], constant[i], batches[i][0], batches[i][1], gen, 0, (0.05, 0.95))
+                ceilings[i] = out["label_ceiling"]
+            vals.append(ross)
+        v = np.concatenate(vals, axis=1)
+        res = np.empty_like(v)
+        res[:, self.order] = v
+        return {"values": res, "label_ceiling": ceilings}
 
     def _ross(self, out: dict[str, Any], dist: np.ndarray, constant: np.ndarray, variables: Mapping[str, Any],
               labels: Any, gen: torch.Generator, null: int, quantiles: tuple[float, float]) -> np.ndarray:

@@ -151,15 +151,35 @@ class _Measure:
         self.label = estimator_label(estimator, zscore)
         self._engine: BatchMixed | None = None
 
-    def __call__(self, v: dict[str, Tensor], labels: Tensor | None, null: int = 0) -> dict[str, Any]:
+    def _with_label(self, v: dict[str, Tensor], labels: Tensor | None) -> dict[str, Tensor]:
         if self.label_as_variable and labels is not None and "Y" not in v:
             v = dict(v, Y=labels.to(F64).reshape(labels.shape[0], -1))  # the label as a variable like any other
-        if self.estimator == "binning":
-            return binned_pairs(v, self.pairs, bounded={name for name in v if name[0] in "hc"})
-        if self._engine is None:
+        if self._engine is None and self.estimator != "binning":
             self._engine = BatchMixed(list(v), self.pairs, label=None if self.label_as_variable else "Y",
                                       k=self.k, base=2, zscore=self.zscore, noise=self.noise)
+        return v
+
+    def __call__(self, v: dict[str, Tensor], labels: Tensor | None, null: int = 0) -> dict[str, Any]:
+        v = self._with_label(v, labels)
+        if self.estimator == "binning":
+            return binned_pairs(v, self.pairs, bounded={name for name in v if name[0] in "hc"})
+        assert self._engine is not None
         return self._engine(v, labels, self.gen, null=null)
+
+    def many(self, items: Sequence[tuple[dict[str, Tensor], Tensor | None]]) -> dict[str, Any]:
+        """The minibatches of an epoch at once (no shuffle test): ``{"values": (S, P), "label_ceiling":
+        (S,), "patterns": {name: [per batch]}}``, the numbers of S calls in order."""
+        items = [(self._with_label(v, labels), labels) for v, labels in items]
+        if self.estimator == "binning":
+            rows = [binned_pairs(v, self.pairs, bounded={name for name in v if name[0] in "hc"}) for v, _ in items]
+            patterns: dict[str, list[int]] = {}
+            for r in rows:
+                for name, c in r["patterns"].items():
+                    patterns.setdefault(name, []).append(c)
+            return {"values": np.stack([r["values"] for r in rows]), "label_ceiling": np.full(len(rows), np.nan),
+                    "patterns": patterns}
+        assert self._engine is not None
+        return self._engine.many(items, self.gen)
 
 
 # ----------------------------------------------------------------------------------- the recorder
@@ -340,8 +360,9 @@ class InformationPlaneRecorder(Callback):
         y = torch.as_tensor(self.reference(obs))
         return y.reshape(obs.shape[0], -1) if torch.is_floating_point(y) else y.reshape(obs.shape[0], *y.shape[1:])
 
-    def variables(self, model: "ActorCritic", obs: Tensor) -> tuple[dict[str, Tensor], Tensor | None]:
-        """X, h1 … hL, Yhat (and c1 … cL, V), and the labels, for raw observations ``obs``."""
+    def variables(self, model: "ActorCritic", obs: Tensor, labels: bool = True) -> tuple[dict[str, Tensor], Tensor | None]:
+        """X, h1 … hL, Yhat (and c1 … cL, V), and the labels (None when ``labels`` is False), for raw
+        observations ``obs``."""
         with torch.no_grad():
             hs = model.actor_activations(obs)
             v: dict[str, Tensor] = {"X": obs}
@@ -353,8 +374,8 @@ class InformationPlaneRecorder(Callback):
                 for i, c in enumerate(cs, 1):
                     v[f"c{i}"] = c
                 v["V"] = model.critic_head(cs[-1] if cs else obs)
-            labels = self._labels(obs)
-        return v, labels  # each estimator adds Y as a variable when it treats the label as one
+            y = self._labels(obs) if labels else None
+        return v, y  # each estimator adds Y as a variable when it treats the label as one
 
     def on_optimizer_step(self, event: OptimizerStep) -> None:
         if self.agent is not None and event.agent != self.agent:
@@ -379,19 +400,25 @@ class InformationPlaneRecorder(Callback):
             obs = obs[torch.randperm(obs.shape[0], generator=self.generator)[:256].sort().values]
         obs = obs.reshape(obs.shape[0], -1)
         if obs.shape[0] > self.k:
-            v, labels = self.variables(model, obs)
             # the shuffle-test null: on the first minibatch of each update (its cost is ~15 steps')
             null = self.null if acc["steps"] == 0 and event.epoch == 0 else 0
-            for (_, measure), m in zip(self.measures, acc["m"]):  # every setting on the same minibatch
-                res = measure(v, labels, null=null)
-                m["mi"] = res["values"] if m["mi"] is None else m["mi"] + res["values"]
-                if res["null"]:
+            # the labels of a deferred step are computed at the epoch's end, for all its steps at once
+            # (they depend on the observations only: the reference is deterministic)
+            v, labels = self.variables(model, obs, labels=bool(null))
+            if null:
+                for (_, measure), m in zip(self.measures, acc["m"]):  # every setting on the same minibatch
+                    res = measure(v, labels, null=null)
+                    m["mi"] = res["values"] if m["mi"] is None else m["mi"] + res["values"]
                     m["null"] = res["null"]
-                if "label_ceiling" in res:
-                    m["label_ceiling"].append(res["label_ceiling"])
-                for name, c in res.get("patterns", {}).items():
-                    m["patterns"].setdefault(name, []).append(c)
-            acc["n"].append(res["n"])
+                    if "label_ceiling" in res:
+                        m["label_ceiling"].append(res["label_ceiling"])
+                    for name, c in res.get("patterns", {}).items():
+                        m["patterns"].setdefault(name, []).append(c)
+            else:
+                # measured at the epoch's end, all minibatches in one stacked operation (the variables
+                # are this step's: computed now, after this optimiser step, as the protocol says)
+                acc["deferred"].append(v)
+            acc["n"].append(obs.shape[0])
             acc["mi_steps"] += 1
         acc["steps"] += 1
         s = event.stats
@@ -400,7 +427,7 @@ class InformationPlaneRecorder(Callback):
             if key in s:  # 0-d tensors of this step (detached by the updater); stacked once per epoch
                 st[key].append(s[key]) if key in st else st.__setitem__(key, [s[key]])
         if event.gradients is not None:
-            acc["grads"].append(self._grad_norms(event.gradients))
+            acc["grads"].append(event.gradients)  # fresh copies of this step's: normed at the epoch's end
         self.steps_measured += 1
         if acc["steps_per_epoch"] is not None and acc["steps"] >= acc["steps_per_epoch"]:
             self._finish_epoch()  # the epoch's last step: weights and probe are this epoch's
@@ -417,6 +444,7 @@ class InformationPlaneRecorder(Callback):
             spe, epochs = event.steps_per_epoch, event.epochs
         return {"epoch": event.epoch, "steps": 0, "mi_steps": 0, "steps_per_epoch": spe, "epochs": epochs, "model": event.model,
                 "m": [{"mi": None, "null": {}, "label_ceiling": [], "patterns": {}} for _ in self.measures], "n": [],
+                "deferred": [],
                 "stats": {}, "grads": []}
 
     def _grad_norms(self, grads: dict[str, Tensor]) -> np.ndarray:
@@ -430,6 +458,24 @@ class InformationPlaneRecorder(Callback):
                 np.add.at(sq, seg[1], np.add.reduceat(a * a, seg[0], dtype=np.float64))
                 found = True
         return np.sqrt(sq) if found else np.full(len(self.grad_names), math.nan)
+
+    def _mean_grad_norms(self, steps: list[dict[str, Tensor]]) -> np.ndarray:
+        """The mean over steps of :meth:`_grad_norms`, for all of an epoch's steps in one array operation."""
+        sq = np.zeros((len(steps), len(self.grad_names)))
+        found = np.zeros(len(steps), dtype=bool)
+        for which, (starts, owner, size) in self._segments.items():
+            rows = [i for i, g in enumerate(steps) if which in g and g[which].numel() == size]
+            if not rows:
+                continue
+            a = np.stack([steps[i][which].detach().cpu().numpy() for i in rows])  # (S', size)
+            per_segment = np.add.reduceat(a * a, starts, axis=1, dtype=np.float64)  # (S', segments)
+            onehot = np.zeros((len(starts), len(self.grad_names)))
+            onehot[np.arange(len(starts)), owner] = 1.0
+            sq[rows] += per_segment @ onehot
+            found[rows] = True
+        norms = np.sqrt(sq)
+        norms[~found] = math.nan
+        return norms.mean(0)
 
     def _value_step(self, event: OptimizerStep) -> None:
         """A step of the separate value optimiser: its loss and critic gradients join the last row."""
@@ -447,6 +493,7 @@ class InformationPlaneRecorder(Callback):
             return
         last_epoch = last_epoch or (acc["epochs"] is not None and acc["epoch"] >= acc["epochs"] - 1)
         t0 = time.perf_counter()
+        self._drain(acc)
         model = acc["model"]
         steps = max(1, acc["mi_steps"])
         n = int(round(sum(acc["n"]) / len(acc["n"]))) if acc["n"] else 0
@@ -476,7 +523,7 @@ class InformationPlaneRecorder(Callback):
                          ("approx_kl", "approx_kl"), ("clipfrac", "clipfrac"), ("grad_norm", "grad_norm")):
             xs = acc["stats"].get(key)
             row[col] = float(torch.stack([x.detach().reshape(()).to(F64) for x in xs]).mean()) if xs else math.nan
-        g = np.mean(acc["grads"], 0).tolist() if acc["grads"] else [math.nan] * len(self.grad_names)
+        g = self._mean_grad_norms(acc["grads"]).tolist() if acc["grads"] else [math.nan] * len(self.grad_names)
         for name, x in zip(self.grad_names, g):
             if name == "actor.log_std" and not isinstance(getattr(model, "log_std", None), nn.Parameter):
                 continue
@@ -491,6 +538,26 @@ class InformationPlaneRecorder(Callback):
         row["recorder_s"] = self.seconds + (time.perf_counter() - t0)  # cumulative, approximately
         self._pending.append(row)
         self._global_epoch += 1
+
+    def _drain(self, acc: dict[str, Any]) -> None:
+        """Measure the epoch's deferred minibatches (every estimator setting) into its accumulators."""
+        vs, acc["deferred"] = acc["deferred"], []
+        if not vs:
+            return
+        if self.reference is not None:
+            with torch.no_grad():
+                labels = self._labels(torch.cat([v["X"] for v in vs]))
+            assert labels is not None
+            items = list(zip(vs, labels.split([v["X"].shape[0] for v in vs])))
+        else:
+            items = [(v, None) for v in vs]
+        for (_, measure), m in zip(self.measures, acc["m"]):
+            res = measure.many(items)
+            total = res["values"].sum(0)
+            m["mi"] = total if m["mi"] is None else m["mi"] + total
+            m["label_ceiling"].extend(float(c) for c in res["label_ceiling"] if math.isfinite(c))
+            for name, cs in res.get("patterns", {}).items():
+                m["patterns"].setdefault(name, []).extend(cs)
 
     def _ceiling(self, n: int, estimator: str | None = None) -> float:
         if n <= self.k:

@@ -135,3 +135,31 @@ def test_entropy_discrete() -> None:
     assert entropy_discrete(torch.tensor([[0, 1], [0, 1], [1, 0], [1, 1]])) == pytest.approx(1.5)
     assert entropy_discrete([5, 5, 5]) == 0.0
     assert entropy_discrete([0, 1], base=math.e) == pytest.approx(math.log(2))
+
+
+def test_batch_mixed_many_equals_one_call_per_batch() -> None:
+    from reciperl.analysis.mixed import BatchMixed
+
+    g = torch.Generator().manual_seed(2)
+    batches = []
+    for i in range(5):
+        x = torch.randn(64, 4, generator=g, dtype=torch.float64) * torch.tensor([0.5, 1.0, 0.05, 1.5], dtype=torch.float64)
+        h = torch.tanh(x @ torch.randn(4, 8, generator=g, dtype=torch.float64))
+        labels = (x[:, 2] > 0).long()
+        if i == 3:
+            labels = torch.zeros(64, dtype=torch.long)  # one label: no information
+        if i == 4:
+            labels[0], labels[1:] = 1, 0  # a label seen once: mi_mixed itself
+        batches.append(({"X": x, "h": h}, labels))
+    pairs = [("X", "h"), ("X", "Y"), ("h", "Y")]
+    for zscore in (False, True):
+        engine = BatchMixed(["X", "h"], pairs, label="Y", zscore=zscore)
+        stacked = engine.many(batches, torch.Generator().manual_seed(9))
+        gen = torch.Generator().manual_seed(9)
+        # the same noise stream: the stack draws every batch's noise first, one call per batch draws
+        # each batch's noise before its estimate; with continuous data the counts do not depend on it
+        for i, (v, labels) in enumerate(batches):
+            one = engine(v, labels, gen)
+            np.testing.assert_allclose(stacked["values"][i], one["values"], atol=1e-12, rtol=0)
+            assert stacked["label_ceiling"][i] == pytest.approx(one["label_ceiling"], abs=1e-12)
+    assert stacked["label_ceiling"][3] == 0.0 and stacked["values"][3][1] == 0.0
