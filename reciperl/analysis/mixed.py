@@ -19,8 +19,17 @@ class) and the label gap 2 (other class). Two regimes follow, and neither is a m
   neighbourhood mixes both classes, ε_i is set by x alone, n_x(i) = k and n_y(i) = N, and the
   estimate is ψ(k) + ψ(N) − ψ(k) − ψ(N) = 0, whatever the dependence.
 
+* it lies at the gap itself (a cross-class neighbour, ε_i = gap ± 1e-10): whether the other
+  class's samples count is decided by the tie-breaking noise, so the estimate changes with the
+  noise draw (for a 32-neuron tanh layer against a raw 0/1 label at N = 64, NPEET's own estimate
+  spans 0.049 bits over five noise seeds, around a value of 0.09 bits).
+
 Without the noise, the ties make the k-th neighbour ill-defined as well. The estimator here never
 measures distances in label space: the label only selects the neighbour set.
+
+:class:`BatchMixed` is the batched form for many pairs of one small batch (KSG for the continuous
+pairs, this estimator for the label pairs, on shared distance matrices), and for all the minibatches
+of an epoch at once: the Information Plane recorder's engine.
 """
 
 from __future__ import annotations

@@ -15,18 +15,23 @@ Policy Optimization": after each optimiser step, on that step's minibatch and wi
   components (clipped surrogate, value, entropy), the gradient norms before clipping and the mean
   absolute weights of every layer of actor and critic.
 
-Estimators (``estimator=``):
+Estimators (``estimator=``, ``zscore=``; every setting has a short name, ``estimator_name``, written
+in each row, in :meth:`~InformationPlaneRecorder.meta` and in the figure titles):
 
-* ``"mixed"`` (default): KSG (Kraskov, Stögbauer & Grassberger 2004, "Estimating mutual
-  information", algorithm 1, as :func:`~reciperl.analysis.ksg.mi_pairs`) for every pair of
-  continuous variables, and Ross's estimator (:func:`~reciperl.analysis.mixed.mi_mixed`) for the
-  pairs with a discrete label Y. The table says so (``label_estimator``).
-* ``"ksg"``: KSG on every pair, the label included, as NPEET and the paper do. KSG between a
-  32-dimensional layer and a binary label is ~0 whatever the dependence (see
-  :mod:`reciperl.analysis.mixed`): kept to show that artefact.
+* ``"ksg"`` (default, ``"ksg"``; z-scored ``"ksg-z"``): the paper's estimator, NPEET's ``mi``
+  (Kraskov, Stögbauer & Grassberger 2004, "Estimating mutual information", algorithm 1) on every
+  pair, the label included as a 0/1 variable: raw values, 1e-10 noise, max-norm, k = 3, bits.
+* ``"mixed"`` (``"mixed"``, ``"mixed-z"``): KSG for every pair of continuous variables, and Ross's
+  estimator (:func:`~reciperl.analysis.mixed.mi_mixed`) for the pairs with a discrete label Y, whose
+  KSG estimate depends on the tie-breaking noise (see :mod:`reciperl.analysis.mixed`). The table says
+  so (``label_estimator``).
 * ``"binning"``: Shwartz-Ziv & Tishby 2017, "Opening the Black Box of Deep Neural Networks via
   Information": 30 edges on [−1, 1] for tanh layers, a fixed width 2/29 for unbounded variables
   (Ŷ, V), each distinct input its own symbol, plug-in entropies; ceiling log2 N.
+
+``compare=["mixed-z", …]`` measures more settings on the same minibatches (and probe): their columns
+carry the setting's name as a prefix (``mixed_z_mi_X_h1``), each with its own random generator so
+that the primary numbers do not depend on what else is measured.
 
 Every row carries N, k, the KSG saturation ceiling ψ(N) − ψ(k+1) (4.18 bits at N = 64, k = 3), the
 label estimator's ceiling, and a shuffle-test null interval (5–95 % of 16 permutations) for every
@@ -42,11 +47,16 @@ and permutations come from the recorder's own generator, no tensor handed in is 
 reference labels are deterministic. Final weights are bit-identical to a run without the recorder
 (tests/analysis/test_recorder.py checks it).
 
-Cost: the per-step work is shared: one z-scoring and noise draw for all variables, one Chebyshev
-distance matrix per variable, the k-th neighbour of every KSG pair and of every label pair in one
-batched selection (the numbers equal :func:`~reciperl.analysis.ksg.mi_pairs` and
-:func:`~reciperl.analysis.mixed.mi_mixed` for the same noise). About 1 ms of CPU per optimiser step
-for the 9 pairs of a 32-32 actor on 64 samples (benchmarks/infoplane_overhead.py measures a whole run).
+Cost: no estimator lives here. The numbers come from the library (:class:`~reciperl.analysis.mixed.
+BatchMixed` over :class:`~reciperl.analysis.ksg.BatchKSG`, and :func:`~reciperl.analysis.binning.
+binned_pairs`): after each optimiser step the recorder computes the variables (one forward pass of
+the actor) and keeps them; at the epoch's end all its minibatches are measured in one stacked
+operation (one z-scoring, noise draw and Chebyshev distance matrix per variable and minibatch, the
+k-th neighbour of every pair of every minibatch in one selection), with the reference labels and the
+gradient norms likewise computed for the whole epoch at once. On 64 samples the per-call overhead of
+~20 array operations was the cost; stacking pays it once per epoch. The numbers are those of one
+:func:`~reciperl.analysis.ksg.mi_pairs` / :func:`~reciperl.analysis.mixed.mi_mixed` call per
+minibatch (benchmarks/infoplane_overhead.py measures a whole run).
 """
 
 from __future__ import annotations
@@ -198,9 +208,11 @@ class InformationPlaneRecorder(Callback):
     Args:
         reference: labels Y: ``"auto"`` (the LQR controller on CartPole ids, none elsewhere), None, or
             a policy ``obs [B, D] -> actions [B]`` (integer actions are a discrete label).
-        estimator: ``"mixed"`` (KSG, Ross for label pairs), ``"ksg"`` or ``"binning"``.
+        estimator: ``"ksg"`` (default: the paper's NPEET KSG on every pair), ``"mixed"`` (KSG, Ross
+            for label pairs) or ``"binning"``.
         k: KSG neighbours (3 as in NPEET).
-        zscore: z-score every dimension before KSG (see :mod:`reciperl.analysis.ksg`).
+        zscore: z-score every dimension before KSG (default False: raw values, as NPEET; see
+            :mod:`reciperl.analysis.ksg`).
         critic: also measure the critic's layers and value.
         null: permutations of the shuffle test, run on the first minibatch of every update (its
             interval goes into that update's first row; 0: none).
@@ -216,6 +228,9 @@ class InformationPlaneRecorder(Callback):
         env_id: the env id when the recorder runs without a runner (``reference="auto"`` uses it).
         agent: the learner to record in a multi-agent run (e.g. ``"defender"`` of a self-play run);
             None records the one learner of a single-agent run.
+        compare: more estimator settings measured on the same minibatches and probe, by short name
+            (:data:`ESTIMATOR_SPECS`: ``"ksg"``, ``"ksg-z"``, ``"mixed"``, ``"mixed-z"``, ``"binning"``);
+            their columns are prefixed with the name (``mixed_z_mi_X_h1``).
     """
 
     wants_gradients = True
