@@ -5,7 +5,7 @@
 Both runs are ``reciperl.analysis.infoplane.run_infoplane`` with the ``infoplane-ppo`` recipe on
 Gymnasium's CartPole-v1 (``--twin``: on the batched twin), 1 torch thread, a run directory each
 (metrics, checkpoint): (1) without the recorder and without the test stage; (2) with the recorder
-(default estimators: KSG + Ross for the LQR label, z-scored, k = 3, a 16-permutation shuffle test
+(the default estimator, the paper's NPEET KSG on raw values, k = 3, a 16-permutation shuffle test
 per update, a 512-state probe per update) and the 100-episode Fibonacci-seed test stage before
 every collection (``--test-every N``: every N-th). Figures are not drawn (they are made after training). ``--repeats 2`` runs the
 pair twice in ABBA order to cancel drift in the machine's load. Prints both wall times and process
