@@ -101,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         print("| panel | run | ΔI(X;h) span 1 / 2 | Δy span 1 / 2 | ΔI(X;Y) span 1 / 2 | null width x / y | "
               "order (span 1 → span 2) | the paper |")
         print("|---|---|---|---|---|---|---|---|")
-        for layer, other in PAPER:
+        for (layer, other), paper in PAPER.items():
             for name, t in tables.items():
                 if f"{cp}mi_{layer}_{other}" not in t:
                     continue
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
                 ylab = {"Yhat": f"I({layer};Ŷ)", "Y": f"I({layer};Y)", "h2": "I(h1;h2)"}[other]
                 print(f"| I(X;{layer})–{ylab} | {name} | {c['dx'][0]:+.3f} / {c['dx'][1]:+.3f} | "
                       f"{c['dy'][0]:+.3f} / {c['dy'][1]:+.3f} | {c['control'][0]:+.3f} / {c['control'][1]:+.3f} | "
-                      f"{c['null'][0]:.3f} / {c['null'][1]:.3f} | {c['order']} | {PAPER[(layer, other)]} |")
+                      f"{c['null'][0]:.3f} / {c['null'][1]:.3f} | {c['order']} | {paper} |")
     return 0
 
 

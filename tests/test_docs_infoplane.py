@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "infoplane.md"
-BLOCKS = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.S)
+BLOCKS = re.findall(r"```python\n(.*?)```", DOC.read_text(), flags=re.DOTALL)
 
 
 def test_the_page_has_python_blocks():
@@ -19,4 +19,4 @@ def test_the_page_has_python_blocks():
 @pytest.mark.parametrize("index", [pytest.param(i, marks=[pytest.mark.slow] if "reciperl.train(" in b else [])
                                    for i, b in enumerate(BLOCKS)])
 def test_block_runs(index):
-    exec(compile(BLOCKS[index], f"docs/infoplane.md block {index}", "exec"), {})
+    exec(compile(BLOCKS[index], f"docs/infoplane.md block {index}", "exec"), {})  # noqa: S102 - the page's own code
