@@ -409,7 +409,6 @@ class BatchKSG:
         self.ib = np.array([index[b] for _, b in self.pairs], dtype=np.int64)
         self._layouts: dict[tuple[int, ...], dict[str, Any]] = {}
         self._tables: dict[int, np.ndarray] = {}
-        self._dims: dict[tuple[int, int], tuple[int, ...]] = {}  # (N, D) of columns() → each variable's d
 
     def table(self, n: int) -> np.ndarray:
         """ψ(0 … n) as a numpy array (cached per n)."""
@@ -429,8 +428,9 @@ class BatchKSG:
             lay = self._layouts[key] = {"spans": spans, "starts": bounds[:-1], "gidx": gidx}
         return lay
 
-    def columns(self, variables: Mapping[str, Any]) -> np.ndarray:
-        """The variables of one batch side by side, as a float64 ``(N, D)`` array in ``names`` order."""
+    def columns(self, variables: Mapping[str, Any]) -> tuple[np.ndarray, tuple[int, ...]]:
+        """The variables of one batch side by side, as a float64 ``(N, D)`` array in ``names`` order,
+        and each variable's number of dimensions."""
         cols = [_as_np_2d(variables[name], name) for name in self.names]
         n = cols[0].shape[0]
         if any(c.shape[0] != n for c in cols):
@@ -441,28 +441,31 @@ class BatchKSG:
         if not np.isfinite(z).all():
             bad = [name for name, c in zip(self.names, cols) if not np.isfinite(c).all()]
             raise ValueError(f"NaN or infinite values in {bad}")
-        self._dims[z.shape] = tuple(c.shape[1] for c in cols)
-        return z
+        return z, tuple(c.shape[1] for c in cols)
 
     def prepare(self, variables: Mapping[str, Any], generator: torch.Generator | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
         """The ``(V, N, N)`` Chebyshev distance matrices of the prepared variables (in ``names``
         order) and a ``(V,)`` bool of constant variables. Draws the noise from ``generator``
         (None → a fresh one seeded 0): one block of N·D numbers, whatever the data."""
-        dist, constant = self.prepare_stack([self.columns(variables)], generator)
+        dist, constant = self.prepare_stack([variables], generator)
         return dist[0], constant[0]
 
-    def prepare_stack(self, batches: Sequence[np.ndarray], generator: torch.Generator | None = None
+    def prepare_stack(self, batches: Sequence[Mapping[str, Any]], generator: torch.Generator | None = None
                       ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`prepare` for S batches of equal shape at once (from :meth:`columns`): ``(S, V, N, N)``
-        distances and ``(S, V)`` constant flags, numerically what S calls of :meth:`prepare` give
-        (the noise is drawn batch by batch, in order). One array operation covers all S batches, so
-        the per-call overhead that dominates a 64-sample minibatch is paid once per stack.
+        """:meth:`prepare` for S batches of equal shapes at once: ``(S, V, N, N)`` distances and
+        ``(S, V)`` constant flags, numerically what S calls of :meth:`prepare` give (the noise is
+        drawn batch by batch, in order). One array operation covers all S batches, so the per-call
+        overhead that dominates a 64-sample minibatch is paid once per stack.
         """
         gen = own_generator(generator)
-        z = np.stack(batches)  # (S, N, D)
+        cols = [self.columns(b) for b in batches]
+        shapes = {(z.shape[0], dims) for z, dims in cols}
+        if len(shapes) != 1:
+            raise ValueError(f"prepare_stack needs batches of equal shapes, got {sorted(shapes)}; prepare them one by one")
+        z = np.stack([c for c, _ in cols])  # (S, N, D)
         s_, n, width = z.shape
-        lay = self._layout(n, self._dims.get((n, width), (width,)))
+        lay = self._layout(n, cols[0][1])
         const_cols = z.max(1) == z.min(1)  # (S, D)
         if self.zscore:  # as prepare_many: constant columns become exactly 0, never divided by 0
             std = z.std(1)

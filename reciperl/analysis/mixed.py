@@ -297,12 +297,12 @@ class BatchMixed:
         (S, P), "label_ceiling": (S,) (NaN without label pairs)}``.
         """
         gen = own_generator(generator)
-        zs = [self.engine.columns(v) for v, _ in batches]
-        if len({z.shape for z in zs}) > 1:  # batches of different sizes: one at a time
+        shapes = {tuple(np.shape(v[name]) for name in self.names) for v, _ in batches}
+        if len(shapes) > 1:  # batches of different sizes: one at a time
             rows = [self(v, lab, gen) for v, lab in batches]
             return {"values": np.stack([r["values"] for r in rows]),
                     "label_ceiling": np.array([r.get("label_ceiling", np.nan) for r in rows])}
-        dist, constant = self.engine.prepare_stack(zs, gen)
+        dist, constant = self.engine.prepare_stack([v for v, _ in batches], gen)
         s_ = len(batches)
         vals = [self.engine.estimate(dist, constant)]  # (S, P_ksg)
         ceilings = np.full(s_, np.nan)

@@ -257,3 +257,24 @@ def test_entropy_known_answers() -> None:
     assert entropy(2 * torch.rand(1000, generator=g, dtype=F64)) == pytest.approx(1.0, abs=0.1)  # log2(2)
     gauss = 0.5 * math.log2(2 * math.pi * math.e)
     assert entropy(torch.randn(1000, generator=g, dtype=F64)) == pytest.approx(gauss, abs=0.1)
+
+
+def test_batch_ksg_stack_equals_one_batch_at_a_time() -> None:
+    from reciperl.analysis.ksg import BatchKSG
+
+    g = torch.Generator().manual_seed(4)
+    batches = [{"x": torch.randn(32, 3, generator=g, dtype=F64), "y": torch.randn(32, generator=g, dtype=F64)}
+               for _ in range(3)]
+    for zscore in (False, True):
+        engine = BatchKSG(["x", "y"], [("x", "y"), ("y", "x")], zscore=zscore)
+        dist, constant = engine.prepare_stack(batches, torch.Generator().manual_seed(1))
+        gen = torch.Generator().manual_seed(1)  # the same noise stream, batch by batch
+        for i, b in enumerate(batches):
+            d1, c1 = engine.prepare(b, gen)
+            assert np.array_equal(dist[i], d1) and np.array_equal(constant[i], c1)
+            assert np.array_equal(engine.estimate(dist, constant)[i], engine.estimate(d1, c1))
+        # the first batch's noise is what mi draws first from a generator in the same state
+        first = mi(batches[0]["x"], batches[0]["y"], zscore=zscore, generator=torch.Generator().manual_seed(1))
+        assert engine.estimate(dist, constant)[0, 0] == pytest.approx(first, abs=1e-12)
+    with pytest.raises(ValueError, match="equal shapes"):
+        engine.prepare_stack([batches[0], {"x": torch.randn(16, 3), "y": torch.randn(16)}])
