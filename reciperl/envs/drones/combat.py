@@ -66,8 +66,10 @@ a time-out (a training reward only: the outcome stays a draw for codes, flags, t
 ``progress = w (d(t−1) − d(t))``, the distance closed in the step (attacker to T,
 ``attacker_progress_weight``; defender to the attacker, ``defender_progress_weight``), the progress reward
 of Kaufmann et al. 2023, "Champion-level drone racing using deep reinforcement learning";
+``guard = w (1 − tanh(d_g / s)) · dt`` for the defender, d_g its distance to the segment from the attacker
+to T (``defender_guard_weight`` / ``defender_guard_scale``): the line of attack;
 and exploration-reward annealing (Bansal et al. 2018, "Emergent Complexity via Multi-Agent
-Competition"): ``distance``, ``lin_vel``, ``ang_vel``, ``near`` and ``progress`` × a factor falling linearly from 1 to
+Competition"): ``distance``, ``lin_vel``, ``ang_vel``, ``near``, ``progress`` and ``guard`` × a factor falling linearly from 1 to
 ``dense_anneal_floor`` over ``dense_anneal_steps`` env steps (``env_steps``, counted by the env and kept
 in ``state_dict``; ``dense_scale()``), the events never scaled. With the options off the reward is the
 six thesis terms' sum, bit for bit.
@@ -239,6 +241,12 @@ class CombatConfig:
     # [ours] the defender's progress term w·(d_a(t−1) − d_a(t)) on its attacker distance (closing speed
     # on the attacker); 0 = off
     defender_progress_weight: float = 0.0
+    # [ours] weight w of the defender's guard term w·(1 − tanh(d_g / s))·dt, d_g its distance to the segment
+    # from the attacker to T: it pays standing in the line of attack, where an attacker that flies at
+    # its target meets it; 0 = off
+    defender_guard_weight: float = 0.0
+    # [ours] scale s (m) of the guard term: 2.5 × intercept_radius, sharp where an interception happens
+    defender_guard_scale: float = 0.3
     # [ours] added to the attacker's reward on a time-out (training rewards only: a time-out stays a draw
     # for outcome codes, episode_metrics, tournaments and Elo); without it a hover away from the
     # defender costs the attacker nothing; 0 = off (learning-to-engage presets: −300, a loss's penalty)
@@ -277,6 +285,11 @@ class CombatConfig:
                                  f"{getattr(CombatConfig, f'{side}_near_scale')}), not {sc!r}")
             if not (math.isfinite(w) and w >= 0):
                 raise ValueError(f"CombatConfig.{side}_near_weight must be >= 0 (0 = off; the engage presets use 15), not {w!r}")
+            if side == "defender" and not (math.isfinite(self.defender_guard_weight) and self.defender_guard_weight >= 0):
+                raise ValueError(f"CombatConfig.defender_guard_weight must be >= 0 (0 = off), not {self.defender_guard_weight!r}")
+            if side == "defender" and not (math.isfinite(self.defender_guard_scale) and self.defender_guard_scale > 0):
+                raise ValueError(f"CombatConfig.defender_guard_scale must be a distance > 0 m (default 0.3), "
+                                 f"not {self.defender_guard_scale!r}")
             pw = getattr(self, f"{side}_progress_weight")
             if not (math.isfinite(pw) and pw >= 0):
                 raise ValueError(f"CombatConfig.{side}_progress_weight must be >= 0 reward per metre closed (0 = off), not {pw!r}")
@@ -291,11 +304,11 @@ class CombatConfig:
 
 
 AGENTS: tuple[str, str] = ("attacker", "defender")
-TERMS: tuple[str, ...] = ("distance", "lin_vel", "ang_vel", "win", "loss", "crash", "near", "timeout", "progress")
+TERMS: tuple[str, ...] = ("distance", "lin_vel", "ang_vel", "win", "loss", "crash", "near", "timeout", "progress", "guard")
 #: the rows of ``TERMS`` the exploration annealing scales (``dense_anneal_steps``): distance, velocities, near,
-#: progress
-_DENSE_ROWS = (0, 1, 2, 6, 8)
-_THESIS_TERMS = 6  # the first six are eqs. 9–12; "near", "timeout" and "progress" are the options' (zero when off)
+#: progress, guard
+_DENSE_ROWS = (0, 1, 2, 6, 8, 9)
+_THESIS_TERMS = 6  # the first six are eqs. 9–12; the rest are the options' (zero when off)
 OBS_DIM = 21
 STATE_DIM = 35
 
@@ -403,6 +416,8 @@ class BatchedCombat:
                                   torch.full((n,), c.defender_near_weight * self.step_dt, device=dev, dtype=dtype)))
         self._timeout_on = c.attacker_timeout_reward != 0
         self._progress_on = c.attacker_progress_weight > 0 or c.defender_progress_weight > 0
+        self._guard_on = c.defender_guard_weight > 0
+        self._guard_k = c.defender_guard_weight * self.step_dt
         self._progress_k = torch.cat((torch.full((n,), c.attacker_progress_weight, device=dev, dtype=dtype),
                                       torch.full((n,), c.defender_progress_weight, device=dev, dtype=dtype)))
         self._anneal_on = c.dense_anneal_steps > 0
@@ -573,6 +588,7 @@ class BatchedCombat:
             # progress: the distance closed in the step, attackers to T (r0[1]), defenders to the attacker (r0[0])
             (r0.flip(0).square().sum(1).sqrt().reshape(-1) - d_end) * self._progress_k if self._progress_on
             else torch.zeros_like(d_end),
+            self._guard(p, tgt_t, n) if self._guard_on else torch.zeros_like(d_end),
         ))
         terms = torch.nan_to_num(terms, nan=0.0, posinf=0.0, neginf=0.0)  # a non-finite drone: only its crash (and loss) terms
         if self._anneal_on:  # Bansal et al.'s exploration annealing: the dense rows × the factor, events untouched
@@ -583,7 +599,19 @@ class BatchedCombat:
             reward = reward + terms[6]
         if self._progress_on:
             reward = reward + terms[8]
+        if self._guard_on:
+            reward = reward + terms[9]
         return s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, obs, terms, reward, terminated, intercept, reached, crash, d_end
+
+    def _guard(self, p: Tensor, tgt_t: Tensor, n: int) -> Tensor:
+        """The guard term ``[2N]`` (attackers 0): w (1 − tanh(d_g / s)) dt, d_g = the defender's distance to the
+        segment from its attacker to T (end-of-step positions ``p [3, 2N]``, targets ``tgt_t [3, N]``)."""
+        pa, pd = p[:, :n], p[:, n:]
+        ab = tgt_t - pa
+        t = ((pd - pa) * ab).sum(0) / ab.square().sum(0).clamp_min(1e-12)
+        d_g = (pd - (pa + t.clamp(0.0, 1.0) * ab)).square().sum(0).sqrt()
+        g = (1 - torch.tanh(d_g / self.cfg.defender_guard_scale)) * self._guard_k
+        return torch.cat((torch.zeros_like(g), g))
 
     def step(self, actions: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor], Tensor, Tensor, dict[str, Any]]:
         if actions.keys() != _AGENT_SET:

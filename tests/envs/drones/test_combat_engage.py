@@ -85,7 +85,8 @@ def test_the_default_game_is_pinned():
         "crash_reward": -10.0, "crash_counts_as_loss": True,
         # the options: all off
         "attacker_near_weight": 0.0, "attacker_near_scale": 0.8, "defender_near_weight": 0.0, "defender_near_scale": 0.5,
-        "attacker_progress_weight": 0.0, "defender_progress_weight": 0.0,
+        "attacker_progress_weight": 0.0, "defender_progress_weight": 0.0, "defender_guard_weight": 0.0,
+        "defender_guard_scale": 0.3,
         "attacker_timeout_reward": 0.0, "dense_anneal_steps": 0, "dense_anneal_floor": 0.0,
         "randomize_episode_start": True, "compile": False,
     }
@@ -185,6 +186,19 @@ def test_progress_terms_by_hand():
     assert 20.0 * (1.0 - hb["attacker"]["d"]) == pytest.approx(-prog_a, rel=0.02)
     ep = env.term_sums[TERMS.index("progress")]
     assert ep[0].item() == pytest.approx(prog_a, abs=1e-5) and ep[1].item() == pytest.approx(prog_d, abs=1e-5)
+
+
+def test_guard_term_by_hand():
+    # the attacker at (2, 0, 1) flying at T = (0, 0, 1): a defender on that line, and one 0.4 m beside it
+    for dfn, d_g in (((1.0, 0.0, 1.0), 0.0), ((1.0, 0.4, 1.0), 0.4), ((3.0, 0.3, 1.0), math.hypot(1.0, 0.3))):
+        cfg = _cfg(defender_guard_weight=15.0, defender_guard_scale=0.3)
+        env, off = _placed(cfg, (2.0, 0.0, 1.0), dfn), _placed(_cfg(), (2.0, 0.0, 1.0), dfn)
+        _, r, *_ = env.step({a: _hover(1) for a in AGENTS})
+        _, r_off, *_ = off.step({a: _hover(1) for a in AGENTS})
+        want = 15.0 * (1 - math.tanh(d_g / 0.3)) * DT  # beyond the attacker's end (3, 0.3): the distance to the attacker
+        assert (r["defender"] - r_off["defender"]).item() == pytest.approx(want, abs=2e-4), dfn
+        assert (r["attacker"] - r_off["attacker"]).item() == 0.0
+        assert env.term_sums[TERMS.index("guard"), 1].item() == pytest.approx(want, abs=2e-4)
 
 
 # ---------------------------------------------------------------------------------------- time-out cost
@@ -295,6 +309,8 @@ def test_an_old_env_state_without_the_new_terms_still_loads():
     ("defender_near_scale", 0.0, "defender_near_scale must be a distance > 0"),
     ("attacker_near_weight", -1.0, "attacker_near_weight must be >= 0"),
     ("defender_progress_weight", float("nan"), "defender_progress_weight must be >= 0"),
+    ("defender_guard_weight", -1.0, "defender_guard_weight must be >= 0"),
+    ("defender_guard_scale", 0.0, "defender_guard_scale must be a distance > 0"),
     ("attacker_timeout_reward", 300.0, "attacker_timeout_reward is a cost: it must be <= 0"),
     ("dense_anneal_steps", -5, "dense_anneal_steps must be >= 0"),
     ("dense_anneal_floor", 1.5, r"dense_anneal_floor must lie in \[0, 1\]"),
