@@ -42,17 +42,30 @@ def resume_imitation(run_dir: Path, a: argparse.Namespace) -> int:
         raise ValueError(f"{run_dir} is an imitation run, counted in rounds, not steps: extend it with --rounds N")
     require_at_least("--eval-episodes", getattr(a, "eval_episodes", None), 1,
                      "leave it out to use the recipe's train.eval_episodes")
+    from reciperl.cli.train import announce_changes, resumed_recipe
     from reciperl.envs.registry import check_env_id_from_checkpoint
+    from reciperl.imitation.run import migrate_imitation_checkpoint
     from reciperl.io.checkpoint import load_checkpoint
+    from reciperl.io.history import RecordResume
     from reciperl.io.rundir import checkpoint_path
 
     # ImitationRun.from_checkpoint makes the checkpoint's env id, and a ``module:Env`` id would import
-    # code lying beside the run: refuse it before (resume has no --env to name a trusted one)
+    # code lying beside the run: refuse it before, unless the user names the env (--env)
     ck = checkpoint_path(run_dir)
-    check_env_id_from_checkpoint(load_checkpoint(ck).get("env_id"), ck)
-    run = ImitationRun.from_checkpoint(run_dir, progress=progress(a), runs_dir=a.runs_dir)
-    if getattr(a, "rounds", None) is not None:
-        run.extend(a.rounds)
+    sd = migrate_imitation_checkpoint(load_checkpoint(ck))
+    env = getattr(a, "env", None)
+    if env is None:
+        check_env_id_from_checkpoint(sd.get("env_id"), ck)
+    recipe, changes = resumed_recipe(sd, getattr(a, "set", None) or [], "imitation")
+    rounds = getattr(a, "rounds", None)
+    record = RecordResume(run_dir)
+    run = ImitationRun.from_checkpoint(run_dir, progress=progress(a), runs_dir=a.runs_dir, recipe=recipe, env=env,
+                                       callbacks=[record] if changes or rounds is not None else [])
+    if rounds is not None:
+        before = run.cfg.rounds
+        run.extend(rounds)
+        changes["rounds"] = {"from": before, "to": rounds}
+    announce_changes(record, run, changes)
     print_imitation(finish_imitation(run, a.eval_episodes), run, "resumed imitation finished")
     return 0
 

@@ -20,8 +20,9 @@ def cmd_selfplay(a: argparse.Namespace) -> int:
     if a.resume is not None:
         if a.recipe is not None:
             raise ValueError("give either RECIPE (a new run) or --resume RUN (continue one), not both")
-        if a.set or a.name is not None or a.seed is not None:
-            raise ValueError("--set, --name and --seed describe a new run; a resumed run keeps its own (give only --steps)")
+        if a.name is not None or a.seed is not None:
+            raise ValueError("--name and --seed describe a new run; a resumed run keeps its own (give --steps, or --set "
+                             "for a key that may change mid-run)")
         from reciperl.io.rundir import resolve_run
 
         return resume_selfplay(resolve_run(a.resume, a.runs_dir), a)
@@ -31,7 +32,7 @@ def cmd_selfplay(a: argparse.Namespace) -> int:
     require_at_least("--seed", a.seed, 0, "Gymnasium seeds are non-negative")
     from reciperl.selfplay.runner import selfplay
 
-    res = _interruptible(lambda: selfplay(a.recipe, env=a.env, steps=a.steps, seed=a.seed or 0, name=a.name,
+    res = _interruptible(lambda: selfplay(a.recipe, env=a.env or COMBAT_ID, steps=a.steps, seed=a.seed or 0, name=a.name,
                                           overrides=a.set, runs_dir=a.runs_dir, progress=progress(a),
                                           eval_episodes=a.eval_episodes))
     if isinstance(res, int):
@@ -42,13 +43,25 @@ def cmd_selfplay(a: argparse.Namespace) -> int:
 
 def resume_selfplay(run_dir: Path, a: argparse.Namespace) -> int:
     """Continue the self-play run in ``run_dir`` (also what ``reciperl resume`` can dispatch to)."""
-    from reciperl.selfplay.runner import SelfPlayRunner, finish_selfplay
+    from reciperl.cli.train import announce_changes, resumed_recipe
+    from reciperl.io.checkpoint import load_checkpoint
+    from reciperl.io.history import RecordResume
+    from reciperl.io.rundir import checkpoint_path
+    from reciperl.selfplay.runner import SelfPlayRunner, finish_selfplay, migrate_selfplay_checkpoint
 
     require_at_least("--eval-episodes", getattr(a, "eval_episodes", None), 0, "0 skips the scripted-opponent yardstick")
-    runner = SelfPlayRunner.from_checkpoint(run_dir, progress=progress(a))
+    overrides = getattr(a, "set", None) or []
+    recipe, changes = (resumed_recipe(migrate_selfplay_checkpoint(load_checkpoint(checkpoint_path(run_dir))), overrides,
+                                      "selfplay") if overrides else (None, {}))
     steps = getattr(a, "steps", None)
+    record = RecordResume(run_dir)
+    runner = SelfPlayRunner.from_checkpoint(run_dir, progress=progress(a), recipe=recipe, env_id=getattr(a, "env", None),
+                                            callbacks=[record] if changes or steps is not None else [])
     if steps is not None and steps < runner.global_step:
         raise ValueError(f"--steps {steps} is below the {runner.global_step} steps already done")
+    if steps is not None and steps != runner.total_steps:
+        changes["steps"] = {"from": runner.total_steps, "to": steps}
+    announce_changes(record, runner, changes)
     res = _interruptible(lambda: finish_selfplay(runner, getattr(a, "eval_episodes", None), steps=steps))
     if isinstance(res, int):
         return res
@@ -106,12 +119,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``selfplay`` on ``sub``."""
     p = sub.add_parser("selfplay", help="train both sides of a multi-agent env (ippo, mappo, s-ippo); --resume RUN continues one")
     p.add_argument("recipe", nargs="?", default=None, help="self-play preset (ippo, mappo, s-ippo) or a YAML file; omit with --resume")
-    p.add_argument("--env", default=COMBAT_ID, help=f"multi-agent env id (default {COMBAT_ID})")
+    p.add_argument("--env", default=None, help=f"multi-agent env id (default {COMBAT_ID}; with --resume: continue on "
+                   "this env, whose spaces must be the run's)")
     p.add_argument("--resume", default=None, metavar="RUN", help="continue this self-play run (name under --runs-dir or a path) instead")
     p.add_argument("--steps", type=int, default=None, help="env steps (default: the recipe's train.total_steps; with --resume a new total)")
     p.add_argument("--seed", type=int, default=None, help="seed of a new run (default 0)")
     p.add_argument("--name", default=None, help="run name under --runs-dir (a suffix is added if taken)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe key, e.g. multiagent.pool_prob=0.2")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe key, e.g. multiagent.pool_prob=0.2 "
+                   "(with --resume: a key that may change mid-run, see reciperl resume --help)")
     p.add_argument("--eval-episodes", type=int, default=None,
                    help="final episodes of each side against the scripted opponent (default: multiagent.eval_episodes)")
     p.add_argument("--runs-dir", default="runs")

@@ -38,9 +38,6 @@ def cmd_resume(a: argparse.Namespace) -> int:
 
     sd = load_checkpoint(checkpoint_path(run_dir))
     overrides = getattr(a, "set", None) or []
-    if overrides and ("imitation" in sd or "agents" in sd or "selfplay" in sd):
-        raise ValueError(f"--set on resume changes training runs only; {run_dir} is an "
-                         f"{'imitation' if 'imitation' in sd else 'self-play'} run: continue it without --set")
     if "imitation" in sd:  # an imitation run continues its rounds
         from reciperl.cli.imitate import resume_imitation
 
@@ -58,39 +55,51 @@ def cmd_resume(a: argparse.Namespace) -> int:
     recipe, changes = resumed_recipe(sd, overrides)
     record = RecordResume(run_dir)
     trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=progress(a), recipe=recipe,
+                                      env=getattr(a, "env", None),
                                       callbacks=[record] if changes or a.steps is not None else [])
     if a.steps is not None and a.steps < trainer.global_step:
         raise ValueError(f"--steps {a.steps} is below the {trainer.global_step} steps already done")
     if a.steps is not None and a.steps != trainer.total_steps:
         changes["steps"] = {"from": trainer.total_steps, "to": a.steps}
-    if changes:
-        record.entry = (trainer.global_step, trainer.iteration, changes)
-        for k, c in changes.items():
-            print(f"resuming with {k} {c['from']} -> {c['to']} from step {trainer.global_step}", file=sys.stderr)
+    announce_changes(record, trainer, changes)
     res = finish(trainer, a.eval_episodes, steps=a.steps)
     print_result(res, "resumed run finished")
     return 0
 
 
-def resumed_recipe(sd: dict[str, Any], overrides: list[str]) -> tuple[Any, dict[str, dict[str, Any]]]:
+def resumed_recipe(sd: dict[str, Any], overrides: list[str], kind: str = "policy_gradient") -> tuple[Any, dict[str, dict[str, Any]]]:
     """The checkpoint's recipe with ``--set`` applied, and ``{key: {"from", "to"}}`` for each changed key.
 
-    Raises ValueError (one line) for a key a resume may not change, naming it and the keys it may;
-    an unknown key or a value out of range is the recipe's own error (with its did-you-mean).
+    Raises ValueError (one line) for a key a resume of a ``kind`` run (``policy_gradient``,
+    ``selfplay``, ``imitation``: :data:`reciperl.io.history.RESUMABLE`) may not change, naming it and
+    the keys it may; an unknown key or a value out of range is the recipe's own error (with its did-you-mean).
     Without overrides it returns ``(None, {})``: the saved recipe is used as it is.
     """
+    from reciperl.io.checkpoint import CheckpointError
     from reciperl.io.history import refusal, refused_keys
     from reciperl.recipe.overrides import apply_overrides, diff, from_dict, parse_overrides
 
     if not overrides:
         return None, {}
     wanted = parse_overrides(overrides)
-    saved = from_dict(sd["recipe"])
+    try:
+        saved = from_dict(sd["recipe"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"the checkpoint holds a recipe this reciperl cannot read ({e})") from None
     new = apply_overrides(saved, wanted)  # unknown keys and bad values fail here, with the recipe's message
-    bad = refused_keys(list(wanted))
+    bad = refused_keys(list(wanted), kind)
     if bad:
-        raise ValueError(refusal(bad))
+        raise ValueError(refusal(bad, kind))
     return new, {k: {"from": old, "to": val} for k, old, val in diff(saved, new)}
+
+
+def announce_changes(record: Any, runner: Any, changes: dict[str, dict[str, Any]]) -> None:
+    """Hand a resume's changes to its :class:`~reciperl.io.history.RecordResume` (written to history.json
+    with the next checkpoint) and say each on stderr."""
+    if changes:
+        record.entry = (runner.global_step, runner.iteration, changes)
+        for k, c in changes.items():
+            print(f"resuming with {k} {c['from']} -> {c['to']} from step {runner.global_step}", file=sys.stderr)
 
 
 def set_threads(a: argparse.Namespace) -> None:
@@ -164,9 +173,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     r.add_argument("run")
     r.add_argument("--steps", type=int, default=None, help="new total step budget (extends the schedules' horizon)")
     r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="change a key that may change mid-run (lr.lr, lr.final, objective.clip_eps, code_level.entropy_coef, "
-                        "train.eval_every, train.eval_episodes, train.checkpoint_every, train.checkpoint_minutes); "
+                   help="change a key that may change mid-run (training runs: lr.lr, lr.final, objective.clip_eps, "
+                        "code_level.entropy_coef, train.eval_every, train.eval_episodes, train.checkpoint_every, "
+                        "train.checkpoint_minutes; self-play: the learner keys for every side and multiagent.eval_episodes; "
+                        "imitation: lr.lr, imitation.epochs/batch_size/patience/entropy_coef/l2/label_budget); "
                         "recorded in <run>/history.json and saved with the next checkpoint")
+    r.add_argument("--env", default=None,
+                   help="the env to continue on, for a run trained on an env the checkpoint cannot name safely (e.g. "
+                        "module:EnvId-v0); its spaces must be the run's")
     r.add_argument("--rounds", type=int, default=None,
                    help="imitation runs: new total of DAgger rounds after round 0 (continues from the run's policy)")
     r.add_argument("--eval-episodes", type=int, default=None)

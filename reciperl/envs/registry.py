@@ -103,3 +103,32 @@ def check_spaces_match(policy: Any, vec: VecEnv, path: Any, env_id: str | None =
             raise EnvError(f"{where} does not fit the policy of {path}: its {what} space is {_space_text(theirs)}, "
                            f"the policy's is {_space_text(mine)}; evaluate on the env the run was trained on"
                            f"{' (' + str(policy.env_id) + ')' if getattr(policy, 'env_id', '') else ''}")
+
+
+def check_resume_spaces(sd: dict[str, Any], runner: Any, path: Any, env_id: str) -> None:
+    """Refuse to resume a checkpoint on an env (``reciperl resume --env``) whose spaces differ from the
+    ones the run was trained on, in one line naming both, before the saved weights meet the new network.
+
+    The saved spaces are the checkpoint's policy specs (``policy``, or each of ``agents``); a
+    checkpoint without specs (format 1) is left to the state load, which refuses a mismatch too.
+    """
+    from reciperl.envs.gym_adapter import EnvError
+    from reciperl.policies import space_from_dict
+
+    specs = {a: v.get("policy") for a, v in sd["agents"].items()} if isinstance(sd.get("agents"), dict) else {"agent": sd.get("policy")}
+    for agent, spec in specs.items():
+        learner = runner.learners.get(agent)
+        if not isinstance(spec, dict) or learner is None:
+            continue
+        for what in ("observation", "action"):
+            try:
+                saved = space_from_dict(spec[f"{what}_space"])
+            except (KeyError, TypeError, ValueError, AttributeError):
+                continue  # an unreadable spec: the state load names the checkpoint's problem
+            mine = getattr(learner, f"{what}_space")
+            a, b = _space_key(saved), _space_key(mine)
+            if a is not None and b is not None and a != b:
+                side = f" ({agent})" if agent != "agent" else ""
+                raise EnvError(f"env {env_id} does not fit the run of {path}{side}: its {what} space is {_space_text(mine)}, "
+                               f"the checkpoint's is {_space_text(saved)}; resume on the env the run was trained on "
+                               f"({sd.get('env_id')})")

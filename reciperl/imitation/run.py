@@ -223,26 +223,50 @@ class ImitationRun(Runner):
 
     @classmethod
     def from_checkpoint(cls, run_dir: str | Path, expert: Any = None, progress: bool = False,
-                        runs_dir: str | Path = "runs") -> "ImitationRun":
-        """Resume the imitation run in ``run_dir`` (its expert is found again by the name it was saved under)."""
+                        runs_dir: str | Path = "runs", recipe: Recipe | None = None, env: str | Callable[..., Any] | None = None,
+                        callbacks: tuple[Callback, ...] | list[Callback] = ()) -> "ImitationRun":
+        """Resume the imitation run in ``run_dir`` (its expert is found again by the name it was saved under).
+
+        ``recipe`` replaces the saved one (``reciperl resume --set``); it may differ only in
+        :data:`reciperl.io.history.IMITATION_RESUMABLE_KEYS`, else a ValueError names the keys.
+        ``env`` continues on the caller's env (the checkpoint's id is never a ``module:Env`` import),
+        whose spaces must be the run's.
+        """
         from reciperl.experts import BUILTIN_EXPERTS, BUILTIN_PREFIX, make_expert
+        from reciperl.io.history import check_resume_recipe, set_resumed_lr
 
         run_dir = Path(run_dir)
-        sd = migrate_imitation_checkpoint(load_checkpoint(checkpoint_path(run_dir)))
+        path = checkpoint_path(run_dir)
+        sd = migrate_imitation_checkpoint(load_checkpoint(path))
         if "imitation" not in sd:
             raise CheckpointError(f"{run_dir} is not an imitation run; continue it with `reciperl resume {run_dir}`")
-        from reciperl.envs.registry import check_env_id_from_checkpoint
+        if env is None:
+            from reciperl.envs.registry import check_env_id_from_checkpoint
 
-        check_env_id_from_checkpoint(sd["env_id"], checkpoint_path(run_dir))  # never import code a run's file names
-        recipe = from_dict(sd["recipe"])
+            check_env_id_from_checkpoint(sd["env_id"], path)  # never import code a run's file names
+        try:
+            saved = from_dict(sd["recipe"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise CheckpointError(f"checkpoint {path} holds a recipe this reciperl cannot read ({e})") from None
+        changed = check_resume_recipe(saved, recipe, "imitation")
         if expert is None:
             name = sd["imitation"]["expert"]
             expert = make_expert(BUILTIN_PREFIX + name if name in BUILTIN_EXPERTS else name, runs_dir=runs_dir)
-        run = cls(recipe, sd["env_id"], expert, seed=int(sd["seed"]), run_dir=run_dir, progress=progress)
+        run = cls(recipe if recipe is not None else saved, env or sd["env_id"], expert, seed=int(sd["seed"]), run_dir=run_dir,
+                  env_id=sd["env_id"], progress=progress, callbacks=callbacks)
+        if env is not None:
+            from reciperl.envs.registry import check_resume_spaces
+
+            try:
+                check_resume_spaces(sd, run, path, env_name(env))
+            except Exception:
+                run.env.close()
+                raise
         try:
             run.load_state_dict(sd)
         except (KeyError, TypeError, RuntimeError) as e:
-            raise CheckpointError(f"checkpoint {checkpoint_path(run_dir)} does not match this reciperl's imitation state ({e})") from None
+            raise CheckpointError(f"checkpoint {path} does not match this reciperl's imitation state ({e})") from None
+        set_resumed_lr(run, changed)
         return run
 
 

@@ -668,9 +668,7 @@ class Trainer(Runner):
         ``lr.lr`` is set on the restored optimiser, whose saved state would otherwise keep the old rate.
         """
         from reciperl.io.checkpoint import CheckpointError
-        from reciperl.io.history import refusal, refused_keys
-        from reciperl.optim.schedules import set_lr
-        from reciperl.recipe.overrides import diff
+        from reciperl.io.history import check_resume_recipe, set_resumed_lr
 
         sd = load_checkpoint(path)
         try:
@@ -681,18 +679,22 @@ class Trainer(Runner):
             from reciperl.envs.registry import check_env_id_from_checkpoint
 
             check_env_id_from_checkpoint(sd.get("env_id"), path)
-        changed = [k for k, _, _ in diff(saved, recipe)] if recipe is not None else []
-        bad = refused_keys(changed)
-        if bad:
-            raise ValueError(refusal(bad))
+        changed = check_resume_recipe(saved, recipe)
         trainer = cls(recipe if recipe is not None else saved, env or sd["env_id"], seed=sd["seed"], run_dir=run_dir,
                       progress=progress, env_id=sd["env_id"], callbacks=callbacks)
+        if env is not None:  # the caller's env: its spaces must be the run's (one line, not a shape error)
+            from reciperl.envs.registry import check_resume_spaces
+
+            try:
+                check_resume_spaces(sd, trainer, path, env_name(env))
+            except Exception:
+                trainer.env.close()
+                raise
         try:
             trainer.load_state_dict(sd)
         except (KeyError, TypeError, RuntimeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} does not match this reciperl's training state ({e})") from None
-        if "lr.lr" in changed and trainer.learner.state.optimizer is not None:
-            set_lr(trainer.learner.state.optimizer, trainer.recipe.lr.lr)  # linear schedules re-set it every iteration
+        set_resumed_lr(trainer, changed)
         return trainer
 
 

@@ -253,24 +253,42 @@ class SelfPlayRunner(Runner):
     # ------------------------------------------------------------------ checkpoints
     @classmethod
     def from_checkpoint(cls, run_dir: str | Path, progress: bool = False, callbacks: Iterable[Callback] = (),
-                        env_id: str | None = None) -> "SelfPlayRunner":
-        """Continue the self-play run in ``run_dir`` from its ``checkpoints/last.pt``, bit for bit on CPU."""
+                        env_id: str | None = None, recipe: Recipe | None = None) -> "SelfPlayRunner":
+        """Continue the self-play run in ``run_dir`` from its ``checkpoints/last.pt``, bit for bit on CPU.
+
+        ``recipe`` replaces the saved one (``reciperl resume --set``, every side gets it); it may differ
+        only in :data:`reciperl.io.history.SELFPLAY_RESUMABLE_KEYS`, else a ValueError names the keys.
+        ``env_id`` continues on another multi-agent env id, whose spaces must be the run's.
+        """
+        from reciperl.io.history import check_resume_recipe, set_resumed_lr
+
         run_dir = Path(run_dir)
         path = checkpoint_path(run_dir)
         sd = migrate_selfplay_checkpoint(load_checkpoint(path))
         if "agents" not in sd:
             raise CheckpointError(f"checkpoint {path} is not a self-play run's (continue it with `reciperl resume {run_dir}`)")
         try:
-            recipe = from_dict(sd["recipe"])
+            saved = from_dict(sd["recipe"])
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} holds a recipe this reciperl cannot read ({e})") from None
-        runner = cls(recipe, env_id or sd["env_id"], seed=int(sd["seed"]), run_dir=run_dir, progress=progress, callbacks=callbacks)
+        changed = check_resume_recipe(saved, recipe, "selfplay")
+        runner = cls(recipe if recipe is not None else saved, env_id or sd["env_id"], seed=int(sd["seed"]), run_dir=run_dir,
+                     progress=progress, callbacks=callbacks)
+        if env_id is not None:
+            from reciperl.envs.registry import check_resume_spaces
+
+            try:
+                check_resume_spaces(sd, runner, path, env_id)
+            except Exception:
+                runner.close()
+                raise
         try:
             runner.load_state_dict(sd)
         except CheckpointError:
             raise
         except (KeyError, TypeError, RuntimeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} does not match this reciperl's self-play state ({e})") from None
+        set_resumed_lr(runner, changed)
         return runner
 
     def close(self) -> None:

@@ -118,6 +118,12 @@ def test_naming_the_env_yourself_works(evil_run: Path, tmp_path: Path, capsys: p
     assert reciperl.evaluate(evil_run, episodes=2, env=EVIL_ID)["episodes"] == 2
     trainer = Trainer.from_checkpoint(evil_run / "checkpoints" / "last.pt", env=EVIL_ID)
     trainer.env.close()
+    # and resumed on it: the run continues, its checkpoint still names its own id
+    assert main(["resume", str(evil_run), "--steps", "256", "--env", EVIL_ID, "--no-progress", "--eval-episodes", "1"]) == 0
+    from reciperl.io.checkpoint import load_checkpoint
+
+    sd = load_checkpoint(evil_run / "checkpoints" / "last.pt")
+    assert sd["runner"]["counters"]["global_step"] == 256 and sd["env_id"] == EVIL_ID
 
 
 def test_plain_ids_still_load(cartpole_run: Path) -> None:
@@ -188,3 +194,12 @@ def test_imitation_resume_refuses_it_too(tmp_path: Path, monkeypatch: pytest.Mon
     err = _refused(["resume", str(run), "--rounds", "2", "--no-progress"], capsys)
     assert "would import the module 'evil_mod'" in err
     assert not (tmp_path / "IMPORTED").exists() and "evil_mod" not in sys.modules
+    # the user names the env: the run continues on it (its dataset says the same env, as a real run's would)
+    import json
+
+    meta = json.loads((run / "dataset.json").read_text())
+    (run / "dataset.json").write_text(json.dumps({**meta, "env_id": EVIL_ID}))
+    assert main(["resume", str(run), "--env", EVIL_ID, "--no-progress", "--eval-episodes", "1", "--runs-dir", str(runs)]) == 0
+    assert (tmp_path / "IMPORTED").exists()
+    gym.registry.pop("EvilCartPole-v1", None)
+    sys.modules.pop("evil_mod", None)
