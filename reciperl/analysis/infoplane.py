@@ -32,9 +32,26 @@ from typing import Any
 from reciperl.io.checkpoint import write_atomic
 from reciperl.analysis.recorder import ESTIMATORS, InformationPlaneRecorder
 from reciperl.analysis.test_stage import CARTPOLE_IDS, TestStage, TestStageRecorder
+from reciperl.learn.callbacks import Callback
 
 #: the preset of the paper's Table II
 DEFAULT_RECIPE = "infoplane-ppo"
+
+
+class InfoPlaneRun(Callback):
+    """The options of an Information Plane run that are no recorder's (the env asked for, whether to
+    draw the figures), kept in its checkpoints so ``reciperl resume`` finishes the run as it began."""
+
+    state_key = "infoplane_run"
+
+    def __init__(self, env: str, figures: bool = True) -> None:
+        self.env, self.figures = env, figures
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"env": self.env, "figures": self.figures}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.env, self.figures = str(state["env"]), bool(state["figures"])
 
 
 @dataclass
@@ -101,7 +118,7 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
     if runs_dir is not None:
         run_dir = create_run_dir(name or default_name(f"infoplane_{r.name}", env, seed), runs_dir)
         save_yaml(r, run_dir / "recipe.yaml")
-    callbacks: list[Any] = []
+    callbacks: list[Any] = [InfoPlaneRun(env, figures)]
     ts = rec = None
     if test_stage:
         ts = TestStageRecorder(TestStage(env if env in CARTPOLE_IDS else train_env, seed=seed), trajectory_stages=trajectory_stages,
@@ -124,8 +141,16 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
     t0 = time.perf_counter()
     out = trainer.learn()
     wall = time.perf_counter() - t0
+    return finish_infoplane(trainer, out, wall, env, rec, ts, figures=figures)
+
+
+def finish_infoplane(trainer: Any, out: dict[str, Any], wall: float, env: str, rec: InformationPlaneRecorder | None,
+                     ts: TestStageRecorder | None, figures: bool = True) -> InfoPlaneResult:
+    """After training (a new run or a resumed one): close the trainer, write ``test_stage.npz``,
+    ``infoplane.json`` and the figures."""
     trainer.close_logger()
     trainer.env.close()
+    run_dir, r, seed, train_env = trainer.run_dir, trainer.recipe, trainer.seed, trainer.env_id
     res = InfoPlaneResult(run_dir, out["global_step"], wall, train_env, rec, ts, trainer=trainer)
     if run_dir is not None:
         if ts is not None:
@@ -146,4 +171,76 @@ def run_infoplane(steps: int | None = 100_000, seed: int = 0, recipe: str = DEFA
     return res
 
 
-__all__ = ["DEFAULT_RECIPE", "InfoPlaneResult", "run_infoplane", "train_env_for"]
+#: the callback states of an Information Plane run's checkpoint (what :func:`resume_infoplane` rebuilds)
+INFOPLANE_STATE_KEYS = (InfoPlaneRun.state_key, InformationPlaneRecorder.state_key, TestStageRecorder.state_key)
+
+
+def is_infoplane_checkpoint(sd: dict[str, Any]) -> bool:
+    """Whether a checkpoint holds the state of an Information Plane recorder or a test stage."""
+    states = sd.get("callbacks")
+    return isinstance(states, dict) and any(k in states for k in INFOPLANE_STATE_KEYS)
+
+
+def infoplane_callbacks(states: dict[str, Any], run_dir: Path, where: Any) -> tuple[InformationPlaneRecorder | None, TestStageRecorder | None, InfoPlaneRun]:
+    """The recorder, the test stage and the options an Information Plane run was started with, rebuilt
+    from what their checkpointed states hold (the states themselves are loaded by the runner)."""
+    from reciperl.io.checkpoint import CheckpointError
+
+    ts = rec = None
+    try:
+        o = states.get(InfoPlaneRun.state_key)
+        run = InfoPlaneRun(str(o["env"]), bool(o["figures"])) if o is not None else InfoPlaneRun("", True)
+        if TestStageRecorder.state_key in states:
+            c = states[TestStageRecorder.state_key]["config"]
+            st = c["stage"]
+            stage = None if st is None else TestStage(str(st["env"]), seeds=[int(x) for x in st["seeds"]],
+                                                      deterministic=bool(st["deterministic"]), seed=int(st["seed"]),
+                                                      max_steps=st["max_steps"], options=dict(st["options"]))
+            ts = TestStageRecorder(stage, trajectory_stages=c["trajectory_stages"], final=bool(c["final"]), every=int(c["every"]))
+        if InformationPlaneRecorder.state_key in states:
+            c = states[InformationPlaneRecorder.state_key]["config"]
+            if c["reference_object"]:
+                raise ValueError(f"the Information Plane recorder of {run_dir} was given a Python policy as its reference, "
+                                 "which a checkpoint cannot hold; resume it from Python: Trainer.from_checkpoint(path, "
+                                 "run_dir=..., callbacks=[TestStageRecorder(...), InformationPlaneRecorder(reference=<it>, ...)])")
+            rec = InformationPlaneRecorder(reference=c["reference"], estimator=c["estimator"], k=int(c["k"]), zscore=bool(c["zscore"]),
+                                           critic=bool(c["critic"]), null=int(c["null"]), probe=c["probe"],
+                                           probe_every=c["probe_every"], test_stage=ts, seed=int(c["seed"]), noise=float(c["noise"]),
+                                           path=run_dir / c["path"] if c["path"] else None, env_id=c["env_id"], agent=c["agent"])
+    except (KeyError, TypeError, AttributeError) as e:
+        raise CheckpointError(f"checkpoint {where} holds Information Plane recorder options this reciperl cannot read ({e!r})") from None
+    return rec, ts, run
+
+
+def resume_infoplane(run_dir: str | Path, steps: int | None = None, progress: bool = False, recipe: Any = None,
+                     env: Any = None, callbacks: list[Any] | None = None, figures: bool | None = None) -> InfoPlaneResult:
+    """Continue an interrupted Information Plane run with the recorder and test stage it was started
+    with (what ``reciperl resume RUN`` does for one): their states come back from the checkpoint, so
+    the table, the test stages and the probe go on as in an uninterrupted run.
+
+    ``recipe``/``env``/``callbacks`` as :meth:`~reciperl.learn.runner.Trainer.from_checkpoint`;
+    ``steps``: a new total budget; ``figures``: None draws them when the run was started to.
+    """
+    from reciperl.io.checkpoint import load_checkpoint
+    from reciperl.io.rundir import checkpoint_path
+    from reciperl.learn.runner import Trainer
+
+    run_dir = Path(run_dir)
+    path = checkpoint_path(run_dir)
+    sd = load_checkpoint(path)
+    rec, ts, opts = infoplane_callbacks(sd.get("callbacks") or {}, run_dir, path)
+    mine = [opts] + [c for c in (ts, rec) if c is not None]
+    trainer = Trainer.from_checkpoint(path, run_dir=run_dir, progress=progress, env=env, recipe=recipe,
+                                      callbacks=mine + list(callbacks or []))
+    if steps is not None and steps < trainer.global_step:
+        trainer.env.close()
+        raise ValueError(f"--steps {steps} is below the {trainer.global_step} steps already done")
+    t0 = time.perf_counter()
+    out = trainer.learn(steps)
+    wall = time.perf_counter() - t0
+    return finish_infoplane(trainer, out, wall, opts.env or trainer.env_id, rec, ts,
+                            figures=opts.figures if figures is None else figures)
+
+
+__all__ = ["DEFAULT_RECIPE", "INFOPLANE_STATE_KEYS", "InfoPlaneResult", "InfoPlaneRun", "finish_infoplane", "infoplane_callbacks",
+           "is_infoplane_checkpoint", "resume_infoplane", "run_infoplane", "train_env_for"]

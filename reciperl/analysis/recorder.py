@@ -439,6 +439,7 @@ class InformationPlaneRecorder(Callback):
     """
 
     wants_gradients = True
+    state_key = "infoplane"  # its state in checkpoints (see state_dict)
 
     def __init__(self, reference: Callable[[Tensor], Tensor] | str | None = "auto", estimator: str = "mixed",
                  k: int = 3, zscore: bool = True, critic: bool = False, null: int = 16,
@@ -782,6 +783,49 @@ class InformationPlaneRecorder(Callback):
             for r in rows:
                 w.writerow({c: _fmt(r.get(c, "")) for c in self.columns})
 
+    # ------------------------------------------------------------------ checkpoints (the callback-state protocol)
+    def state_dict(self) -> dict[str, Any]:
+        """What a resumed run needs to go on exactly as an uninterrupted one: the generator, the probe
+        set, the epoch counter, the rows so far (their count when a CSV holds them), and the options
+        (``config``: how ``reciperl resume`` rebuilds the recorder; ``reference`` None there when it was
+        a Python object, which only its caller can pass again).
+
+        It first closes the iteration's rows (:meth:`flush`), as the recorder's own ``on_iteration_end``
+        would next, with the same weights: the runner checkpoints an iteration before the user's
+        callbacks see its end, and the checkpoint must count that iteration's rows.
+        """
+        self.flush()
+        ref = self.reference_spec
+        config = {"reference": ref if ref is None or isinstance(ref, str) else None,
+                  "reference_object": not (ref is None or isinstance(ref, str)), "estimator": self.estimator,
+                  "k": self.k, "zscore": self.zscore, "critic": self.critic, "null": self.null,
+                  "probe": self.probe_spec if isinstance(self.probe_spec, int) else None, "probe_every": self.probe_every,
+                  "path": self.path.name if self.path is not None else None, "seed": self.seed, "noise": self.noise,
+                  "env_id": self.env_id, "agent": self.agent}
+        return {"config": config, "generator": self.generator.get_state(),
+                "probe": self.probe.clone() if self.probe is not None else None, "global_epoch": self._global_epoch,
+                "rows_written": len(self.rows), "columns": list(self.columns) if self.columns is not None else None,
+                "rows": [dict(r) for r in self.rows] if self.path is None else None,
+                "seconds": self.seconds, "probe_seconds": self.probe_seconds, "steps_measured": self.steps_measured}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`; with a CSV, the file is cut back to the rows the checkpoint counts
+        (an interrupted run may have written later ones) and they are read back as :attr:`rows`."""
+        self.generator.set_state(state["generator"])
+        self.probe = state["probe"]
+        self._global_epoch = int(state["global_epoch"])
+        self.seconds, self.probe_seconds = float(state["seconds"]), float(state["probe_seconds"])
+        self.steps_measured = int(state["steps_measured"])
+        self.columns = list(state["columns"]) if state["columns"] is not None else None
+        self._pending, self._acc = [], None
+        n = int(state["rows_written"])
+        if state.get("rows") is not None:
+            self.rows = [dict(r) for r in state["rows"]][:n]
+        elif self.path is not None and self.columns is not None:
+            self.rows = _resume_csv(self.path, self.columns, n)
+        else:
+            self.rows = []
+
     def to_csv(self, path: str | Path) -> Path:
         """Write every row recorded so far to ``path``."""
         self.flush()
@@ -822,6 +866,34 @@ class InformationPlaneRecorder(Callback):
         path = Path(path)
         write_atomic(path, json.dumps(self.meta(), indent=2).encode(), what="recorder metadata")
         return path
+
+
+def _resume_csv(path: Path, columns: list[str], n: int) -> list[dict[str, Any]]:
+    """The first ``n`` rows of a recorder CSV (numbers as floats, empty cells as NaN), the file cut back to them."""
+    try:
+        with open(path, newline="") as f:
+            lines = list(csv.reader(f))
+    except OSError as e:
+        raise ValueError(f"{path} cannot be read ({e}); the checkpoint counts {n} Information Plane rows in it") from None
+    if not lines or lines[0] != columns or len(lines) - 1 < n:
+        raise ValueError(f"{path} holds {max(0, len(lines) - 1)} rows of other columns or fewer than the {n} the checkpoint "
+                         "counts; it was changed by hand (restore it, or start the run again)")
+    if len(lines) - 1 > n:  # rows an interrupted run wrote after its last checkpoint: they are recorded again
+        import io
+
+        buf = io.StringIO(newline="")
+        csv.writer(buf).writerows(lines[: n + 1])
+        write_atomic(path, buf.getvalue().encode(), what="Information Plane table")
+
+    def value(x: str) -> Any:
+        if x == "":
+            return math.nan
+        try:
+            return float(x)
+        except ValueError:
+            return x
+
+    return [{c: value(x) for c, x in zip(columns, line)} for line in lines[1: n + 1]]
 
 
 def _fmt(x: Any) -> Any:

@@ -258,6 +258,7 @@ class TestStageRecorder(Callback):
     """
 
     __test__ = False  # not a pytest class
+    state_key = "test_stage"  # its state in checkpoints (see state_dict)
 
     def __init__(self, stage: TestStage | None = None, trajectory_stages: int | None = 20, final: bool = True,
                  every: int = 1) -> None:
@@ -272,10 +273,13 @@ class TestStageRecorder(Callback):
         self._keep: set[int] | None = None
         self.last: TestStageResult | None = None
         self.seconds = 0.0
+        self._restored = False  # load_state_dict ran: the stages kept were chosen when the run started
 
     def on_training_start(self, runner: "Runner") -> None:
         if self.stage is None:
             self.stage = TestStage(runner.env_id)
+        if self._restored:
+            return
         todo = range(runner.iteration, max(runner.iteration, runner.num_iterations))
         planned = sum(1 for i in todo if i % self.every == 0) + (1 if self.final else 0)
         if self.trajectory_stages is None or planned <= self.trajectory_stages:
@@ -306,6 +310,46 @@ class TestStageRecorder(Callback):
         if self.trajectory_stages != 0 and (self._keep is None or i in self._keep):
             self.trajectories.append((i, res))
         self.last = res
+
+    # ------------------------------------------------------------------ checkpoints (the callback-state protocol)
+    def state_dict(self) -> dict[str, Any]:
+        """Every stage so far (summaries, kept trajectories as tensors), which stages keep trajectories
+        (chosen at the run's start over all its stages), the last stage's returns (what the recorder's
+        rows read) and the options (``config``: how ``reciperl resume`` rebuilds the recorder)."""
+        t = torch.as_tensor
+        st = self.stage
+        config = None if st is None else {"env": st.env_id, "seeds": [str(x) for x in st.seeds], "deterministic": st.deterministic,
+                                          "seed": st.seed, "max_steps": st.max_steps, "options": dict(st.options)}
+        out: dict[str, Any] = {
+            "config": {"stage": config, "trajectory_stages": self.trajectory_stages, "final": self.final, "every": self.every},
+            "keep": sorted(self._keep) if self._keep is not None else None, "seconds": self.seconds,
+            "summaries": [{**s, "returns": t(s["returns"]), "lengths": t(s["lengths"]), "entropy": t(s["entropy"])}
+                          for s in self.summaries],
+            "trajectories": [{"index": i, "returns": t(r.returns), "lengths": t(r.lengths), "states": t(r.states),
+                              "actions": t(r.actions), "probs": None if r.probs is None else t(r.probs),
+                              "entropies": None if r.entropies is None else t(r.entropies)} for i, r in self.trajectories],
+            "last": None if self.last is None else {"returns": t(self.last.returns), "lengths": t(self.last.lengths)},
+        }
+        return out
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state_dict`'s output (the stage itself is this recorder's own)."""
+        def a(x: Any) -> Any:
+            return None if x is None else x.numpy()
+
+        seeds = list(self.stage.seeds) if self.stage is not None else []
+        self._keep = set(int(i) for i in state["keep"]) if state["keep"] is not None else None
+        self.seconds = float(state["seconds"])
+        self.summaries = [{**s, "returns": a(s["returns"]), "lengths": a(s["lengths"]), "entropy": a(s["entropy"])}
+                          for s in state["summaries"]]
+        self.trajectories = [(int(r["index"]), TestStageResult(seeds, a(r["returns"]), a(r["lengths"]), a(r["states"]),
+                                                               a(r["actions"]), a(r["probs"]), a(r["entropies"])))
+                             for r in state["trajectories"]]
+        last = state["last"]
+        self.last = None if last is None else TestStageResult(seeds, a(last["returns"]), a(last["lengths"]),
+                                                              np.zeros((len(seeds), 0, 0), np.float32),
+                                                              np.zeros((len(seeds), 0), np.int64))
+        self._restored = True
 
     def arrays(self) -> dict[str, np.ndarray]:
         """Everything recorded as arrays (what :meth:`save` writes)."""

@@ -21,9 +21,15 @@ def cmd_infoplane(a: argparse.Namespace) -> int:
                         overrides=a.set, test_stage=not a.no_test_stage, test_every=a.test_every, probe=a.probe, estimator=a.estimator,
                         zscore=not a.no_zscore, critic=a.critic, k=a.k, reference=None if a.reference == "none" else a.reference,
                         figures=not a.no_figures, twin=a.twin, progress=progress(a))
+    print_infoplane(res, a.env, "information plane run finished")
+    return 0
+
+
+def print_infoplane(res, env: str, what: str) -> None:  # noqa: ANN001 - an InfoPlaneResult
+    """The summary table of a finished (or resumed) Information Plane run."""
     rec, ts = res.recorder, res.test_stage
     rows = [("run", str(res.run_dir) if res.run_dir else "-"),
-            ("trained on", res.train_env + (" (the batched twin of CartPole-v1)" if res.train_env != a.env else "")),
+            ("trained on", res.train_env + (" (the batched twin of CartPole-v1)" if res.train_env != env else "")),
             ("steps", f"{res.steps:,}"),
             ("wall time", f"{res.wall_time:.1f} s")]
     if rec is not None:
@@ -39,8 +45,7 @@ def cmd_infoplane(a: argparse.Namespace) -> int:
                  ("final test return", f"{float(last['returns'].mean()):.1f}")]
     if res.figures:
         rows.append(("figures", str(res.figures[0].parent)))
-    print(summary("information plane run finished", rows))
-    return 0
+    print(summary(what, rows))
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -71,4 +76,4 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_infoplane)
 
 
-__all__ = ["add_parser", "cmd_infoplane"]
+__all__ = ["add_parser", "cmd_infoplane", "print_infoplane"]

@@ -54,6 +54,10 @@ def cmd_resume(a: argparse.Namespace) -> int:
     check_count("--eval-episodes (eval_episodes=)", a.eval_episodes, 1, EVAL_EPISODES_FIX)  # before any work or output
     recipe, changes = resumed_recipe(sd, overrides)
     record = RecordResume(run_dir)
+    from reciperl.analysis.infoplane import is_infoplane_checkpoint
+
+    if is_infoplane_checkpoint(sd):  # `reciperl infoplane`: its recorder and test stage come back with it
+        return _resume_infoplane(run_dir, a, sd, recipe, changes, record)
     trainer = Trainer.from_checkpoint(checkpoint_path(run_dir), run_dir=run_dir, progress=progress(a), recipe=recipe,
                                       env=getattr(a, "env", None),
                                       callbacks=[record] if changes or a.steps is not None else [])
@@ -64,6 +68,27 @@ def cmd_resume(a: argparse.Namespace) -> int:
     announce_changes(record, trainer, changes)
     res = finish(trainer, a.eval_episodes, steps=a.steps)
     print_result(res, "resumed run finished")
+    return 0
+
+
+def _resume_infoplane(run_dir: Any, a: argparse.Namespace, sd: dict[str, Any], recipe: Any,
+                      changes: dict[str, dict[str, Any]], record: Any) -> int:
+    from reciperl.analysis.infoplane import resume_infoplane
+    from reciperl.cli.infoplane import print_infoplane
+
+    done, total = int(sd["runner"]["counters"]["global_step"]), int(sd["runner"]["counters"]["total_steps"])
+    if a.steps is not None and a.steps < done:
+        raise ValueError(f"--steps {a.steps} is below the {done} steps already done")
+    if a.steps is not None and a.steps != total:
+        changes["steps"] = {"from": total, "to": a.steps}
+    if changes:
+        record.entry = (done, int(sd["runner"]["counters"]["iteration"]), changes)
+        for k, c in changes.items():
+            print(f"resuming with {k} {c['from']} -> {c['to']} from step {done}", file=sys.stderr)
+    res = resume_infoplane(run_dir, steps=a.steps, progress=progress(a), recipe=recipe, env=getattr(a, "env", None),
+                           callbacks=[record] if changes else [])
+    env = str(((sd.get("callbacks") or {}).get("infoplane_run") or {}).get("env") or res.train_env)
+    print_infoplane(res, env, "resumed information plane run finished")
     return 0
 
 

@@ -242,7 +242,8 @@ def load_callback_states(callbacks: Iterable[Callback], states: dict[str, Any]) 
     missing = [k for k in states if k not in by_key]
     if missing:
         raise ValueError(f"the checkpoint holds the state of the callback(s) {', '.join(sorted(missing))}, which this run "
-                         "was not given; resume it with the callbacks it was started with")
+                         "was not given; resume it with the callbacks it was started with (`reciperl resume RUN` restores "
+                         "those of the runs the command line starts: the Information Plane recorder and the test stage)")
     for k, st in states.items():
         by_key[k].load_state_dict(st)
 
