@@ -40,13 +40,46 @@ def make_gym_env(env: str | gym.Env | Callable[[], gym.Env], render_mode: str | 
         return gym.make(env, render_mode=render_mode, **kwargs) if render_mode else gym.make(env, **kwargs)
     except gym.error.NameNotFound as e:
         raise EnvError(f"unknown environment '{env}': {e}") from None
+    except (gym.error.DependencyNotInstalled, ImportError) as e:
+        raise EnvError(dependency_error(env, e)) from None
     except gym.error.Error as e:
         raise EnvError(f"cannot make environment '{env}': {e}") from None
-    except ImportError as e:
-        raise EnvError(
-            f"environment '{env}' needs an optional dependency ({e}); install it, e.g. "
-            "`pip install -e '.[mujoco]'` for MuJoCo or `.[box2d]` for Box2D"
-        ) from None
+    except (AttributeError, OSError) as e:  # a MuJoCo / Box2D build that does not match gymnasium's code
+        if _physics_extra(env) is None:
+            raise
+        raise EnvError(dependency_error(env, e)) from None
+
+
+#: the reciperl extra of each physics engine Gymnasium's envs need (their entry points name it)
+PHYSICS_EXTRAS = {"mujoco": "MuJoCo", "box2d": "Box2D"}
+
+
+def _physics_extra(env_id: str) -> str | None:
+    """``"mujoco"`` / ``"box2d"`` when ``env_id`` is a Gymnasium env of that engine, else None."""
+    try:
+        entry = gym.spec(env_id).entry_point
+    except Exception:  # noqa: BLE001 - an unknown id: no engine to name
+        return None
+    entry = str(entry if isinstance(entry, str) else getattr(entry, "__module__", "") + "." + getattr(entry, "__name__", ""))
+    return next((k for k in PHYSICS_EXTRAS if k in entry.lower()), None)
+
+
+def dependency_error(env_id: str, err: BaseException) -> str:
+    """One line for an env whose engine is missing or does not match: what failed and the extra to install."""
+    cause = err.__cause__ if isinstance(err, gym.error.DependencyNotInstalled) and err.__cause__ is not None else err
+    why = " ".join(str(cause).split()) or type(cause).__name__  # Gymnasium's own advice names its extras, not ours
+    if "gymnasium-robotics" in why:  # Hopper-v2 / -v3: mujoco-py envs, no longer in Gymnasium
+        base = env_id.rsplit("-v", 1)[0]
+        return (f"environment '{env_id}' is a mujoco-py env that Gymnasium no longer ships; use {base}-v5 (MuJoCo "
+                "bindings: pip install -e '.[mujoco]')")
+    extra = _physics_extra(env_id)
+    if extra is None:
+        return f"environment '{env_id}' needs an optional dependency ({why}); install it and try again"
+    what = "is not installed" if isinstance(err, ImportError | gym.error.DependencyNotInstalled) else \
+        "does not match this gymnasium (a version mismatch?)"
+    return (f"environment '{env_id}' needs {PHYSICS_EXTRAS[extra]}, which {what} ({why}); install reciperl's "
+            f"{extra} extra: pip install -e '.[{extra}]' (or pip install 'gymnasium[{extra}]'"
+            f"{'; Box2D builds with swig: pip install swig first' if extra == 'box2d' else ''})")
 
 
 def dict_layout(space: gym.spaces.Dict) -> dict[str, slice]:

@@ -82,3 +82,57 @@ def test_instance_without_spec_is_copied_and_an_uncopyable_one_is_a_clear_error(
     env.lock = threading.Lock()  # an attribute deepcopy cannot copy
     with pytest.raises(EnvError, match="no registration spec and cannot be deep-copied"):
         GymVecEnv(env, 2)
+
+
+# ---------------------------------------------------------------------- a missing or mismatched physics engine
+def _without(monkeypatch, engine: str, package: str, replacement=None) -> None:
+    """As if ``engine`` were not installed (``None`` in ``sys.modules`` makes ``import engine`` fail), or
+    were ``replacement``: Gymnasium's env modules are dropped, so they are imported again."""
+    import sys
+
+    for name in [m for m in sys.modules if m == package or m.startswith(package + ".")]:
+        monkeypatch.delitem(sys.modules, name)
+    for name in [m for m in sys.modules if m == engine or m.startswith(engine + ".")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setitem(sys.modules, engine, replacement)
+
+
+@pytest.mark.parametrize("env_id, engine, package, extra", [
+    ("Hopper-v5", "mujoco", "gymnasium.envs.mujoco", "mujoco"),
+    ("LunarLander-v3", "Box2D", "gymnasium.envs.box2d", "box2d"),
+])
+def test_a_missing_engine_is_one_line_naming_the_extra(monkeypatch, capsys, tmp_path, env_id, engine, package, extra):
+    from reciperl.cli import main
+
+    _without(monkeypatch, engine, package)
+    with pytest.raises(EnvError) as e:
+        GymVecEnv(env_id, 1)
+    msg = str(e.value)
+    assert "\n" not in msg and "is not installed" in msg and f"pip install -e '.[{extra}]'" in msg, msg
+    assert main(["train", "ppo", "--env", env_id, "--steps", "64", "--runs-dir", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith(f"error: environment '{env_id}' needs ") and f".[{extra}]" in err, err
+    assert not any(tmp_path.iterdir())  # no run directory left behind
+
+
+def test_a_mismatched_engine_is_one_line_too(monkeypatch):
+    """A MuJoCo whose API is not the one Gymnasium's code calls (an old or broken build)."""
+    import types
+
+    _without(monkeypatch, "mujoco", "gymnasium.envs.mujoco", types.ModuleType("mujoco"))
+    with pytest.raises(EnvError) as e:
+        GymVecEnv("Hopper-v5", 1)
+    msg = str(e.value)
+    assert "\n" not in msg and "needs MuJoCo" in msg and "pip install -e '.[mujoco]'" in msg, msg
+
+
+def test_a_mujoco_py_id_names_the_current_version():
+    with pytest.raises(EnvError, match=r"Hopper-v3' is a mujoco-py env .* use Hopper-v5"):
+        GymVecEnv("Hopper-v3", 1)
+
+
+def test_other_import_errors_still_say_what_is_missing():
+    from reciperl.envs.gym_adapter import dependency_error
+
+    msg = dependency_error("CartPole-v1", ImportError("No module named 'pygame'"))
+    assert msg == "environment 'CartPole-v1' needs an optional dependency (No module named 'pygame'); install it and try again"
