@@ -11,7 +11,10 @@ machines where SQLite's WAL is not safe) the driver has claimed the run and reco
 returns. A run whose directory holds a checkpoint resumes from it (bit for bit on CPU); otherwise it
 trains from scratch with ``train.checkpoint_every`` set, so an interrupted run loses at most a few
 iterations. Training errors are recorded as ``failed`` (deterministic: retrying the same seed fails the
-same way); only a dead worker is retried.
+same way); only a dead worker is retried. A Ray task whose worker is lost (killed, out of memory, its
+node gone) comes back as ``lost``: the driver records it in the store (the run ``pending`` again with
+a ``worker lost: ...`` note; the retry's claim counts in ``attempts``) and hands it out again, up to
+``max_retries`` times; the retry continues from the run's last checkpoint.
 
 Interruption (Ctrl-C, SIGTERM, SIGHUP): a run that is training saves its last completed iteration
 (the trainer does that on its own signal, or when the driver asks through :class:`Interrupt`) and is
@@ -429,10 +432,16 @@ def start_ray(address: str | None, num_cpus: int) -> bool:
     return True
 
 
+LOST = "worker lost"  # the note (error column) of a run whose Ray worker died; the driver hands it out again
+
+
 def run_ray(tasks: list[dict[str, Any]], workers: int | None, on_result: OnResult, address: str | None = None,
             max_retries: int = 2, interrupt: Interrupt | None = None, log: Callable[[str], None] | None = None) -> None:
-    """Run ``tasks`` as Ray tasks (one CPU each); a task whose worker dies is retried ``max_retries`` times.
+    """Run ``tasks`` as Ray tasks (one CPU each); a task whose worker dies is reported ``lost``.
 
+    Ray itself retries nothing (``max_retries=0`` on the task): a retry Ray made on its own would
+    be invisible to the store, so the driver does it (:func:`reciperl.experiments.sweep.run` records
+    each loss and hands the run out again, at most ``max_retries`` times, from its checkpoint).
     ``address`` joins an existing cluster (``ray://host:10001`` or ``auto``); otherwise a local Ray
     instance with ``workers`` CPUs is started. On a cluster the sweep directory must be on a file
     system every node sees (checkpoints and run directories are written by the workers), and reciperl
@@ -445,7 +454,7 @@ def run_ray(tasks: list[dict[str, Any]], workers: int | None, on_result: OnResul
         return
     started = start_ray(address, workers or os.cpu_count() or 1)
     try:
-        remote = ray.remote(num_cpus=1, max_retries=max_retries)(run_task)
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_task)
         refs = {remote.remote(t): t for t in tasks}
         pending = list(refs)
         stopping = False
@@ -464,15 +473,17 @@ def run_ray(tasks: list[dict[str, Any]], workers: int | None, on_result: OnResul
             done, pending = ray.wait(pending, num_returns=1, timeout=0.5)
             for ref in done:
                 t = refs[ref]
+                run_dir = str(Path(t["sweep_dir"]) / "runs" / t["run"]["run_id"])
                 try:
                     res = ray.get(ref)
-                except Exception as e:  # noqa: BLE001 - cancelled, or the worker died more than max_retries times
+                except Exception as e:  # noqa: BLE001 - cancelled, or its worker died (run_task itself never raises)
                     if stopping:
                         res = {"run_id": t["run"]["run_id"], "status": "interrupted", "signum": interrupt.signum,  # type: ignore[union-attr]
-                               "run_dir": str(Path(t["sweep_dir"]) / "runs" / t["run"]["run_id"])}
+                               "run_dir": run_dir}
                     else:
-                        res = {"run_id": t["run"]["run_id"], "status": "failed",
-                               "error": f"ray task failed after {max_retries} retries: {type(e).__name__}: {e}"}
+                        why = " ".join(str(e).split())[:300]
+                        res = {"run_id": t["run"]["run_id"], "status": "lost", "run_dir": run_dir,
+                               "checkpoint_step": checkpoint_step(run_dir), "error": f"{LOST}: {type(e).__name__}: {why}"}
                 if res["status"] == "interrupted" and interrupt is not None:
                     interrupt.request(res.get("signum") or signal.SIGINT)
                 on_result(res)
@@ -483,6 +494,6 @@ def run_ray(tasks: list[dict[str, Any]], workers: int | None, on_result: OnResul
 
 BACKENDS = ("local", "ray")
 
-__all__ = ["run_task", "execute_run", "curve_summary", "run_local", "run_ray", "import_ray", "BACKENDS", "HOST",
+__all__ = ["run_task", "execute_run", "curve_summary", "run_local", "run_ray", "import_ray", "BACKENDS", "HOST", "LOST",
            "Interrupt", "INTERRUPTED", "STOP_SIGNALS", "checkpoint_step", "interrupted_note", "is_interrupted",
            "signal_name"]

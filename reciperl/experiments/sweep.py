@@ -227,6 +227,8 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
                 claim = claims.pop(rid)
                 if res["status"] == "done":
                     res["recorded"] = store.mark_done(rid, claim, res)
+                elif res["status"] == "lost":  # pending again, the loss noted: the loop hands it out again
+                    res["recorded"] = store.mark_interrupted(rid, claim, res["error"], res.get("run_dir"))
                 elif res["status"] == "interrupted":
                     res["recorded"] = store.mark_interrupted(rid, claim, res["note"], res.get("run_dir"))
                 else:
@@ -238,6 +240,12 @@ def run(file: str | Path, backend: str = "local", workers: int | None = None, sc
                 resumed = f", resumed from step {res['resumed_from']:,}" if res.get("resumed_from") else ""
                 log(f"[{done}/{total}] done   {rid} {r.env} seed {r.seed}: {res['score_mean']:.2f} ± "
                     f"{res['score_std']:.2f} ({res['wall_time']:.1f} s{resumed})")
+            elif res["status"] == "lost":
+                step = res.get("checkpoint_step")
+                where = f"its checkpoint at step {step:,}" if step is not None else "the start (no checkpoint yet)"
+                again = (f"retrying from {where}" if submitted.get(rid, 0) <= max_retries
+                         else f"not retried: it was handed out {submitted.get(rid, 0)} times")
+                log(f"[{done}/{total}] LOST   {rid} {r.env} seed {r.seed}: {res['error']}; {again}")
             elif res["status"] == "interrupted":
                 if res["note"] is None:
                     return  # never trained: plain pending again

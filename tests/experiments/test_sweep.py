@@ -212,7 +212,8 @@ def test_ray_backend_path_records_the_same_results(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", fake)
     res = sweep.run(f, backend="ray", workers=2, root=tmp_path / "ray", address="ray://head:10001", max_retries=3)
     assert res["done"] == 2
-    assert fake.options == {"num_cpus": 1, "max_retries": 3} and fake.init_kwargs["address"] == "ray://head:10001"
+    # Ray retries nothing itself (a retry the store cannot see): the driver does, recording each loss
+    assert fake.options == {"num_cpus": 1, "max_retries": 0} and fake.init_kwargs["address"] == "ray://head:10001"
     assert not fake.initialized  # the backend shut down the Ray it started
     got = results(tmp_path / "ray" / "tiny" / "results.sqlite")
     assert all(r["status"] == "done" and r["completions"] == 1 and r["attempts"] == 1 for r in got.values())
@@ -220,6 +221,83 @@ def test_ray_backend_path_records_the_same_results(tmp_path, monkeypatch):
     sweep.run(f, workers=1, root=tmp_path / "local")
     ref = results(tmp_path / "local" / "tiny" / "results.sqlite")
     assert {k: (r["score_mean"], r["score_std"]) for k, r in got.items()} == {k: (r["score_mean"], r["score_std"]) for k, r in ref.items()}
+
+
+class WorkerCrashedError(Exception):
+    """What ``ray.get`` raises for a task whose worker process died (named as Ray names it)."""
+
+
+class DyingRay(FakeRay):
+    """FakeRay whose first ``deaths`` tasks lose their worker before they run."""
+
+    def __init__(self, deaths):
+        super().__init__()
+        self.deaths = deaths
+
+    def wait(self, refs, num_returns=1, timeout=None):
+        if self.deaths > 0 and refs[0].state == "pending":
+            self.deaths -= 1
+            refs[0].state = "dead"
+            return refs[:num_returns], refs[num_returns:]
+        return super().wait(refs, num_returns, timeout)
+
+    def get(self, ref):
+        if ref.state == "dead":
+            raise WorkerCrashedError("The worker died unexpectedly while executing this task. (SIGKILL)")
+        return super().get(ref)
+
+
+def test_a_lost_ray_worker_is_recorded_and_its_run_retried_once(tmp_path, monkeypatch):
+    f = write(tmp_path / "tiny.yaml", {**TINY, "seeds": 1, "grid": {"lr.lr": [1e-3]}, "steps": 128})
+    monkeypatch.setitem(sys.modules, "ray", DyingRay(deaths=1))
+    lines = []
+    res = sweep.run(f, backend="ray", root=tmp_path / "s", log=lines.append)
+    assert res["done"] == 1 and res["failed"] == 0
+    (row,) = results(tmp_path / "s" / "tiny" / "results.sqlite").values()
+    # two claims (the lost attempt and its retry), one result
+    assert row["status"] == "done" and row["attempts"] == 2 and row["completions"] == 1 and row["error"] is None
+    lost = [x for x in lines if "LOST" in x]
+    assert len(lost) == 1 and "worker lost: WorkerCrashedError: The worker died" in lost[0], lines
+    assert "retrying from the start (no checkpoint yet)" in lost[0]
+
+
+def test_a_run_whose_worker_keeps_dying_fails_after_max_retries(tmp_path, monkeypatch):
+    f = write(tmp_path / "tiny.yaml", {**TINY, "seeds": 1, "grid": {"lr.lr": [1e-3]}, "steps": 128})
+    monkeypatch.setitem(sys.modules, "ray", DyingRay(deaths=5))
+    lines = []
+    res = sweep.run(f, backend="ray", root=tmp_path / "s", max_retries=1, log=lines.append)
+    assert res["failed"] == 1 and res["done"] == 0
+    (row,) = results(tmp_path / "s" / "tiny" / "results.sqlite").values()
+    assert row["status"] == "failed" and "its worker died 2 times" in row["error"] and row["attempts"] == 3
+    assert sum("LOST" in x for x in lines) == 2 and "not retried: it was handed out 2 times" in lines[-3] + lines[-2], lines
+
+
+@pytest.mark.slow  # starts a real local Ray (~10 s on a 2-core shared CPU) and trains a run twice
+def test_real_ray_worker_killed_is_retried_and_recorded(tmp_path, monkeypatch):
+    pytest.importorskip("ray")
+    from reciperl.experiments import backends
+
+    real = backends.run_task
+
+    def killed_once(task):  # a nested function: Ray ships it by value, the worker runs it
+        import os
+        import signal as sig
+        from pathlib import Path as P
+
+        mark = P(task["sweep_dir"]) / "killed-once"
+        if not mark.exists():
+            mark.write_text(str(os.getpid()))
+            os.kill(os.getpid(), sig.SIGKILL)  # the worker process dies, as under the OOM killer or kill -9
+        return real(task)
+
+    monkeypatch.setattr(backends, "run_task", killed_once)
+    f = write(tmp_path / "tiny.yaml", {**TINY, "seeds": 1, "grid": {"lr.lr": [1e-3]}, "steps": 128})
+    lines = []
+    res = sweep.run(f, backend="ray", workers=1, root=tmp_path / "s", log=lines.append)
+    assert res["done"] == 1
+    (row,) = results(tmp_path / "s" / "tiny" / "results.sqlite").values()
+    assert row["status"] == "done" and row["attempts"] == 2 and row["completions"] == 1
+    assert sum("LOST" in x for x in lines) == 1 and (tmp_path / "s" / "tiny" / "killed-once").exists()
 
 
 def test_ray_missing_is_a_clear_error(tmp_path, monkeypatch, capsys):
