@@ -221,7 +221,7 @@ def max_policy_parameters() -> int:
 
 def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str | torch.device = "cpu") -> TrainedPolicy:
     """Rebuild the policy of a loaded checkpoint dict (format 2, see :mod:`reciperl.io.checkpoint`)."""
-    from reciperl.io.checkpoint import CheckpointError
+    from reciperl.io.checkpoint import CheckpointError, load_weights, one_line
     from reciperl.learn.learner import build_model
     from reciperl.recipe.overrides import from_dict
 
@@ -249,11 +249,11 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
             raise CheckpointError(f"{where} asks for a policy of {count:,} parameters (network.hidden={list(recipe.network.hidden)}), "
                                   f"over the {limit:,}-parameter limit; if you trust it, raise {MAX_POLICY_PARAMETERS_ENV}")
         model = build_model(recipe, obs_space, act_space, image, layout)
-        model.load_state_dict(weights)
+        load_weights(model, weights)
     except CheckpointError:
         raise
-    except (KeyError, TypeError, RuntimeError, ValueError) as e:
-        raise CheckpointError(f"{where} does not hold a model this reciperl can rebuild ({e})") from None
+    except (KeyError, TypeError, RuntimeError, ValueError, AttributeError) as e:
+        raise CheckpointError(f"{where} does not hold a model this reciperl can rebuild ({one_line(e)})") from None
     plain = None
     if spec is not None and "state" in (spec.get("layout") or {}) and "obs" in spec["layout"]:
         plain = int(spec["layout"]["obs"][1])  # the env's own observation: [0, D)

@@ -213,13 +213,15 @@ def infoplane_callbacks(states: dict[str, Any], run_dir: Path, where: Any) -> tu
 
 
 def resume_infoplane(run_dir: str | Path, steps: int | None = None, progress: bool = False, recipe: Any = None,
-                     env: Any = None, callbacks: list[Any] | None = None, figures: bool | None = None) -> InfoPlaneResult:
+                     env: Any = None, callbacks: list[Any] | None = None, figures: bool | None = None,
+                     on_ready: Any = None) -> InfoPlaneResult:
     """Continue an interrupted Information Plane run with the recorder and test stage it was started
     with (what ``reciperl resume RUN`` does for one): their states come back from the checkpoint, so
     the table, the test stages and the probe go on as in an uninterrupted run.
 
     ``recipe``/``env``/``callbacks`` as :meth:`~reciperl.learn.runner.Trainer.from_checkpoint`;
-    ``steps``: a new total budget; ``figures``: None draws them when the run was started to.
+    ``steps``: a new total budget; ``figures``: None draws them when the run was started to;
+    ``on_ready(trainer)`` runs once the checkpoint is loaded, before training goes on.
     """
     from reciperl.io.checkpoint import load_checkpoint
     from reciperl.io.rundir import checkpoint_path
@@ -235,6 +237,8 @@ def resume_infoplane(run_dir: str | Path, steps: int | None = None, progress: bo
     if steps is not None and steps < trainer.global_step:
         trainer.env.close()
         raise ValueError(f"--steps {steps} is below the {trainer.global_step} steps already done")
+    if on_ready is not None:
+        on_ready(trainer)
     t0 = time.perf_counter()
     out = trainer.learn(steps)
     wall = time.perf_counter() - t0

@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (RecipeError, CheckpointError, EnvError, DivergenceError, ExportError, FileNotFoundError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)  # one line, whatever the message's own layout
         return 2
     except BrokenPipeError:  # output piped into `head` and closed
         return 0

@@ -81,12 +81,9 @@ def _resume_infoplane(run_dir: Any, a: argparse.Namespace, sd: dict[str, Any], r
         raise ValueError(f"--steps {a.steps} is below the {done} steps already done")
     if a.steps is not None and a.steps != total:
         changes["steps"] = {"from": total, "to": a.steps}
-    if changes:
-        record.entry = (done, int(sd["runner"]["counters"]["iteration"]), changes)
-        for k, c in changes.items():
-            print(f"resuming with {k} {c['from']} -> {c['to']} from step {done}", file=sys.stderr)
     res = resume_infoplane(run_dir, steps=a.steps, progress=progress(a), recipe=recipe, env=getattr(a, "env", None),
-                           callbacks=[record] if changes else [])
+                           callbacks=[record] if changes else [],
+                           on_ready=lambda trainer: announce_changes(record, trainer, changes))  # once the checkpoint loaded
     env = str(((sd.get("callbacks") or {}).get("infoplane_run") or {}).get("env") or res.train_env)
     print_infoplane(res, env, "resumed information plane run finished")
     return 0

@@ -205,7 +205,9 @@ class ImitationLearner:
         """The run's policy is its best round's."""
         self.finished = True
         if self.best is not None:
-            self.model.load_state_dict(self.best["model"])
+            from reciperl.io.checkpoint import load_weights
+
+            load_weights(self.model, self.best["model"])
 
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:

@@ -254,18 +254,18 @@ class ImitationRun(Runner):
             expert = make_expert(BUILTIN_PREFIX + name if name in BUILTIN_EXPERTS else name, runs_dir=runs_dir)
         run = cls(recipe if recipe is not None else saved, env or sd["env_id"], expert, seed=int(sd["seed"]), run_dir=run_dir,
                   env_id=sd["env_id"], progress=progress, callbacks=callbacks)
-        if env is not None:
-            from reciperl.envs.registry import check_resume_spaces
+        from reciperl.envs.registry import check_resume_spaces
+        from reciperl.io.checkpoint import WeightsError, one_line
 
-            try:
-                check_resume_spaces(sd, run, path, env_name(env))
-            except Exception:
-                run.env.close()
-                raise
+        try:  # the env's spaces must be the checkpoint's (the caller's env, or a crafted spec)
+            check_resume_spaces(sd, run, path, env_name(env) if env is not None else str(sd["env_id"]))
+        except Exception:
+            run.env.close()
+            raise
         try:
             run.load_state_dict(sd)
-        except (KeyError, TypeError, RuntimeError) as e:
-            raise CheckpointError(f"checkpoint {path} does not match this reciperl's imitation state ({e})") from None
+        except (KeyError, TypeError, RuntimeError, AttributeError, IndexError, WeightsError) as e:
+            raise CheckpointError(f"checkpoint {path} does not match this reciperl's imitation state ({one_line(e)})") from None
         set_resumed_lr(run, changed)
         return run
 

@@ -202,6 +202,7 @@ def load_checkpoint(path: str | Path, check_finite: bool = True) -> dict[str, An
             raise CheckpointError(f"checkpoint {path} holds no training state")
     else:
         state = migrate(outer)
+    check_layout(state, path)
     if check_finite:
         bad = [k for k, v in _model_tensors(state) if v.is_floating_point() and not torch.isfinite(v).all()]
         if bad:
@@ -209,6 +210,108 @@ def load_checkpoint(path: str | Path, check_finite: bool = True) -> dict[str, An
                                   "Use an earlier checkpoint")
     state["format"], state["format_version"] = FORMAT, FORMAT_VERSION
     return state
+
+
+#: what each part of a checkpoint (where present) must be: a wrong type there is a crafted or damaged
+#: file, refused here in one line rather than met later as a TypeError deep in a loader
+_MAPPING = (dict,)
+_LAYOUT: dict[str, tuple[tuple[type, ...], str]] = {
+    "recipe": (_MAPPING, "a mapping of recipe sections"),
+    "env_id": ((str, type(None)), "an env id (text)"),
+    "seed": ((int,), "a non-negative integer"),
+    "policy": ((dict, type(None)), "a policy spec (a mapping)"),
+    "learner": (_MAPPING, "a learner state (a mapping)"),
+    "runner": (_MAPPING, "a runner state (a mapping)"),
+    "agents": (_MAPPING, "a mapping of agents to their policy and learner"),
+    "callbacks": (_MAPPING, "a mapping of callback states"),
+    "imitation": (_MAPPING, "an imitation state (a mapping)"),
+    "version": ((str,), "a version (text)"),
+}
+_LEARNER_PARTS = ("optimizer", "value_optimizer", "kl_beta", "reward_scaler")
+_COUNTERS = ("global_step", "iteration", "total_steps")
+
+
+def check_layout(state: dict[str, Any], path: Any) -> None:
+    """Refuse a checkpoint whose parts have the wrong type (a recipe that is text, a seed that is not a
+    number, weights that are no mapping of tensors, ...), naming the part: a file with a valid
+    checksum can still have been crafted, and without this check its parts fail later as a
+    ``TypeError`` or ``AttributeError`` traceback deep inside a loader, or are silently used.
+    """
+    def refuse(where: str, what: str, value: Any) -> None:
+        raise CheckpointError(f"checkpoint {path} is damaged or crafted: its {where} is a {type(value).__name__}, not {what}; "
+                              "use an earlier checkpoint")
+
+    for key, (types, what) in _LAYOUT.items():
+        if key in state and (not isinstance(state[key], types) or isinstance(state[key], bool)):
+            refuse(f"'{key}'", what, state[key])
+    if isinstance(state.get("seed"), int) and state["seed"] < 0:
+        raise CheckpointError(f"checkpoint {path} is damaged or crafted: its seed {state['seed']} is negative; use an earlier checkpoint")
+
+    def learner(where: str, lr: Any) -> None:
+        if not isinstance(lr, dict):
+            refuse(where, "a learner state (a mapping)", lr)
+        model = lr.get("model")
+        if not isinstance(model, dict):
+            refuse(f"{where}.model", "a mapping of weight names to tensors", model)
+        bad = next((k for k, v in model.items() if not isinstance(k, str) or not isinstance(v, torch.Tensor)), None)
+        if bad is not None:
+            refuse(f"{where}.model[{bad!r}]", "a tensor", model[bad])
+        for part in _LEARNER_PARTS:
+            if lr.get(part) is not None and not isinstance(lr[part], dict):
+                refuse(f"{where}.{part}", "a state (a mapping)", lr[part])
+        if "generator" in lr and not (isinstance(lr["generator"], torch.Tensor) and lr["generator"].dtype == torch.uint8):
+            refuse(f"{where}.generator", "a generator state (a uint8 tensor)", lr["generator"])
+
+    if "learner" in state:
+        learner("learner", state["learner"])
+    for agent, entry in (state.get("agents") or {}).items():
+        if not isinstance(entry, dict):
+            refuse(f"agents[{agent!r}]", "a mapping with its policy and learner", entry)
+        if not isinstance(entry.get("policy"), (dict, type(None))):
+            refuse(f"agents[{agent!r}].policy", "a policy spec (a mapping)", entry.get("policy"))
+        learner(f"agents[{agent!r}].learner", entry.get("learner"))
+    runner = state.get("runner")
+    if isinstance(runner, dict):
+        counters = runner.get("counters")
+        if not isinstance(counters, dict):
+            refuse("runner.counters", "a mapping of counters", counters)
+        for k in _COUNTERS:
+            v = counters.get(k, 0)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 0:
+                raise CheckpointError(f"checkpoint {path} is damaged or crafted: its runner counter {k} is {v!r}, not a "
+                                      "non-negative integer; use an earlier checkpoint")
+        if not isinstance(runner.get("rng", {}), dict):
+            refuse("runner.rng", "a mapping of RNG states", runner.get("rng"))
+    for key, st in (state.get("callbacks") or {}).items():
+        if not isinstance(st, dict):
+            refuse(f"callbacks[{key!r}]", "a callback state (a mapping)", st)
+
+
+class WeightsError(ValueError):
+    """Weights that do not fit the network they are loaded into (names, shapes or dtypes)."""
+
+
+def load_weights(model: torch.nn.Module, weights: Any) -> None:
+    """``model.load_state_dict(weights)`` after checking every name, shape and dtype, so a crafted file
+    is refused in one line naming the first difference: ``load_state_dict`` itself would copy integer
+    or float64 tensors into float32 parameters without a word, and words its refusals over many lines."""
+    if not isinstance(weights, dict):
+        raise WeightsError(f"the weights are a {type(weights).__name__}, not a mapping of tensors")
+    own = model.state_dict()
+    missing, extra = [k for k in own if k not in weights], [k for k in weights if k not in own]
+    if missing or extra:
+        parts = ([f"missing {', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}"] if missing else []) + \
+                ([f"unexpected {', '.join(map(str, extra[:3]))}{' ...' if len(extra) > 3 else ''}"] if extra else [])
+        raise WeightsError(f"the weights do not fit the recipe's network: {'; '.join(parts)}")
+    for k, t in own.items():
+        v = weights[k]
+        if not isinstance(v, torch.Tensor):
+            raise WeightsError(f"weight {k} is a {type(v).__name__}, not a tensor")
+        if v.dtype != t.dtype:
+            raise WeightsError(f"weight {k} is {str(v.dtype).replace('torch.', '')}, the network's is {str(t.dtype).replace('torch.', '')}")
+        if v.shape != t.shape:
+            raise WeightsError(f"weight {k} has shape {list(v.shape)}, the network's {list(t.shape)}")
+    model.load_state_dict(weights)
 
 
 def _model_tensors(state: dict[str, Any]) -> list[tuple[str, torch.Tensor]]:
@@ -261,6 +364,12 @@ def migrate(sd: dict[str, Any]) -> dict[str, Any]:
     out["learner"] = learner
     out["runner"] = {"rng": rng, "env": sd.get("env"), "obs": sd.get("obs"), "counters": counters, "episode_stats": episode_stats}
     return out
+
+
+def one_line(e: BaseException, limit: int = 300) -> str:
+    """An exception's message on one line (whitespace runs collapsed), at most ``limit`` characters."""
+    msg = " ".join(str(e).split()) or type(e).__name__
+    return msg if len(msg) <= limit else msg[: limit - 3] + "..."
 
 
 def _short(e: BaseException) -> str:

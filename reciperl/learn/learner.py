@@ -281,8 +281,10 @@ class Learner:
         }
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
+        from reciperl.io.checkpoint import load_weights
+
         st = self.state
-        self.model.load_state_dict(sd["model"])
+        load_weights(self.model, sd["model"])  # names, shapes and dtypes checked: one line, never a silent cast
         if st.optimizer is not None and sd["optimizer"] is not None:
             st.optimizer.load_state_dict(sd["optimizer"])
         if st.value_optimizer is not None and sd["value_optimizer"] is not None:

@@ -682,18 +682,18 @@ class Trainer(Runner):
         changed = check_resume_recipe(saved, recipe)
         trainer = cls(recipe if recipe is not None else saved, env or sd["env_id"], seed=sd["seed"], run_dir=run_dir,
                       progress=progress, env_id=sd["env_id"], callbacks=callbacks)
-        if env is not None:  # the caller's env: its spaces must be the run's (one line, not a shape error)
-            from reciperl.envs.registry import check_resume_spaces
+        from reciperl.envs.registry import check_resume_spaces
+        from reciperl.io.checkpoint import one_line
 
-            try:
-                check_resume_spaces(sd, trainer, path, env_name(env))
-            except Exception:
-                trainer.env.close()
-                raise
+        try:  # the env's spaces must be the checkpoint's (the caller's env, or a crafted spec): one line, not a shape error
+            check_resume_spaces(sd, trainer, path, env_name(env) if env is not None else str(sd["env_id"]))
+        except Exception:
+            trainer.env.close()
+            raise
         try:
             trainer.load_state_dict(sd)
-        except (KeyError, TypeError, RuntimeError, ValueError) as e:
-            raise CheckpointError(f"checkpoint {path} does not match this reciperl's training state ({e})") from None
+        except (KeyError, TypeError, RuntimeError, ValueError, AttributeError, IndexError) as e:
+            raise CheckpointError(f"checkpoint {path} does not match this reciperl's training state ({one_line(e)})") from None
         set_resumed_lr(trainer, changed)
         return trainer
 

@@ -142,6 +142,8 @@ def from_dict(d: dict[str, Any] | None, base: Recipe | None = None, check_device
 
     ``check_device_available=False`` accepts a ``train.device`` this machine lacks (see :func:`validate`).
     """
+    if d is not None and not isinstance(d, dict):  # e.g. a recipe read from a crafted checkpoint
+        raise RecipeError(f"a recipe is a mapping of sections (rollout, objective, ...), not a {type(d).__name__}")
     base = base or Recipe()
     flat = flatten(d or {})
     valid = leaves(base)

@@ -274,20 +274,20 @@ class SelfPlayRunner(Runner):
         changed = check_resume_recipe(saved, recipe, "selfplay")
         runner = cls(recipe if recipe is not None else saved, env_id or sd["env_id"], seed=int(sd["seed"]), run_dir=run_dir,
                      progress=progress, callbacks=callbacks)
-        if env_id is not None:
-            from reciperl.envs.registry import check_resume_spaces
+        from reciperl.envs.registry import check_resume_spaces
+        from reciperl.io.checkpoint import one_line
 
-            try:
-                check_resume_spaces(sd, runner, path, env_id)
-            except Exception:
-                runner.close()
-                raise
+        try:  # the env's spaces must be the checkpoint's (another env, or a crafted spec)
+            check_resume_spaces(sd, runner, path, env_id or str(sd["env_id"]))
+        except Exception:
+            runner.close()
+            raise
         try:
             runner.load_state_dict(sd)
         except CheckpointError:
             raise
-        except (KeyError, TypeError, RuntimeError, ValueError) as e:
-            raise CheckpointError(f"checkpoint {path} does not match this reciperl's self-play state ({e})") from None
+        except (KeyError, TypeError, RuntimeError, ValueError, AttributeError, IndexError) as e:
+            raise CheckpointError(f"checkpoint {path} does not match this reciperl's self-play state ({one_line(e)})") from None
         set_resumed_lr(runner, changed)
         return runner
 
