@@ -113,7 +113,6 @@ def check_resume_spaces(sd: dict[str, Any], runner: Any, path: Any, env_id: str)
     checkpoint without specs (format 1) is left to the state load, which refuses a mismatch too.
     """
     from reciperl.envs.gym_adapter import EnvError
-    from reciperl.policies import space_from_dict
 
     specs = {a: v.get("policy") for a, v in sd["agents"].items()} if isinstance(sd.get("agents"), dict) else {"agent": sd.get("policy")}
     for agent, spec in specs.items():
@@ -121,14 +120,24 @@ def check_resume_spaces(sd: dict[str, Any], runner: Any, path: Any, env_id: str)
         if not isinstance(spec, dict) or learner is None:
             continue
         for what in ("observation", "action"):
-            try:
-                saved = space_from_dict(spec[f"{what}_space"])
-            except (KeyError, TypeError, ValueError, AttributeError):
-                continue  # an unreadable spec: the state load names the checkpoint's problem
+            saved = _spec_key(spec.get(f"{what}_space"))
             mine = getattr(learner, f"{what}_space")
-            a, b = _space_key(saved), _space_key(mine)
-            if a is not None and b is not None and a != b:
+            b = _space_key(mine)
+            if saved is not None and b is not None and saved != b:
                 side = f" ({agent})" if agent != "agent" else ""
+                theirs = f"Box{saved[1]}" if saved[0] == "box" else f"Discrete({saved[1]})"
                 raise EnvError(f"env {env_id} does not fit the run of {path}{side}: its {what} space is {_space_text(mine)}, "
-                               f"the checkpoint's is {_space_text(saved)}; resume on the env the run was trained on "
-                               f"({sd.get('env_id')})")
+                               f"the checkpoint's is {theirs}; resume on the env the run was trained on ({sd.get('env_id')})")
+
+
+def _spec_key(d: Any) -> tuple[Any, ...] | None:
+    """:func:`_space_key` of a space as a policy spec stores it (``{"type": "box", "shape"}`` /
+    ``{"type": "discrete", "n"}``); None for anything else (the state load names a damaged spec)."""
+    try:
+        if d["type"] == "discrete":
+            return ("discrete", int(d["n"]))
+        if d["type"] == "box":
+            return ("box", tuple(int(x) for x in d["shape"]))
+    except (KeyError, TypeError, ValueError):
+        pass
+    return None

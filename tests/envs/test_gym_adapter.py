@@ -1,5 +1,7 @@
 """The Gymnasium adapter: same-step auto-reset, final observations, episode statistics, state."""
 
+import contextlib
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -85,43 +87,58 @@ def test_instance_without_spec_is_copied_and_an_uncopyable_one_is_a_clear_error(
 
 
 # ---------------------------------------------------------------------- a missing or mismatched physics engine
-def _without(monkeypatch, engine: str, package: str, replacement=None) -> None:
+@contextlib.contextmanager
+def _without(engine: str, package: str, replacement=None):
     """As if ``engine`` were not installed (``None`` in ``sys.modules`` makes ``import engine`` fail), or
-    were ``replacement``: Gymnasium's env modules are dropped, so they are imported again."""
+    were ``replacement``: Gymnasium's env modules are dropped, so they are imported again. Afterwards
+    every module under both names is the one from before (also as its parent package's attribute):
+    a half-imported env module must not outlive the test."""
     import sys
 
-    for name in [m for m in sys.modules if m == package or m.startswith(package + ".")]:
-        monkeypatch.delitem(sys.modules, name)
-    for name in [m for m in sys.modules if m == engine or m.startswith(engine + ".")]:
-        monkeypatch.delitem(sys.modules, name)
-    monkeypatch.setitem(sys.modules, engine, replacement)
+    def ours(m: str) -> bool:
+        return any(m == n or m.startswith(n + ".") for n in (engine, package))
+
+    saved = {m: mod for m, mod in sys.modules.items() if ours(m)}
+    for m in saved:
+        del sys.modules[m]
+    sys.modules[engine] = replacement
+    try:
+        yield
+    finally:
+        for m in [m for m in sys.modules if ours(m)]:
+            del sys.modules[m]
+        sys.modules.update(saved)
+        for m, mod in saved.items():
+            parent, _, child = m.rpartition(".")
+            if parent in sys.modules:
+                setattr(sys.modules[parent], child, mod)
 
 
 @pytest.mark.parametrize("env_id, engine, package, extra", [
     ("Hopper-v5", "mujoco", "gymnasium.envs.mujoco", "mujoco"),
     ("LunarLander-v3", "Box2D", "gymnasium.envs.box2d", "box2d"),
 ])
-def test_a_missing_engine_is_one_line_naming_the_extra(monkeypatch, capsys, tmp_path, env_id, engine, package, extra):
+def test_a_missing_engine_is_one_line_naming_the_extra(capsys, tmp_path, env_id, engine, package, extra):
     from reciperl.cli import main
 
-    _without(monkeypatch, engine, package)
-    with pytest.raises(EnvError) as e:
-        GymVecEnv(env_id, 1)
-    msg = str(e.value)
-    assert "\n" not in msg and "is not installed" in msg and f"pip install -e '.[{extra}]'" in msg, msg
-    assert main(["train", "ppo", "--env", env_id, "--steps", "64", "--runs-dir", str(tmp_path), "--no-progress"]) == 2
+    with _without(engine, package):
+        with pytest.raises(EnvError) as e:
+            GymVecEnv(env_id, 1)
+        msg = str(e.value)
+        assert "\n" not in msg and "is not installed" in msg and f"pip install -e '.[{extra}]'" in msg, msg
+        assert main(["train", "ppo", "--env", env_id, "--steps", "64", "--runs-dir", str(tmp_path), "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and err.startswith(f"error: environment '{env_id}' needs ") and f".[{extra}]" in err, err
     assert not any(tmp_path.iterdir())  # no run directory left behind
 
 
-def test_a_mismatched_engine_is_one_line_too(monkeypatch):
+def test_a_mismatched_engine_is_one_line_too():
     """A MuJoCo whose API is not the one Gymnasium's code calls (an old or broken build)."""
     import types
 
-    _without(monkeypatch, "mujoco", "gymnasium.envs.mujoco", types.ModuleType("mujoco"))
-    with pytest.raises(EnvError) as e:
-        GymVecEnv("Hopper-v5", 1)
+    with _without("mujoco", "gymnasium.envs.mujoco", types.ModuleType("mujoco")):
+        with pytest.raises(EnvError) as e:
+            GymVecEnv("Hopper-v5", 1)
     msg = str(e.value)
     assert "\n" not in msg and "needs MuJoCo" in msg and "pip install -e '.[mujoco]'" in msg, msg
 
@@ -136,3 +153,10 @@ def test_other_import_errors_still_say_what_is_missing():
 
     msg = dependency_error("CartPole-v1", ImportError("No module named 'pygame'"))
     assert msg == "environment 'CartPole-v1' needs an optional dependency (No module named 'pygame'); install it and try again"
+
+
+def test_the_engines_work_again_after_those_tests():
+    """The simulated missing engines leave nothing behind (a later Hopper-v5 test makes a real one)."""
+    env = GymVecEnv("Hopper-v5", 1)
+    assert env.single_observation_space.shape == (11,)
+    env.close()
