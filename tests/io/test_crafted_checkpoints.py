@@ -8,11 +8,13 @@ line (``error: ...`` from the command line, one reciperl exception line from Pyt
 traceback, never a silent accept.
 
 The runs (one per learner kind: policy gradient, self-play, imitation, warm start, Information
-Plane) are trained once per session, tiny. The fast part is 10 loader paths x 18 cases = 180: a
+Plane) are trained once per session, tiny. The corpus is 10 loader paths x 18 cases = 180: a
 resume of every kind (each kind has its own resume code) and ``load`` / ``eval`` / ``play`` /
-``export`` on the kinds that reach their other code paths; the slow part runs the 15 remaining
-loader x kind pairs (270 cases). Each path is first checked to work on the untouched checkpoint,
-so a refusal is the crafted content's doing.
+``export`` on the kinds that reach their other code paths. The fast suite runs 60 of them (six kinds
+of damage on every path, ~10 s with the runs); ``-m slow`` the other 120 and the 15 remaining
+loader x kind pairs (270 cases). Each path is first checked to work on the untouched checkpoint, so
+a refusal is the crafted content's doing. ``python -m benchmarks.crafted_checkpoints`` counts the
+outcomes of every case (clean, not one line, tracebacks, silent accepts) on any checkout.
 """
 
 from __future__ import annotations
@@ -233,7 +235,14 @@ def _case(loader: str, kind: str, mutation: str, workspace: Path, capsys: pytest
     assert _one_clear_line(err), f"not one clear line: {err!r}"
 
 
-@pytest.mark.parametrize("loader, kind", FAST_PATHS + [pytest.param(*p, marks=pytest.mark.slow) for p in SLOW_PATHS])
+def _controls() -> list[Any]:
+    """Every path; the resumes (which train on) and the slow pairs in the slow suite: each kind's own
+    tests resume its untouched runs in the fast one."""
+    return [pytest.param(ld, k, marks=pytest.mark.slow if (ld, k) in SLOW_PATHS or ld == "resume" else (), id=f"{ld}-{k}")
+            for ld, k in FAST_PATHS + SLOW_PATHS]
+
+
+@pytest.mark.parametrize("loader, kind", _controls())
 def test_the_untouched_checkpoint_works(loader: str, kind: str, crafted_runs: dict[str, Path], tmp_path: Path,
                                         capsys: pytest.CaptureFixture[str]) -> None:
     """The control: each loader path accepts its run as trained (on a copy: a resume goes on training),
