@@ -118,3 +118,74 @@ def test_a_python_reference_policy_cannot_be_restored_by_the_command_line(tmp_pa
     rec = InformationPlaneRecorder(reference=lambda obs: (obs[:, 2] > 0).long(), probe=None)
     with pytest.raises(ValueError, match="a Python policy as its reference.*Trainer.from_checkpoint"):
         infoplane_callbacks({"infoplane": rec.state_dict()}, tmp_path, "ck.pt")
+
+
+def test_the_recorder_state_round_trip_cuts_the_table_back(tmp_path: Path) -> None:
+    """state_dict / load_state_dict without training: the generator, the probe, the counters, and the
+    CSV cut back to the rows the state counts (a row written after it is dropped, the rest read back)."""
+    from reciperl.analysis.recorder import InformationPlaneRecorder
+
+    path = tmp_path / "infoplane.csv"
+    rec = InformationPlaneRecorder(reference=None, probe=torch.ones(3, 4), path=path, seed=5)
+    # rows as the recorder closes them (``_probed``: the update's probe was measured)
+    rec._pending = [{"iteration": 0, "epoch": e, "mi_X_h1": 0.5 + e, "estimator": "mixed", "N": 64, "_probed": True}
+                    for e in range(2)]
+    rec._global_epoch = 2
+    torch.rand(3, generator=rec.generator)  # the generator moved on
+    state = rec.state_dict()  # closes (writes) the pending rows first
+    assert state["rows_written"] == 2 and state["columns"] == ["iteration", "epoch", "mi_X_h1", "estimator", "N"]
+    rec._pending = [{"iteration": 1, "epoch": 0, "mi_X_h1": 9.0, "estimator": "mixed", "N": 64, "_probed": True}]
+    rec.flush()  # a row the checkpoint does not count (written before a kill -9)
+    assert len(path.read_text().splitlines()) == 4
+    fresh = InformationPlaneRecorder(reference=None, probe=8, path=path, seed=5)
+    fresh.load_state_dict(state)
+    assert path.read_text().splitlines() == ["iteration,epoch,mi_X_h1,estimator,N", "0,0,0.5,mixed,64", "0,1,1.5,mixed,64"]
+    assert [r["mi_X_h1"] for r in fresh.rows] == [0.5, 1.5] and fresh.rows[0]["estimator"] == "mixed"
+    assert torch.equal(fresh.probe, torch.ones(3, 4)) and fresh._global_epoch == 2
+    assert torch.equal(torch.rand(3, generator=fresh.generator), torch.rand(3, generator=rec.generator))
+    fresh._pending = [{"iteration": 1, "epoch": 0, "mi_X_h1": 2.5, "estimator": "mixed", "N": 64, "_probed": True}]
+    fresh.flush()  # appends under the restored header, never a new file
+    assert path.read_text().splitlines()[-1] == "1,0,2.5,mixed,64" and len(path.read_text().splitlines()) == 4
+
+
+def test_a_table_shorter_than_the_checkpoint_is_refused(tmp_path: Path) -> None:
+    from reciperl.analysis.recorder import InformationPlaneRecorder
+
+    path = tmp_path / "infoplane.csv"
+    rec = InformationPlaneRecorder(reference=None, probe=None, path=path)
+    rec._pending = [{"a": 1}, {"a": 2}]
+    state = rec.state_dict()
+    path.write_text("a\r\n1\r\n")  # a row lost
+    with pytest.raises(ValueError, match="fewer than the 2 the checkpoint counts"):
+        InformationPlaneRecorder(reference=None, probe=None, path=path).load_state_dict(state)
+
+
+def test_the_test_stage_state_round_trip(tmp_path: Path) -> None:
+    """The stages so far, the kept trajectories and the kept-stage plan come back as they were."""
+    from reciperl.analysis.test_stage import TestStage, TestStageRecorder, TestStageResult
+
+    def result(x: float) -> TestStageResult:
+        return TestStageResult([1, 2], np.array([x, x + 1]), np.array([3, 4]), np.full((2, 4, 4), x, np.float32),
+                               np.zeros((2, 4), np.int64), np.full((2, 4, 2), 0.5, np.float32), np.ones((2, 4), np.float32))
+
+    ts = TestStageRecorder(TestStage(episodes=2), trajectory_stages=2)
+    ts._keep = {0, 4}
+    for i, x in enumerate((1.0, 2.0)):
+        r = result(x)
+        ts.summaries.append({"stage": i, "iteration": i, "global_step": 64 * i, "after_training": False,
+                             "returns": r.returns, "lengths": r.lengths, "entropy": r.episode_entropy()})
+        ts.last = r
+    ts.trajectories.append((0, result(1.0)))
+    fresh = TestStageRecorder(TestStage(episodes=2), trajectory_stages=2)
+    fresh.load_state_dict(load_checkpoint_roundtrip(ts.state_dict(), tmp_path))
+    assert fresh._keep == {0, 4} and fresh.last.mean_return == ts.last.mean_return == 2.5
+    for k, v in ts.arrays().items():
+        np.testing.assert_array_equal(fresh.arrays()[k], v, err_msg=k)
+
+
+def load_checkpoint_roundtrip(state: dict, tmp_path: Path) -> dict:
+    """``state`` through a checkpoint file (it must load with weights_only)."""
+    from reciperl.io.checkpoint import save_checkpoint
+
+    save_checkpoint({"callbacks": {"test_stage": state}}, tmp_path / "ck.pt")
+    return load_checkpoint(tmp_path / "ck.pt")["callbacks"]["test_stage"]
