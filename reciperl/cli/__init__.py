@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
         return args.func(args)
     except Exception as e:  # noqa: BLE001 - sorted below, anything unanticipated is raised again
         if isinstance(e, (FileNotFoundError, ValueError)) or isinstance(e, _user_errors()):
-            print(f"error: {e}", file=sys.stderr)
+            print(f"error: {' '.join(str(e).split())}", file=sys.stderr)  # one line, whatever the message's own layout
             return 2
         if isinstance(e, BrokenPipeError):  # output piped into `head` and closed
             return 0

@@ -125,6 +125,44 @@ def check_spaces_match(policy: Any, vec: VecEnv, path: Any, env_id: str | None =
                            f"the policy's is {_space_text(mine)}; evaluate on the env the run was trained on"
                            f"{' (' + str(policy.env_id) + ')' if getattr(policy, 'env_id', '') else ''}")
 
+def check_resume_spaces(sd: dict[str, Any], runner: Any, path: Any, env_id: str) -> None:
+    """Refuse to resume a checkpoint on an env (``reciperl resume --env``) whose spaces differ from the
+    ones the run was trained on, in one line naming both, before the saved weights meet the new network.
+
+    The saved spaces are the checkpoint's policy specs (``policy``, or each of ``agents``); a
+    checkpoint without specs (format 1) is left to the state load, which refuses a mismatch too.
+    """
+    from reciperl.envs.gym_adapter import EnvError
+
+    specs = {a: v.get("policy") for a, v in sd["agents"].items()} if isinstance(sd.get("agents"), dict) else {"agent": sd.get("policy")}
+    for agent, spec in specs.items():
+        learner = runner.learners.get(agent)
+        if not isinstance(spec, dict) or learner is None:
+            continue
+        for what in ("observation", "action"):
+            saved = _spec_key(spec.get(f"{what}_space"))
+            mine = getattr(learner, f"{what}_space")
+            b = _space_key(mine)
+            if saved is not None and b is not None and saved != b:
+                side = f" ({agent})" if agent != "agent" else ""
+                theirs = f"Box{saved[1]}" if saved[0] == "box" else f"Discrete({saved[1]})"
+                raise EnvError(f"env {env_id} does not fit the run of {path}{side}: its {what} space is {_space_text(mine)}, "
+                               f"the checkpoint's is {theirs}; resume on the env the run was trained on ({sd.get('env_id')})")
+
+
+def _spec_key(d: Any) -> tuple[Any, ...] | None:
+    """:func:`_space_key` of a space as a policy spec stores it (``{"type": "box", "shape"}`` /
+    ``{"type": "discrete", "n"}``); None for anything else (the state load names a damaged spec)."""
+    try:
+        if d["type"] == "discrete":
+            return ("discrete", int(d["n"]))
+        if d["type"] == "box":
+            return ("box", tuple(int(x) for x in d["shape"]))
+    except (KeyError, TypeError, ValueError):
+        pass
+    return None
+
+
 # the native batched envs register themselves here: whoever can call make_vec_env sees them (this
 # import comes last because reciperl.envs.native imports register_native from this module)
 from reciperl.envs import native as _native  # noqa: E402,F401
