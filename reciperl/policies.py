@@ -108,7 +108,8 @@ def policy_spec(observation_space: gym.Space, action_space: gym.Space, image: Im
     return {
         "observation_space": space_to_dict(observation_space),
         "action_space": space_to_dict(action_space),
-        "image": None if image is None else {"name": image.name, "start": image.start, "stop": image.stop, "shape": list(image.shape)},
+        "image": None if image is None else {"name": image.name, "start": image.start, "stop": image.stop, "shape": list(image.shape),
+                                             "periodic": list(image.periodic)},
         "layout": {k: list(v.indices(int(observation_space.shape[0]))[:2]) for k, v in (layout or {}).items()},
     }
 
@@ -223,11 +224,11 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
     """Rebuild the policy of a loaded checkpoint dict (format 2, see :mod:`reciperl.io.checkpoint`)."""
     from reciperl.io.checkpoint import CheckpointError
     from reciperl.learn.learner import build_model
-    from reciperl.recipe.overrides import from_dict
+    from reciperl.recipe.overrides import from_saved_dict
 
     where = f"checkpoint {path}" if path is not None else "checkpoint"
     try:
-        recipe = from_dict(sd["recipe"], check_device_available=False)  # a GPU-trained policy acts on a CPU too
+        recipe = from_saved_dict(sd["recipe"], check_device_available=False)  # a GPU-trained policy acts on a CPU too
         weights = sd["learner"]["model"]
         spec = sd.get("policy")
         image = None
@@ -240,7 +241,9 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
             obs_space, act_space = space_from_dict(spec["observation_space"]), space_from_dict(spec["action_space"])
             if spec.get("image"):
                 im = spec["image"]
-                image = ImageBlock(im["name"], int(im["start"]), int(im["stop"]), tuple(im["shape"]))
+                # a spec written before periodic axes existed has none: its CNN was zero-padded everywhere
+                image = ImageBlock(im["name"], int(im["start"]), int(im["stop"]), tuple(im["shape"]),
+                                   tuple(int(a) for a in im.get("periodic", ())))
         layout = {k: slice(int(a), int(b)) for k, (a, b) in ((spec or {}).get("layout") or {}).items()}
         # the recipe and spaces come from the file: count before allocating (a crafted network.hidden
         # of (10**6, 10**6) would take terabytes before load_state_dict could notice the mismatch)

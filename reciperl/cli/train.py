@@ -80,12 +80,12 @@ def resumed_recipe(sd: dict[str, Any], overrides: list[str]) -> tuple[Any, dict[
     Without overrides it returns ``(None, {})``: the saved recipe is used as it is.
     """
     from reciperl.io.history import refusal, refused_keys
-    from reciperl.recipe.overrides import apply_overrides, diff, from_dict, parse_overrides
+    from reciperl.recipe.overrides import apply_overrides, diff, from_saved_dict, parse_overrides
 
     if not overrides:
         return None, {}
     wanted = parse_overrides(overrides)
-    saved = from_dict(sd["recipe"])
+    saved = from_saved_dict(sd["recipe"])
     new = apply_overrides(saved, wanted)  # unknown keys and bad values fail here, with the recipe's message
     bad = refused_keys(list(wanted))
     if bad:

@@ -64,6 +64,7 @@ class WithState(_StateWrapper):
         self.env_id = getattr(env, "env_id", type(env).__name__)
         self.single_action_space = env.single_action_space
         self.obs_shapes = dict(getattr(env, "obs_shapes", {}) or {})
+        self.obs_periodic = dict(getattr(env, "obs_periodic", {}) or {})
         space = env.single_observation_space
         D = int(space.shape[0])
         try:

@@ -50,7 +50,7 @@ from reciperl.learn.rng import seed_everything
 from reciperl.learn.runner import Runner, env_name, recipe_env_factory
 from reciperl.nn.encoders import image_block
 from reciperl.recipe.config import Recipe
-from reciperl.recipe.overrides import from_dict
+from reciperl.recipe.overrides import from_saved_dict
 
 DATASET_FILE = "dataset.npz"
 
@@ -234,7 +234,7 @@ class ImitationRun(Runner):
         from reciperl.envs.registry import check_env_id_from_checkpoint
 
         check_env_id_from_checkpoint(sd["env_id"], checkpoint_path(run_dir))  # never import code a run's file names
-        recipe = from_dict(sd["recipe"])
+        recipe = from_saved_dict(sd["recipe"])
         if expert is None:
             name = sd["imitation"]["expert"]
             expert = make_expert(BUILTIN_PREFIX + name if name in BUILTIN_EXPERTS else name, runs_dir=runs_dir)

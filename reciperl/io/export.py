@@ -68,7 +68,7 @@ def parity_observations(model: ActorCritic, n: int = PARITY_SAMPLES, seed: int =
     norm = model.obs_norm
     if norm is not None and float(norm.count) > 0:
         mean = norm.mean.detach().cpu().to(torch.float64)
-        std = torch.sqrt(norm.var.detach().cpu().to(torch.float64) + norm.eps)
+        std = norm.std().detach().cpu().to(torch.float64)
         x = mean + 2.0 * std * z
     else:
         x = 2.0 * z

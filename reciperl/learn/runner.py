@@ -43,7 +43,7 @@ from reciperl.learn.monitors import EpisodeStats, MetricLogging, PeriodicCheckpo
 from reciperl.learn.storage import Rollout
 from reciperl.nn.encoders import image_block
 from reciperl.recipe.config import Recipe, env_options
-from reciperl.recipe.overrides import from_dict, to_dict
+from reciperl.recipe.overrides import to_dict
 
 EnvFactory = Callable[[int], VecEnv]
 
@@ -670,11 +670,11 @@ class Trainer(Runner):
         from reciperl.io.checkpoint import CheckpointError
         from reciperl.io.history import refusal, refused_keys
         from reciperl.optim.schedules import set_lr
-        from reciperl.recipe.overrides import diff
+        from reciperl.recipe.overrides import diff, from_saved_dict
 
         sd = load_checkpoint(path)
         try:
-            saved = from_dict(sd["recipe"])
+            saved = from_saved_dict(sd["recipe"])
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} holds a recipe this reciperl cannot read ({e})") from None
         if env is None:  # the checkpoint's id never imports a module (``module:Env``): the caller must name it

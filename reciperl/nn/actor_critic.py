@@ -51,7 +51,8 @@ class ActorCritic(nn.Module):
         self.shared = net.shared
         # one per-dimension normaliser over the whole observation: each input's statistics are those
         # of its own dimensions, exactly as separate normalisers per input would keep them
-        self.obs_norm = RunningMeanStd((obs_dim,), eps=code.obs_norm_eps, clip=code.obs_norm_clip) if code.obs_norm else None
+        self.obs_norm = RunningMeanStd((obs_dim,), eps=code.obs_norm_eps, clip=code.obs_norm_clip,
+                                       std_floor=code.obs_norm_std_floor) if code.obs_norm else None
         # observation groups (network.actor_obs / critic_obs): which dimensions each network reads
         self.register_buffer("actor_index", None if actor_index is None else torch.as_tensor(actor_index, dtype=torch.long))
         self.register_buffer("critic_index", None if critic_index is None else torch.as_tensor(critic_index, dtype=torch.long))
@@ -86,7 +87,7 @@ class ActorCritic(nn.Module):
         if image is None:
             raise ValueError("network.encoder=cnn: this network's observation groups do not include the image block")
         enc = ImageEncoder(obs_dim, image, net.cnn_filters, net.cnn_kernels, net.cnn_strides, net.cnn_activation,
-                           net.init, net.hidden_gain, net.zero_bias, net.cnn_impl)
+                           net.init, net.hidden_gain, net.zero_bias, net.cnn_impl, net.cnn_periodic_padding)
         body, d = mlp(enc.out_dim, net.hidden, net.activation, net.init, net.hidden_gain, net.zero_bias)
         return nn.Sequential(enc, *body), d
 
@@ -126,7 +127,7 @@ class ActorCritic(nn.Module):
         if d == self.obs_dim:
             return self.obs_norm(obs)
         n = self.obs_norm
-        y = (obs - n.mean[:d].to(obs.dtype)) / torch.sqrt(n.var[:d] + n.eps).to(obs.dtype)
+        y = (obs - n.mean[:d].to(obs.dtype)) / n.std()[:d].to(obs.dtype)
         return y.clamp(-n.clip, n.clip) if n.clip > 0 else y
 
     @torch.no_grad()
@@ -225,7 +226,7 @@ def _select_block(image: ImageBlock, index: list[int]) -> ImageBlock | None:
     start = pos[image.start]
     if index[start : start + image.stop - image.start] != list(range(image.start, image.stop)):
         raise ValueError(f"image block {image.name!r} is only partly in this network's observation groups")
-    return ImageBlock(image.name, start, start + image.stop - image.start, image.shape)
+    return ImageBlock(image.name, start, start + image.stop - image.start, image.shape, image.periodic)
 
 
 def _trunk_activations(trunk: nn.Sequential, x: Tensor) -> list[Tensor]:

@@ -14,6 +14,15 @@ Every convolution is zero-padded by ``kernel // 2`` on each side, so a block nar
 (the LiDAR's 4 elevations under the thesis's 4×4 and 3×3 kernels) still gives an output:
 ``(1, 36, 4)`` → 32 × 19 × 3 → 64 × 10 × 2 → 64 × 5 × 1 = 320 features with the thesis's CNN.
 
+An axis the env marks periodic (``obs_periodic[name]``: the LiDAR's azimuths, which go round the full
+360°) is padded circularly instead (``network.cnn_periodic_padding=circular``, the default): by
+``kernel // 2`` before and ``kernel − 1 − kernel // 2`` after, so a stride-``s`` layer maps ``H`` rows
+to ``ceil(H / s)``, and a ring of ``H`` azimuths divisible by ``s`` to a ring of ``H / s``: rotating the
+scan by ``s·j`` azimuths rotates the layer's output by ``j`` rows, exactly. Zero padding would put an
+artificial edge at azimuth 0, straight ahead. The thesis's CNN then gives 36 → 18 → 9 → 5 azimuth rows
+(the same 320 features); ``zeros`` is the padding of runs saved before the choice existed, and a
+checkpoint whose recipe lacks the key is rebuilt with it.
+
 ``network.cnn_impl`` picks how the convolutions are computed, never what they compute: the
 parameters are the same ``nn.Conv2d`` modules (same names and shapes) under every choice, so a
 checkpoint trained with one loads and runs with another. ``conv2d``: the modules themselves
@@ -36,6 +45,8 @@ from reciperl.nn.mlp import ACTIVATIONS, FUNCTIONAL_ACTIVATIONS
 
 #: ``network.cnn_impl``: how the encoder computes its convolutions (same parameters under each)
 CNN_IMPLS = ("conv2d", "channels_last", "im2col")
+#: ``network.cnn_periodic_padding``: how the block's periodic axes are padded
+PERIODIC_PADDINGS = ("circular", "zeros")
 
 
 @dataclass(frozen=True)
@@ -46,6 +57,7 @@ class ImageBlock:
     start: int  # first index of the block in the flat observation
     stop: int  # one past its last index
     shape: tuple[int, ...]  # (channels, height, width), channel first
+    periodic: tuple[int, ...] = ()  # axes of ``shape`` that wrap around (1 = height, 2 = width), e.g. the LiDAR's azimuths
 
     def __post_init__(self) -> None:
         n = 1
@@ -53,6 +65,8 @@ class ImageBlock:
             n *= s
         if len(self.shape) != 3 or n != self.stop - self.start:
             raise ValueError(f"image block {self.name!r}: shape {self.shape} does not fill slice [{self.start}, {self.stop})")
+        if any(a not in (1, 2) for a in self.periodic):
+            raise ValueError(f"image block {self.name!r}: periodic axes {self.periodic} must be 1 (height) or 2 (width)")
 
 
 def image_block(env: object, name: str = "") -> ImageBlock:
@@ -71,7 +85,8 @@ def image_block(env: object, name: str = "") -> ImageBlock:
     if name not in shapes or name not in layout:
         raise ValueError(f"network.cnn_block={name!r}: {env_id} has the image blocks {', '.join(shapes)}")
     sl = layout[name]
-    return ImageBlock(name, int(sl.start), int(sl.stop), tuple(int(s) for s in shapes[name]))
+    periodic = tuple(int(a) for a in (getattr(env, "obs_periodic", {}) or {}).get(name, ()))
+    return ImageBlock(name, int(sl.start), int(sl.stop), tuple(int(s) for s in shapes[name]), periodic)
 
 
 class ImageEncoder(nn.Module):
@@ -89,10 +104,13 @@ class ImageEncoder(nn.Module):
         gain: float = 1.4142135623730951,
         zero_bias: bool = True,
         impl: str = "conv2d",
+        periodic_padding: str = "circular",
     ) -> None:
         super().__init__()
         if impl not in CNN_IMPLS:
             raise ValueError(f"network.cnn_impl={impl!r} is not valid; choose one of {', '.join(CNN_IMPLS)}")
+        if periodic_padding not in PERIODIC_PADDINGS:
+            raise ValueError(f"network.cnn_periodic_padding={periodic_padding!r} is not valid; choose one of {', '.join(PERIODIC_PADDINGS)}")
         if not (len(filters) == len(kernels) == len(strides)) or not filters:
             raise ValueError(f"network.cnn_filters, cnn_kernels and cnn_strides need one entry per layer, got "
                              f"{len(filters)}, {len(kernels)} and {len(strides)}")
@@ -101,13 +119,20 @@ class ImageEncoder(nn.Module):
         self.block = block
         self.impl = impl
         self._before, self._after = block.start > 0, block.stop < obs_dim  # which parts of the rest exist
+        circ = periodic_padding == "circular"
+        self.wrap = (circ and 1 in block.periodic, circ and 2 in block.periodic)  # (height, width) padded circularly
+        # with a wrapped axis every layer is padded explicitly (its nn.Conv2d has padding 0): per layer
+        # ((top, bottom), (left, right)); without one the modules pad themselves, as they always did
+        self._pads: list[tuple[tuple[int, int], tuple[int, int]]] = []
         layers: list[nn.Module] = []
         c, h, w = block.shape
         for f, k, s in zip(filters, kernels, strides):
-            conv = nn.Conv2d(c, f, k, stride=s, padding=k // 2)
+            ph, pw = ((k // 2, k - 1 - k // 2) if wrap else (k // 2, k // 2) for wrap in self.wrap)
+            conv = nn.Conv2d(c, f, k, stride=s, padding=0 if any(self.wrap) else k // 2)
             init_linear(conv, init, gain, zero_bias)
             layers += [conv, ACTIVATIONS[activation]()]
-            c, h, w = f, (h + 2 * (k // 2) - k) // s + 1, (w + 2 * (k // 2) - k) // s + 1
+            self._pads.append((ph, pw))
+            c, h, w = f, (h + sum(ph) - k) // s + 1, (w + sum(pw) - k) // s + 1
         self.cnn = nn.Sequential(*layers)
         self.features = c * h * w
         self.out_dim = obs_dim - (block.stop - block.start) + self.features
@@ -124,7 +149,12 @@ class ImageEncoder(nn.Module):
     def image_features(self, img: Tensor) -> Tensor:
         """``[N, C, H, W]`` → the flattened CNN features ``[N, features]`` (channel, row, column order)."""
         if self.impl == "conv2d":
-            return self.cnn(img).flatten(1)
+            if not any(self.wrap):
+                return self.cnn(img).flatten(1)
+            x = img
+            for i, (conv, act) in enumerate(self._layers()):
+                x = act(conv(self._pad(x, i, 2)))
+            return x.flatten(1)
         if self.impl == "channels_last":
             return self._channels_last(img)
         return self._im2col(img)
@@ -141,7 +171,9 @@ class ImageEncoder(nn.Module):
     def _channels_last(self, img: Tensor) -> Tensor:
         cl = torch.channels_last
         x = img.contiguous(memory_format=cl)
-        for conv, act in self._layers():
+        for i, (conv, act) in enumerate(self._layers()):
+            if any(self.wrap):
+                x = self._pad(x, i, 2).contiguous(memory_format=cl)
             # the weight is converted per call (a small copy that autograd routes back): the
             # parameter itself stays a contiguous view of the optimiser's flat buffer
             x = self._act(act, F.conv2d(x, conv.weight.contiguous(memory_format=cl), conv.bias, conv.stride, conv.padding))
@@ -150,9 +182,9 @@ class ImageEncoder(nn.Module):
     def _im2col(self, img: Tensor) -> Tensor:
         n = img.shape[0]
         x = img.permute(0, 2, 3, 1)  # [N, H, W, C]: channel-last between layers, no transposes
-        for conv, act in self._layers():
-            (k, _), (s, _), (p, _) = conv.kernel_size, conv.stride, conv.padding
-            x = F.pad(x, (0, 0, p, p, p, p))  # zero padding of H and W (also makes the input contiguous)
+        for i, (conv, act) in enumerate(self._layers()):
+            (k, _), (s, _) = conv.kernel_size, conv.stride
+            x = self._pad(x, i, 1)  # also makes the input contiguous
             cols = x.unfold(1, k, s).unfold(2, k, s)  # [N, Ho, Wo, C, k, k]: the weight's (in, kh, kw) order
             ho, wo = cols.shape[1], cols.shape[2]
             w = conv.weight.reshape(conv.out_channels, -1)  # [out, C·k·k]
@@ -160,3 +192,20 @@ class ImageEncoder(nn.Module):
                 else cols.reshape(n * ho * wo, -1) @ w.t()
             x = self._act(act, y).reshape(n, ho, wo, conv.out_channels)
         return x.permute(0, 3, 1, 2).reshape(n, -1)  # the conv2d path's (C, H, W) flatten order
+
+    def _pad(self, x: Tensor, layer: int, h_dim: int) -> Tensor:
+        """Layer ``layer``'s input padding of ``x``, whose height is dimension ``h_dim`` and width the next
+        (2 for ``[N, C, H, W]``, 1 for channel-last ``[N, H, W, C]``): wrapped axes circularly (indices
+        modulo the axis length, so even a pad wider than the axis wraps correctly), the others with zeros."""
+        (pt, pb), (pl, pr) = self._pads[layer]
+        zeros = [0] * (2 * (x.dim() - h_dim))  # F.pad's (before, after) pairs, the last dimension first
+        for dim, (lo, hi), wrap in ((h_dim, (pt, pb), self.wrap[0]), (h_dim + 1, (pl, pr), self.wrap[1])):
+            if wrap:
+                n = x.shape[dim]
+                x = x.index_select(dim, torch.arange(-lo, n + hi, device=x.device) % n)
+            else:
+                j = 2 * (x.dim() - 1 - dim)
+                zeros[j : j + 2] = [lo, hi]
+        if not any(zeros):
+            return x.contiguous()
+        return F.pad(x, tuple(zeros))

@@ -12,12 +12,26 @@ from torch import Tensor, nn
 
 
 class RunningMeanStd(nn.Module):
-    """Streaming mean / variance over the leading batch dimension (Chan et al. 1979 parallel merge)."""
+    """Streaming mean / variance over the leading batch dimension (Chan et al. 1979 parallel merge).
 
-    def __init__(self, shape: tuple[int, ...], eps: float = 1e-8, clip: float = 0.0, prior_count: float = 1e-4) -> None:
+    Standardising divides by ``max(sqrt(var + eps), std_floor)``. The floor (in the input's own units)
+    bounds the gain ``1 / std`` of features that barely vary in the data the moments came from, e.g.
+    an expert's states at a hover, where a yaw rate that is exactly 0 would otherwise get a gain of
+    ``1 / sqrt(eps)`` = 10⁴ and turn the student's first small deviation into an input it never saw.
+    ``std_floor = 0`` is the plain ``1 / sqrt(var + eps)``; where the floor does not bind, the result
+    is the same to the bit.
+    """
+
+    def __init__(self, shape: tuple[int, ...], eps: float = 1e-8, clip: float = 0.0, prior_count: float = 1e-4,
+                 std_floor: float = 0.0) -> None:
         super().__init__()
+        if std_floor < 0:
+            raise ValueError(f"std_floor={std_floor} must be >= 0 (0 = no floor)")
         self.eps = eps
         self.clip = clip
+        # a plain attribute, not a buffer: it is configuration (the recipe's), and state_dicts saved
+        # before it existed load unchanged
+        self.std_floor = float(std_floor)
         # float64 moments: millions of merged samples in float32 drift visibly.
         self.register_buffer("mean", torch.zeros(shape, dtype=torch.float64))
         self.register_buffer("var", torch.ones(shape, dtype=torch.float64))
@@ -45,9 +59,14 @@ class RunningMeanStd(nn.Module):
         self.var.copy_(m2 / tot)
         self.count.copy_(tot)
 
+    def std(self) -> Tensor:
+        """The divisor of :meth:`forward`: ``max(sqrt(var + eps), std_floor)`` per dimension (float64)."""
+        std = torch.sqrt(self.var + self.eps)
+        return std.clamp(min=self.std_floor) if self.std_floor > 0 else std
+
     def forward(self, x: Tensor) -> Tensor:
         mean = self.mean.to(x.dtype)
-        std = torch.sqrt(self.var + self.eps).to(x.dtype)
+        std = self.std().to(x.dtype)
         y = (x - mean) / std
         if self.clip > 0:
             y = y.clamp(-self.clip, self.clip)
@@ -55,7 +74,7 @@ class RunningMeanStd(nn.Module):
 
     def inverse(self, y: Tensor) -> Tensor:
         """``mean + std * y``: back from standardised units (the value normaliser's output side)."""
-        return y * torch.sqrt(self.var + self.eps).to(y.dtype) + self.mean.to(y.dtype)
+        return y * self.std().to(y.dtype) + self.mean.to(y.dtype)
 
 
 class RewardScaler(nn.Module):

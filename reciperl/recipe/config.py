@@ -17,7 +17,7 @@ from typing import Any, Collection
 # ARE that dict, read at validation time, so a name registered after import is a valid value.
 from reciperl.estimators import ESTIMATORS
 from reciperl.estimators.truncation import TRUNCATIONS
-from reciperl.nn.encoders import CNN_IMPLS
+from reciperl.nn.encoders import CNN_IMPLS, PERIODIC_PADDINGS
 from reciperl.nn.init import INITS
 from reciperl.nn.mlp import ACTIVATIONS
 from reciperl.objectives.policy import SURROGATES
@@ -130,6 +130,7 @@ class CodeLevelConfig:
     obs_norm: bool = _f(False, "observation standardisation with running moments inside the model")
     obs_norm_clip: float = _f(0.0, "clip standardised observations to +-value (0 = no clip)")
     obs_norm_eps: float = _f(1e-8, "epsilon added to the variance of the observation normaliser")
+    obs_norm_std_floor: float = _f(0.0, "lower bound on the observation normaliser's std, in observation units: a feature that barely varies in the data is scaled by at most 1/floor instead of 1/sqrt(eps) (0 = no floor; the imitation presets use 1: never magnify a feature)")
     adv_norm: str = _f("none", "advantage standardisation scope", choices=("none", "batch", "minibatch"))
     adv_norm_mean: bool = _f(True, "subtract the mean when standardising advantages (false = divide by std only)")
     value_norm: bool = _f(False, "value-target normalisation: the critic predicts returns standardised by their running mean/std (skrl's value preprocessor)")
@@ -190,9 +191,10 @@ class NetworkConfig:
     encoder: str = _f("flat", "observation encoder before the MLP: flat, or a CNN over the env's image block", choices=("flat", "cnn"))
     cnn_block: str = _f("", "image block the CNN reads (env obs_shapes key; empty = the env's only one)")
     cnn_filters: tuple[int, ...] = _f((32, 64, 64), "CNN output channels per layer (thesis LiDAR CNN: 32, 64, 64)")
-    cnn_kernels: tuple[int, ...] = _f((4, 3, 3), "CNN square kernel size per layer, zero-padded by kernel // 2")
+    cnn_kernels: tuple[int, ...] = _f((4, 3, 3), "CNN square kernel size per layer, zero-padded by kernel // 2 (periodic axes: see cnn_periodic_padding)")
     cnn_strides: tuple[int, ...] = _f((2, 2, 2), "CNN stride per layer")
     cnn_activation: str = _f("relu", "CNN activation", choices=tuple(ACTIVATIONS))
+    cnn_periodic_padding: str = _f("circular", "padding of the image block's periodic axes (the LiDAR's azimuths, which wrap around 360 degrees): circular, or zeros as every axis was before (checkpoints saved without this key load as zeros)", choices=PERIODIC_PADDINGS)
     cnn_impl: str = _f("conv2d", "how the CNN's convolutions are computed (same parameters and checkpoints under each): nn.Conv2d, channels-last F.conv2d, or im2col (unfold + one matmul per layer)", choices=CNN_IMPLS)
 
 

@@ -152,6 +152,24 @@ def from_dict(d: dict[str, Any] | None, base: Recipe | None = None, check_device
     return validate(_replace(base, flat), check_device_available=check_device_available)
 
 
+#: Recipe keys added after checkpoints were first written, each with the value that reproduces what a
+#: checkpoint saved before the key existed computed, where that is not the key's default: a saved recipe
+#: is a complete ``to_dict``, so a key it lacks is one its run never had.
+SAVED_RECIPE_LEGACY: dict[str, Any] = {
+    "network.cnn_periodic_padding": "zeros",  # the CNN zero-padded every axis, the LiDAR's azimuths included
+    "code_level.obs_norm_std_floor": 0.0,  # the normaliser divided by sqrt(var + eps), without a floor
+}
+
+
+def from_saved_dict(d: dict[str, Any], check_device_available: bool = True) -> Recipe:
+    """The recipe saved in a checkpoint: :func:`from_dict` on the defaults, the keys it lacks set to their
+    :data:`SAVED_RECIPE_LEGACY` values (an older run is rebuilt as it trained, not with newer defaults)."""
+    flat = flatten(d or {})
+    for k, v in SAVED_RECIPE_LEGACY.items():
+        flat.setdefault(k, v)
+    return from_dict(flat, check_device_available=check_device_available)
+
+
 def is_recipe_key(key: str, valid: dict[str, Any]) -> bool:
     """A leaf of the recipe, or an ``env.<option>`` key (checked against the env when it is built)."""
     return key in valid or (key.startswith(ENV_SECTION + ".") and len(key) > len(ENV_SECTION) + 1)
@@ -339,6 +357,7 @@ RANGES: dict[str, tuple[str, str]] = {
     "update.minibatch_size": (">= 0", ""),
     "code_level.obs_norm_clip": (">= 0", "0 = no clip"),
     "code_level.obs_norm_eps": ("> 0", ""),
+    "code_level.obs_norm_std_floor": (">= 0", "0 = no floor"),
     "code_level.reward_clip": (">= 0", "0 = no clip"),
     "code_level.grad_clip": (">= 0", "0 = off"),
     "code_level.entropy_coef": (">= 0", "a negative one penalises exploration"),

@@ -88,7 +88,7 @@ from reciperl.learn.monitors import AgentMetricLogging, PeriodicCheckpoint, Prog
 from reciperl.learn.rng import seed_everything
 from reciperl.learn.runner import Runner, library_version
 from reciperl.recipe.config import Recipe, env_options
-from reciperl.recipe.overrides import from_dict, to_dict
+from reciperl.recipe.overrides import from_dict, from_saved_dict, to_dict
 from reciperl.selfplay.chunks import CHUNKS_FILE, ChunkSchedule, draw_member, draw_pool_side
 from reciperl.selfplay.opponents import SelfPlayOpponents
 from reciperl.selfplay.population import Population
@@ -261,7 +261,7 @@ class SelfPlayRunner(Runner):
         if "agents" not in sd:
             raise CheckpointError(f"checkpoint {path} is not a self-play run's (continue it with `reciperl resume {run_dir}`)")
         try:
-            recipe = from_dict(sd["recipe"])
+            recipe = from_saved_dict(sd["recipe"])
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} holds a recipe this reciperl cannot read ({e})") from None
         runner = cls(recipe, env_id or sd["env_id"], seed=int(sd["seed"]), run_dir=run_dir, progress=progress, callbacks=callbacks)

@@ -173,7 +173,7 @@ class _StackedMLP(_Group):
         self.normalize = norms[0] is not None
         if self.normalize:
             self.mean = torch.stack([n.mean[:d_in].to(torch.float32) for n in norms])[:, None, :]  # [M, 1, D]
-            self.std = torch.stack([torch.sqrt(n.var[:d_in] + n.eps).to(torch.float32) for n in norms])[:, None, :]
+            self.std = torch.stack([n.std()[:d_in].to(torch.float32) for n in norms])[:, None, :]
             self.clip = float(norms[0].clip)
         self.index = None if getattr(m0, "actor_index", None) is None else m0.actor_index.to(dev)
         layers: list[_Layer] = []

@@ -70,3 +70,32 @@ def test_supervised_steps_carry_the_fits_layout():
     assert {s[4] for s in c.seen} == {2} and res.epochs == 2
     for epoch in (0, 1):  # the announced steps are the full minibatches an epoch steps
         assert [s[2] for s in c.seen if s[1] == epoch] == list(range(k))
+
+
+def test_bc_on_near_constant_expert_states_fits_and_tolerates_small_deviations(one_torch_thread):
+    # an expert whose states barely vary in two of three inputs (a yaw rate that is exactly 0, a
+    # gravity component at -1 +- 1e-4) and whose action depends on the third; the bc preset's std
+    # floor keeps the student's first small deviation in those inputs (0.05) a small input
+    g = torch.Generator().manual_seed(0)
+    n = 200
+    x = torch.randn(n, generator=g)
+    obs = torch.stack([x, torch.zeros(n), -1 + 1e-4 * torch.randn(n, generator=g)], -1)
+    target = torch.stack([0.5 * x, -0.25 * x], -1)
+    episode = torch.arange(n) // 40
+    off = obs[:40].clone()
+    off[:, 1:] += 0.05
+    results = {}
+    for floor in (1.0, 0.0):
+        r = load_recipe("bc", ["imitation.loss=mse", "imitation.epochs=20", "imitation.patience=20",
+                               "imitation.batch_size=40", "lr.lr=0.01", f"code_level.obs_norm_std_floor={floor}"])
+        torch.manual_seed(0)
+        L = Learner(r, gym.spaces.Box(-np.inf, np.inf, (3,), np.float32), gym.spaces.Box(-1, 1, (2,), np.float32), 1, seed=0)
+        res = fit(L.model, L.state.policy_flat, L.state.optimizer, obs, target, episode, r.imitation,
+                  torch.Generator().manual_seed(1))
+        with torch.no_grad():
+            shift = (L.model.act_deterministic(off) - L.model.act_deterministic(obs[:40])).abs().max()
+        results[floor] = (res.val_loss, float(shift))
+    val, shift = results[1.0]
+    assert val < 1e-3  # it fits the expert's actions
+    assert shift < 0.1  # a 0.05 deviation of the constant inputs moves the action little
+    assert results[0.0][1] > 5 * shift  # without the floor the same deviation is blown up by 1/sqrt(var + eps)

@@ -57,3 +57,30 @@ def test_prior_keeps_the_first_sample_finite():
     rms = RunningMeanStd(())
     rms.update(torch.tensor([5.0]))
     assert rms.var > 0 and torch.isfinite(rms(torch.tensor([6.0])))
+
+
+def test_std_floor_hand_computed():
+    # feature 0: [0, 2] -> mean 1, var 1, std sqrt(1 + 1e-8) > floor 0.5: standardised as without a floor;
+    # feature 1: [4, 4.02] -> mean 4.01, var 1e-4, std 0.01 < floor 0.5: divided by 0.5 instead of 0.01
+    rms = RunningMeanStd((2,), eps=1e-8, prior_count=0.0, std_floor=0.5)
+    rms.update(torch.tensor([[0.0, 4.0], [2.0, 4.02]], dtype=torch.float64))
+    std = rms.std()
+    assert torch.isclose(std[0], torch.tensor((1 + 1e-8) ** 0.5, dtype=torch.float64), rtol=0, atol=1e-15)
+    assert std[1] == 0.5
+    y = rms(torch.tensor([[3.0, 4.11]], dtype=torch.float64))
+    assert torch.isclose(y[0, 0], torch.tensor(2.0 / (1 + 1e-8) ** 0.5, dtype=torch.float64), rtol=0, atol=1e-12)
+    assert torch.isclose(y[0, 1], torch.tensor(0.1 / 0.5, dtype=torch.float64), rtol=0, atol=1e-12)  # not 0.1 / 0.01 = 10
+    assert torch.isclose(rms.inverse(y)[0, 1], torch.tensor(4.11, dtype=torch.float64), rtol=0, atol=1e-12)
+
+
+def test_std_floor_that_does_not_bind_changes_no_bit():
+    torch.manual_seed(0)
+    x = torch.randn(100, 3) * torch.tensor([1.0, 5.0, 0.2])
+    plain, floored = RunningMeanStd((3,)), RunningMeanStd((3,), std_floor=0.1)  # every std here is above 0.1
+    plain.update(x)
+    floored.update(x)
+    assert torch.equal(plain(x), floored(x))
+    import pytest
+
+    with pytest.raises(ValueError, match="std_floor=-1.0 must be >= 0"):
+        RunningMeanStd((3,), std_floor=-1.0)

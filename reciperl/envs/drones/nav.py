@@ -90,6 +90,8 @@ Image-like blocks: ``BatchedNav.obs_shapes[name]`` is the structured shape of ``
 (``{"lidar": (1, 36, 4)}``, ``{"camera": (3, 80, 80)}``, ``{}`` for ``"privileged"``), so a policy encoder
 takes ``obs[:, obs_layout[name]].reshape(N, *obs_shapes[name])``. ``BASE_LAYOUTS`` lists the base blocks
 per observation, ``BASE_DIMS`` their sizes (19 and 15), ``BatchedNav.base_dim`` the env's own.
+``BatchedNav.obs_periodic[name]`` lists the axes of a block that wrap around (``{"lidar": (1,)}``: the
+azimuths), which a CNN pads circularly.
 
 Reward per policy step (the thesis's eq. 4.5–4.6: ``r = r_distance − r_lin_vel − r_ang_vel``; it leaves
 the scales open — "c_1 depends on the size of the environment", penalties "from −0.01 to −1" — so
@@ -316,6 +318,8 @@ class BatchedNav:
         self.obs_layout["base"] = slice(0, b)
         self.camera_shape = (3, c.camera_height, c.camera_width)
         self.obs_shapes: dict[str, tuple[int, ...]] = {}  # structure of the image-like blocks of obs_layout
+        # axes of an obs_shapes entry that wrap around: the LiDAR's azimuths cover the full 360°
+        self.obs_periodic: dict[str, tuple[int, ...]] = {}
         if obs == "privileged":
             self.obs_layout["spikes"] = slice(b, b + 3 * min(c.obs_spikes, c.num_spikes))
         elif obs == "privileged_lidar":  # teacher-student distillation: both sensors, named groups
@@ -324,9 +328,11 @@ class BatchedNav:
             self.obs_layout["privileged"] = slice(0, b + k3)  # exactly obs="privileged"'s observation
             self.obs_layout["lidar"] = slice(b + k3, b + k3 + n_lidar)
             self.obs_shapes["lidar"] = self.lidar_shape
+            self.obs_periodic["lidar"] = (1,)
         elif obs == "lidar":
             self.obs_layout["lidar"] = slice(b, b + n_lidar)
             self.obs_shapes["lidar"] = self.lidar_shape
+            self.obs_periodic["lidar"] = (1,)
         else:
             self.obs_layout["camera"] = slice(b, b + math.prod(self.camera_shape))
             self.obs_shapes["camera"] = self.camera_shape
