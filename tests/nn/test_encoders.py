@@ -203,3 +203,114 @@ def test_one_concatenation_is_bit_identical_to_the_two_step_one():
     x = torch.randn(9, 152)
     old = torch.cat((torch.cat((x[:, :3], x[:, 147:]), -1), enc.cnn(x[:, 3:147].reshape(9, 1, 36, 4)).flatten(1)), -1)
     assert torch.equal(enc(x), old)
+
+
+# -- network.cnn_periodic_padding: the LiDAR's azimuths wrap around --
+def _ring(h=36, w=4, offset=3):
+    return ImageBlock("lidar", offset, offset + h * w, (1, h, w), periodic=(1,))
+
+
+def test_circular_padding_hand_computed():
+    # one 3x3 filter of ones on a (1, 4, 1) ring: row i sums rows i-1, i, i+1 modulo 4 (the width is zero-padded)
+    block = ImageBlock("ring", 0, 4, (1, 4, 1), periodic=(1,))
+    x = torch.tensor([[1.0, 2.0, 3.0, 4.0]])
+    out = {}
+    for mode in ("circular", "zeros"):
+        enc = ImageEncoder(4, block, (1,), (3,), (1,), periodic_padding=mode)
+        with torch.no_grad():
+            enc.cnn[0].weight.fill_(1.0)
+            enc.cnn[0].bias.zero_()
+        out[mode] = enc(x)[0]
+    assert torch.equal(out["circular"], torch.tensor([4 + 1 + 2, 1 + 2 + 3, 2 + 3 + 4, 3 + 4 + 1.0]))
+    assert torch.equal(out["zeros"], torch.tensor([1 + 2, 1 + 2 + 3, 2 + 3 + 4, 3 + 4.0]))
+
+
+@pytest.mark.parametrize("impl", CNN_IMPLS)
+def test_a_rotated_scan_rotates_the_stride_one_feature_map(impl):
+    # stride 1, odd and even kernels: every layer keeps the 36 azimuth rows, so rotating the scan by
+    # k azimuths rotates the whole feature map by k rows, exactly (up to float rounding)
+    torch.manual_seed(0)
+    enc = ImageEncoder(3 + 144, _ring(), (4, 5), (3, 4), (1, 1), impl=impl)
+    assert enc.wrap == (True, False)
+    scan = torch.rand(5, 1, 36, 4)
+    feats = lambda s: enc.image_features(s).reshape(5, 5, 36, -1)  # noqa: E731 - [N, C, azimuth, elevation]
+    base = feats(scan)
+    for k in (1, 7, 35):
+        torch.testing.assert_close(feats(torch.roll(scan, k, dims=2)), torch.roll(base, k, dims=2), rtol=0, atol=1e-5)
+
+
+def test_a_scan_rotated_by_two_rotates_the_thesis_first_layer_by_one_row():
+    # the thesis's first layer (4x4, stride 2) maps the ring of 36 azimuths to a ring of 18 rows
+    torch.manual_seed(0)
+    enc = ImageEncoder(3 + 144, _ring(), (32, 64, 64), (4, 3, 3), (2, 2, 2))
+    assert enc.features == 64 * 5 * 1  # 36 -> 18 -> 9 -> 5 azimuth rows, 4 -> 3 -> 2 -> 1 elevations
+    conv, act = enc._layers()[0]
+    first = lambda s: act(conv(enc._pad(s, 0, 2)))  # noqa: E731
+    scan = torch.rand(3, 1, 36, 4)
+    base = first(scan)
+    assert base.shape == (3, 32, 18, 3)
+    for j in (1, 5):
+        torch.testing.assert_close(first(torch.roll(scan, 2 * j, dims=2)), torch.roll(base, j, dims=2), rtol=0, atol=1e-5)
+
+
+@pytest.mark.parametrize("impl", [i for i in CNN_IMPLS if i != "conv2d"])
+def test_cnn_impls_agree_under_circular_padding(impl):
+    torch.manual_seed(0)
+    ref = ImageEncoder(3 + 144 + 2, _ring(), (8, 8, 8), (4, 3, 3), (2, 2, 2))
+    other = ImageEncoder(3 + 144 + 2, _ring(), (8, 8, 8), (4, 3, 3), (2, 2, 2), impl=impl)
+    other.load_state_dict(ref.state_dict())
+    x = torch.randn(6, 149)
+    out_r, gx_r, _ = _grads(ref, x)
+    out_o, gx_o, _ = _grads(other, x)
+    torch.testing.assert_close(out_o, out_r, rtol=1e-4, atol=1e-5)
+    torch.testing.assert_close(gx_o, gx_r, rtol=1e-4, atol=1e-5)
+
+
+def test_zeros_padding_on_a_ring_is_the_padding_of_before_bit_for_bit():
+    torch.manual_seed(0)
+    old = ImageEncoder(3 + 144, ImageBlock("lidar", 3, 147, (1, 36, 4)), (32, 64, 64), (4, 3, 3), (2, 2, 2))
+    zeros = ImageEncoder(3 + 144, _ring(), (32, 64, 64), (4, 3, 3), (2, 2, 2), periodic_padding="zeros")
+    zeros.load_state_dict(old.state_dict())
+    x = torch.randn(4, 147)
+    assert zeros.wrap == (False, False) and torch.equal(zeros(x), old(x))
+    with pytest.raises(ValueError, match="cnn_periodic_padding='wrap' is not valid; choose one of circular, zeros"):
+        ImageEncoder(3 + 144, _ring(), (8,), (3,), (1,), periodic_padding="wrap")
+    with pytest.raises(ValueError, match="periodic axes"):
+        ImageBlock("x", 0, 4, (1, 2, 2), periodic=(0,))
+
+
+def test_the_lidar_env_marks_its_azimuths_periodic_and_the_camera_has_none():
+    from reciperl.envs.registry import make_vec_env
+
+    assert image_block(make_vec_env("reciperl/NavSpikesLidar-v0", 1)).periodic == (1,)
+    assert image_block(make_vec_env("reciperl/NavSpikesDistill-v0", 1), "lidar").periodic == (1,)
+    assert image_block(make_vec_env("reciperl/NavSpikesCamera-v0", 1)).periodic == ()
+
+
+def test_a_checkpoint_saved_before_periodic_padding_loads_zero_padded(tmp_path):
+    # a run saved with zero padding, its recipe and policy spec stripped of what older reciperl did not
+    # write: reciperl.load and Trainer.from_checkpoint rebuild it zero-padded, acting as it did
+    from reciperl.io.checkpoint import load_checkpoint, save_checkpoint
+    from reciperl.learn.runner import Trainer
+    from reciperl.policies import load
+
+    over = {"network.hidden": (16,), "rollout.num_envs": 2, "rollout.steps_per_env": 4, "train.total_steps": 8,
+            "update.epochs": 1, "update.minibatches": 1, "network.cnn_periodic_padding": "zeros"}
+    t = Trainer(load_recipe("thesis-nav-ppo", over), "reciperl/NavSpikesLidar-v0", run_dir=tmp_path / "run")
+    t.learn()
+    ckpt = tmp_path / "run" / "checkpoints" / "last.pt"
+    sd = load_checkpoint(ckpt)
+    del sd["recipe"]["network"]["cnn_periodic_padding"]
+    del sd["policy"]["image"]["periodic"]
+    save_checkpoint(sd, ckpt)
+    obs = torch.randn(3, 163)
+    want = t.model.act_deterministic(obs)
+    pol = load(ckpt)
+    assert pol.model.actor_trunk[0].wrap == (False, False)
+    assert torch.equal(pol.model.act_deterministic(obs), want)
+    again = Trainer.from_checkpoint(ckpt)
+    assert again.recipe.network.cnn_periodic_padding == "zeros" and again.model.actor_trunk[0].wrap == (False, False)
+    assert torch.equal(again.model.act_deterministic(obs), want)
+    # the same file read as a new run's recipe would be circular: the two differ
+    fresh = load_recipe("thesis-nav-ppo", {k: v for k, v in over.items() if k != "network.cnn_periodic_padding"})
+    assert fresh.network.cnn_periodic_padding == "circular"

@@ -202,3 +202,15 @@ def test_cli_bad_extends_is_one_error_line(tmp_path, capsys):
     assert main(["recipe", "show", str(p)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"error: recipe file {p}: 'extends' must be") and "\n" not in err
+
+
+def test_a_saved_recipe_lacking_newer_keys_gets_their_old_values():
+    from reciperl.recipe import to_dict
+    from reciperl.recipe.overrides import from_saved_dict
+
+    d = to_dict(Recipe())
+    assert from_saved_dict(d) == Recipe()  # a recipe that has the keys keeps its values
+    del d["network"]["cnn_periodic_padding"], d["code_level"]["obs_norm_std_floor"]
+    old = from_saved_dict(d)
+    assert old.network.cnn_periodic_padding == "zeros" and Recipe().network.cnn_periodic_padding == "circular"
+    assert old.code_level.obs_norm_std_floor == 0.0
