@@ -14,7 +14,9 @@ minibatches of 6,144). Every model is built by :class:`~reciperl.learn.runner.Tr
 - ``im2col``: ``network.cnn_impl=im2col`` (pad + unfold + one matmul per layer);
 - ``compile``: the baseline with ``torch.compile`` on ``ActorCritic.forward`` (the update's forward
   and backward) and on the encoder (the rollout's CNN); its compile time is the warm-up column;
-- ``nav-lidar-ppo``: the flat MLP preset (256-128-64 over the 163 values), as a reference.
+- ``nav-lidar-ppo``: the flat MLP preset (256-128-64 over the 163 values), as a reference;
+- ``conv2d-zeros``, ``channels_last-zeros``: those with ``network.cnn_periodic_padding=zeros`` (the
+  azimuths zero-padded, as before circular padding), what the circular padding costs.
 
 Per variant, after one untimed warm-up iteration (collect + update) and interleaved over
 ``--rounds`` rounds (medians reported):
@@ -47,7 +49,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != ROOT / "benchm
 sys.path.insert(0, str(ROOT))
 
 ENV_ID = "reciperl/NavSpikesLidar-v0"
-VARIANTS = ("conv2d", "channels_last", "im2col", "compile", "nav-lidar-ppo")
+VARIANTS = ("conv2d", "channels_last", "im2col", "compile", "nav-lidar-ppo", "conv2d-zeros", "channels_last-zeros")
 DEFAULTS = {"threads": 1, "rounds": 3, "quick": False, "profile": False, "variants": list(VARIANTS), "seed": 0}
 
 
@@ -59,8 +61,9 @@ def _recipe(variant: str, threads: int, quick: bool):  # noqa: ANN202
         over += ["rollout.num_envs=32", "rollout.steps_per_env=4", "update.epochs=1"]
     if variant == "nav-lidar-ppo":
         return load_recipe("nav-lidar-ppo", over)
-    impl = "conv2d" if variant == "compile" else variant
-    return load_recipe("thesis-nav-ppo", over + [f"network.cnn_impl={impl}"])
+    impl = "conv2d" if variant == "compile" else variant.removesuffix("-zeros")
+    padding = "zeros" if variant.endswith("-zeros") else "circular"
+    return load_recipe("thesis-nav-ppo", over + [f"network.cnn_impl={impl}", f"network.cnn_periodic_padding={padding}"])
 
 
 def _compile(model) -> None:  # noqa: ANN001

@@ -1,7 +1,8 @@
 """A hover student cloned from the PD controller: mean final distance and crashes over 256 fresh goals.
 
     python benchmarks/imitation_hover.py dagger --set imitation.rounds=4 --set imitation.learner_actions=deterministic
-    python benchmarks/imitation_hover.py bc --set code_level.obs_norm=false
+    python benchmarks/imitation_hover.py bc
+    python benchmarks/imitation_hover.py bc --set code_level.obs_norm_std_floor=0   # the normaliser without its floor
 
 Trains ``PRESET`` from the ``hover-pd`` expert on ``reciperl/QuadcopterHover-v0`` (16 envs, MSE on the
 action mean, every ``--set`` applied after those), then evaluates the deterministic student on 256

@@ -121,14 +121,14 @@ class ImageEncoder(nn.Module):
         self._before, self._after = block.start > 0, block.stop < obs_dim  # which parts of the rest exist
         circ = periodic_padding == "circular"
         self.wrap = (circ and 1 in block.periodic, circ and 2 in block.periodic)  # (height, width) padded circularly
-        # with a wrapped axis every layer is padded explicitly (its nn.Conv2d has padding 0): per layer
-        # ((top, bottom), (left, right)); without one the modules pad themselves, as they always did
+        # per layer ((top, bottom), (left, right)); a wrapped axis is padded by slicing and concatenating
+        # before the convolution, whose nn.Conv2d zero-pads only the other axis (as it always padded both)
         self._pads: list[tuple[tuple[int, int], tuple[int, int]]] = []
         layers: list[nn.Module] = []
         c, h, w = block.shape
         for f, k, s in zip(filters, kernels, strides):
             ph, pw = ((k // 2, k - 1 - k // 2) if wrap else (k // 2, k // 2) for wrap in self.wrap)
-            conv = nn.Conv2d(c, f, k, stride=s, padding=0 if any(self.wrap) else k // 2)
+            conv = nn.Conv2d(c, f, k, stride=s, padding=tuple(0 if wrap else k // 2 for wrap in self.wrap))
             init_linear(conv, init, gain, zero_bias)
             layers += [conv, ACTIVATIONS[activation]()]
             self._pads.append((ph, pw))
@@ -153,7 +153,7 @@ class ImageEncoder(nn.Module):
                 return self.cnn(img).flatten(1)
             x = img
             for i, (conv, act) in enumerate(self._layers()):
-                x = act(conv(self._pad(x, i, 2)))
+                x = act(conv(self._pad(x, i, 2, zeros=False)))
             return x.flatten(1)
         if self.impl == "channels_last":
             return self._channels_last(img)
@@ -173,7 +173,7 @@ class ImageEncoder(nn.Module):
         x = img.contiguous(memory_format=cl)
         for i, (conv, act) in enumerate(self._layers()):
             if any(self.wrap):
-                x = self._pad(x, i, 2).contiguous(memory_format=cl)
+                x = self._pad(x, i, 2, zeros=False).contiguous(memory_format=cl)
             # the weight is converted per call (a small copy that autograd routes back): the
             # parameter itself stays a contiguous view of the optimiser's flat buffer
             x = self._act(act, F.conv2d(x, conv.weight.contiguous(memory_format=cl), conv.bias, conv.stride, conv.padding))
@@ -184,7 +184,7 @@ class ImageEncoder(nn.Module):
         x = img.permute(0, 2, 3, 1)  # [N, H, W, C]: channel-last between layers, no transposes
         for i, (conv, act) in enumerate(self._layers()):
             (k, _), (s, _) = conv.kernel_size, conv.stride
-            x = self._pad(x, i, 1)  # also makes the input contiguous
+            x = self._pad(x, i, 1, zeros=True)  # also makes the input contiguous
             cols = x.unfold(1, k, s).unfold(2, k, s)  # [N, Ho, Wo, C, k, k]: the weight's (in, kh, kw) order
             ho, wo = cols.shape[1], cols.shape[2]
             w = conv.weight.reshape(conv.out_channels, -1)  # [out, C·k·k]
@@ -193,19 +193,23 @@ class ImageEncoder(nn.Module):
             x = self._act(act, y).reshape(n, ho, wo, conv.out_channels)
         return x.permute(0, 3, 1, 2).reshape(n, -1)  # the conv2d path's (C, H, W) flatten order
 
-    def _pad(self, x: Tensor, layer: int, h_dim: int) -> Tensor:
+    def _pad(self, x: Tensor, layer: int, h_dim: int, zeros: bool) -> Tensor:
         """Layer ``layer``'s input padding of ``x``, whose height is dimension ``h_dim`` and width the next
-        (2 for ``[N, C, H, W]``, 1 for channel-last ``[N, H, W, C]``): wrapped axes circularly (indices
-        modulo the axis length, so even a pad wider than the axis wraps correctly), the others with zeros."""
+        (2 for ``[N, C, H, W]``, 1 for channel-last ``[N, H, W, C]``): wrapped axes circularly (a pad wider
+        than the axis wraps round it again), and the others with zeros when ``zeros`` (im2col; the
+        convolution modules zero-pad those axes themselves)."""
         (pt, pb), (pl, pr) = self._pads[layer]
-        zeros = [0] * (2 * (x.dim() - h_dim))  # F.pad's (before, after) pairs, the last dimension first
+        pads = [0] * (2 * (x.dim() - h_dim))  # F.pad's (before, after) pairs, the last dimension first
         for dim, (lo, hi), wrap in ((h_dim, (pt, pb), self.wrap[0]), (h_dim + 1, (pl, pr), self.wrap[1])):
             if wrap:
                 n = x.shape[dim]
-                x = x.index_select(dim, torch.arange(-lo, n + hi, device=x.device) % n)
-            else:
+                if lo <= n and hi <= n:  # slices and one concatenation: their backward is cheaper than a gather's
+                    x = torch.cat((x.narrow(dim, n - lo, lo), x, x.narrow(dim, 0, hi)), dim)
+                else:
+                    x = x.index_select(dim, torch.arange(-lo, n + hi, device=x.device) % n)
+            elif zeros:
                 j = 2 * (x.dim() - 1 - dim)
-                zeros[j : j + 2] = [lo, hi]
-        if not any(zeros):
+                pads[j : j + 2] = [lo, hi]
+        if not any(pads):
             return x.contiguous()
-        return F.pad(x, tuple(zeros))
+        return F.pad(x, tuple(pads))

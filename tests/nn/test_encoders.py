@@ -245,7 +245,7 @@ def test_a_scan_rotated_by_two_rotates_the_thesis_first_layer_by_one_row():
     enc = ImageEncoder(3 + 144, _ring(), (32, 64, 64), (4, 3, 3), (2, 2, 2))
     assert enc.features == 64 * 5 * 1  # 36 -> 18 -> 9 -> 5 azimuth rows, 4 -> 3 -> 2 -> 1 elevations
     conv, act = enc._layers()[0]
-    first = lambda s: act(conv(enc._pad(s, 0, 2)))  # noqa: E731
+    first = lambda s: act(conv(enc._pad(s, 0, 2, zeros=False)))  # noqa: E731
     scan = torch.rand(3, 1, 36, 4)
     base = first(scan)
     assert base.shape == (3, 32, 18, 3)
