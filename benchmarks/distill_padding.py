@@ -9,6 +9,11 @@ its deterministic action read off the ``privileged`` group. Then fits the ``nav-
 that dataset, from the same initial weights and the same generator (the same validation split and
 minibatches): ``network.cnn_periodic_padding=circular`` and ``=zeros``. Prints the validation MSE
 per epoch and the best of each, with the fit's wall time, and writes them as JSON (``--out``).
+
+    python benchmarks/distill_padding.py --speed
+
+times instead one forward + backward of the thesis CNN alone (batch 1024, the LiDAR block of
+NavSpikesDistill-v0, ``nn.Conv2d``) under each padding, interleaved, 1 thread, medians of 8 rounds.
 """
 
 from __future__ import annotations
@@ -26,14 +31,21 @@ sys.path.insert(0, str(ROOT))
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--expert", required=True, help="the privileged teacher's run directory or checkpoint")
+    p.add_argument("--expert", default="", help="the privileged teacher's run directory or checkpoint (required unless --speed)")
     p.add_argument("--envs", type=int, default=128)
     p.add_argument("--labels", type=int, default=40000, help="label budget of the one collection")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--set", action="append", default=[], help="recipe override for both fits")
     p.add_argument("--out", default="")
+    p.add_argument("--speed", action="store_true", help="time the CNN's forward + backward under each padding instead")
     a = p.parse_args()
     import torch
+
+    if a.speed:
+        speed()
+        return
+    if not a.expert:
+        p.error("--expert RUN is required (the privileged teacher), unless --speed")
 
     from reciperl.envs.registry import make_vec_env
     from reciperl.experts import make_expert
@@ -72,6 +84,33 @@ def main() -> None:
     if a.out:
         Path(a.out).write_text(json.dumps(res, indent=2))
     print(json.dumps(res, indent=2))
+
+
+def speed(batch: int = 1024, rounds: int = 8, calls: int = 3) -> None:
+    import statistics
+    import time
+
+    import torch
+
+    from reciperl.nn.encoders import ImageBlock, ImageEncoder
+
+    torch.set_num_threads(1)
+    torch.manual_seed(0)
+    block = ImageBlock("lidar", 19, 163, (1, 36, 4), periodic=(1,))
+    encs = {m: ImageEncoder(163, block, (32, 64, 64), (4, 3, 3), (2, 2, 2), periodic_padding=m) for m in ("circular", "zeros")}
+    x = torch.randn(batch, 163)
+    times: dict[str, list[float]] = {m: [] for m in encs}
+    for _ in range(rounds):
+        for m, enc in encs.items():
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                enc.zero_grad()
+                enc(x).sum().backward()
+            times[m].append((time.perf_counter() - t0) / calls)
+    med = {m: statistics.median(t) for m, t in times.items()}
+    for m, t in med.items():
+        print(f"{m:8s} {1e3 * t:7.1f} ms per forward + backward of {batch}")
+    print(f"circular / zeros: {med['circular'] / med['zeros']:.2f}")
 
 
 if __name__ == "__main__":
