@@ -111,13 +111,13 @@ def resumed_recipe(sd: dict[str, Any], overrides: list[str], kind: str = "policy
     """
     from reciperl.io.checkpoint import CheckpointError
     from reciperl.io.history import refusal, refused_keys
-    from reciperl.recipe.overrides import apply_overrides, diff, from_dict, parse_overrides
+    from reciperl.recipe.overrides import apply_overrides, diff, from_saved_dict, parse_overrides
 
     if not overrides:
         return None, {}
     wanted = parse_overrides(overrides)
     try:
-        saved = from_dict(sd["recipe"])
+        saved = from_saved_dict(sd["recipe"])
     except (KeyError, TypeError, ValueError) as e:
         raise CheckpointError(f"the checkpoint holds a recipe this reciperl cannot read ({e})") from None
     new = apply_overrides(saved, wanted)  # unknown keys and bad values fail here, with the recipe's message

@@ -50,7 +50,7 @@ from reciperl.learn.rng import seed_everything
 from reciperl.learn.runner import Runner, env_name, recipe_env_factory
 from reciperl.nn.encoders import image_block
 from reciperl.recipe.config import Recipe
-from reciperl.recipe.overrides import from_dict
+from reciperl.recipe.overrides import from_saved_dict
 
 DATASET_FILE = "dataset.npz"
 
@@ -259,7 +259,7 @@ class ImitationRun(Runner):
 
             check_env_id_from_checkpoint(sd["env_id"], path)  # never import code a run's file names
         try:
-            saved = from_dict(sd["recipe"])
+            saved = from_saved_dict(sd["recipe"])
         except (KeyError, TypeError, ValueError) as e:
             raise CheckpointError(f"checkpoint {path} holds a recipe this reciperl cannot read ({e})") from None
         changed = check_resume_recipe(saved, recipe, "imitation")
