@@ -118,9 +118,10 @@ def train(
         what = "self-play" if isinstance(env, str) and env in MULTIAGENT_ENVS else f"train.learner={kind}"
         raise distributed.DistributedError(f"{what} does not run data-parallel yet; train it in one process (without torchrun)")
     if isinstance(env, str) and env in MULTIAGENT_ENVS:
-        if kind != "policy_gradient" or expert is not None or dataset is not None:
-            raise ValueError(f"{env} is a multi-agent env: it trains self-play recipes from rewards (ippo, mappo, s-ippo); "
-                             f"train.learner={kind} and expert= are for single-agent envs")
+        if kind == "imitation" or expert is not None or dataset is not None:
+            raise ValueError(f"{env} is a multi-agent env: it trains self-play recipes from rewards (ippo, mappo, s-ippo), "
+                             f"or from one expert per side first (train.learner=warm_start with multiagent.experts, as "
+                             f"ippo-engage-warm does); train.learner=imitation, expert= and dataset= are for single-agent envs")
         from reciperl.selfplay.runner import selfplay
 
         res = selfplay(r, env, seed=seed, name=name, runs_dir=runs_dir, progress=progress, eval_episodes=eval_episodes,

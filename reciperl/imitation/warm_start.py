@@ -47,6 +47,38 @@ def _copy_weights(dst: torch.nn.Module, src: torch.nn.Module) -> None:
         d.copy_(s)
 
 
+def critic_optimizer(learner: Any, recipe: Recipe) -> torch.optim.Optimizer:
+    """The pre-fit's own optimiser over ``learner``'s critic alone: a fresh Adam at ``value.lr``."""
+    return torch.optim.Adam([learner.state.value_flat.param], lr=recipe.value.lr)
+
+
+def fit_critic(learner: Any, recipe: Recipe, opt: torch.optim.Optimizer) -> float:
+    """Fit ``learner``'s critic alone to the returns of its filled rollout (the recipe's advantage estimator's
+    targets, the recipe's epochs and minibatches, ``opt`` from :func:`critic_optimizer`, kept across the
+    pre-fit's rollouts); the mean value loss."""
+    model, r = learner.model, recipe
+    flat = learner.state.value_flat
+    batch = learner.estimate()
+    returns = batch.returns
+    if model.value_norm is not None:  # the critic predicts standardised values
+        model.value_norm.update(returns)
+        returns = model.value_norm(returns)
+    n = len(batch)
+    size = math.ceil(n / max(1, r.update.minibatches))
+    total, steps = 0.0, 0
+    for _epoch in range(r.update.epochs):
+        perm = torch.randperm(n, generator=learner.generator)
+        for i in range(0, n, size):
+            idx = perm[i:i + size]
+            loss = (model.value_raw(batch.obs[idx]) - returns[idx]).pow(2).mean()
+            flat.zero_grad()
+            loss.backward()
+            opt.step()
+            total, steps = total + float(loss.detach()), steps + 1
+    flat.zero_grad()
+    return total / max(1, steps)
+
+
 def prefit_value(trainer: Trainer, rollouts: int) -> list[float]:
     """Fit the critic alone to the returns of ``rollouts`` rollouts of the current policy (phase 2 above).
 
@@ -56,33 +88,13 @@ def prefit_value(trainer: Trainer, rollouts: int) -> list[float]:
     """
     from reciperl.learn.runner import Runner
 
-    learner, r = trainer.learner, trainer.recipe
+    learner = trainer.learner
     pre = Runner(trainer.env, learner, total_steps=trainer.total_steps, seed=trainer.seed, env_id=trainer.env_id)
-    model = learner.model
-    flat = learner.state.value_flat
-    opt = torch.optim.Adam([flat.param], lr=r.value.lr)
+    opt = critic_optimizer(learner, trainer.recipe)
     losses: list[float] = []
     for _ in range(rollouts):
         pre.collect()
-        batch = learner.estimate()
-        returns = batch.returns
-        if model.value_norm is not None:  # the critic predicts standardised values
-            model.value_norm.update(returns)
-            returns = model.value_norm(returns)
-        n = len(batch)
-        size = math.ceil(n / max(1, r.update.minibatches))
-        total, steps = 0.0, 0
-        for _epoch in range(r.update.epochs):
-            perm = torch.randperm(n, generator=learner.generator)
-            for i in range(0, n, size):
-                idx = perm[i:i + size]
-                loss = (model.value_raw(batch.obs[idx]) - returns[idx]).pow(2).mean()
-                flat.zero_grad()
-                loss.backward()
-                opt.step()
-                total, steps = total + float(loss.detach()), steps + 1
-        flat.zero_grad()
-        losses.append(total / max(1, steps))
+        losses.append(fit_critic(learner, trainer.recipe, opt))
     trainer.obs, trainer.global_step = pre.obs, trainer.global_step + pre.global_step
     trainer.iteration += rollouts
     trainer.episode_stats.load_state_dict(pre.episode_stats.state_dict())
@@ -109,4 +121,4 @@ def warm_start_trainer(recipe: Recipe, env: str | Callable[..., Any], expert: An
     return trainer, {**out, "prefit_loss": losses}
 
 
-__all__ = ["imitation_phase_recipe", "prefit_value", "warm_start_trainer"]
+__all__ = ["critic_optimizer", "fit_critic", "imitation_phase_recipe", "prefit_value", "warm_start_trainer"]

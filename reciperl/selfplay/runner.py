@@ -88,7 +88,7 @@ from reciperl.learn.monitors import AgentMetricLogging, PeriodicCheckpoint, Prog
 from reciperl.learn.rng import seed_everything
 from reciperl.learn.runner import Runner, library_version
 from reciperl.recipe.config import Recipe, env_options
-from reciperl.recipe.overrides import from_dict, from_saved_dict, to_dict
+from reciperl.recipe.overrides import RecipeError, from_dict, from_saved_dict, to_dict
 from reciperl.selfplay.chunks import CHUNKS_FILE, ChunkSchedule, draw_member, draw_pool_side
 from reciperl.selfplay.opponents import SelfPlayOpponents
 from reciperl.selfplay.population import Population
@@ -373,17 +373,36 @@ def selfplay(recipe: str | Recipe = "ippo", env: str = COMBAT_ID, steps: int | N
     r = load_recipe(recipe, overrides)
     if steps is not None:
         r = apply_overrides(r, {"train.total_steps": steps})
-    make_multiagent_env(env, 1, options=env_options(r)).close()  # a wrong id or option fails before the run dir exists
+    probe = make_multiagent_env(env, 1, options=env_options(r))  # a wrong id or option fails before the run dir exists
+    sides = tuple(probe.possible_agents)
+    probe.close()
+    if r.train.learner == "imitation":
+        raise RecipeError(f"{r.name} is an imitation recipe (train.learner=imitation); a self-play run learns from rewards, "
+                          "or from experts first with train.learner=warm_start (ippo-engage-warm); imitate one side with "
+                          "`reciperl imitate` on its single-agent view (reciperl/CombatAttacker-v0, reciperl/CombatDefender-v0)")
+    if r.train.learner == "warm_start":
+        from reciperl.selfplay.warm_start import check_warm_start
+
+        check_warm_start(r, env, sides)  # a missing expert fails before the run dir exists
     run_dir = None
     if runs_dir is not None:
         run_dir = create_run_dir(name or default_name(r.name, env, seed), runs_dir)
         save_yaml(r, run_dir / "recipe.yaml")
     try:
+        imitated = None
+        if r.train.learner == "warm_start":  # phase 1 of the warm start: each side imitates its expert
+            from reciperl.selfplay.warm_start import imitate_sides
+
+            imitated = imitate_sides(r, env, sides, seed, run_dir, progress=progress)
         runner = SelfPlayRunner(r, env, seed=seed, run_dir=run_dir, progress=progress, callbacks=callbacks)
     except Exception:
         if run_dir is not None:  # refused before anything was learned: leave no empty run behind
             shutil.rmtree(run_dir, ignore_errors=True)
         raise
+    if imitated is not None:  # phase 2: the imitated weights, the critics' pre-fit; then self-play trains on
+        from reciperl.selfplay.warm_start import warm_start_selfplay
+
+        warm_start_selfplay(runner, imitated)
     return finish_selfplay(runner, eval_episodes)
 
 
