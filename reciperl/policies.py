@@ -85,18 +85,29 @@ class FunctionPolicy:
 
 # ---------------------------------------------------------------------- the policy spec
 def space_to_dict(space: gym.Space) -> dict[str, Any]:
-    """A Discrete / Box space as plain containers and tensors (safe for ``weights_only`` loading)."""
+    """A Discrete / MultiDiscrete / MultiBinary / Box space as plain containers and tensors (safe for
+    ``weights_only`` loading)."""
     if isinstance(space, gym.spaces.Discrete):
         return {"type": "discrete", "n": int(space.n)}
+    if isinstance(space, gym.spaces.MultiDiscrete):
+        return {"type": "multi_discrete", "nvec": [int(n) for n in np.asarray(space.nvec).reshape(-1)],
+                "shape": list(space.shape), "dtype": str(space.dtype)}
+    if isinstance(space, gym.spaces.MultiBinary):
+        return {"type": "multi_binary", "shape": [int(d) for d in space.shape]}
     if isinstance(space, gym.spaces.Box):
         return {"type": "box", "shape": list(space.shape), "low": torch.as_tensor(space.low), "high": torch.as_tensor(space.high),
                 "dtype": str(space.dtype)}
-    raise ValueError(f"cannot store the space {space}: Discrete and Box are supported")
+    raise ValueError(f"cannot store the space {space}: Discrete, MultiDiscrete, MultiBinary and Box are supported")
 
 
 def space_from_dict(d: dict[str, Any]) -> gym.Space:
     if d["type"] == "discrete":
         return gym.spaces.Discrete(int(d["n"]))
+    if d["type"] == "multi_discrete":
+        nvec = np.asarray([int(n) for n in d["nvec"]], np.int64).reshape(tuple(int(x) for x in d["shape"]))
+        return gym.spaces.MultiDiscrete(nvec, dtype=np.dtype(d.get("dtype", "int64")))
+    if d["type"] == "multi_binary":
+        return gym.spaces.MultiBinary([int(x) for x in d["shape"]])
     if d["type"] == "box":
         return gym.spaces.Box(d["low"].numpy(), d["high"].numpy(), tuple(d["shape"]), np.dtype(d.get("dtype", "float32")))
     raise ValueError(f"unknown space type {d['type']!r}")
@@ -160,7 +171,10 @@ class TrainedPolicy:
                 deterministic: bool = False) -> tuple[Any, Any]:
         """SB3's protocol (see :class:`Policy`): sampled actions by default (the policy's own generator),
         the mode with ``deterministic=True``; returns ``(actions, state)``."""
-        return predict_with(lambda x: self._act(x, deterministic), observation, self.accepted_dims, self.device), state
+        a = predict_with(lambda x: self._act(x, deterministic), observation, self.accepted_dims, self.device)
+        if isinstance(a, np.ndarray) and isinstance(self.action_space, (gym.spaces.MultiDiscrete, gym.spaces.MultiBinary)):
+            a = a.astype(self.action_space.dtype)  # numpy actions in the space's own dtype (int8 for MultiBinary)
+        return a, state
 
     def __repr__(self) -> str:
         name = self.recipe.name if self.recipe is not None else "?"
@@ -194,6 +208,10 @@ def mlp_parameter_count(recipe: Any, observation_space: gym.Space, action_space:
     obs = int(np.prod(observation_space.shape)) if observation_space.shape else 1
     if isinstance(action_space, gym.spaces.Discrete):
         out = int(action_space.n)
+    elif isinstance(action_space, gym.spaces.MultiDiscrete):
+        out = int(np.asarray(action_space.nvec).sum())  # one logit per choice of each component
+    elif isinstance(action_space, gym.spaces.MultiBinary):
+        out = int(np.prod(action_space.shape))
     else:
         out = 2 * int(np.prod(action_space.shape or (1,)))  # mean and log-std (an upper bound)
     sizes = [obs] + [int(h) for h in recipe.network.hidden]

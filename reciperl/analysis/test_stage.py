@@ -197,7 +197,7 @@ class TestStage:
         if model is not None:  # the distribution at every visited state, in one batched forward
             params = model.dist_params(S.reshape(-1, S.shape[-1]).to(device)).reshape(S.shape[0], cut, -1)
             H = torch.where(valid, model.dist.entropy(params).float().cpu(), torch.nan).numpy()
-            P = (torch.softmax(params, -1) if model.dist.discrete else params).float().cpu()
+            P = (model.dist.probs(params) if model.dist.discrete else params).float().cpu()
             P = torch.where(valid[..., None], P, torch.nan).numpy()
         S = torch.where(valid[..., None], S.float(), torch.nan)
         return TestStageResult(self.seeds, returns, lengths.numpy(), S.numpy(), A.numpy(), P, H)

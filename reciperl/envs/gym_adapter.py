@@ -97,6 +97,23 @@ def dict_layout(space: gym.spaces.Dict) -> dict[str, slice]:
     return layout
 
 
+def check_action_space(space: gym.Space, env_id: str = "the environment") -> None:
+    """Refuse, in one line naming the fix, an action space no action distribution is written for.
+
+    Supported: Discrete, MultiDiscrete (1-D, starting at 0), MultiBinary (1-D) and Box (1-D).
+    """
+    fix = ("supported action spaces are Discrete, MultiDiscrete, MultiBinary and 1-D Box; wrap the env "
+           "(a gymnasium.ActionWrapper) so that it takes one of them")
+    if isinstance(space, (gym.spaces.Discrete, gym.spaces.Box, gym.spaces.MultiDiscrete, gym.spaces.MultiBinary)):
+        if len(space.shape) > 1 and not isinstance(space, gym.spaces.Discrete):
+            raise EnvError(f"{env_id}: action space {space} has shape {tuple(space.shape)}; {fix} (flatten it to 1-D)")
+        if isinstance(space, gym.spaces.MultiDiscrete) and np.any(space.start != 0):
+            raise EnvError(f"{env_id}: action space {space} does not start at 0; the policy picks actions 0..n-1 per "
+                           "component: wrap the env (a gymnasium.ActionWrapper adding the space's start) so that it starts at 0")
+        return
+    raise EnvError(f"{env_id}: action space {space} is not supported; {fix}")
+
+
 class GymVecEnv:
     """N copies of a Gymnasium env with same-step auto-reset and episode statistics."""
 
@@ -136,8 +153,7 @@ class GymVecEnv:
                 f"{self.env_id}: observation space {obs_space} is not a Box (nor a Dict of them); wrap it (e.g. "
                 "gymnasium.wrappers.FlattenObservation) before training"
             )
-        if not isinstance(act_space, (gym.spaces.Discrete, gym.spaces.Box)):
-            raise EnvError(f"{self.env_id}: action space {act_space} is neither Discrete nor Box")
+        check_action_space(act_space, self.env_id)
         self.obs_shape = obs_space.shape
         self._obs = np.zeros((num_envs, *obs_space.shape), dtype=np.float32)
         self._final = np.zeros_like(self._obs)
@@ -149,12 +165,16 @@ class GymVecEnv:
         self._success = np.full(num_envs, np.nan)  # info["is_success"] at each copy's last episode end
         self._reports_success = False  # some episode's last info held is_success: report it from then on
         self._discrete = isinstance(act_space, gym.spaces.Discrete)
+        # MultiDiscrete / MultiBinary: each copy gets its row of the [N, k] integer actions, in the space's dtype
+        self._multi = isinstance(act_space, (gym.spaces.MultiDiscrete, gym.spaces.MultiBinary))
         # Step the base env directly when gym.make added only its standard wrappers: the time
         # limit is then kept here (same rule as TimeLimit: truncate once elapsed >= max steps),
         # which removes three Python wrapper calls per env step. Reset still goes through them.
         self._fast = [_peel_standard_wrappers(e) for e in self.envs]
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
-        if not self._discrete:
+        if self._multi:
+            self._act_dtype = act_space.dtype
+        elif not self._discrete:
             self._low, self._high = act_space.low, act_space.high
 
     def reset(self, seed: int | None = None) -> Tensor:
@@ -174,7 +194,9 @@ class GymVecEnv:
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
         acts = actions.detach().cpu().numpy()
-        if not self._discrete:
+        if self._multi:
+            acts = acts.astype(self._act_dtype, copy=False)
+        elif not self._discrete:
             acts = np.clip(acts, self._low, self._high)
         self._elapsed += 1
         for i, e in enumerate(self.envs):

@@ -94,15 +94,21 @@ def _space_text(space: Any) -> str:
 
     if isinstance(space, gym.spaces.Box):
         return f"Box{tuple(space.shape)}"
-    return str(space)
+    key = _space_key(space)
+    return str(space) if key is None else _key_text(key)
 
 
 def _space_key(space: Any) -> tuple[Any, ...] | None:
-    """What a policy's network depends on in a space: Box shape, Discrete n (None: not comparable here)."""
+    """What a policy's network depends on in a space: Box shape, Discrete n, MultiDiscrete nvec, MultiBinary
+    shape (None: not comparable here)."""
     import gymnasium as gym
 
     if isinstance(space, gym.spaces.Discrete):
         return ("discrete", int(space.n))
+    if isinstance(space, gym.spaces.MultiDiscrete):
+        return ("multi_discrete", tuple(int(n) for n in space.nvec.reshape(-1)))
+    if isinstance(space, gym.spaces.MultiBinary):
+        return ("multi_binary", tuple(int(d) for d in space.shape))
     if isinstance(space, gym.spaces.Box):
         return ("box", tuple(space.shape))
     return None
@@ -145,17 +151,34 @@ def check_resume_spaces(sd: dict[str, Any], runner: Any, path: Any, env_id: str)
             b = _space_key(mine)
             if saved is not None and b is not None and saved != b:
                 side = f" ({agent})" if agent != "agent" else ""
-                theirs = f"Box{saved[1]}" if saved[0] == "box" else f"Discrete({saved[1]})"
+                theirs = _key_text(saved)
                 raise EnvError(f"env {env_id} does not fit the run of {path}{side}: its {what} space is {_space_text(mine)}, "
                                f"the checkpoint's is {theirs}; resume on the env the run was trained on ({sd.get('env_id')})")
 
 
+def _key_text(key: tuple[Any, ...]) -> str:
+    """A :func:`_space_key` as :func:`_space_text` writes the space (``Box(3,)``, ``MultiDiscrete([3, 3])``)."""
+    kind, value = key
+    if kind == "box":
+        return f"Box{value}"
+    if kind == "multi_discrete":
+        return f"MultiDiscrete({list(value)})"
+    if kind == "multi_binary":
+        return f"MultiBinary({value[0] if len(value) == 1 else list(value)})"
+    return f"Discrete({value})"
+
+
 def _spec_key(d: Any) -> tuple[Any, ...] | None:
     """:func:`_space_key` of a space as a policy spec stores it (``{"type": "box", "shape"}`` /
-    ``{"type": "discrete", "n"}``); None for anything else (the state load names a damaged spec)."""
+    ``{"type": "discrete", "n"}`` / ``{"type": "multi_discrete", "nvec"}`` / ``{"type": "multi_binary",
+    "shape"}``); None for anything else (the state load names a damaged spec)."""
     try:
         if d["type"] == "discrete":
             return ("discrete", int(d["n"]))
+        if d["type"] == "multi_discrete":
+            return ("multi_discrete", tuple(int(n) for n in d["nvec"]))
+        if d["type"] == "multi_binary":
+            return ("multi_binary", tuple(int(x) for x in d["shape"]))
         if d["type"] == "box":
             return ("box", tuple(int(x) for x in d["shape"]))
     except (KeyError, TypeError, ValueError):

@@ -12,7 +12,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from reciperl.envs.gym_adapter import EnvError, make_gym_env
+from reciperl.envs.gym_adapter import EnvError, check_action_space, make_gym_env
 from reciperl.nn.actor_critic import ActorCritic
 
 #: GIFs above this are subsampled in time (every k-th frame, each shown k times as long)
@@ -128,9 +128,11 @@ def record_gif(
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     env = _make_render_env(env_id)
     space = env.action_space
-    if not isinstance(space, (gym.spaces.Discrete, gym.spaces.Box)):
+    try:
+        check_action_space(space, env_id if isinstance(env_id, str) else "the environment")
+    except EnvError:
         env.close()
-        raise EnvError(f"action space {space} is neither Discrete nor Box")
+        raise
     try:
         device = next(model.parameters()).device
     except StopIteration:
@@ -169,6 +171,8 @@ def record_gif(
                 a = model.act_deterministic(x)[0].cpu().numpy()
                 if isinstance(space, gym.spaces.Discrete):
                     act: Any = int(a)
+                elif isinstance(space, (gym.spaces.MultiDiscrete, gym.spaces.MultiBinary)):
+                    act = a.astype(space.dtype).reshape(space.shape)
                 else:
                     act = np.clip(a.astype(space.dtype or np.float32).reshape(space.shape), space.low, space.high)
                 obs, r, term, trunc, _ = env.step(act)

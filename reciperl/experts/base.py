@@ -66,9 +66,10 @@ def check_expert(expert: Any, observation_dim: int, action_space: gym.Space, env
                           f"observations {env_obs} and actions {_describe(action_space)}; choose an {what} of this env")
     if act_space is None:
         return
-    same = (isinstance(act_space, gym.spaces.Discrete) and isinstance(action_space, gym.spaces.Discrete)
-            and int(act_space.n) == int(action_space.n)) or (
-        isinstance(act_space, gym.spaces.Box) and isinstance(action_space, gym.spaces.Box) and act_space.shape == action_space.shape)
+    from reciperl.envs.registry import _space_key
+
+    mine, theirs = _space_key(act_space), _space_key(action_space)
+    same = mine is not None and mine == theirs
     if not same:
         have = " or ".join(f"Box({d},)" for d in dims) if dims else "?"
         raise ExpertError(f"the {what} {name} acts on observations {have} and actions {_describe(act_space)}, but {env_name} has "

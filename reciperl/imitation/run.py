@@ -308,7 +308,16 @@ def _expert_name(expert: Any, dataset: Any) -> str:
 def _check_actions(data: Dataset, dist: Any, env_id: str) -> None:
     """A recorded dataset's labels must be actions of this env's action space."""
     a = data.expert_actions
-    if dist.discrete:
+    nvec = getattr(dist, "nvec", None)
+    if isinstance(nvec, tuple):  # MultiDiscrete: [B, k] indices, component i in [0, nvec[i])
+        ok = a.dim() == 2 and a.shape[1] == len(nvec) and not a.is_floating_point() and (
+            len(data) == 0 or bool(((a >= 0) & (a < torch.as_tensor(nvec))).all()))
+        want = f"integer actions [B, {len(nvec)}] below {list(nvec)}"
+    elif dist.discrete and dist.action_shape:  # MultiBinary: [B, n] of 0 / 1
+        ok = a.dim() == 2 and a.shape[1] == dist.action_shape[0] and not a.is_floating_point() and (
+            len(data) == 0 or bool(((a == 0) | (a == 1)).all()))
+        want = f"0 / 1 actions [B, {dist.action_shape[0]}]"
+    elif dist.discrete:
         ok = a.dim() == 1 and not a.is_floating_point() and (len(data) == 0 or (int(a.min()) >= 0 and int(a.max()) < dist.n))
         want = f"integer actions in [0, {dist.n})"
     else:

@@ -2,7 +2,8 @@
 
 Both formats take one ``float32`` input ``obs`` of shape ``[batch, obs_dim]`` (dynamic batch) and
 return ``action``: ``float32 [batch, act_dim]`` for Box action spaces, ``int64 [batch]`` for Discrete
-ones. The observation normaliser is part of the graph (its float64 statistics are cast to float32
+ones and ``int64 [batch, k]`` for MultiDiscrete (one index per component) and MultiBinary (0 / 1 per
+component) ones. The observation normaliser is part of the graph (its float64 statistics are cast to float32
 inside it), so the exported file consumes raw environment observations.
 
 Every export is checked before it is written: the exporter serialises into memory, 256 observations
@@ -109,8 +110,9 @@ def policy_metadata(policy: Any) -> dict[str, str]:
     """What an exported file says about itself (every value a string; structured ones as JSON, with
     ``Infinity`` for an unbounded side): ``reciperl_version``, ``recipe``, ``env_id``,
     ``observation_shape``, ``observation_dtype``, ``observation_layout`` (``{group: [start, stop]}`` of
-    the flat observation; ``{}`` when it has no named groups), ``action_space`` (``discrete`` / ``box``),
-    ``action_shape``, ``action_n`` (Discrete) or ``action_low`` / ``action_high`` (Box), ``action_clipped``
+    the flat observation; ``{}`` when it has no named groups), ``action_space`` (``discrete`` /
+    ``multi_discrete`` / ``multi_binary`` / ``box``), ``action_shape``, ``action_n`` (Discrete),
+    ``action_nvec`` (MultiDiscrete) or ``action_low`` / ``action_high`` (Box), ``action_clipped``
     (``true`` when the file clips Box actions to those bounds), and the tensor names ``input`` / ``output``.
 
     ``policy``: a :class:`~reciperl.policies.TrainedPolicy` (what :func:`reciperl.load` returns).
@@ -133,6 +135,11 @@ def policy_metadata(policy: Any) -> dict[str, str]:
     }
     if isinstance(act, gym.spaces.Discrete):
         meta.update(action_space="discrete", action_shape="[]", action_n=str(int(act.n)), action_clipped="false")
+    elif isinstance(act, gym.spaces.MultiDiscrete):
+        meta.update(action_space="multi_discrete", action_shape=json.dumps([int(d) for d in act.shape]),
+                    action_nvec=json.dumps([int(n) for n in act.nvec.reshape(-1)]), action_clipped="false")
+    elif isinstance(act, gym.spaces.MultiBinary):
+        meta.update(action_space="multi_binary", action_shape=json.dumps([int(d) for d in act.shape]), action_clipped="false")
     else:
         meta.update(action_space="box", action_shape=json.dumps([int(d) for d in act.shape]),
                     action_low=json.dumps(_json_floats(act.low)), action_high=json.dumps(_json_floats(act.high)),

@@ -35,7 +35,7 @@ from reciperl.learn.distributed import DistContext, DistributedError
 from reciperl.learn.storage import Batch, Rollout
 from reciperl.learn.updater import DivergenceError, UpdateState, update
 from reciperl.nn.actor_critic import ActorCritic
-from reciperl.nn.distributions import Categorical, DiagGaussian
+from reciperl.nn.distributions import Bernoulli, Categorical, DiagGaussian, MultiCategorical
 from reciperl.nn.encoders import ImageBlock
 from reciperl.nn.flat import FlatParameters
 from reciperl.nn.normalizers import RewardScaler
@@ -44,13 +44,24 @@ from reciperl.optim.schedules import annealed_std
 from reciperl.recipe.config import Recipe
 
 
-def make_distribution(space: gym.Space) -> Categorical | DiagGaussian:
-    """The action distribution of an action space: categorical for Discrete, diagonal Gaussian for 1-D Box."""
+#: what the "unsupported action space" errors say is supported
+SUPPORTED_ACTION_SPACES = "Discrete, MultiDiscrete (1-D), MultiBinary (1-D) and 1-D Box"
+
+Distribution = Categorical | MultiCategorical | Bernoulli | DiagGaussian
+
+
+def make_distribution(space: gym.Space) -> Distribution:
+    """The action distribution of an action space: categorical for Discrete, independent categoricals for
+    MultiDiscrete, independent Bernoullis for MultiBinary, diagonal Gaussian for 1-D Box."""
     if isinstance(space, gym.spaces.Discrete):
         return Categorical(int(space.n))
+    if isinstance(space, gym.spaces.MultiDiscrete) and len(space.shape) == 1:
+        return MultiCategorical(tuple(int(n) for n in space.nvec))
+    if isinstance(space, gym.spaces.MultiBinary) and len(space.shape) == 1:
+        return Bernoulli(int(space.shape[0]))
     if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
         return DiagGaussian(space.shape[0])
-    raise ValueError(f"unsupported action space {space}; Discrete and 1-D Box are supported")
+    raise ValueError(f"unsupported action space {space}; {SUPPORTED_ACTION_SPACES} are supported")
 
 
 def group_index(groups: tuple[str, ...], layout: dict[str, slice] | None, obs_dim: int, which: str) -> list[int] | None:
@@ -91,7 +102,7 @@ class Learner:
     Args:
         recipe: the validated recipe (its ``rollout``, ``update``, ``code_level``, ... sections).
         observation_space: a flat 1-D Box (image blocks are slices of it, see ``image``).
-        action_space: Discrete or 1-D Box.
+        action_space: Discrete, MultiDiscrete, MultiBinary or 1-D Box.
         num_envs: parallel envs per rollout step (storage is ``[steps_per_env, num_envs, ...]``).
         device: where the model and storage live.
         generator: the learner's own sampling and shuffling RNG; ``seed`` seeds a new one when omitted.

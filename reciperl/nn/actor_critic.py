@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from reciperl.nn.distributions import Categorical, DiagGaussian
+from reciperl.nn.distributions import Bernoulli, Categorical, DiagGaussian, MultiCategorical
 from reciperl.nn.encoders import ImageBlock, ImageEncoder
 from reciperl.nn.flat import zero_grad as _flat_zero_grad
 from reciperl.nn.init import init_linear
@@ -32,7 +32,7 @@ class ActorCritic(nn.Module):
     def __init__(
         self,
         obs_dim: int,
-        dist: Categorical | DiagGaussian,
+        dist: Categorical | MultiCategorical | Bernoulli | DiagGaussian,
         net: NetworkConfig,
         noise: NoiseConfig,
         code: CodeLevelConfig,
@@ -57,7 +57,7 @@ class ActorCritic(nn.Module):
         self.register_buffer("actor_index", None if actor_index is None else torch.as_tensor(actor_index, dtype=torch.long))
         self.register_buffer("critic_index", None if critic_index is None else torch.as_tensor(critic_index, dtype=torch.long))
         self._select_actor, self._select_critic = actor_index is not None, critic_index is not None  # plain flags: the hot path skips buffer lookups
-        out = dist.dim if isinstance(dist, DiagGaussian) else dist.n
+        out = dist.dim if isinstance(dist, DiagGaussian) else dist.param_dim  # the Gaussian's log-std is not a head output
         self.actor_trunk, d = self._trunk(obs_dim, net, image, actor_index)
         self.actor_head = init_linear(nn.Linear(d, out), net.init, net.policy_head_gain, net.zero_bias)
         if self.shared:
@@ -214,7 +214,7 @@ class ActorCritic(nn.Module):
         return _trunk_activations(self.actor_trunk if self.critic_trunk is None else self.critic_trunk, self._critic_in(self.normalize(obs)))
 
     def act_deterministic(self, obs: Tensor) -> Tensor:
-        """Gaussian mean or categorical argmax: the evaluation and export policy."""
+        """Gaussian mean, categorical argmax (per component) or Bernoulli p > 1/2: the evaluation and export policy."""
         return self.dist.mode(self.dist_params(obs))
 
 

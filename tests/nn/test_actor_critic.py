@@ -3,7 +3,7 @@
 import torch
 
 from reciperl.nn.actor_critic import ActorCritic
-from reciperl.nn.distributions import Categorical, DiagGaussian
+from reciperl.nn.distributions import Bernoulli, Categorical, DiagGaussian, MultiCategorical
 from reciperl.nn.flat import FlatParameters
 from reciperl.recipe import load_recipe
 
@@ -14,7 +14,7 @@ def _model(dist, name="ppo", extra=()):
 
 
 def test_rollout_sampler_matches_dist_sample_exactly():
-    for dist in (Categorical(4), DiagGaussian(2)):
+    for dist in (Categorical(4), DiagGaussian(2), MultiCategorical((2, 3)), Bernoulli(3)):
         m = _model(dist, extra=["noise.std_init=0.7"])
         obs = torch.randn(5, 3)
         g1, g2 = torch.Generator().manual_seed(1), torch.Generator().manual_seed(1)
@@ -51,3 +51,12 @@ def test_flat_buffers_are_shared_with_the_module_and_receive_grads():
     assert torch.equal(m.policy_parameters()[0], before[0] + 1.0)
     flat.zero_grad()
     assert all(p.grad.abs().sum() == 0 for p in m.policy_parameters())
+
+
+def test_multi_discrete_and_multi_binary_heads():
+    """One logit per choice of each component (MultiDiscrete) or per component (MultiBinary); actions [B, k]."""
+    for dist, out in ((MultiCategorical((2, 3)), 5), (Bernoulli(4), 4)):
+        m = _model(dist)
+        assert m.actor_head.out_features == out and not hasattr(m, "log_std")
+        a = m.act_deterministic(torch.randn(6, 3))
+        assert a.shape == (6, dist.action_shape[0]) and a.dtype == torch.int64
