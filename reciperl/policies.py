@@ -107,7 +107,8 @@ def space_from_dict(d: dict[str, Any]) -> gym.Space:
         nvec = np.asarray([int(n) for n in d["nvec"]], np.int64).reshape(tuple(int(x) for x in d["shape"]))
         return gym.spaces.MultiDiscrete(nvec, dtype=np.dtype(d.get("dtype", "int64")))
     if d["type"] == "multi_binary":
-        return gym.spaces.MultiBinary([int(x) for x in d["shape"]])
+        shape = [int(x) for x in d["shape"]]
+        return gym.spaces.MultiBinary(shape[0] if len(shape) == 1 else shape)  # MultiBinary(4) != MultiBinary([4])
     if d["type"] == "box":
         return gym.spaces.Box(d["low"].numpy(), d["high"].numpy(), tuple(d["shape"]), np.dtype(d.get("dtype", "float32")))
     raise ValueError(f"unknown space type {d['type']!r}")

@@ -42,6 +42,62 @@ class CoinEnv(gym.Env):
         return np.zeros(1, np.float32), float(action), True, False, info
 
 
+class TargetEnv(gym.Env):
+    """Match a target shown in the observation, component by component: 1 reward per matching component.
+
+    ``kind="multi_discrete"``: actions MultiDiscrete(nvec), the observation one-hot codes each component's
+    target; ``kind="multi_binary"``: actions MultiBinary(len(nvec)), the observation is the 0 / 1 target.
+    Episodes last ``horizon`` steps (truncated), each step with a fresh target, so a policy that matches
+    every component earns ``horizon * k``; a uniformly random one ``horizon * sum(1 / n_i)``.
+    """
+
+    def __init__(self, kind: str = "multi_discrete", nvec: tuple = (3, 3), horizon: int = 10) -> None:
+        self.kind, self.horizon = kind, horizon
+        self.nvec = np.asarray(nvec if kind == "multi_discrete" else (2,) * len(nvec), np.int64)
+        if kind == "multi_discrete":
+            self.action_space = gym.spaces.MultiDiscrete(self.nvec)
+            self.observation_space = gym.spaces.Box(0.0, 1.0, (int(self.nvec.sum()),), np.float32)
+        else:
+            self.action_space = gym.spaces.MultiBinary(len(self.nvec))
+            self.observation_space = gym.spaces.Box(0.0, 1.0, (len(self.nvec),), np.float32)
+        self.offsets = np.cumsum(np.r_[0, self.nvec[:-1]])
+
+    def _obs(self) -> np.ndarray:
+        if self.kind == "multi_binary":
+            return self.target.astype(np.float32)
+        o = np.zeros(int(self.nvec.sum()), np.float32)
+        o[self.offsets + self.target] = 1.0
+        return o
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t = 0
+        self.target = self.np_random.integers(0, self.nvec)
+        return self._obs(), {}
+
+    def step(self, action):
+        a = np.asarray(action)
+        assert self.action_space.contains(a), f"{a!r} is not in {self.action_space}"
+        r = float((a == self.target).sum())
+        self.t += 1
+        self.target = self.np_random.integers(0, self.nvec)
+        return self._obs(), r, False, self.t >= self.horizon, {}
+
+
+class DictActionEnv(gym.Env):
+    """An env whose actions are a Dict space (which no action distribution is written for)."""
+
+    observation_space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+    action_space = gym.spaces.Dict({"move": gym.spaces.Discrete(3), "fire": gym.spaces.MultiBinary(1)})
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        return np.zeros(2, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(2, np.float32), 0.0, True, False, {}
+
+
 def estimator_trajectory() -> dict[str, torch.Tensor]:
     """T=5, N=2 with a termination, two truncations, a terminal on the last row and a rollout cut.
 

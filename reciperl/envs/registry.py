@@ -94,11 +94,11 @@ def _space_text(space: Any) -> str:
 
     if isinstance(space, gym.spaces.Box):
         return f"Box{tuple(space.shape)}"
-    key = _space_key(space)
+    key = space_key(space)
     return str(space) if key is None else _key_text(key)
 
 
-def _space_key(space: Any) -> tuple[Any, ...] | None:
+def space_key(space: Any) -> tuple[Any, ...] | None:
     """What a policy's network depends on in a space: Box shape, Discrete n, MultiDiscrete nvec, MultiBinary
     shape (None: not comparable here)."""
     import gymnasium as gym
@@ -125,7 +125,7 @@ def check_spaces_match(policy: Any, vec: VecEnv, path: Any, env_id: str | None =
     where = f"env {env_id}" if env_id else "the env"
     for what, mine, theirs in (("observation", policy.observation_space, vec.single_observation_space),
                                ("action", policy.action_space, vec.single_action_space)):
-        a, b = _space_key(mine), _space_key(theirs)
+        a, b = space_key(mine), space_key(theirs)
         if a is not None and b is not None and a != b:
             raise EnvError(f"{where} does not fit the policy of {path}: its {what} space is {_space_text(theirs)}, "
                            f"the policy's is {_space_text(mine)}; evaluate on the env the run was trained on"
@@ -148,7 +148,7 @@ def check_resume_spaces(sd: dict[str, Any], runner: Any, path: Any, env_id: str)
         for what in ("observation", "action"):
             saved = _spec_key(spec.get(f"{what}_space"))
             mine = getattr(learner, f"{what}_space")
-            b = _space_key(mine)
+            b = space_key(mine)
             if saved is not None and b is not None and saved != b:
                 side = f" ({agent})" if agent != "agent" else ""
                 theirs = _key_text(saved)
@@ -157,7 +157,7 @@ def check_resume_spaces(sd: dict[str, Any], runner: Any, path: Any, env_id: str)
 
 
 def _key_text(key: tuple[Any, ...]) -> str:
-    """A :func:`_space_key` as :func:`_space_text` writes the space (``Box(3,)``, ``MultiDiscrete([3, 3])``)."""
+    """A :func:`space_key` as :func:`_space_text` writes the space (``Box(3,)``, ``MultiDiscrete([3, 3])``)."""
     kind, value = key
     if kind == "box":
         return f"Box{value}"
@@ -169,7 +169,7 @@ def _key_text(key: tuple[Any, ...]) -> str:
 
 
 def _spec_key(d: Any) -> tuple[Any, ...] | None:
-    """:func:`_space_key` of a space as a policy spec stores it (``{"type": "box", "shape"}`` /
+    """:func:`space_key` of a space as a policy spec stores it (``{"type": "box", "shape"}`` /
     ``{"type": "discrete", "n"}`` / ``{"type": "multi_discrete", "nvec"}`` / ``{"type": "multi_binary",
     "shape"}``); None for anything else (the state load names a damaged spec)."""
     try:

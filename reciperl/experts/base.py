@@ -66,9 +66,9 @@ def check_expert(expert: Any, observation_dim: int, action_space: gym.Space, env
                           f"observations {env_obs} and actions {_describe(action_space)}; choose an {what} of this env")
     if act_space is None:
         return
-    from reciperl.envs.registry import _space_key
+    from reciperl.envs.registry import space_key
 
-    mine, theirs = _space_key(act_space), _space_key(action_space)
+    mine, theirs = space_key(act_space), space_key(action_space)
     same = mine is not None and mine == theirs
     if not same:
         have = " or ".join(f"Box({d},)" for d in dims) if dims else "?"

@@ -60,5 +60,5 @@ def test_misuse_is_a_clear_error():
         learner.observe(torch.zeros(4), torch.zeros(4, dtype=torch.bool), torch.zeros(4, dtype=torch.bool))
     with pytest.raises(RuntimeError, match="after 0 of 32 steps"):
         learner.finish_rollout(env.reset(seed=0))
-    with pytest.raises(ValueError, match="Discrete and 1-D Box"):
-        Learner(r, env.single_observation_space, gym.spaces.MultiBinary(3), 4)
+    with pytest.raises(ValueError, match=r"Discrete, MultiDiscrete \(1-D\), MultiBinary \(1-D\) and 1-D Box are supported"):
+        Learner(r, env.single_observation_space, gym.spaces.Tuple((gym.spaces.Discrete(2), gym.spaces.Discrete(3))), 4)
