@@ -49,6 +49,7 @@ from reciperl.learn.monitors import MetricLogging, PeriodicCheckpoint
 from reciperl.learn.rng import seed_everything
 from reciperl.learn.runner import Runner, env_name, recipe_env_factory
 from reciperl.nn.encoders import image_block
+from reciperl.optim.schedules import set_lr
 from reciperl.recipe.config import Recipe
 from reciperl.recipe.overrides import from_saved_dict
 
@@ -129,6 +130,8 @@ class ImitationRun(Runner):
                         image=image, layout=layout, name=env_id)
         if inner.state.optimizer is None:
             raise ValueError(f"an imitation run fits with a gradient optimiser; trust_region.kind={r.trust_region.kind} has none")
+        if cfg.lr > 0:  # the fit's own rate; a warm start's policy-gradient phase builds its optimiser at lr.lr
+            set_lr(inner.state.optimizer, cfg.lr)
         if expert is None and (dataset is None or cfg.algorithm != "bc"):
             raise ValueError("an imitation run needs an expert (only BC from a recorded dataset can do without one)")
         expert_index: Tensor | None = None

@@ -52,7 +52,7 @@ class ActorCritic(nn.Module):
         # one per-dimension normaliser over the whole observation: each input's statistics are those
         # of its own dimensions, exactly as separate normalisers per input would keep them
         self.obs_norm = RunningMeanStd((obs_dim,), eps=code.obs_norm_eps, clip=code.obs_norm_clip,
-                                       std_floor=code.obs_norm_std_floor) if code.obs_norm else None
+                                       std_floor=code.obs_norm_std_floor, until=code.obs_norm_until) if code.obs_norm else None
         # observation groups (network.actor_obs / critic_obs): which dimensions each network reads
         self.register_buffer("actor_index", None if actor_index is None else torch.as_tensor(actor_index, dtype=torch.long))
         self.register_buffer("critic_index", None if critic_index is None else torch.as_tensor(critic_index, dtype=torch.long))

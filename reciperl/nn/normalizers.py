@@ -22,6 +22,11 @@ class RunningMeanStd(nn.Module):
     ``1 / sqrt(eps)`` = 10⁴ and turn the student's first small deviation into an input it never saw.
     ``std_floor = 0`` is the plain ``1 / sqrt(var + eps)``; where the floor does not bind, the result
     is the same to the bit.
+
+    ``until > 0`` stops :meth:`update` once the moments hold that many samples (rsl_rl's
+    ``EmpiricalNormalization(until=...)``): the standardisation is then fixed, so a policy fitted on
+    those moments (an imitated one) keeps seeing its inputs as it was fitted on them. :meth:`merge`
+    (an explicit reset and refit) is not affected.
     """
 
     #: ``x -> (mean, population variance, count)`` of a batch over every process of a data-parallel
@@ -29,10 +34,13 @@ class RunningMeanStd(nn.Module):
     batch_moments: Callable[[Tensor], tuple[Tensor, Tensor, float]] | None = None
 
     def __init__(self, shape: tuple[int, ...], eps: float = 1e-8, clip: float = 0.0, prior_count: float = 1e-4,
-                 std_floor: float = 0.0) -> None:
+                 std_floor: float = 0.0, until: float = 0.0) -> None:
         super().__init__()
         if std_floor < 0:
             raise ValueError(f"std_floor={std_floor} must be >= 0 (0 = no floor)")
+        if until < 0:
+            raise ValueError(f"until={until} must be >= 0 (0 = never stop updating)")
+        self.until = float(until)  # configuration, like std_floor
         self.eps = eps
         self.clip = clip
         # a plain attribute, not a buffer: it is configuration (the recipe's), and state_dicts saved
@@ -46,6 +54,8 @@ class RunningMeanStd(nn.Module):
 
     @torch.no_grad()
     def update(self, x: Tensor) -> None:
+        if self.until > 0 and float(self.count) >= self.until:
+            return
         x = x.reshape(-1, *self.mean.shape).to(torch.float64)
         if self.batch_moments is not None:
             b_mean, b_var, total = self.batch_moments(x)

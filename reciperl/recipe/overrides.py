@@ -384,6 +384,8 @@ RANGES: dict[str, tuple[str, str]] = {
     "train.torch_threads": (">= 1", ""),
     "imitation.entropy_coef": (">= 0", ""),
     "imitation.l2": (">= 0", ""),
+    "imitation.lr": (">= 0", "0 = lr.lr"),
+    "code_level.obs_norm_until": (">= 0", "0 = never stop updating"),
     "imitation.epochs": (">= 1", ""),
     "imitation.batch_size": (">= 1", ""),
     "imitation.val_fraction": ("in [0, 1)", "0 = no validation split (no early stopping)"),

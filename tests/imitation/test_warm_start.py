@@ -31,6 +31,23 @@ def test_the_rl_phase_starts_from_the_imitated_actor_with_a_prefitted_critic(tmp
     assert trainer.episode_stats.returns and min(trainer.episode_stats.returns) > 100  # PPO goes on from an expert-like actor
 
 
+def test_imitation_lr_and_a_frozen_normaliser_for_the_policy_gradient_phase(tmp_path):
+    r = load_recipe("dagger-ppo", SMALL + ["imitation.rounds=0", "imitation.value_prefit=1", "imitation.lr=0.002",
+                                           "lr.lr=1e-5", "lr.schedule=constant", "train.total_steps=1024",
+                                           "code_level.obs_norm_until=1"])
+    trainer, _ = warm_start_trainer(r, TWIN, CartPoleLQR(), seed=0, run_dir=tmp_path)
+    imitated = load_checkpoint(tmp_path / "imitation" / "checkpoints" / "last.pt")["learner"]
+    assert [g["lr"] for g in imitated["optimizer"]["param_groups"]] == [0.002]  # the supervised fit ran at imitation.lr
+    assert [g["lr"] for g in trainer.learner.state.optimizer.param_groups] == [1e-5]  # PPO at lr.lr
+    trainer.learn()
+    now = trainer.learner.model.state_dict()
+    assert imitated["model"]["obs_norm.count"] > 1000  # the dataset's moments ...
+    for k in ("obs_norm.mean", "obs_norm.var", "obs_norm.count"):  # ... are kept through the pre-fit and PPO
+        assert torch.equal(now[k], imitated["model"][k])
+    with pytest.raises(ValueError, match="imitation.lr"):
+        load_recipe("dagger-ppo", ["imitation.lr=-1"])
+
+
 def test_one_entry_point_trains_every_kind(tmp_path):
     ws = reciperl.train("dagger-ppo", env=TWIN, steps=1024, expert="lqr", runs_dir=tmp_path, name="ws", eval_episodes=2,
                         overrides=SMALL + ["imitation.rounds=0", "imitation.epochs=5", "imitation.value_prefit=1"])

@@ -1,5 +1,6 @@
 """Normalisers: exact moment merging, frozen in eval, saved with the model."""
 
+import pytest
 import torch
 
 from reciperl.nn.normalizers import RewardScaler, RunningMeanStd
@@ -84,3 +85,19 @@ def test_std_floor_that_does_not_bind_changes_no_bit():
 
     with pytest.raises(ValueError, match="std_floor=-1.0 must be >= 0"):
         RunningMeanStd((3,), std_floor=-1.0)
+
+
+def test_until_stops_updates_once_the_moments_hold_that_many_samples():
+    rms = RunningMeanStd((1,), until=3)
+    rms.update(torch.tensor([[1.0], [3.0]]))  # count 2 + prior < 3: merged
+    assert float(rms.count) == pytest.approx(2.0001)
+    rms.update(torch.tensor([[5.0], [7.0]]))  # count < 3 before the call: merged (the check is before a batch)
+    mean, var, count = rms.mean.clone(), rms.var.clone(), float(rms.count)
+    assert mean.item() == pytest.approx(4.0, abs=1e-3) and count == pytest.approx(4.0001)
+    rms.update(torch.tensor([[100.0]]))  # count >= 3: the moments stay
+    assert torch.equal(rms.mean, mean) and torch.equal(rms.var, var) and float(rms.count) == count
+    rms.count.fill_(1e-4)  # a reset (the imitation fit's refit) opens it again
+    rms.update(torch.tensor([[2.0]]))
+    assert rms.mean.item() == pytest.approx(2.0, abs=1e-3)
+    with pytest.raises(ValueError, match="until"):
+        RunningMeanStd((1,), until=-1)
