@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from reciperl.envs.image_obs import ImageObservation, flatten_images
 from reciperl.nn.encoders import ImageBlock
 
 
@@ -115,9 +116,11 @@ def space_from_dict(d: dict[str, Any]) -> gym.Space:
 
 
 def policy_spec(observation_space: gym.Space, action_space: gym.Space, image: ImageBlock | None,
-                layout: dict[str, slice] | None = None) -> dict[str, Any]:
-    """What a checkpoint stores to rebuild its policy without the env: spaces, image block, observation groups."""
+                layout: dict[str, slice] | None = None, raw_images: ImageObservation | None = None) -> dict[str, Any]:
+    """What a checkpoint stores to rebuild its policy without the env: spaces, image block, observation groups,
+    and how the env's raw image observations became the flat vectors (``raw_images``; None: they were flat)."""
     return {
+        "observation_transform": None if raw_images is None else raw_images.to_dict(),
         "observation_space": space_to_dict(observation_space),
         "action_space": space_to_dict(action_space),
         "image": None if image is None else {"name": image.name, "start": image.start, "stop": image.stop, "shape": list(image.shape),
@@ -140,7 +143,8 @@ class TrainedPolicy:
     def __init__(self, model: Any, observation_space: gym.Space, action_space: gym.Space, recipe: Any = None,
                  env_id: str = "", path: Path | None = None, image: ImageBlock | None = None,
                  device: str | torch.device = "cpu", generator: torch.Generator | None = None,
-                 plain_observation_dim: int | None = None, layout: dict[str, tuple[int, int]] | None = None) -> None:
+                 plain_observation_dim: int | None = None, layout: dict[str, tuple[int, int]] | None = None,
+                 raw_images: ImageObservation | None = None) -> None:
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         for p in self.model.parameters():
@@ -149,6 +153,7 @@ class TrainedPolicy:
         self.observation_dim = int(observation_space.shape[0])
         self.recipe, self.env_id, self.path, self.image = recipe, env_id, path, image
         self.layout: dict[str, tuple[int, int]] = dict(layout or {})  # named observation groups: {name: (start, stop)}
+        self.raw_images = raw_images  # the env's raw image observations -> the flat vectors (predict takes either)
         # trained with the env's global state appended (the ``state`` group) and an actor that reads none
         # of it: the policy also acts on the env's plain observation
         self.accepted_dims: tuple[int, ...] = (self.observation_dim,)
@@ -171,7 +176,11 @@ class TrainedPolicy:
     def predict(self, observation: Any, state: Any = None, episode_start: Any = None,
                 deterministic: bool = False) -> tuple[Any, Any]:
         """SB3's protocol (see :class:`Policy`): sampled actions by default (the policy's own generator),
-        the mode with ``deterministic=True``; returns ``(actions, state)``."""
+        the mode with ``deterministic=True``; returns ``(actions, state)``. A policy trained on image
+        observations takes the env's raw images (one or a batch) or the flat vectors they became."""
+        if self.raw_images is not None and not isinstance(observation, Tensor):
+            observation = np.asarray(observation)
+        observation = flatten_images(self.raw_images, observation)
         a = predict_with(lambda x: self._act(x, deterministic), observation, self.accepted_dims, self.device)
         if isinstance(a, np.ndarray) and isinstance(self.action_space, (gym.spaces.MultiDiscrete, gym.spaces.MultiBinary)):
             a = a.astype(self.action_space.dtype)  # numpy actions in the space's own dtype (int8 for MultiBinary)
@@ -280,8 +289,14 @@ def policy_from_state(sd: dict[str, Any], path: Path | None = None, device: str 
     plain = None
     if spec is not None and "state" in (spec.get("layout") or {}) and "obs" in spec["layout"]:
         plain = int(spec["layout"]["obs"][1])  # the env's own observation: [0, D)
+    raw = (spec or {}).get("observation_transform")
+    try:
+        raw_images = None if raw is None else ImageObservation.from_dict(raw)
+    except (KeyError, TypeError, ValueError) as e:
+        raise CheckpointError(f"{where} has an observation transform this reciperl cannot read ({one_line(e)})") from None
     return TrainedPolicy(model, obs_space, act_space, recipe, sd.get("env_id", ""), path, image, device,
-                         plain_observation_dim=plain, layout={k: (v.start, v.stop) for k, v in layout.items()})
+                         plain_observation_dim=plain, layout={k: (v.start, v.stop) for k, v in layout.items()},
+                         raw_images=raw_images)
 
 
 class NotOnePolicyError(ValueError, AttributeError):

@@ -84,6 +84,39 @@ class TargetEnv(gym.Env):
         return self._obs(), r, False, self.t >= self.horizon, {}
 
 
+class BrightSideEnv(gym.Env):
+    """An image task: which half of a uint8 image holds the bright column? Discrete(2) actions (0 = left,
+    1 = right), 1 reward for the right answer, 10 steps per episode (truncated), a fresh image each step.
+
+    ``layout="hwc"`` gives (8, 8, 1) images (channel-last), ``"chw"`` (3, 8, 8) (channel-first, the column
+    bright in every channel), ``"hw"`` (8, 8). A random policy earns 5 per episode, a perfect one 10.
+    """
+
+    def __init__(self, layout: str = "hwc", horizon: int = 10) -> None:
+        self.layout, self.horizon = layout, horizon
+        shape = {"hwc": (8, 8, 1), "chw": (3, 8, 8), "hw": (8, 8)}[layout]
+        self.observation_space = gym.spaces.Box(0, 255, shape, np.uint8)
+        self.action_space = gym.spaces.Discrete(2)
+
+    def _obs(self) -> np.ndarray:
+        img = np.full((8, 8), 20, np.uint8)
+        img[:, self.column] = 255
+        if self.layout == "hwc":
+            return img[:, :, None]
+        return np.repeat(img[None], 3, 0) if self.layout == "chw" else img
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.t, self.column = 0, int(self.np_random.integers(0, 8))
+        return self._obs(), {}
+
+    def step(self, action):
+        r = float(int(action) == int(self.column >= 4))
+        self.t += 1
+        self.column = int(self.np_random.integers(0, 8))
+        return self._obs(), r, False, self.t >= self.horizon, {}
+
+
 class DictActionEnv(gym.Env):
     """An env whose actions are a Dict space (which no action distribution is written for)."""
 

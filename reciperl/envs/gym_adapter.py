@@ -23,6 +23,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from reciperl.envs.image_obs import IMAGE_BLOCK, image_observation
+
 
 class EnvError(ValueError):
     """An environment cannot be made or used; the message says why and what to do."""
@@ -154,6 +156,15 @@ class GymVecEnv:
                 "gymnasium.wrappers.FlattenObservation) before training"
             )
         check_action_space(act_space, self.env_id)
+        # an image observation becomes a flat channel-first float vector with one image block, which the
+        # CNN encoder (network.encoder=cnn) reads back as [N, C, H, W] (see reciperl.envs.image_obs)
+        self.image_observation = image_observation(obs_space, self.env_id)
+        self.obs_shapes: dict[str, tuple[int, ...]] = {}
+        if self.image_observation is not None:
+            im = self.image_observation
+            obs_space = self.single_observation_space = im.flat_space(obs_space)
+            self.obs_layout = {IMAGE_BLOCK: slice(0, im.dim)}
+            self.obs_shapes = {IMAGE_BLOCK: im.shape}
         self.obs_shape = obs_space.shape
         self._obs = np.zeros((num_envs, *obs_space.shape), dtype=np.float32)
         self._final = np.zeros_like(self._obs)
@@ -183,7 +194,7 @@ class GymVecEnv:
             self._elapsed[i] = 0
             # seed the action space too, so anything sampling from it is reproducible
             e.action_space.seed(None if seed is None else seed + i)
-            self._obs[i] = o
+            self._obs[i] = o if self.image_observation is None else self.image_observation.flatten(np.asarray(o))
         self._ep_ret[:] = 0
         self._ep_len[:] = 0
         return self._to_torch(self._obs)
@@ -199,6 +210,7 @@ class GymVecEnv:
         elif not self._discrete:
             acts = np.clip(acts, self._low, self._high)
         self._elapsed += 1
+        img = self.image_observation
         for i, e in enumerate(self.envs):
             a = int(acts[i]) if self._discrete else acts[i]
             fast = self._fast[i]
@@ -214,10 +226,10 @@ class GymVecEnv:
                 ok = inf.get("is_success") if isinstance(inf, dict) else None
                 self._success[i] = np.nan if ok is None else float(ok)
                 self._reports_success = self._reports_success or ok is not None
-                self._final[i] = o
+                self._final[i] = o if img is None else img.flatten(np.asarray(o))
                 o, _ = e.reset()
                 self._elapsed[i] = 0
-            self._obs[i] = o
+            self._obs[i] = o if img is None else img.flatten(np.asarray(o))
         self._ep_ret += self._rew
         self._ep_len += 1
         done = self._term | self._trunc

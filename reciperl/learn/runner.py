@@ -562,7 +562,8 @@ class Runner(SignalGuard):
             runner["episode_stats"] = {a: e.state_dict() for a, e in self.agent_stats.items()}
         else:
             lr = self.learner
-            sd["policy"] = policy_spec(lr.observation_space, lr.action_space, lr.image, lr.layout)
+            sd["policy"] = policy_spec(lr.observation_space, lr.action_space, lr.image, lr.layout,
+                                       getattr(self.env, "image_observation", None))
             sd["learner"] = lr.state_dict()
             runner["obs"] = self.obs.cpu()
             runner["counters"] = counters
