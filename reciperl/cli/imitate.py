@@ -102,10 +102,21 @@ def cmd_collect(a: argparse.Namespace) -> int:
     env = env_factory(a.env)(a.envs)
     dim = int(env.single_observation_space.shape[0])
     check_expert(expert, dim, env.single_action_space, a.env)
+    name = getattr(expert, "name", None) or Path(a.expert).name
+    if a.minari:
+        from reciperl.imitation.minari_io import record_minari
+
+        env.close()
+        if a.out:
+            raise ValueError("give --out (an npz dataset) or --minari (a Minari dataset id), not both")
+        ds = record_minari(expert, a.env, a.episodes, a.minari, seed=a.seed, algorithm_name=name)
+        print(summary("Minari dataset written", [("id", a.minari), ("path", str(ds.spec.data_path)), ("expert", name),
+                                                 ("env", a.env), ("episodes", f"{ds.total_episodes}"),
+                                                 ("steps", f"{ds.total_steps:,}")]))
+        return 0
     g = torch.Generator().manual_seed(a.seed)
     data, st = collect_round(env, expert, None, 1.0, math.ceil(a.episodes / a.envs), g, seed=a.seed,
                              progress=a.env if progress(a) else None)
-    name = getattr(expert, "name", None) or Path(a.expert).name
     out = Path(a.out) if a.out else Path("datasets") / f"{re.sub(r'[^A-Za-z0-9_.-]+', '_', name)}_{re.sub(r'[^A-Za-z0-9_.-]+', '_', a.env)}_s{a.seed}.npz"
     data.provenance.update({"expert": name, "env_id": a.env, "env_options": {}, "seed": a.seed, "observation_dim": dim,
                             "action_space": str(env.single_action_space), "envs": a.envs})
@@ -128,13 +139,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     i.add_argument("--seed", type=int, default=0)
     i.add_argument("--name", default=None, help="run name under --runs-dir (a suffix is added if taken)")
     i.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a recipe key, e.g. imitation.label_budget=1000")
-    i.add_argument("--dataset", default=None, help="BC from a recorded dataset (reciperl collect) instead of collecting round 0")
+    i.add_argument("--dataset", default=None, help="BC from a recorded dataset (reciperl collect: an .npz path, or minari:ID for a local Minari dataset) "
+                        "instead of collecting round 0")
     i.add_argument("--eval-episodes", type=int, default=None, help="final evaluation episodes (default: train.eval_episodes)")
     i.add_argument("--runs-dir", default="runs")
     i.add_argument("--no-progress", action="store_true")
     i.set_defaults(func=cmd_imitate)
 
-    c = sub.add_parser("collect", help="record an expert's episodes as a labelled dataset (npz + json)")
+    c = sub.add_parser("collect", help="record an expert's episodes as a labelled dataset (npz + json) or a Minari dataset")
     c.add_argument("--expert", required=True, help="as for imitate")
     c.add_argument("--env", required=True)
     c.add_argument("--episodes", type=int, required=True,
@@ -142,6 +154,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     c.add_argument("--envs", type=int, default=1, help="parallel envs")
     c.add_argument("--seed", type=int, default=0)
     c.add_argument("--out", default=None, help="output .npz (default: datasets/<expert>_<env>_s<seed>.npz)")
+    c.add_argument("--minari", default=None, metavar="ID",
+                   help="write a Minari dataset NAMESPACE/NAME-vN instead (whole transitions on one env, episode k seeded "
+                        "seed + k; needs the minari extra); `imitate bc --dataset minari:ID` reads it back")
     c.add_argument("--runs-dir", default="runs", help="where run names given as --expert are looked up")
     c.add_argument("--no-progress", action="store_true")
     c.set_defaults(func=cmd_collect)

@@ -129,7 +129,13 @@ def _atomic(path: Path, write: Any) -> None:
 
 
 def load_dataset(path: str | Path, env_id: str | None = None, observation_dim: int | None = None) -> Dataset:
-    """Read a dataset written by :meth:`Dataset.save`; ``env_id`` / ``observation_dim`` check it fits the env."""
+    """Read a dataset written by :meth:`Dataset.save`; ``env_id`` / ``observation_dim`` check it fits the env.
+
+    ``"minari:ID"`` reads the local Minari dataset ``ID`` instead (:func:`reciperl.imitation.minari_io.load_minari`)."""
+    if isinstance(path, str) and path.startswith("minari:"):
+        from reciperl.imitation.minari_io import load_minari
+
+        return load_minari(path[len("minari:"):], env_id, observation_dim)
     path = Path(path)
     if path.suffix != ".npz":
         path = path.with_suffix(".npz")
