@@ -96,7 +96,8 @@ def train(
     leaves nothing behind. ``eval_episodes=0`` is refused, not read as "no final evaluation".
 
     ``env``: a Gymnasium id, a ``gym.Env`` instance (no registration needed), a ``gym.Env`` factory,
-    or a batched torch env factory (the :class:`~reciperl.envs.vector.VecEnv` protocol).
+    a Gymnasium vector env (``gym.make_vec``; ``rollout.num_envs`` must be its ``num_envs``), or a
+    batched torch env factory (the :class:`~reciperl.envs.vector.VecEnv` protocol).
     ``callbacks``: :class:`~reciperl.learn.callbacks.Callback` objects called at every moment of
     training (after each env step, each optimiser step, each iteration, ...), per learner in
     multi-agent runs (``event.agent``).
@@ -206,6 +207,8 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     such a run is evaluated only with ``env=`` given by the caller. An env whose observation or action
     space differs from the policy's is refused in one line naming both.
     """
+    import gymnasium as gym
+
     from reciperl.envs.registry import check_env_id_from_checkpoint, check_spaces_match
     from reciperl.evaluate.evaluation import evaluate_policy
     from reciperl.io.checkpoint import load_checkpoint
@@ -224,6 +227,10 @@ def evaluate(run: str | Path, episodes: int = 10, seed: int | None = None, env: 
     seed = int(sd.get("seed", 0)) + 1_000_003 if seed is None else seed  # the seed training's evaluations used
     if env is None:
         vec = recipe_env_factory(sd["env_id"], policy.recipe, device="cpu")(min(episodes, 8))
+    elif isinstance(env, gym.vector.VectorEnv):  # its fixed size is a training env's: evaluate fresh copies of a sub-env
+        from reciperl.envs.vector_adapter import copy_factory
+
+        vec = copy_factory(env)(min(episodes, 8))
     else:
         vec = env_factory(env)(min(episodes, 8))
     try:

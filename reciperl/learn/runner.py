@@ -51,7 +51,11 @@ EnvFactory = Callable[[int], VecEnv]
 
 def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cpu",
                 options: dict[str, Any] | None = None) -> EnvFactory:
-    """Normalise an env spec (Gymnasium id, gym.Env, gym.Env factory, or ``num_envs -> VecEnv``) to a factory.
+    """Normalise an env spec (Gymnasium id, gym.Env, gym.Env factory, Gymnasium vector env, or
+    ``num_envs -> VecEnv``) to a factory.
+
+    A vector env (:mod:`reciperl.envs.vector_adapter`) is the training env once, at its own size
+    (``rollout.num_envs`` must equal its ``num_envs``); later calls build evaluation copies.
 
     ``options`` (a recipe's ``env:`` section) are checked against the id's constructor here, once.
     """
@@ -76,10 +80,10 @@ def env_factory(env: str | Callable[[], gym.Env] | EnvFactory, device: str = "cp
         return from_instance
     from reciperl.envs.gym_adapter import EnvError
 
-    if isinstance(env, gym.vector.VectorEnv):  # reciperl makes its own copies: it needs one env to copy
-        one = f"env={env.spec.id!r}" if getattr(env, "spec", None) is not None else "a gym.Env or a factory () -> gym.Env"
-        raise EnvError(f"env= takes one environment, not a vector env ({type(env).__name__} of {env.num_envs}): reciperl "
-                       f"makes rollout.num_envs copies itself; pass {one} and set rollout.num_envs={env.num_envs}")
+    if isinstance(env, gym.vector.VectorEnv):  # its size is fixed: the training env must be rollout.num_envs of it
+        from reciperl.envs.vector_adapter import vector_env_factory
+
+        return vector_env_factory(env, device=device)
     if callable(env):
         if getattr(env, "__reciperl_vec__", False) or _takes_num_envs(env):
             return env  # type: ignore[return-value]  # num_envs -> VecEnv (a batched torch env)
@@ -778,6 +782,10 @@ def env_name(env: Any) -> str:
         return env
     if isinstance(env, gym.Env):
         return env.spec.id if env.spec is not None else type(env.unwrapped).__name__
+    if isinstance(env, gym.vector.VectorEnv):
+        from reciperl.envs.vector_adapter import vector_env_id
+
+        return vector_env_id(env)
     return getattr(env, "__name__", "custom")
 
 

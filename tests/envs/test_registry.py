@@ -56,19 +56,21 @@ def test_evaluating_a_run_of_an_env_object(tmp_path):
     assert reciperl.evaluate("custom", episodes=1, runs_dir=tmp_path, env=MyEnv)["episodes"] == 1
 
 
-@pytest.mark.parametrize("vec, fix", [
-    (lambda: gym.make_vec("CartPole-v1", num_envs=2), "pass env='CartPole-v1' and set rollout.num_envs=2"),
-    (lambda: gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * 3),
-     "pass a gym.Env or a factory () -> gym.Env and set rollout.num_envs=3"),
-])
-def test_a_vector_env_as_env_says_to_pass_one_env(vec, fix):
-    v = vec()
+def test_a_vector_env_as_env_is_the_training_env_at_its_own_size():
+    # (tests/envs/test_vector_adapter.py checks its episodes; here: what env_factory makes of one)
+    from reciperl.envs.vector_adapter import GymVectorAdapter
+
+    for v in (gym.make_vec("CartPole-v1", num_envs=2, vectorization_mode="sync"),
+              gym.vector.SyncVectorEnv([lambda: gym.make("CartPole-v1")] * 3)):
+        made = env_factory(v)(v.num_envs)
+        assert isinstance(made, GymVectorAdapter) and made.vec is v
+        made.close()
+    native = gym.make_vec("CartPole-v1", num_envs=2)  # Gymnasium's own batched CartPole cannot reset one row
     try:
-        with pytest.raises(EnvError, match="takes one environment, not a vector env") as e:
-            env_factory(v)
-        assert fix in str(e.value)
+        with pytest.raises(EnvError, match="cannot reset one sub-env alone"):
+            env_factory(native)
     finally:
-        v.close()
+        native.close()
 
 
 def test_a_batched_env_instance_or_junk_as_env():
