@@ -21,7 +21,8 @@ same actions: same observations, rewards, ends and returns):
 
 A mask needs a Sync or Async vector env underneath (vector wrappers pass it on). A native vector env
 (``gym.make_vec`` without ``vectorization_mode``, e.g. Gymnasium's ``CartPoleVectorEnv``) resets
-all its rows on any reset, so in the modes that need a mask it is refused with the fix.
+all its rows on any reset, so in the modes that need a mask it is refused with the fix; one in
+``SAME_STEP`` mode (reciperl's own ids through ``gym.make_vec``) needs no mask and is accepted.
 ``AsyncVectorEnv(shared_memory=False)`` in ``NEXT_STEP`` mode is refused too: its workers clear a
 pending auto-reset on reset only when they write shared memory, so the masked sub-env would still
 skip its next action.
@@ -32,7 +33,7 @@ resets the env (valid, not bit-identical), as for any env GymVecEnv cannot save.
 
 :func:`vector_env_factory` is what ``env=`` makes of a vector env: a ``num_envs -> VecEnv`` factory
 whose first call (training) must ask for the vector env's own size and gets the adapter; later calls
-(evaluation copies, of any size) build fresh copies of one sub-env with GymVecEnv, never reusing the
+(evaluation copies, of any size) build fresh copies (:func:`copy_factory`), never reusing the
 stepped instance.
 """
 
@@ -220,31 +221,27 @@ class GymVectorAdapter:
         self.vec.close()
 
 
-def _sub_env_maker(vec: gym.vector.VectorEnv) -> Callable[[], gym.Env] | None:
-    """A ``() -> gym.Env`` building one fresh sub-env: the vector env's own constructor where it keeps it
-    (Sync and Async: ``env_fns``, the user's wrappers included), else its registered id, else None."""
-    base = vec.unwrapped
-    fns = getattr(base, "env_fns", None)
-    if fns:
-        return fns[0]
-    if vec.spec is not None:
-        spec = vec.spec
-        return lambda: gym.make(spec.id)
-    return None
+def copy_factory(vec: gym.vector.VectorEnv, device: str = "cpu") -> Callable[[int], Any]:
+    """``num_envs -> VecEnv`` of fresh copies of a vector env's sub-env (evaluation, of any size).
 
-
-def copy_factory(vec: gym.vector.VectorEnv, device: str = "cpu") -> Callable[[int], GymVecEnv]:
-    """``num_envs -> GymVecEnv`` of fresh copies of a vector env's sub-env (evaluation, of any size).
-
+    From the vector env's own sub-env constructor where it keeps it (Sync and Async: ``env_fns``, the
+    user's wrappers included), else from its registered id (a native id: the batched env itself).
     Vector wrappers (``gymnasium.wrappers.vector``) act on the batch and are not part of the copies.
     """
-    make_one = _sub_env_maker(vec)
+    fns = getattr(vec.unwrapped, "env_fns", None)
+    spec = vec.spec
 
-    def copies(n: int) -> GymVecEnv:
-        if make_one is None:
-            raise EnvError(f"{vector_env_id(vec)}: evaluation needs fresh copies of a sub-env, and this vector env keeps "
-                           "neither its constructor nor a registered id: pass env= a gym.Env factory or an env id instead")
-        return GymVecEnv(make_one, n, device=device)
+    def copies(n: int) -> Any:
+        if fns:
+            env = GymVecEnv(fns[0], n, device=device)
+            env.env_id = vector_env_id(vec)  # the constructor is often a lambda: name the env, not "<lambda>"
+            return env
+        if spec is not None:
+            from reciperl.envs.registry import make_vec_env
+
+            return make_vec_env(spec.id, n, device=device)
+        raise EnvError(f"{vector_env_id(vec)}: evaluation needs fresh copies of a sub-env, and this vector env keeps "
+                       "neither its constructor nor a registered id: pass env= a gym.Env factory or an env id instead")
 
     return copies
 

@@ -158,3 +158,25 @@ def test_ppo_learns_cartpole_from_a_vector_env_and_the_run_evaluates(tmp_path):
     on_vec = reciperl.evaluate(res.run_dir, episodes=2, env=gym.make_vec("CartPole-v1", num_envs=8,
                                                                           vectorization_mode="sync"))
     assert on_vec["episodes"] == 2
+
+
+def test_a_native_same_step_vector_env_trains_and_evaluates_on_batched_copies():
+    from reciperl.envs.native.cartpole import BatchedCartPole
+
+    vec = gym.make_vec("reciperl/CartPole-v1", num_envs=4)  # reciperl's numpy view of its batched twin: SAME_STEP
+    make = env_factory(vec)
+    train = make(4)
+    assert isinstance(train, GymVectorAdapter) and train.env_id == "reciperl/CartPole-v1"
+    train.reset(seed=0)
+    ended = 0
+    for _ in range(40):  # always left: episodes end in about 10 steps; final_obs comes from the view's info
+        obs, _, _, _, info = train.step(torch.zeros(4, dtype=torch.long))
+        if "done" in info:
+            d = info["done"]
+            ended += int(d.sum())
+            assert info["final_obs"][d].abs().max() > 0.2 and obs[d].abs().max() <= 0.05  # fallen pole, fresh start
+    assert ended >= 8
+    evaluation = make(2)  # copies from the registered id: the batched env itself, not a per-env loop
+    assert isinstance(evaluation, BatchedCartPole) and evaluation.num_envs == 2
+    train.close()
+    evaluation.close()
