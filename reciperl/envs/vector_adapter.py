@@ -40,6 +40,7 @@ stepped instance.
 from __future__ import annotations
 
 import warnings
+import weakref
 from typing import Any, Callable
 
 import gymnasium as gym
@@ -246,21 +247,26 @@ def copy_factory(vec: gym.vector.VectorEnv, device: str = "cpu") -> Callable[[in
     return copies
 
 
+#: the vector envs already handed out as a training env (by any factory: a warm start makes two)
+_HANDED_OUT: weakref.WeakSet[gym.vector.VectorEnv] = weakref.WeakSet()
+
+
 def vector_env_factory(vec: gym.vector.VectorEnv, device: str = "cpu") -> Callable[[int], Any]:
     """``num_envs -> VecEnv`` over a vector env: the first call (training) gets the vector env itself and
-    must ask for its size; later calls (evaluation) get fresh copies, never the stepped instance."""
+    must ask for its size; every later call, of this factory or another over the same instance (a
+    warm start's second phase, evaluation), gets fresh copies, never the stepped instance."""
     adapter = GymVectorAdapter(vec, device=device)  # refuse an unusable vector env now, before any run starts
     copies = copy_factory(vec, device)
-    given = [adapter]
 
     def make(n: int) -> Any:
-        if not given:
+        if vec in _HANDED_OUT:
             return copies(n)
         if n != adapter.num_envs:
             k = adapter.num_envs
             raise EnvError(f"env= is a vector env of {k} sub-envs but rollout.num_envs is {n}: set rollout.num_envs={k} "
                            f"(--set rollout.num_envs={k}, or overrides=['rollout.num_envs={k}'])")
-        return given.pop()
+        _HANDED_OUT.add(vec)
+        return adapter
 
     return make
 

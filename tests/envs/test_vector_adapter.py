@@ -133,7 +133,9 @@ def test_the_training_env_is_the_instance_once_and_evaluation_gets_copies():
     assert isinstance(again, GymVecEnv) and again.num_envs == 3
     evaluation = make(8)
     assert isinstance(evaluation, GymVecEnv) and evaluation.num_envs == 8
-    for e in (train, again, evaluation):
+    other = vector_env_factory(vec)(3)  # another factory over the same instance (a warm start's second phase)
+    assert isinstance(other, GymVecEnv) and other.env_id == "CartPole-v1"
+    for e in (train, again, evaluation, other):
         e.close()
     assert env_name(gym.make_vec("CartPole-v1", num_envs=2, vectorization_mode="sync")) == "CartPole-v1"
     assert env_name(AsyncVectorEnv([_cartpole] * 2)) == "CartPole-v1"  # the sub-env's registered id
