@@ -49,6 +49,7 @@ import torch
 from torch import Tensor
 
 from reciperl.envs.gym_adapter import EnvError, GymVecEnv, check_action_space, dict_layout
+from reciperl.envs.image_obs import IMAGE_BLOCK, image_observation
 
 AutoresetMode = gym.vector.AutoresetMode
 
@@ -103,6 +104,14 @@ class GymVectorAdapter:
         if not isinstance(space, gym.spaces.Box):
             raise EnvError(f"{self.env_id}: observation space {space} is not a Box (nor a Dict of them); wrap each "
                            "sub-env (e.g. gymnasium.wrappers.FlattenObservation) before training")
+        # an image observation becomes a flat channel-first float vector with one image block, as in GymVecEnv
+        self.image_observation = image_observation(space, self.env_id)
+        self.obs_shapes: dict[str, tuple[int, ...]] = {}
+        if self.image_observation is not None:
+            im = self.image_observation
+            space = im.flat_space(space)
+            self.obs_layout = {IMAGE_BLOCK: slice(0, im.dim)}
+            self.obs_shapes = {IMAGE_BLOCK: im.shape}
         self.single_observation_space = space
         self.single_action_space = act = vec.single_action_space
         check_action_space(act, self.env_id)
@@ -120,12 +129,16 @@ class GymVectorAdapter:
 
     def _flat(self, obs: Any) -> np.ndarray:
         """``[N, D]`` float32 rows of a batched observation (a Dict one flattened in its key order)."""
+        if self.image_observation is not None:
+            return self.image_observation.flatten(np.asarray(obs))
         if self._dict_space is None:
             return np.asarray(obs, dtype=np.float32).reshape(self.num_envs, *self.obs_shape)
         rows = gym.vector.utils.iterate(self.vec.observation_space, obs)  # one sub-env's Dict at a time (nested too)
         return np.stack([gym.spaces.flatten(self._dict_space, o) for o in rows]).astype(np.float32)
 
     def _flat_one(self, obs: Any) -> np.ndarray:
+        if self.image_observation is not None:
+            return self.image_observation.flatten(np.asarray(obs))
         if self._dict_space is None:
             return np.asarray(obs, dtype=np.float32).reshape(self.obs_shape)
         return np.asarray(gym.spaces.flatten(self._dict_space, obs), dtype=np.float32)

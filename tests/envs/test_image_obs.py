@@ -109,3 +109,19 @@ def test_eval_and_export_of_an_image_policy(runs, capsys):
     flat = pol.raw_images.flatten(raw)  # the file takes the flat channel-first vectors
     (out,) = sess.run(["action"], {"obs": flat})
     assert np.array_equal(out, pol.predict(raw, deterministic=True)[0])
+
+
+@pytest.mark.parametrize("mode", ["NEXT_STEP", "SAME_STEP"])
+def test_a_vector_env_of_image_envs_gives_the_same_vectors(mode):
+    from reciperl.envs.vector_adapter import GymVectorAdapter
+
+    vec = gym.vector.SyncVectorEnv([lambda: BrightSideEnv("hwc")] * 3, autoreset_mode=getattr(gym.vector.AutoresetMode, mode))
+    a, b = GymVectorAdapter(vec), GymVecEnv(lambda: BrightSideEnv("hwc"), 3)
+    assert a.obs_shapes == b.obs_shapes and a.obs_layout == b.obs_layout and a.single_observation_space == b.single_observation_space
+    assert torch.equal(a.reset(seed=1), b.reset(seed=1))
+    for t in range(25):  # across two episode ends
+        act = torch.tensor([t % 2, 1, 0])
+        (oa, ra, _, tra, ia), (ob, rb, _, trb, ib) = a.step(act), b.step(act)
+        assert torch.equal(oa, ob) and torch.equal(ra, rb) and torch.equal(tra, trb)
+        if ib:
+            assert torch.equal(ia["final_obs"][ib["done"]], ib["final_obs"][ib["done"]])
