@@ -382,6 +382,10 @@ def load(run: str | Path, device: str | torch.device = "cpu", runs_dir: str | Pa
     training state, which after an interruption can be ahead of it, so reading the sub-runs keeps
     ``load(run)[side]`` and ``load("<run>/<side>")`` the same policy.
 
+    A library call leaves process-wide settings alone, so ``load`` keeps torch's thread count. The CLI's
+    ``eval`` / ``play`` / ``export`` act on one thread, often several times faster for small policies than
+    torch's default on a busy machine; do the same in a script with ``torch.set_num_threads(1)``.
+
     Example::
 
         policy = reciperl.load("trpo-cp")
