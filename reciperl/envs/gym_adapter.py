@@ -116,6 +116,25 @@ def check_action_space(space: gym.Space, env_id: str = "the environment") -> Non
     raise EnvError(f"{env_id}: action space {space} is not supported; {fix}")
 
 
+def _episode_end_info(env: Any, done: np.ndarray) -> dict[str, Any]:
+    """The step info of a step where some episode ended (``final_obs``, ``done``, the episodes' returns and
+    lengths, ``is_success`` once reported), read from ``env``'s numpy buffers; the ended rows' counters reset.
+
+    Shared by :class:`GymVecEnv` and the vector-env adapter, whose buffers have the same names."""
+    dev = env.device
+    info: dict[str, Any] = {
+        "final_obs": env._to_torch(env._final),
+        "done": torch.as_tensor(done.copy(), device=dev),
+        "episode_return": torch.as_tensor(env._ep_ret.copy(), device=dev),
+        "episode_length": torch.as_tensor(env._ep_len.copy(), device=dev),
+    }
+    if env._reports_success:
+        info["episode_metrics"] = {"is_success": torch.as_tensor(env._success.copy(), device=dev)}
+    env._ep_ret[done] = 0
+    env._ep_len[done] = 0
+    return info
+
+
 class GymVecEnv:
     """N copies of a Gymnasium env with same-step auto-reset and episode statistics."""
 
@@ -233,18 +252,7 @@ class GymVecEnv:
         self._ep_ret += self._rew
         self._ep_len += 1
         done = self._term | self._trunc
-        info: dict[str, Any] = {}
-        if done.any():  # the episode keys are present only on steps where some episode ended
-            info = {
-                "final_obs": self._to_torch(self._final),
-                "done": torch.as_tensor(done.copy(), device=self.device),
-                "episode_return": torch.as_tensor(self._ep_ret.copy(), device=self.device),
-                "episode_length": torch.as_tensor(self._ep_len.copy(), device=self.device),
-            }
-            if self._reports_success:
-                info["episode_metrics"] = {"is_success": torch.as_tensor(self._success.copy(), device=self.device)}
-            self._ep_ret[done] = 0
-            self._ep_len[done] = 0
+        info = _episode_end_info(self, done) if done.any() else {}
         return (
             self._to_torch(self._obs),
             self._to_torch(self._rew.astype(np.float32)),

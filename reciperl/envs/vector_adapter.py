@@ -48,7 +48,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from reciperl.envs.gym_adapter import EnvError, GymVecEnv, check_action_space, dict_layout
+from reciperl.envs.gym_adapter import EnvError, GymVecEnv, _episode_end_info, check_action_space, dict_layout
 from reciperl.envs.image_obs import IMAGE_BLOCK, image_observation
 
 AutoresetMode = gym.vector.AutoresetMode
@@ -185,18 +185,7 @@ class GymVectorAdapter:
             self._obs[:] = self._flat(obs)
         self._ep_ret += rew
         self._ep_len += 1
-        info: dict[str, Any] = {}
-        if ended:  # the episode keys are present only on steps where some episode ended
-            info = {
-                "final_obs": self._to_torch(self._final),
-                "done": torch.as_tensor(done.copy(), device=self.device),
-                "episode_return": torch.as_tensor(self._ep_ret.copy(), device=self.device),
-                "episode_length": torch.as_tensor(self._ep_len.copy(), device=self.device),
-            }
-            if self._reports_success:
-                info["episode_metrics"] = {"is_success": torch.as_tensor(self._success.copy(), device=self.device)}
-            self._ep_ret[done] = 0
-            self._ep_len[done] = 0
+        info = _episode_end_info(self, done) if ended else {}  # episode keys only where some episode ended
         return (
             self._to_torch(self._obs),
             self._to_torch(rew.astype(np.float32)),
