@@ -66,15 +66,19 @@ def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
     torch.set_num_threads(1)
     cnn = reciperl.train("ppo", env=IDS["hwc"], steps=STEPS, name="cnn", runs_dir=root, eval_episodes=10, overrides=CNN)
-    mlp = reciperl.train("ppo", env=IDS["chw"], steps=2 * STEPS, name="mlp", runs_dir=root, eval_episodes=10,
-                         overrides=["rollout.num_envs=8", "rollout.steps_per_env=64"])
-    return root, cnn, mlp
+    return root, cnn
 
 
-def test_ppo_learns_from_images_with_the_cnn_and_with_the_mlp(runs):
+def test_ppo_learns_from_images_with_the_cnn(runs):
     # a random policy earns 5 (the std of a 10-episode mean is about 0.5), the right half every time 10
-    _, cnn, mlp = runs
+    _, cnn = runs
     assert cnn.eval["mean_return"] >= 9.0, cnn.eval
+
+
+@pytest.mark.slow
+def test_ppo_learns_from_channel_first_images_with_the_mlp(tmp_path):
+    mlp = reciperl.train("ppo", env=IDS["chw"], steps=2 * STEPS, runs_dir=None, eval_episodes=10,
+                         overrides=["rollout.num_envs=8", "rollout.steps_per_env=64"])
     assert mlp.eval["mean_return"] >= 9.0, mlp.eval
 
 

@@ -62,6 +62,7 @@ def test_self_play_starts_from_the_imitated_weights_with_prefitted_critics(tmp_p
     assert runner.global_step == 1024 and runner.chunks and len(runner.populations["attacker"]) >= 1
 
 
+@pytest.mark.slow  # two whole warm starts (~4 s); the fast suite keeps the weights-and-pre-fit check
 def test_the_warm_start_is_deterministic_and_every_entry_point_runs_it(tmp_path):
     over = SMALL + ["imitation.rounds=0", "imitation.value_prefit=1"]
     a = selfplay("ippo-engage-warm", COMBAT, steps=512, seed=3, name="a", overrides=over, runs_dir=tmp_path)
