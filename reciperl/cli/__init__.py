@@ -69,6 +69,21 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     return (RecipeError, CheckpointError, EnvError, DivergenceError, ExportError, FileNotFoundError, ValueError)
 
 
+def out_of_memory_line(e: BaseException) -> str:
+    """One line for a device out of memory: torch's first line, the batch that did not fit and how to shrink it."""
+    first = (str(e).strip().splitlines() or ["out of memory"])[0]
+    batch = getattr(e, "batch", None)
+    run = getattr(e, "run_dir", None)
+    if batch is None:
+        fix = "lower rollout.num_envs or rollout.steps_per_env, or raise update.minibatches"
+    else:
+        n, t, m = batch
+        fix = (f"the batch was rollout.num_envs x rollout.steps_per_env = {n} x {t} = {n * t:,} samples in update.minibatches={m} "
+               f"minibatch(es) of {n * t // max(m, 1):,}; shrink it, e.g. --set update.minibatches={2 * m} or --set rollout.num_envs={max(1, n // 2)}")
+    saved = f"; the last completed iteration is in {run}/checkpoints/last.pt" if run is not None else ""
+    return f"the device ran out of memory ({first}); {fix}{saved}"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
@@ -90,6 +105,9 @@ def main(argv: list[str] | None = None) -> int:
 
             where = f" {e.filename}" if getattr(e, "filename", None) else ""
             print(f"error: cannot write{where}: {e.strerror or e} ({os_error_hint(e)})", file=sys.stderr)
+            return 2
+        if type(e).__name__ == "OutOfMemoryError":  # torch.OutOfMemoryError (CUDA and other devices); torch is imported by now
+            print(f"error: {out_of_memory_line(e)}", file=sys.stderr)
             return 2
         if isinstance(e, ImportError):
             print(f"error: a dependency is missing ({e}); install the matching extra, e.g. pip install -e '.[export]'", file=sys.stderr)

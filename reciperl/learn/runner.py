@@ -526,9 +526,12 @@ class Runner(SignalGuard):
         except BaseException as e:
             if keep and self._snapshot is not None:
                 path = self.guarded(lambda: save_checkpoint(self._snapshot, checkpoint_path(self.run_dir)))
-                if isinstance(e, KeyboardInterrupt):
+                if isinstance(e, (KeyboardInterrupt, torch.OutOfMemoryError)):
                     e.run_dir = self.run_dir  # type: ignore[attr-defined]  # the CLI names the run to resume
                 self.callbacks.on_checkpoint(self, path)
+            r = getattr(self, "recipe", None)
+            if isinstance(e, torch.OutOfMemoryError) and r is not None:  # the CLI names the batch that did not fit
+                e.batch = (r.rollout.num_envs, r.rollout.steps_per_env, r.update.minibatches)  # type: ignore[attr-defined]
             raise
         finally:
             restore()

@@ -155,3 +155,30 @@ def test_results_file_json_roundtrip_unchanged(tmp_path: Path) -> None:
     p.write_text(json.dumps({"kind": "something-else"}))
     with pytest.raises(ValueError, match="not a tournament results file"):
         load_results(p)
+
+
+def test_a_device_out_of_memory_is_one_line_naming_the_batch_and_the_run_is_kept(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """CUDA's out-of-memory error (simulated on the CPU: the second update raises it) is one line naming the
+    rollout batch, the minibatches and a smaller setting; the first iteration's checkpoint is kept."""
+    import torch
+
+    from reciperl.cli import main
+    from reciperl.learn.learner import Learner
+
+    real, calls = Learner.update, []
+
+    def update(self, *a, **k):
+        calls.append(1)
+        if len(calls) == 2:
+            raise torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 2.00 GiB (GPU 0; 79.1 GiB total capacity)")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(Learner, "update", update)
+    rc = main(["train", "ppo", "--env", "CartPole-v1", "--steps", "1024", "--runs-dir", str(tmp_path), "--name", "oom",
+               "--no-progress", "--set", "rollout.num_envs=4", "--set", "rollout.steps_per_env=128", "--set", "update.minibatches=4"])
+    err = capsys.readouterr().err
+    assert rc == 2 and err.count("\n") == 1 and "Traceback" not in err
+    assert "the device ran out of memory (CUDA out of memory. Tried to allocate 2.00 GiB" in err
+    assert "4 x 128 = 512 samples in update.minibatches=4 minibatch(es) of 128" in err and "--set update.minibatches=8" in err
+    assert str(tmp_path / "oom" / "checkpoints" / "last.pt") in err and (tmp_path / "oom" / "checkpoints" / "last.pt").exists()
