@@ -92,8 +92,10 @@ class BrightSideEnv(gym.Env):
     bright in every channel), ``"hw"`` (8, 8). A random policy earns 5 per episode, a perfect one 10.
     """
 
-    def __init__(self, layout: str = "hwc", horizon: int = 10) -> None:
-        self.layout, self.horizon = layout, horizon
+    metadata = {"render_modes": ["rgb_array"]}
+
+    def __init__(self, layout: str = "hwc", horizon: int = 10, render_mode: str | None = None) -> None:
+        self.layout, self.horizon, self.render_mode = layout, horizon, render_mode
         shape = {"hwc": (8, 8, 1), "chw": (3, 8, 8), "hw": (8, 8)}[layout]
         self.observation_space = gym.spaces.Box(0, 255, shape, np.uint8)
         self.action_space = gym.spaces.Discrete(2)
@@ -109,6 +111,11 @@ class BrightSideEnv(gym.Env):
         super().reset(seed=seed)
         self.t, self.column = 0, int(self.np_random.integers(0, 8))
         return self._obs(), {}
+
+    def render(self):
+        img = np.full((8, 8), 20, np.uint8)
+        img[:, self.column] = 255
+        return np.repeat(np.repeat(img, 8, 0), 8, 1)[:, :, None].repeat(3, 2)  # 64 x 64 RGB
 
     def step(self, action):
         r = float(int(action) == int(self.column >= 4))

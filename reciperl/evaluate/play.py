@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from reciperl.envs.gym_adapter import EnvError, check_action_space, make_gym_env
+from reciperl.envs.image_obs import image_observation
 from reciperl.nn.actor_critic import ActorCritic
 
 #: GIFs above this are subsampled in time (every k-th frame, each shown k times as long)
@@ -128,8 +129,18 @@ def record_gif(
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     env = _make_render_env(env_id)
     space = env.action_space
+    # the observation as training saw it: a Dict flattened in its key order, an image as its flat
+    # channel-first vector (uint8 / 255), as the Gym adapter makes them
+    obs_space = env.observation_space
+
+    def flat_obs(o: Any) -> np.ndarray:
+        if isinstance(obs_space, gym.spaces.Dict):
+            return np.asarray(gym.spaces.flatten(obs_space, o), dtype=np.float32)
+        return images.flatten(np.asarray(o)) if images is not None else np.asarray(o, dtype=np.float32)
+
     try:
         check_action_space(space, env_id if isinstance(env_id, str) else "the environment")
+        images = image_observation(obs_space) if isinstance(obs_space, gym.spaces.Box) else None
     except EnvError:
         env.close()
         raise
@@ -167,7 +178,7 @@ def record_gif(
                 if len(frames) >= max_frames:
                     complete = False
                     break
-                x = torch.as_tensor(np.asarray(obs, dtype=np.float32).reshape(1, -1), device=device)
+                x = torch.as_tensor(flat_obs(obs).reshape(1, -1), device=device)
                 a = model.act_deterministic(x)[0].cpu().numpy()
                 if isinstance(space, gym.spaces.Discrete):
                     act: Any = int(a)

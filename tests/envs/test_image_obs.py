@@ -101,9 +101,13 @@ def test_a_loaded_policy_acts_on_raw_images_and_on_flat_vectors(runs):
     assert a_raw.shape == (6,) and np.array_equal(a_raw, a_flat) and np.array_equal(a_torch.numpy(), a_raw)
 
 
-def test_eval_and_export_of_an_image_policy(runs, capsys):
+def test_eval_play_and_export_of_an_image_policy(runs, capsys):
     run = runs[0] / "cnn"
     assert main(["eval", str(run), "--episodes", "3"]) == 0
+    from reciperl.evaluate.play import play_run
+
+    played = play_run(run, runs[0] / "p.gif", episodes=2)  # the rendered env's raw images, as training saw them
+    assert played["returns"] and min(played["returns"]) >= 9, played["returns"]
     assert main(["export", str(run), "--onnx"]) == 0
     import onnxruntime
 
