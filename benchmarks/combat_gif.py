@@ -27,12 +27,8 @@ from reciperl.recipe.overrides import from_saved_dict
 NAMES = {OUTCOME_INTERCEPTION: "interception", OUTCOME_TARGET_REACHED: "target reached"}
 
 
-def play(run: Path, seed: int) -> tuple[int, list[np.ndarray], int]:
-    """One deterministic game from spawn ``seed``: (outcome code, frames, length)."""
-    sd = load_checkpoint(run / "checkpoints" / "last.pt")
-    recipe = from_saved_dict(sd["recipe"])
-    policies = reciperl.load(run)
-    env = make_multiagent_env(sd["env_id"], 1, options=env_options(recipe))
+def play(env: object, policies: dict, seed: int) -> tuple[int, list[np.ndarray], int]:
+    """One deterministic game of ``policies`` on the one-env ``env`` from spawn ``seed``: (outcome code, frames, length)."""
     obs = env.reset(seed=seed)
     frames = [env.render(0)]
     with torch.no_grad():
@@ -56,8 +52,11 @@ def main(argv: list[str] | None = None) -> int:
     from PIL import Image
 
     torch.set_num_threads(1)
+    sd = load_checkpoint(a.run / "checkpoints" / "last.pt")
+    env = make_multiagent_env(sd["env_id"], 1, options=env_options(from_saved_dict(sd["recipe"])))
+    policies = reciperl.load(a.run)
     for s in range(a.seed, a.seed + a.tries):
-        code, frames, length = play(a.run, s)
+        code, frames, length = play(env, policies, s)
         print(f"seed {s}: {NAMES.get(code, f'outcome {code} (not decided)')} after {length} steps")
         if code in NAMES:
             images = [Image.fromarray(f) for f in frames[::2]]  # 50 Hz play, every other frame

@@ -100,7 +100,8 @@ def image_observation(space: gym.Space, env_id: str = "the environment") -> Imag
 
 def flatten_images(transform: ImageObservation | None, x: Tensor | np.ndarray) -> Tensor | np.ndarray:
     """``transform.flatten(x)`` where ``x`` holds raw images; ``x`` unchanged otherwise (already flat)."""
-    if transform is None or tuple(x.shape[-len(transform.raw_shape):]) != transform.raw_shape or x.ndim < len(transform.raw_shape):
+    n = len(transform.raw_shape) if transform is not None else 0
+    if transform is None or x.ndim < n or tuple(x.shape[x.ndim - n:]) != transform.raw_shape:
         return x
     return transform.flatten(x)
 

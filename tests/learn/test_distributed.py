@@ -47,7 +47,7 @@ def ranks(tmp_path_factory, worker):
         mp.spawn(worker.spawned, args=(2, _free_port(), str(out)), nprocs=2, join=True)
     finally:
         sys.path.remove(str(HERE))
-    return out, [torch.load(out / f"rank{r}.pt", weights_only=False) for r in range(2)]
+    return out, [torch.load(out / f"rank{r}.pt", weights_only=True) for r in range(2)]
 
 
 # ---------------------------------------------------------------- the formulas, by hand (no process group)
