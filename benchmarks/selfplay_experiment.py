@@ -1,9 +1,14 @@
-"""The reduced self-play experiment of "Autonomous Drone Control: A Reinforcement Learning Approach"
-(Hansen), chapter 5, analysed from a finished sweep of ``studies/thesis-selfplay-reduced.yaml``.
+"""The self-play experiment of "Autonomous Drone Control: A Reinforcement Learning Approach" (Hansen),
+chapter 5, analysed from finished runs: a sweep directory (e.g. of ``studies/thesis-selfplay-reduced.yaml``)
+or self-play run directories, any mix. A run's method is S-IPPO when its recipe draws from a pool
+(``multiagent.pool_prob`` > 0), IPPO otherwise; its seed is the one its checkpoint records.
 
     reciperl sweep run studies/thesis-selfplay-reduced.yaml --workers 2 --sweeps-dir runs/sweeps
     python benchmarks/selfplay_experiment.py runs/sweeps/thesis-selfplay-reduced --img docs/img \
         --best-response-steps 1000000
+    # run directories of `reciperl selfplay` (e.g. the engage presets), figures named selfplay_engage_*
+    python benchmarks/selfplay_experiment.py runs/sp_warm_s* runs/sp_swarm_s* --prefix selfplay_engage \
+        --scripted-defenders combat-defender combat-defender-balanced --out benchmarks/out/engage
 
 Stages (each tournament's results file is kept under ``--out`` and reused when the script runs again):
 
@@ -22,6 +27,15 @@ Stages (each tournament's results file is kept under ``--out`` and reused when t
 5. **Best responses** (``--best-response-steps N``): a fresh attacker (the ``ippo`` learner settings)
    trained for N env steps against each run's final defender frozen (``env.opponent``), then played
    against that defender (``--br-matches`` games): how exploitable each method's defender is.
+
+6. **The thesis's four findings**, each per seed with the thesis's sign counted (k of n) and a 95 %
+   bootstrap interval (seeds resampled with replacement, 10,000 times) of the mean difference:
+   attackers rated above defenders (mean Elo of a run's attacker checkpoints minus its defenders', in
+   its own population and in the joint pool); S-IPPO's final defender rated above IPPO's (seeds paired
+   by index); IPPO defenders' temporal overfitting (win rate against same-stage minus earlier
+   attackers); S-IPPO defenders better against earlier attackers (S-IPPO's earlier-attacker win rate
+   minus IPPO's). An attacker checkpoint is *earlier* / *same stage* / *later* than a defender's when it
+   is more than w chunks before it, within w, or after it (``--window``, default 10 % of the chunks).
 
 Everything is printed as Markdown tables and written to ``<out>/report.md`` and ``<out>/summary.json``.
 """
@@ -43,10 +57,12 @@ from typing import Any, Sequence
 
 import numpy as np
 import torch
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from reciperl.experiments.analysis import seed_bootstrap  # noqa: E402
 from reciperl.selfplay.population import POPULATION_FILE, Population  # noqa: E402
 from reciperl.selfplay.ratings import MatchResults, bradley_terry, elo  # noqa: E402
 from reciperl.selfplay.stages import stage_win_rates  # noqa: E402
@@ -119,6 +135,35 @@ def discover(sweep: Path) -> list[Run]:
     return sorted(runs, key=lambda r: (METHODS.index(r.method), r.seed))
 
 
+def discover_dirs(paths: Sequence[Path]) -> list[Run]:
+    """Self-play run directories (``reciperl selfplay``): method from the recipe's pool, seed from the checkpoint.
+
+    The wall time is the sum of the ``wall time`` lines of the run's logs next to it (``<run>.log`` and
+    ``<run>.*.log``, e.g. the log of a resumed extension), when there are any.
+    """
+    from reciperl.io.checkpoint import load_checkpoint
+    from reciperl.io.rundir import checkpoint_path
+
+    runs = []
+    for d in paths:
+        if not (d / "chunks.json").is_file():
+            raise SystemExit(f"{d}: no chunks.json (not a self-play run directory, nor a sweep's)")
+        recipe = yaml.safe_load((d / "recipe.yaml").read_text())
+        pool = float(recipe.get("multiagent", {}).get("pool_prob", 0.0))
+        seed = int(load_checkpoint(checkpoint_path(d), check_finite=False)["seed"])
+        walls = [float(line.split("|")[2].split()[0]) for log in [d.parent / f"{d.name}.log", *d.parent.glob(f"{d.name}.*.log")]
+                 if log.is_file() for line in log.read_text().splitlines() if line.startswith("| wall time")]
+        r = Run(d.name, d, METHODS[pool > 0], seed, pool, json.loads((d / "chunks.json").read_text()),
+                sum(walls) if walls else None, status="done" if (d / "eval.json").is_file() else "running")
+        r.metrics = _metrics(d / "metrics.csv")
+        sps = [m["charts/sps"] for m in r.metrics if "charts/sps" in m]
+        r.sps = float(np.mean(sps)) if sps else float("nan")
+        for side in SIDES:
+            r.populations[side] = Population.load(d / side / "population")
+        runs.append(r)
+    return sorted(runs, key=lambda r: (METHODS.index(r.method), r.seed))
+
+
 def _metrics(csv: Path) -> list[dict[str, float]]:
     from reciperl.io.logging import read_metrics
 
@@ -143,9 +188,18 @@ def players(run: Run, side: str, every: int = 1, last_only: bool = False) -> lis
                    checkpoint=str(pop.checkpoint_of(m))) for m in members]
 
 
-def scripted(side: str) -> Player:
-    name = SCRIPTED[side]
-    return Player(f"scripted-{side}", side, 0, name, "scripted", f"builtin:{name}", builtin=name)
+def scripted(side: str, name: str | None = None) -> Player:
+    """A scripted controller (default: ``SCRIPTED[side]``) as a tournament player."""
+    name = name or SCRIPTED[side]
+    default = name == SCRIPTED[side]
+    return Player(f"scripted-{side}" if default else f"scripted-{name}", side, 0, name,
+                  "scripted" if default else f"scripted-{name}", f"builtin:{name}", builtin=name)
+
+
+#: the scripted defenders of the joint pool and the cross-play (``--scripted-defenders``)
+SCRIPTED_DEFENDERS: list[str] = [SCRIPTED["defender"]]
+#: figure names start with this (``--prefix``)
+PREFIX = "selfplay"
 
 
 def key(p: Player | dict[str, Any]) -> tuple[str, str]:
@@ -194,11 +248,11 @@ def pct(x: Sequence[float]) -> str:
 
 
 # ---------------------------------------------------------------------------------- stage 1
-def overfitting_signature(res: TournamentResults, late_from: int) -> dict[str, float]:
+def overfitting_signature(res: TournamentResults, late_from: int, window: int = 0) -> dict[str, float]:
     """A defender's win rate against attackers of earlier / the same / later chunks, all and late defenders."""
     out = {}
     for name, first in (("all", 0), ("late", late_from)):
-        st = stage_win_rates(res.defender_view(), rows_from=first)
+        st = stage_win_rates(res.defender_view(), rows_from=first, window=window)
         out.update({f"{name}/earlier": st.earlier, f"{name}/same": st.same, f"{name}/later": st.later})
     return out
 
@@ -208,18 +262,42 @@ def summed(results: list[TournamentResults], rows: list[str], cols: list[str]) -
                         sum(r.draws for r in results))
 
 
-def within_runs(runs: list[Run], out: Path, img: Path, matches: int, seed: int, report: list[str]) -> dict[str, Any]:
+def decided(res: TournamentResults, rows: Sequence[int] | None = None, cols: Sequence[int] | None = None) -> float:
+    """The share of games decided by an interception or the target reached (crashes and time-outs are not)."""
+    tot = res.outcome_totals(rows=rows, cols=cols)
+    n = sum(tot.values())
+    return (tot["interception"] + tot["target_reached"]) / n if n else float("nan")
+
+
+def within_runs(runs: list[Run], out: Path, img: Path, matches: int, seed: int, window: int, permutations: int,
+                report: list[str]) -> dict[str, Any]:
     from reciperl.selfplay.heatmap import variance_heatmap, win_rate_heatmap
 
     per_run: dict[str, TournamentResults] = {}
     sig: dict[str, dict[str, float]] = {}
+    own: dict[str, dict[str, float]] = {}
     for r in runs:
         res = tournament(out / f"within_{r.tag}.json", players(r, "attacker"), players(r, "defender"), matches, seed)
         per_run[r.tag] = res
-        sig[r.tag] = overfitting_signature(res, late_from=len(r.chunks) // 2)
+        sig[r.tag] = overfitting_signature(res, late_from=len(r.chunks) // 2, window=window)
+        er = elo(res, permutations=permutations, seed=seed)
+        ra, rd = er.side("row")[0], er.side("col")[0]
+        own[r.tag] = {"attacker_mean": float(ra.mean()), "defender_mean": float(rd.mean()), "attacker_final": float(ra[-1]),
+                      "defender_final": float(rd[-1]), "decided": decided(res), "games": res.total_games}
+    report += ["", "### Ratings within each run's own population (as the thesis rates them)", "",
+               f"Every attacker checkpoint of a run against every defender checkpoint of the same run, {matches} games per "
+               f"pair; sequential Elo (K 32, start 1500, mean over {permutations} shuffled orders). Decided = interception "
+               "or target reached (crashes and time-outs are not decided games).", "",
+               "| method | seed | games | decided | mean attacker Elo | mean defender Elo | final attacker | final defender |",
+               "|---|---|---|---|---|---|---|---|"]
+    for r in runs:
+        o = own[r.tag]
+        report.append(f"| {r.method} | {r.seed} | {o['games']:,} | {100 * o['decided']:.1f} % | {o['attacker_mean']:.0f} | "
+                      f"{o['defender_mean']:.0f} | {o['attacker_final']:.0f} | {o['defender_final']:.0f} |")
     report += ["", "### Overfitting signature (defender win rate against its own run's attackers)", "",
                f"{matches} games per (attacker, defender) pair of the same run; mean ± std over seeds; 'late' = "
-               "defenders of the second half of training.", "",
+               f"defenders of the second half of training; an attacker is earlier / same stage / later when it is more "
+               f"than w = {window} chunks before the defender, within w, or more than w after.", "",
                "| method | runs | earlier attackers | same chunk | later attackers | late: earlier | late: same | late: later |",
                "|---|---|---|---|---|---|---|---|"]
     for m in METHODS:
@@ -243,12 +321,12 @@ def within_runs(runs: list[Run], out: Path, img: Path, matches: int, seed: int, 
         trimmed = [MatchResults(tuple(rows), tuple(cols), v.wins_row[:n[0], :n[1]], v.wins_col[:n[0], :n[1]],
                                 v.draws[:n[0], :n[1]]) for v in views]
         slug = m.lower().replace("-", "")
-        p = img / f"selfplay_winrate_{slug}.png"
+        p = img / f"{PREFIX}_winrate_{slug}.png"
         win_rate_heatmap(summed(trimmed, rows, cols), p, title=f"{m}: defender win rate, {len(tags)} seeds summed",
                          row_label="defender (training step)", col_label="attacker (training step)", annotate_counts=False)
         figs[f"winrate_{slug}"] = str(p)
         if len(trimmed) > 1:
-            p = img / f"selfplay_variance_{slug}.png"
+            p = img / f"{PREFIX}_variance_{slug}.png"
             variance_heatmap(trimmed, p, title=f"{m}: defender win-rate variance across {len(tags)} seeds",
                              row_label="defender (training step)", col_label="attacker (training step)")
             figs[f"variance_{slug}"] = str(p)
@@ -270,10 +348,10 @@ def within_runs(runs: list[Run], out: Path, img: Path, matches: int, seed: int, 
     if counts:
         from reciperl.selfplay.heatmap import outcome_breakdown
 
-        p = img / "selfplay_outcomes.png"
+        p = img / f"{PREFIX}_outcomes.png"
         outcome_breakdown(counts, p, title="outcomes of the within-run games", outcomes=list(OUTCOMES))
         figs["outcomes"] = str(p)
-    return {"signature": sig, "outcomes": counts, "figures": figs}
+    return {"signature": sig, "own": own, "outcomes": counts, "figures": figs}
 
 
 # ---------------------------------------------------------------------------------- stage 2
@@ -282,8 +360,9 @@ def joint_pool(runs: list[Run], out: Path, img: Path, every: int, matches: int, 
     from reciperl.selfplay.heatmap import rating_curve
 
     att = [p for r in runs for p in players(r, "attacker", every)] + [scripted("attacker")]
-    dfn = [p for r in runs for p in players(r, "defender", every)] + [scripted("defender")]
+    dfn = [p for r in runs for p in players(r, "defender", every)] + [scripted("defender", n) for n in SCRIPTED_DEFENDERS]
     res = tournament(out / f"joint_every{every}.json", att, dfn, matches, seed)
+    n_att, n_def = len(att) - 1, len(dfn) - len(SCRIPTED_DEFENDERS)
     er = elo(res, permutations=permutations, seed=seed)
     bt = bradley_terry(res, bootstrap=bootstrap, seed=seed)
     table = {}
@@ -293,14 +372,17 @@ def joint_pool(runs: list[Run], out: Path, img: Path, every: int, matches: int, 
     report += ["", f"### Ratings in the joint pool (every {every}-th checkpoint of all {len(runs)} runs + the scripts)", "",
                f"{len(att)} attackers × {len(dfn)} defenders × {matches} games = {res.total_games:,} games; Elo K 32, start "
                f"1500, mean ± std over {permutations} shuffled match orders; Bradley–Terry with 95 % bootstrap intervals "
-               f"({bootstrap} resamples).", "",
+               f"({bootstrap} resamples). Decided games between learned players: "
+               f"{100 * decided(res, rows=range(n_att), cols=range(n_def)):.1f} % (all games: {100 * decided(res):.1f} %).", "",
                "| method | seed | final attacker Elo | final defender Elo | final attacker BT | final defender BT |",
                "|---|---|---|---|---|---|"]
     finals: dict[str, dict[str, list[float]]] = {m: {"attacker": [], "defender": [], "attacker_bt": [], "defender_bt": []}
                                                  for m in METHODS}
+    final_names: dict[str, list[str]] = {m: [] for m in METHODS}
     for r in runs:
         a = rated(res, "attacker", players(r, "attacker", last_only=True)[0])
         d = rated(res, "defender", players(r, "defender", last_only=True)[0])
+        final_names[r.method].append(d)
         ta, td = table[a], table[d]
         finals[r.method]["attacker"].append(ta["elo"])
         finals[r.method]["defender"].append(td["elo"])
@@ -314,9 +396,9 @@ def joint_pool(runs: list[Run], out: Path, img: Path, every: int, matches: int, 
             f = finals[m]
             report.append(f"| **{m} mean ± std over seeds** | | {ms(f['attacker'])} | {ms(f['defender'])} | "
                           f"{ms(f['attacker_bt'])} | {ms(f['defender_bt'])} |")
-    for side in SIDES:
-        t = table[rated(res, side, scripted(side))]
-        report.append(f"| scripted {side} | | {t['elo']:.0f} ± {t['elo_std']:.0f} | | {t['bt']:.0f} "
+    for q in [scripted("attacker")] + [scripted("defender", n) for n in SCRIPTED_DEFENDERS]:
+        t = table[rated(res, q.side, q)]
+        report.append(f"| {q.name} | | {t['elo']:.0f} ± {t['elo_std']:.0f} | | {t['bt']:.0f} "
                       f"[{t['bt_low']:.0f}, {t['bt_high']:.0f}] | |")
     # all trained attackers against all trained defenders, per method
     report += ["", "| method | mean Elo of all its attacker checkpoints | of all its defender checkpoints |", "|---|---|---|"]
@@ -326,6 +408,8 @@ def joint_pool(runs: list[Run], out: Path, img: Path, every: int, matches: int, 
             ea = [table[rated(res, "attacker", p)]["elo"] for p in att if p.label in tags]
             ed = [table[rated(res, "defender", p)]["elo"] for p in dfn if p.label in tags]
             report.append(f"| {m} | {ms(ea)} | {ms(ed)} |")
+    means = {r.tag: {side: float(np.mean([table[rated(res, side, p)]["elo"] for p in players(r, side, every)]))
+                     for side in SIDES} for r in runs}
     # rating versus training step, per method and side (mean ± std over seeds)
     series = {}
     steps = None
@@ -341,20 +425,23 @@ def joint_pool(runs: list[Run], out: Path, img: Path, every: int, matches: int, 
             series[f"{m} {side}s"] = (vals.mean(0), vals.std(0, ddof=1) if len(rs) > 1 else np.zeros(n))
     figs = {}
     if steps is not None and len(steps) >= 2:
-        p = img / "selfplay_elo_steps.png"
+        p = img / f"{PREFIX}_elo_steps.png"
         rating_curve(steps, series, p, title="Elo versus training step (joint pool, mean ± std over seeds)",
                      ylabel="Elo")
         figs["elo_steps"] = str(p)
-    return {"table": table, "finals": finals, "games": res.total_games, "figures": figs}
+    return {"table": table, "finals": finals, "final_names": final_names, "means": means, "games": res.total_games,
+            "decided": decided(res, rows=range(n_att), cols=range(n_def)), "figures": figs}
 
 
 # ---------------------------------------------------------------------------------- stage 3
 def cross_play(runs: list[Run], out: Path, matches: int, seed: int, report: list[str]) -> dict[str, Any]:
     att = [players(r, "attacker", last_only=True)[0] for r in runs] + [scripted("attacker")]
-    dfn = [players(r, "defender", last_only=True)[0] for r in runs]
+    dfn = [players(r, "defender", last_only=True)[0] for r in runs] + [scripted("defender", n) for n in SCRIPTED_DEFENDERS]
     res = tournament(out / "cross_final.json", att, dfn, matches, seed)
     w = res.defender_view().win_rate()  # [defender, attacker]
+    wa = res.match_results.win_rate()  # [attacker, defender]
     tags = [r.tag for r in runs]
+    n = len(tags)
     method = {r.tag: r.method for r in runs}
     rows = {}
     for i, t in enumerate(tags):
@@ -362,25 +449,32 @@ def cross_play(runs: list[Run], out: Path, matches: int, seed: int, report: list
             "own": float(w[i, i]),
             **{f"vs {m}": float(np.mean([w[i, j] for j, u in enumerate(tags) if method[u] == m and u != t]))
                if any(method[u] == m and u != t for u in tags) else float("nan") for m in METHODS},
-            "vs scripted": float(w[i, len(tags)]),
+            "vs scripted": float(w[i, n]),
+            **{f"attacker vs {name}": float(wa[i, n + k]) for k, name in enumerate(SCRIPTED_DEFENDERS)},
         }
-    report += ["", "### Cross-play of the final defenders", "",
-               f"Each run's final defender against every run's final attacker and the scripted attacker, {matches} games "
-               "per pair; defender win rate, mean ± std over seeds.", "",
-               "| defenders of | vs own run's attacker | vs IPPO attackers (other runs) | vs S-IPPO attackers (other runs) "
-               "| vs scripted attacker |", "|---|---|---|---|---|"]
+    report += ["", "### Cross-play of the final policies", "",
+               f"Each run's final defender against every run's final attacker and the scripted attacker, and each run's "
+               f"final attacker against the scripted defenders, {matches} games per pair; win rates, mean ± std over "
+               f"seeds. Decided games between the final learned policies: {100 * decided(res, rows=range(n), cols=range(n)):.1f} %.",
+               "", "| policies of | defender vs own run's attacker | defender vs IPPO attackers (other runs) | "
+               "defender vs S-IPPO attackers (other runs) | defender vs scripted attacker | "
+               + " | ".join(f"attacker vs {name}" for name in SCRIPTED_DEFENDERS) + " |",
+               "|---|---|---|---|---|" + "---|" * len(SCRIPTED_DEFENDERS)]
     for m in METHODS:
         ts = [t for t in tags if method[t] == m]
         if ts:
             report.append(f"| {m} | {pct([rows[t]['own'] for t in ts])} | {pct([rows[t]['vs IPPO'] for t in ts])} | "
-                          f"{pct([rows[t]['vs S-IPPO'] for t in ts])} | {pct([rows[t]['vs scripted'] for t in ts])} |")
-    outcomes = {m: res.outcome_totals(cols=[i for i, t in enumerate(tags) if method[t] == m]) for m in METHODS
+                          f"{pct([rows[t]['vs S-IPPO'] for t in ts])} | {pct([rows[t]['vs scripted'] for t in ts])} | "
+                          + " | ".join(pct([rows[t][f'attacker vs {name}'] for t in ts]) for name in SCRIPTED_DEFENDERS)
+                          + " |")
+    outcomes = {m: res.outcome_totals(rows=range(n), cols=[i for i, t in enumerate(tags) if method[t] == m]) for m in METHODS
                 if any(method[t] == m for t in tags)}
-    report += ["", "| final defenders of | games | " + " | ".join(OUTCOMES) + " |", "|---|---|" + "---|" * len(OUTCOMES)]
+    report += ["", "| final defenders of (against the final learned attackers) | games | " + " | ".join(OUTCOMES) + " |",
+               "|---|---|" + "---|" * len(OUTCOMES)]
     for m, tot in outcomes.items():
-        n = sum(tot.values())
-        report.append(f"| {m} | {n:,} | " + " | ".join(f"{100 * tot[k] / n:.1f} %" for k in OUTCOMES) + " |")
-    return {"defenders": rows, "outcomes": outcomes}
+        games = sum(tot.values())
+        report.append(f"| {m} | {games:,} | " + " | ".join(f"{100 * tot[k] / games:.1f} %" for k in OUTCOMES) + " |")
+    return {"policies": rows, "outcomes": outcomes}
 
 
 # ---------------------------------------------------------------------------------- stage 4
@@ -444,7 +538,7 @@ def training_log(runs: list[Run], img: Path, report: list[str]) -> dict[str, Any
         ax.legend(fontsize=8)
     axes[0].set_ylabel("win rate, % (mean; band: min-max over seeds)")
     fig.tight_layout()
-    p = img / "selfplay_yardstick.png"
+    p = img / f"{PREFIX}_yardstick.png"
     fig.savefig(p)
     plt.close(fig)
     return {"runs": out, "span_s": span, "total_steps": total_steps, "figures": {"yardstick": str(p)}}
@@ -507,10 +601,66 @@ def best_responses(runs: list[Run], out: Path, steps: int, num_envs: int, matche
     return rows
 
 
+# ---------------------------------------------------------------------------------- stage 6
+def findings(runs: list[Run], within: dict[str, Any], joint: dict[str, Any], window: int,
+             report: list[str]) -> dict[str, Any]:
+    """The thesis's four findings of chapter 5, per seed and with bootstrap intervals over seeds."""
+    by = {m: [r for r in runs if r.method == m] for m in METHODS}
+    own, sig, means = within["own"], within["signature"], joint["means"]
+    finals = {m: [joint["table"][name]["elo"] for name in joint["final_names"][m]] for m in METHODS}
+    rows: list[dict[str, Any]] = []
+
+    def one(name: str, sign: str, per_seed: list[float], a: list[float], b: list[float] | None, unit: str) -> None:
+        point, lo, hi = seed_bootstrap(a, b)
+        vals = [v for v in per_seed if np.isfinite(v)]
+        rows.append({"finding": name, "sign": sign, "k": sum(v > 0 for v in vals), "n": len(vals),
+                     "difference": point, "low": lo, "high": hi, "unit": unit, "per_seed": per_seed})
+
+    diff1 = [own[r.tag]["attacker_mean"] - own[r.tag]["defender_mean"] for r in runs]
+    one("attackers rated above defenders (own populations, all checkpoints)", "attacker − defender > 0", diff1, diff1,
+        None, "Elo")
+    diff1j = [means[r.tag]["attacker"] - means[r.tag]["defender"] for r in runs]
+    one("attackers rated above defenders (joint pool, sampled checkpoints)", "attacker − defender > 0", diff1j, diff1j,
+        None, "Elo")
+    pair = min(len(by["IPPO"]), len(by["S-IPPO"]))
+    if pair:
+        fo = {m: [own[r.tag]["defender_final"] for r in by[m]] for m in METHODS}
+        one("S-IPPO's final defender above IPPO's (own populations; thesis 1450 vs 1350)", "S-IPPO − IPPO > 0",
+            [fo["S-IPPO"][k] - fo["IPPO"][k] for k in range(pair)], fo["S-IPPO"], fo["IPPO"], "Elo")
+        one("S-IPPO's final defender above IPPO's (joint pool)", "S-IPPO − IPPO > 0",
+            [finals["S-IPPO"][k] - finals["IPPO"][k] for k in range(pair)], finals["S-IPPO"], finals["IPPO"], "Elo")
+    for part, label in (("all", "all defenders"), ("late", "defenders of the second half")):
+        d3 = [sig[r.tag][f"{part}/same"] - sig[r.tag][f"{part}/earlier"] for r in by["IPPO"]]
+        one(f"IPPO defenders overfit in time ({label}: same-stage minus earlier attackers)", "same − earlier > 0",
+            d3, [100 * v for v in d3], None, "points")
+    if pair:
+        for part, label in (("all", "all defenders"), ("late", "defenders of the second half")):
+            e = {m: [sig[r.tag][f"{part}/earlier"] for r in by[m]] for m in METHODS}
+            one(f"S-IPPO defenders better against earlier attackers ({label})", "S-IPPO − IPPO > 0",
+                [e["S-IPPO"][k] - e["IPPO"][k] for k in range(pair)], [100 * v for v in e["S-IPPO"]],
+                [100 * v for v in e["IPPO"]], "points")
+    n_ippo, n_sippo = len(by["IPPO"]), len(by["S-IPPO"])
+    report += ["", "### The thesis's four findings", "",
+               f"{n_ippo} IPPO and {n_sippo} S-IPPO runs; window w = {window} chunks. k of n: seeds (or seed pairs, "
+               "matched by index) whose difference has the thesis's sign. Interval: 95 % percentile bootstrap of the "
+               "mean difference, seeds resampled with replacement (10,000 resamples; with 4 seeds it is coarse). "
+               "Win-rate differences in percentage points. Decided games (interception or target reached): "
+               f"{100 * np.nanmean([own[r.tag]['decided'] for r in runs]):.1f} % of the within-run games (mean over runs), "
+               f"{100 * joint['decided']:.1f} % of the joint pool's games between learned players.", "",
+               "| finding | the thesis's sign | k of n | mean difference | 95 % interval | reproduced |", "|---|---|---|---|---|---|"]
+    for f in rows:
+        ok = f["n"] > 0 and f["low"] > 0
+        verdict = "yes" if ok else ("no (opposite sign)" if f["high"] < 0 else "not shown (interval spans 0)")
+        report.append(f"| {f['finding']} | {f['sign']} | {f['k']} of {f['n']} | {f['difference']:+.1f} {f['unit']} | "
+                      f"[{f['low']:+.1f}, {f['high']:+.1f}] | {verdict} |")
+    return {"window": window, "findings": rows}
+
+
 # ---------------------------------------------------------------------------------- main
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("sweep", type=Path, help="the sweep directory (runs/sweeps/thesis-selfplay-reduced)")
+    p.add_argument("sources", type=Path, nargs="+",
+                   help="sweep directories (runs/sweeps/thesis-selfplay-reduced) and/or self-play run directories")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "out" / "selfplay_experiment")
     p.add_argument("--img", type=Path, default=None, help="where the figures go (default: <out>)")
     p.add_argument("--matches", type=int, default=5, help="games per pair within a run and in the joint pool (the thesis: 5)")
@@ -523,23 +673,37 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--br-matches", type=int, default=256)
     p.add_argument("--workers", type=int, default=2, help="best-response trainings side by side")
     p.add_argument("--seed", type=int, default=0, help="tournament spawn seed")
+    p.add_argument("--window", type=int, default=None,
+                   help="stage window w in chunks for earlier / same / later (default: 10 %% of the chunks, at least 1)")
+    p.add_argument("--prefix", default="selfplay", help="figure file names start with this")
+    p.add_argument("--scripted-defenders", nargs="+", default=[SCRIPTED["defender"]],
+                   help="scripted defenders in the joint pool and the cross-play (e.g. combat-defender combat-defender-balanced)")
     a = p.parse_args(argv)
+    global PREFIX
+    PREFIX = a.prefix
+    SCRIPTED_DEFENDERS[:] = a.scripted_defenders
     torch.set_num_threads(1)
     a.out.mkdir(parents=True, exist_ok=True)
     img = a.img or a.out
     img.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    runs = discover(a.sweep)
+    runs = [r for src in a.sources if (src / "runs").is_dir() for r in discover(src)]
+    runs += discover_dirs([src for src in a.sources if not (src / "runs").is_dir()])
+    runs.sort(key=lambda r: (METHODS.index(r.method), r.seed))
+    if len({r.tag for r in runs}) < len(runs):
+        raise SystemExit("two runs share a method and seed: " + ", ".join(sorted(r.tag for r in runs)))
     unfinished = [r.tag for r in runs if r.status != "done"]
-    report = [f"## Reduced self-play experiment: {len(runs)} runs of {a.sweep}",
+    window = a.window if a.window is not None else max(1, round(0.1 * min(len(r.chunks) for r in runs)))
+    report = [f"## Self-play experiment: {len(runs)} runs",
               "", f"Command: `python benchmarks/selfplay_experiment.py {' '.join(sys.argv[1:] if argv is None else argv)}`"]
     if unfinished:
         report.append(f"\n**Not finished:** {', '.join(unfinished)} (their populations so far are used).")
     summary: dict[str, Any] = {"runs": {r.tag: {"run_id": r.run_id, "path": str(r.path), "status": r.status} for r in runs}}
     summary["training"] = training_log(runs, img, report)
-    summary["within"] = within_runs(runs, a.out, img, a.matches, a.seed, report)
+    summary["within"] = within_runs(runs, a.out, img, a.matches, a.seed, window, a.permutations, report)
     summary["joint"] = joint_pool(runs, a.out, img, a.every, a.matches, a.seed, a.permutations, a.bootstrap, report)
     summary["cross"] = cross_play(runs, a.out, a.cross_matches, a.seed, report)
+    summary["findings"] = findings(runs, summary["within"], summary["joint"], window, report)
     if a.best_response_steps:
         summary["best_response"] = best_responses(runs, a.out, a.best_response_steps, a.br_envs, a.br_matches, a.seed,
                                                   a.workers, report)

@@ -1,4 +1,4 @@
-"""Study analyses: ingredient impact (Exp. A), best cells (Exp. B), CDFs (Exp. C).
+"""Study analyses: ingredient impact (Exp. A), best cells (Exp. B), CDFs (Exp. C), seed bootstraps.
 
 They follow section 5 of *The Successful Ingredients of Policy Gradient Algorithms* ("the paper" below).
 
@@ -308,6 +308,33 @@ def impact_markdown(rows: list[dict[str, Any]]) -> str:
         out.append(f"| {r['env']} | {r['ingredient']} | {r['J_plus']:.1f} | {r['J_minus']:.1f} | {r['J_random']:.1f} | "
                    f"{r['n_plus']} / {r['n_minus']} | {imp} |")
     return "\n".join(out)
+
+
+# --------------------------------------------------------------------------- seeds
+def seed_bootstrap(a: Sequence[float], b: Sequence[float] | None = None, resamples: int = 10_000, ci: float = 0.95,
+                   seed: int = 0) -> tuple[float, float, float]:
+    """``(point, low, high)``: the mean of ``a`` (or ``mean(a) - mean(b)``) and its percentile bootstrap interval.
+
+    Each resample draws every group's seeds with replacement, on its own (two methods' seeds are
+    independent runs), and takes the mean (difference); ``low`` / ``high`` are the ``(1 ± ci) / 2``
+    percentiles of the resampled statistics. Non-finite values are dropped; an empty group gives NaN.
+    With few seeds the interval is coarse (4 seeds have only 35 distinct resamples), and it says how
+    much the seeds differ, not how much the games within a seed vary.
+    """
+    if isinstance(resamples, bool) or not isinstance(resamples, int) or resamples < 1:
+        raise ValueError(f"seed_bootstrap: resamples must be a whole number >= 1, got {resamples!r}")
+    if not 0.0 < ci < 1.0:
+        raise ValueError(f"seed_bootstrap: ci must be in (0, 1), got {ci!r} (0.95 for a 95 % interval)")
+    rng = np.random.default_rng(seed)
+    groups = [np.asarray(g, dtype=float) for g in ((a,) if b is None else (a, b))]
+    groups = [g[np.isfinite(g)] for g in groups]
+    if any(g.size == 0 for g in groups):
+        return math.nan, math.nan, math.nan
+    means = [g[rng.integers(0, g.size, (resamples, g.size))].mean(1) for g in groups]
+    stat = means[0] if b is None else means[0] - means[1]
+    point = groups[0].mean() if b is None else groups[0].mean() - groups[1].mean()
+    lo, hi = np.percentile(stat, [50 * (1 - ci), 50 * (1 + ci)])
+    return float(point), float(lo), float(hi)
 
 
 def _save(fig: Any, out: str | Path) -> Path:

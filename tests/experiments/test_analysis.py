@@ -21,6 +21,7 @@ from reciperl.experiments.analysis import (
     plot_impact,
     random_policy_score,
     score_cdfs,
+    seed_bootstrap,
 )
 
 
@@ -134,3 +135,23 @@ def test_random_policy_score_cartpole_and_cache(tmp_path):
     a = cached_random_score("CartPole-v1", c, episodes=20)
     b = cached_random_score("CartPole-v1", c, episodes=20)
     assert a == b == s and c.exists()
+
+
+def test_seed_bootstrap_by_hand():
+    # two seeds 0 and 1: a resample's mean is 0, 0.5 or 1 (p = 1/4, 1/2, 1/4), so the 95 % interval is [0, 1]
+    point, lo, hi = seed_bootstrap([0.0, 1.0], resamples=4000)
+    assert (point, lo, hi) == (0.5, 0.0, 1.0)
+    # a 60 % interval of the same: the 20th and 80th percentiles fall on the middle value
+    assert seed_bootstrap([0.0, 1.0], resamples=4000, ci=0.4)[1:] == (0.5, 0.5)
+    # a difference of two groups, each constant: no spread; NaNs dropped
+    assert seed_bootstrap([3.0, 3.0, float("nan")], [1.0, 1.0]) == (2.0, 2.0, 2.0)
+    # the same seed, the same interval; an empty group is NaN
+    assert seed_bootstrap([1.0, 4.0, 2.0], [0.0, 1.0], seed=3) == seed_bootstrap([1.0, 4.0, 2.0], [0.0, 1.0], seed=3)
+    assert all(math.isnan(v) for v in seed_bootstrap([1.0], []))
+
+
+def test_seed_bootstrap_bad_input():
+    with pytest.raises(ValueError, match="resamples"):
+        seed_bootstrap([1.0], resamples=0)
+    with pytest.raises(ValueError, match="ci"):
+        seed_bootstrap([1.0], ci=95)

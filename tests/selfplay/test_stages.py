@@ -32,6 +32,25 @@ def test_three_stages_by_hand():
     assert math.isnan(late.later) and late.pairs == (2, 1, 0)
 
 
+def test_window_widens_the_same_stage_by_hand():
+    # 4 x 4, one game per pair; row win (1) / loss (0):  a0 a1 a2 a3
+    #                                               d0  1  0  0  1
+    #                                               d1  1  1  0  0
+    #                                               d2  0  1  1  0
+    #                                               d3  1  1  0  1
+    wins = [[1, 0, 0, 1], [1, 1, 0, 0], [0, 1, 1, 0], [1, 1, 0, 1]]
+    res = _results(wins, [[1 - w for w in r] for r in wins])
+    s = stage_win_rates(res, window=1)
+    # earlier (j < i - 1): (2,0) (3,0) (3,1) -> 0, 1, 1
+    assert s.earlier == pytest.approx(2 / 3) and s.pairs[0] == 3
+    # same (|i - j| <= 1): 4 diagonal + 6 neighbours: 1+1+1+1 + (0,1)=0 (1,0)=1 (1,2)=0 (2,1)=1 (2,3)=0 (3,2)=0
+    assert s.same == pytest.approx(6 / 10) and s.pairs[1] == 10
+    # later (j > i + 1): (0,2) (0,3) (1,3) -> 0, 1, 0
+    assert s.later == pytest.approx(1 / 3) and s.pairs[2] == 3
+    assert stage_win_rates(res, window=3).pairs == (0, 16, 0)
+    assert stage_win_rates(res, window=0) == stage_win_rates(res)
+
+
 def test_draws_extra_columns_and_empty_pairs():
     # 2 defenders x 3 columns (the last one a scripted extra, ignored); pair (d1, a0) never played
     res = _results([[1, 0, 5], [0, 1, 5]], [[1, 2, 0], [0, 0, 0]], [[0, 2, 0], [0, 1, 0]])
@@ -45,5 +64,8 @@ def test_bad_input():
     res = _results([[1]], [[0]])
     with pytest.raises(ValueError, match="rows_from"):
         stage_win_rates(res, rows_from=1)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ValueError, match="window"):
+            stage_win_rates(res, window=bad)  # type: ignore[arg-type]
     with pytest.raises(TypeError, match="MatchResults"):
         stage_win_rates(np.ones((2, 2)))  # type: ignore[arg-type]
