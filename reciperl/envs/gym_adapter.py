@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from reciperl.envs.image_obs import IMAGE_BLOCK, image_observation
+from reciperl.envs.flat_obs import flat_observation
 
 
 class EnvError(ValueError):
@@ -89,16 +89,6 @@ def dependency_error(env_id: str, err: BaseException) -> str:
             f"{'; Box2D builds with swig: pip install swig first' if extra == 'box2d' else ''})")
 
 
-def dict_layout(space: gym.spaces.Dict) -> dict[str, slice]:
-    """The slice of each key in ``gymnasium.spaces.flatten`` order (the key order of the Dict space)."""
-    layout, start = {}, 0
-    for k, sub in space.spaces.items():
-        n = int(gym.spaces.flatdim(sub))
-        layout[k] = slice(start, start + n)
-        start += n
-    return layout
-
-
 def check_action_space(space: gym.Space, env_id: str = "the environment") -> None:
     """Refuse, in one line naming the fix, an action space no action distribution is written for.
 
@@ -160,30 +150,16 @@ class GymVecEnv:
         self.num_envs = num_envs
         self.device = torch.device(device)
         self.dtype = dtype
-        # a Dict observation becomes one flat Box (storage stays flat tensors); each key is a named
-        # group of obs_layout, which network.actor_obs / network.critic_obs select from
-        self.obs_layout: dict[str, slice] = {}
-        if isinstance(self.envs[0].observation_space, gym.spaces.Dict):
-            self.obs_layout = dict_layout(self.envs[0].observation_space)
-            self.envs = [gym.wrappers.FlattenObservation(e) for e in self.envs]
-        self.single_observation_space = self.envs[0].observation_space
-        self.single_action_space = self.envs[0].action_space
-        obs_space, act_space = self.single_observation_space, self.single_action_space
-        if not isinstance(obs_space, gym.spaces.Box):
-            raise EnvError(
-                f"{self.env_id}: observation space {obs_space} is not a Box (nor a Dict of them); wrap it (e.g. "
-                "gymnasium.wrappers.FlattenObservation) before training"
-            )
+        # a Dict observation becomes one flat Box (its keys named groups of obs_layout), an image its flat
+        # channel-first vector with one image block (reciperl.envs.flat_obs); storage stays flat tensors
+        self.flat = flat_observation(self.envs[0].observation_space, self.env_id)
+        self.image_observation = self.flat.image
+        self.obs_layout: dict[str, slice] = dict(self.flat.layout)
+        self.obs_shapes: dict[str, tuple[int, ...]] = dict(self.flat.shapes)
+        self.single_observation_space = obs_space = self.flat.space
+        self.single_action_space = act_space = self.envs[0].action_space
         check_action_space(act_space, self.env_id)
-        # an image observation becomes a flat channel-first float vector with one image block, which the
-        # CNN encoder (network.encoder=cnn) reads back as [N, C, H, W] (see reciperl.envs.image_obs)
-        self.image_observation = image_observation(obs_space, self.env_id)
-        self.obs_shapes: dict[str, tuple[int, ...]] = {}
-        if self.image_observation is not None:
-            im = self.image_observation
-            obs_space = self.single_observation_space = im.flat_space(obs_space)
-            self.obs_layout = {IMAGE_BLOCK: slice(0, im.dim)}
-            self.obs_shapes = {IMAGE_BLOCK: im.shape}
+        self._to_flat = None if self.flat.is_plain else self.flat.one  # a plain Box is copied into the buffer as it is
         self.obs_shape = obs_space.shape
         self._obs = np.zeros((num_envs, *obs_space.shape), dtype=np.float32)
         self._final = np.zeros_like(self._obs)
@@ -213,7 +189,7 @@ class GymVecEnv:
             self._elapsed[i] = 0
             # seed the action space too, so anything sampling from it is reproducible
             e.action_space.seed(None if seed is None else seed + i)
-            self._obs[i] = o if self.image_observation is None else self.image_observation.flatten(np.asarray(o))
+            self._obs[i] = o if self._to_flat is None else self._to_flat(o)
         self._ep_ret[:] = 0
         self._ep_len[:] = 0
         return self._to_torch(self._obs)
@@ -229,7 +205,7 @@ class GymVecEnv:
         elif not self._discrete:
             acts = np.clip(acts, self._low, self._high)
         self._elapsed += 1
-        img = self.image_observation
+        flat = self._to_flat
         for i, e in enumerate(self.envs):
             a = int(acts[i]) if self._discrete else acts[i]
             fast = self._fast[i]
@@ -245,10 +221,10 @@ class GymVecEnv:
                 ok = inf.get("is_success") if isinstance(inf, dict) else None
                 self._success[i] = np.nan if ok is None else float(ok)
                 self._reports_success = self._reports_success or ok is not None
-                self._final[i] = o if img is None else img.flatten(np.asarray(o))
+                self._final[i] = o if flat is None else flat(o)
                 o, _ = e.reset()
                 self._elapsed[i] = 0
-            self._obs[i] = o if img is None else img.flatten(np.asarray(o))
+            self._obs[i] = o if flat is None else flat(o)
         self._ep_ret += self._rew
         self._ep_len += 1
         done = self._term | self._trunc

@@ -48,8 +48,8 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from reciperl.envs.gym_adapter import EnvError, GymVecEnv, _episode_end_info, check_action_space, dict_layout
-from reciperl.envs.image_obs import IMAGE_BLOCK, image_observation
+from reciperl.envs.flat_obs import flat_observation
+from reciperl.envs.gym_adapter import EnvError, GymVecEnv, _episode_end_info, check_action_space
 
 AutoresetMode = gym.vector.AutoresetMode
 
@@ -93,25 +93,12 @@ class GymVectorAdapter:
                 and not unwrapped.shared_memory):
             raise EnvError(f"{name} with shared_memory=False skips an action after a masked reset: "
                            "build it with shared_memory=True or autoreset_mode=SAME_STEP")
-        space = vec.single_observation_space
-        # a Dict observation becomes one flat Box, as in GymVecEnv; each key is a named group of obs_layout
-        self.obs_layout: dict[str, slice] = {}
-        self._dict_space: gym.spaces.Dict | None = None
-        if isinstance(space, gym.spaces.Dict):
-            self.obs_layout = dict_layout(space)
-            self._dict_space = space
-            space = gym.spaces.flatten_space(space)
-        if not isinstance(space, gym.spaces.Box):
-            raise EnvError(f"{self.env_id}: observation space {space} is not a Box (nor a Dict of them); wrap each "
-                           "sub-env (e.g. gymnasium.wrappers.FlattenObservation) before training")
-        # an image observation becomes a flat channel-first float vector with one image block, as in GymVecEnv
-        self.image_observation = image_observation(space, self.env_id)
-        self.obs_shapes: dict[str, tuple[int, ...]] = {}
-        if self.image_observation is not None:
-            im = self.image_observation
-            space = im.flat_space(space)
-            self.obs_layout = {IMAGE_BLOCK: slice(0, im.dim)}
-            self.obs_shapes = {IMAGE_BLOCK: im.shape}
+        # a Dict observation becomes one flat Box, an image its flat channel-first vector: as in GymVecEnv
+        self.flat = flat_observation(vec.single_observation_space, self.env_id)
+        self.image_observation = self.flat.image
+        self.obs_layout: dict[str, slice] = dict(self.flat.layout)
+        self.obs_shapes: dict[str, tuple[int, ...]] = dict(self.flat.shapes)
+        space = self.flat.space
         self.single_observation_space = space
         self.single_action_space = act = vec.single_action_space
         check_action_space(act, self.env_id)
@@ -128,20 +115,8 @@ class GymVectorAdapter:
         self._reports_success = False
 
     def _flat(self, obs: Any) -> np.ndarray:
-        """``[N, D]`` float32 rows of a batched observation (a Dict one flattened in its key order)."""
-        if self.image_observation is not None:
-            return self.image_observation.flatten(np.asarray(obs))
-        if self._dict_space is None:
-            return np.asarray(obs, dtype=np.float32).reshape(self.num_envs, *self.obs_shape)
-        rows = gym.vector.utils.iterate(self.vec.observation_space, obs)  # one sub-env's Dict at a time (nested too)
-        return np.stack([gym.spaces.flatten(self._dict_space, o) for o in rows]).astype(np.float32)
-
-    def _flat_one(self, obs: Any) -> np.ndarray:
-        if self.image_observation is not None:
-            return self.image_observation.flatten(np.asarray(obs))
-        if self._dict_space is None:
-            return np.asarray(obs, dtype=np.float32).reshape(self.obs_shape)
-        return np.asarray(gym.spaces.flatten(self._dict_space, obs), dtype=np.float32)
+        """``[N, D]`` float32 rows of a batched observation."""
+        return self.flat.rows(obs, self.vec.observation_space, self.num_envs)
 
     def _to_torch(self, a: np.ndarray) -> Tensor:
         t = torch.from_numpy(a.copy())
@@ -172,7 +147,7 @@ class GymVectorAdapter:
         ended = bool(done.any())
         if ended and self.autoreset_mode == AutoresetMode.SAME_STEP:
             for i in np.flatnonzero(done):
-                self._final[i] = self._flat_one(infos["final_obs"][i])
+                self._final[i] = self.flat.one(infos["final_obs"][i])
             self._record_success(infos.get("final_info", {}), done)  # the terminal step's info; the top level is the reset's
             self._obs[:] = self._flat(obs)
         elif ended:  # NEXT_STEP / DISABLED: obs holds the terminal rows; reset those sub-envs now, not on the next step

@@ -12,8 +12,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from reciperl.envs.flat_obs import flat_observation
 from reciperl.envs.gym_adapter import EnvError, check_action_space, make_gym_env
-from reciperl.envs.image_obs import image_observation
 from reciperl.nn.actor_critic import ActorCritic
 
 #: GIFs above this are subsampled in time (every k-th frame, each shown k times as long)
@@ -129,18 +129,12 @@ def record_gif(
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     env = _make_render_env(env_id)
     space = env.action_space
-    # the observation as training saw it: a Dict flattened in its key order, an image as its flat
-    # channel-first vector (uint8 / 255), as the Gym adapter makes them
-    obs_space = env.observation_space
-
-    def flat_obs(o: Any) -> np.ndarray:
-        if isinstance(obs_space, gym.spaces.Dict):
-            return np.asarray(gym.spaces.flatten(obs_space, o), dtype=np.float32)
-        return images.flatten(np.asarray(o)) if images is not None else np.asarray(o, dtype=np.float32)
-
     try:
-        check_action_space(space, env_id if isinstance(env_id, str) else "the environment")
-        images = image_observation(obs_space) if isinstance(obs_space, gym.spaces.Box) else None
+        name = env_id if isinstance(env_id, str) else "the environment"
+        check_action_space(space, name)
+        # the observation as training saw it: a Dict flattened in its key order, an image as its flat
+        # channel-first vector (uint8 / 255), by the Gym adapter's one rule
+        flat_obs = flat_observation(env.observation_space, name).one
     except EnvError:
         env.close()
         raise
