@@ -7,10 +7,11 @@ resolver, and imports ``train``, ``evaluate``, ``load``, ... (and torch) on firs
 
 from __future__ import annotations
 
-import importlib
 import sys
 import types
 from typing import Any
+
+from reciperl.lazy import lazy_attributes
 
 __version__ = "0.1.0"
 
@@ -45,16 +46,7 @@ def _register() -> None:
 _register()
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _LAZY:
-        raise AttributeError(f"module 'reciperl' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_LAZY[name]), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals(), __all__)
 
 
 class _Root(types.ModuleType):

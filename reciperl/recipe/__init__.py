@@ -7,8 +7,7 @@ field choices from the ingredient registries, which import torch, and the preset
 
 from __future__ import annotations
 
-import importlib
-from typing import Any
+from reciperl.lazy import lazy_attributes
 
 #: public name -> the module defining it
 _LAZY = {
@@ -20,13 +19,4 @@ _LAZY = {
 __all__ = ["Recipe", "RecipeError", "apply_overrides", "diff", "from_dict", "to_dict", "to_yaml", "load_recipe", "preset", "preset_names"]
 
 
-def __getattr__(name: str) -> Any:
-    if name not in _LAZY:
-        raise AttributeError(f"module 'reciperl.recipe' has no attribute {name!r}")
-    value = getattr(importlib.import_module(_LAZY[name]), name)
-    globals()[name] = value  # later lookups skip this function
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_attributes(__name__, _LAZY, globals(), __all__)
