@@ -22,9 +22,10 @@ Stages (each tournament's results file is kept under ``--out`` and reused when t
    ratings per method and seed, rating versus training step per method and side.
 3. **Cross-play of final defenders** against every run's final attacker and the scripted attacker
    (``--cross-matches`` games per pair).
-4. **Outcome breakdown** per method, the per-chunk yardstick (each side against the scripted opponent),
+4. **Outcome breakdown** per method, the last quarter's targets (decided games between a run's own
+   sides, its defenders against the straight-line script, its attackers against the scripted defenders), the per-chunk yardstick (each side against the scripted opponent),
    the S-IPPO pool draws, samples per second and wall time.
-5. **Best responses** (``--best-response-steps N``): a fresh attacker (the ``ippo`` learner settings)
+5. **Best responses** (``--best-response-steps N``): a fresh attacker (``--br-recipe``, default ``ippo``)
    trained for N env steps against each run's final defender frozen (``env.opponent``), then played
    against that defender (``--br-matches`` games): how exploitable each method's defender is.
 
@@ -546,7 +547,7 @@ def training_log(runs: list[Run], img: Path, report: list[str]) -> dict[str, Any
 
 # ---------------------------------------------------------------------------------- stage 5
 def best_responses(runs: list[Run], out: Path, steps: int, num_envs: int, matches: int, seed: int, workers: int,
-                   report: list[str]) -> dict[str, Any]:
+                   report: list[str], recipe: str = "ippo") -> dict[str, Any]:
     br_dir = out / "best_response"
     br_dir.mkdir(parents=True, exist_ok=True)
     exe = Path(sys.executable).with_name("reciperl")
@@ -557,7 +558,7 @@ def best_responses(runs: list[Run], out: Path, steps: int, num_envs: int, matche
             continue
         if run_dir.exists():  # an interrupted attempt: start it again under the same name
             shutil.rmtree(run_dir)
-        cmd = [str(exe), "train", "ippo", "--env", "reciperl/CombatAttacker-v0", "--steps", str(steps), "--seed", str(r.seed),
+        cmd = [str(exe), "train", recipe, "--env", "reciperl/CombatAttacker-v0", "--steps", str(steps), "--seed", str(r.seed),
                "--set", f"rollout.num_envs={num_envs}", "--set", f"env.opponent={r.path}",
                "--name", r.tag, "--runs-dir", str(br_dir), "--no-progress"]
         jobs.append((r, run_dir, cmd))
@@ -590,7 +591,7 @@ def best_responses(runs: list[Run], out: Path, steps: int, num_envs: int, matche
                        "wall_s": float((d / "done").read_text()) if (d / "done").is_file() else float("nan"),
                        "outcomes": res.outcome_totals(rows=[0])}
     report += ["", f"### Best responses to the final defenders ({steps:,} env steps each, {num_envs} envs)", "",
-               f"A fresh attacker (ippo learner settings) trained against each run's final defender, frozen; then "
+               f"A fresh attacker (the {recipe} recipe) trained against each run's final defender, frozen; then "
                f"{matches} games against it. Attacker win rate, mean ± std over seeds.", "",
                "| defender of | best-response attacker | that run's own final attacker | scripted attacker |", "|---|---|---|---|"]
     for m in METHODS:
@@ -598,6 +599,62 @@ def best_responses(runs: list[Run], out: Path, steps: int, num_envs: int, matche
         if ts:
             report.append(f"| {m} | {pct([rows[t]['br'] for t in ts])} | {pct([rows[t]['own'] for t in ts])} | "
                           f"{pct([rows[t]['scripted'] for t in ts])} |")
+    return rows
+
+
+# ---------------------------------------------------------------------------------- stage 4b
+def last_quarter(runs: list[Run], out: Path, matches: int, seed: int, report: list[str]) -> dict[str, Any]:
+    """The targets of a self-play run in its last quarter of training: decided games between its own
+    sides, its defenders against the straight-line script, its attackers against the scripted defenders."""
+    rows: dict[str, dict[str, float]] = {}
+    for r in runs:
+        att, dfn = players(r, "attacker"), players(r, "defender")
+        q = max(1, len(att) // 4)
+        la, ld = att[-q:], dfn[-q:]
+        res = tournament(out / f"lastq_{r.tag}.json", la + [scripted("attacker")],
+                         ld + [scripted("defender", n) for n in SCRIPTED_DEFENDERS], matches, seed)
+        own = list(range(q))
+        vs_script = res.outcome_totals(rows=[q], cols=own)
+        games = sum(vs_script.values())
+        total = r.chunks[-1]["end_step"] if r.chunks else 0
+        late = [m for m in r.metrics if m.get("global_step", 0) > 0.75 * total and "outcome_rate/interception" in m]
+        row = {"members": q,
+               "decided_training": float(np.mean([m["outcome_rate/interception"] + m["outcome_rate/target_reached"] for m in late]))
+               if late else float("nan"),
+               "crashes_training": float(np.mean([m["outcome_rate/attacker_crash"] + m["outcome_rate/defender_crash"] for m in late]))
+               if late else float("nan"),
+               "decided_own": decided(res, rows=own, cols=own),
+               "defender_intercepts_script": vs_script["interception"] / games if games else float("nan")}
+        for k, name in enumerate(SCRIPTED_DEFENDERS):
+            tot = res.outcome_totals(rows=own, cols=[q + k])
+            n = sum(tot.values())
+            row[f"attacker_beats_{name}"] = (tot["target_reached"] + tot["defender_crash"]) / n if n else float("nan")
+            row[f"attacker_hits_{name}"] = tot["target_reached"] / n if n else float("nan")
+        rows[r.tag] = row
+    names = SCRIPTED_DEFENDERS
+    report += ["", "### Last quarter of training: the targets", "",
+               f"Decided = interception or target reached; crashes are reported apart. Training: the outcome rates of the "
+               f"training games in the last 25 % of the steps (an S-IPPO run's pooled chunks included). Checkpoints: the "
+               f"run's last quarter of attacker and defender checkpoints against each other and against the scripts, "
+               f"{matches} games per pair; the defender's share of interceptions against the straight-line script, the "
+               f"attacker's share of wins (target reached or the defender's crash) against each scripted defender "
+               f"(hits alone in brackets).", "",
+               "| method | seed | decided (training) | crashes (training) | decided (last-quarter checkpoints) | defender "
+               "intercepts the script | " + " | ".join(f"attacker beats {n}" for n in names) + " |",
+               "|---|---|---|---|---|---|" + "---|" * len(names)]
+    for r in runs:
+        o = rows[r.tag]
+        report.append(f"| {r.method} | {r.seed} | {100 * o['decided_training']:.1f} % | {100 * o['crashes_training']:.1f} % | "
+                      f"{100 * o['decided_own']:.1f} % | {100 * o['defender_intercepts_script']:.1f} % | "
+                      + " | ".join(f"{100 * o[f'attacker_beats_{n}']:.1f} % ({100 * o[f'attacker_hits_{n}']:.1f} %)"
+                                   for n in names) + " |")
+    for m in METHODS:
+        ts = [r.tag for r in runs if r.method == m]
+        if ts:
+            report.append(f"| **{m}, mean ± std** | {len(ts)} seeds | {pct([rows[t]['decided_training'] for t in ts])} | "
+                          f"{pct([rows[t]['crashes_training'] for t in ts])} | {pct([rows[t]['decided_own'] for t in ts])} | "
+                          f"{pct([rows[t]['defender_intercepts_script'] for t in ts])} | "
+                          + " | ".join(pct([rows[t][f'attacker_beats_{n}'] for t in ts]) for n in names) + " |")
     return rows
 
 
@@ -670,6 +727,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bootstrap", type=int, default=200, help="Bradley-Terry bootstrap resamples")
     p.add_argument("--best-response-steps", type=int, default=0, help="train best-response attackers for N steps (0: skip)")
     p.add_argument("--br-envs", type=int, default=256)
+    p.add_argument("--br-recipe", default="ippo", help="the best-response attacker's recipe (e.g. ippo-engage)")
     p.add_argument("--br-matches", type=int, default=256)
     p.add_argument("--workers", type=int, default=2, help="best-response trainings side by side")
     p.add_argument("--seed", type=int, default=0, help="tournament spawn seed")
@@ -703,10 +761,11 @@ def main(argv: list[str] | None = None) -> int:
     summary["within"] = within_runs(runs, a.out, img, a.matches, a.seed, window, a.permutations, report)
     summary["joint"] = joint_pool(runs, a.out, img, a.every, a.matches, a.seed, a.permutations, a.bootstrap, report)
     summary["cross"] = cross_play(runs, a.out, a.cross_matches, a.seed, report)
+    summary["last_quarter"] = last_quarter(runs, a.out, a.cross_matches, a.seed, report)
     summary["findings"] = findings(runs, summary["within"], summary["joint"], window, report)
     if a.best_response_steps:
         summary["best_response"] = best_responses(runs, a.out, a.best_response_steps, a.br_envs, a.br_matches, a.seed,
-                                                  a.workers, report)
+                                                  a.workers, report, a.br_recipe)
     report.append(f"\nAnalysis wall time: {time.perf_counter() - t0:.0f} s.")
     text = "\n".join(report) + "\n"
     (a.out / "report.md").write_text(text)
