@@ -79,7 +79,6 @@ def test_shares_and_seeds() -> None:
 
 
 # ---------------------------------------------------------------- two ranks
-@pytest.mark.slow  # two spawned ranks: ~10 s of process start-up, beyond the fast suite's budget
 def test_ranks_hold_identical_weights_after_every_update(ranks) -> None:
     _, (r0, r1) = ranks
     assert len(r0["after"]) == len(r1["after"]) == 4  # 512 steps / (4 envs x 32 steps)
@@ -91,7 +90,6 @@ def test_ranks_hold_identical_weights_after_every_update(ranks) -> None:
     assert torch.equal(r0["update"]["weights"], r1["update"]["weights"])
 
 
-@pytest.mark.slow  # two spawned ranks: ~10 s of process start-up, beyond the fast suite's budget
 def test_two_ranks_match_one_process_on_the_same_batch(ranks, worker) -> None:
     # One minibatch, global observation / value / reward moments, global advantage standardisation and
     # a global KL for the adaptive rate: the two ranks' averaged gradient is the one process's
@@ -108,7 +106,6 @@ def test_two_ranks_match_one_process_on_the_same_batch(ranks, worker) -> None:
     torch.testing.assert_close(two["weights"], one["weights"], rtol=0, atol=1e-5)
 
 
-@pytest.mark.slow  # two spawned ranks: ~10 s of process start-up, beyond the fast suite's budget
 def test_rank0_alone_writes_and_records_world_size(ranks) -> None:
     out, (r0, r1) = ranks
     assert r1["run_dir"] is None and Path(r0["run_dir"]).name == "a"
@@ -119,7 +116,6 @@ def test_rank0_alone_writes_and_records_world_size(ranks) -> None:
     assert torch.equal(sd["distributed"]["ranks"][1]["generator"], r1["generator"])
 
 
-@pytest.mark.slow  # two spawned ranks: ~10 s of process start-up, beyond the fast suite's budget
 def test_resume_on_two_ranks_is_bit_exact(ranks) -> None:
     _, rs = ranks
     for r in rs:  # interrupted after 2 of 4 iterations, resumed: the uninterrupted run's weights and RNG
@@ -128,7 +124,6 @@ def test_resume_on_two_ranks_is_bit_exact(ranks) -> None:
         assert torch.equal(r["resumed_generator"], r["generator"])
 
 
-@pytest.mark.slow  # two spawned ranks: ~10 s of process start-up, beyond the fast suite's budget
 def test_a_two_rank_checkpoint_is_refused_in_one_process(ranks) -> None:
     from reciperl.learn.runner import Trainer
 
@@ -156,7 +151,7 @@ def test_commands_other_than_train_and_resume_are_refused_under_torchrun(monkeyp
     assert "only reciperl train and reciperl resume run data-parallel" in capsys.readouterr().err
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # torchrun itself, twice: two launches of two ranks each (the spawned ranks above test the same code)
 def test_torchrun_cli_train_and_resume(tmp_path) -> None:
     """The real launcher: ``torchrun -m reciperl train`` then ``resume``, rank 0 printing the summary once."""
     import os
