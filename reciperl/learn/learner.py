@@ -183,7 +183,7 @@ class Learner:
         self._t = 0
         self._sample = None
         self._lists: tuple[list[Tensor], ...] = ([], [], [], [], [])  # obs, actions, rewards, terminated, truncated
-        self._final_idx: list[tuple[int, Tensor]] = []
+        self._final_steps: list[int] = []  # the steps whose final_obs were given (some episode ended)
 
     def act(self, obs: Tensor) -> Tensor:
         """Sample actions for ``obs`` [N, D] (raw); the observation normaliser sees them first.
@@ -244,10 +244,9 @@ class Learner:
         self._lists[2].append(rewards)
         self._lists[3].append(terminated)
         self._lists[4].append(truncated)
-        if final_obs is not None:
+        if final_obs is not None:  # which of its rows were truncated is read once, in finish_rollout (no device wait per step)
             self.storage.final_obs[t] = final_obs
-            if truncated.any():
-                self._final_idx.append((t, truncated.nonzero().squeeze(-1)))
+            self._final_steps.append(t)
         self._t = t + 1
 
     @torch.no_grad()
@@ -260,7 +259,7 @@ class Learner:
         s.agent = self.agent
         for buf, xs in zip((s.obs, s.actions, s.rewards, s.terminated, s.truncated), self._lists):
             torch.stack(xs, out=buf)  # one copy per field per rollout instead of an indexed write per step
-        final_idx = self._final_idx
+        final_steps = self._final_steps
         self._reset_rollout()
         # one finiteness check per rollout (not per step): nothing from a bad rollout is learned
         if not (torch.isfinite(s.obs).all() and torch.isfinite(last_obs).all()):
@@ -274,8 +273,12 @@ class Learner:
         s.values.copy_(m.denormalize_value(v).reshape(T, N))
         s.next_values[:-1] = s.values[1:]
         s.next_values[-1] = m.value(last_obs)
-        for t, idx in final_idx:
-            s.next_values[t, idx] = m.value(s.final_obs[t, idx])
+        # a truncated episode bootstraps from its last observation (the step's final_obs), one forward per such step
+        if final_steps:
+            steps = torch.as_tensor(final_steps, device=s.truncated.device)
+            for t in steps[s.truncated[steps].any(1)].tolist():  # the rollout's one read of the truncations
+                idx = s.truncated[t].nonzero().squeeze(-1)
+                s.next_values[t, idx] = m.value(s.final_obs[t, idx])
         return s
 
     def estimate(self) -> Batch:

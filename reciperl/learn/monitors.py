@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 import numpy as np
+import torch
 
 from reciperl.io.progress import ProgressDisplay
 from reciperl.learn.callbacks import Callback
@@ -36,6 +37,10 @@ class EpisodeStats(Callback):
     count toward that metric's mean, as SB3 counts only the episodes whose info holds the key.
     ``finished`` lists ``(env step, return, length)`` of the episodes that ended in the current
     rollout (emptied when the next one starts): what the loggers write per episode.
+
+    The runner :meth:`push`-es each step's episode ends and :meth:`flush`-es them once per rollout:
+    reading the tensors (``.cpu()``, a boolean mask) would make the step loop wait for the device on
+    a GPU, so the step loop only keeps device copies and one flush reads them all.
     """
 
     def __init__(self, window: int = 100) -> None:
@@ -45,6 +50,29 @@ class EpisodeStats(Callback):
         self.lengths: deque[float] = deque(maxlen=window)
         self.metrics: dict[str, deque[float]] = {}
         self.finished: list[tuple[int, float, float]] = []
+        self._pending: list[tuple[dict[str, Any], int | None]] = []
+
+    def push(self, info: dict, step: int | None = None) -> None:
+        """:meth:`record` later: device copies of this step's episode-end info (the env may reuse its buffers),
+        recorded in order at the next :meth:`flush`; nothing here waits for the device."""
+        keep = {k: info[k].clone() for k in ("done", "episode_return", "episode_length")}
+        keep["episode_metrics"] = {k: v.clone() for k, v in info.get("episode_metrics", {}).items()}
+        self._pending.append((keep, step))
+
+    def flush(self) -> None:
+        """Record every pushed step, in order: the steps stacked and read from the device once per field."""
+        pending, self._pending = self._pending, []
+        if not pending:
+            return
+        keys = list(pending[0][0]["episode_metrics"])  # in the env's order (the logged columns' order)
+        if any(list(info["episode_metrics"]) != keys for info, _ in pending):  # an env whose metrics vary: step by step
+            for info, step in pending:
+                self.record(info, step)
+            return
+        read = {k: torch.stack([info[k] for info, _ in pending]).cpu() for k in ("done", "episode_return", "episode_length")}
+        metrics = {k: torch.stack([info["episode_metrics"][k] for info, _ in pending]).cpu() for k in keys}
+        for i, (_, step) in enumerate(pending):
+            self.record({**{k: v[i] for k, v in read.items()}, "episode_metrics": {k: v[i] for k, v in metrics.items()}}, step)
 
     def record(self, info: dict, step: int | None = None) -> None:
         """The episodes that ended at this step (the runner calls it only on such steps); ``step``: the env
@@ -63,6 +91,7 @@ class EpisodeStats(Callback):
                 self.metrics.setdefault(k, deque(maxlen=self.window)).extend(vals)
 
     def on_iteration_end(self, runner: "Runner", stats: dict[str, float]) -> None:
+        self.flush()
         if self.returns:
             stats["charts/episodic_return"] = float(np.mean(self.returns))
             stats["charts/episodic_length"] = float(np.mean(self.lengths))
@@ -71,10 +100,12 @@ class EpisodeStats(Callback):
                 stats[EPISODE_METRIC_NAMES.get(k, k)] = float(np.mean(v))
 
     def state_dict(self) -> dict[str, Any]:
+        self.flush()
         return {"episodes": self.episodes, "returns": list(self.returns), "lengths": list(self.lengths),
                 "metrics": {k: list(v) for k, v in self.metrics.items()}}
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
+        self._pending = []
         self.episodes = int(sd.get("episodes", 0))
         self.returns = deque(sd["returns"], maxlen=self.window)
         self.lengths = deque(sd["lengths"], maxlen=self.window)

@@ -327,13 +327,14 @@ class Runner(SignalGuard):
                 nobs, rew, term, trunc, info = env.step(a)
                 final = info.get("final_obs")
                 learner.observe(rew, term, trunc, final, info)
-                if final is not None:  # some episode ended at this step
-                    episodes.record(info, start + (t + 1) * n)
+                if final is not None:  # some episode ended at this step (read once per rollout: no device wait here)
+                    episodes.push(info, start + (t + 1) * n)
                 if on_step and not cbs.on_step(self, StepData(t, obs, a, rew, term, trunc, info, learner.agent)):
                     self.stop_requested = True  # the iteration completes first
                 obs = nobs
                 t += 1
             self.obs = obs
+            episodes.flush()
             rollout = learner.finish_rollout(obs)
             self.global_step += learner.collected
             cbs.on_rollout_end(self, rollout)
@@ -363,6 +364,8 @@ class Runner(SignalGuard):
                         self.stop_requested = True  # the iteration completes first
             obs = nobs
         self.obs = obs
+        for s in active:
+            self.agent_stats[s].flush()
         out = {s: self.learners[s].finish_rollout(obs[s][rows[s]]) for s in active}
         self.global_step += self.batch_size
         for s in active:
@@ -385,17 +388,20 @@ class Runner(SignalGuard):
         return out
 
     def _record(self, info: dict[str, Any], active: tuple[str, ...], step: int | None = None) -> None:
-        """Finished episodes of a multi-agent step: outcome counts over all envs, statistics per active learner."""
+        """Finished episodes of a multi-agent step: outcome counts over all envs, statistics per active learner.
+
+        Counts stay tensors (a masked sum, not a boolean index) and the statistics are pushed, not read:
+        the step loop never waits for the device."""
         done = info["done"]
         metrics = info.get("episode_metrics", {})
         for k, v in metrics.items():
             if k.startswith("outcome/"):
-                x = v[done].to(torch.float64).sum()
+                x = torch.where(done, v, 0).to(torch.float64).sum()
                 self._outcomes[k] = self._outcomes[k] + x if k in self._outcomes else x
-        self._outcome_n += int(done.sum())
+        self._outcome_n = self._outcome_n + done.sum()
         for s in active:
             sl = self.rows[s]
-            self.agent_stats[s].record({"done": done[sl], "episode_return": info["episode_return"][s][sl],
+            self.agent_stats[s].push({"done": done[sl], "episode_return": info["episode_return"][s][sl],
                                         "episode_length": info["episode_length"][sl],
                                         "episode_metrics": {k: v[sl] for k, v in metrics.items()}}, step)
 
@@ -450,9 +456,10 @@ class Runner(SignalGuard):
                 side["charts/action_std"] = float(lr.model.log_std.detach().exp().mean())
             self.agent_stats[s].on_iteration_end(self, side)
             stats.update({f"{s}/{k}": v for k, v in side.items()})
-        if self._outcome_n:
-            stats["outcome_rate/episodes"] = float(self._outcome_n)
-            stats.update({f"outcome_rate/{k[len('outcome/'):]}": float(v) / self._outcome_n for k, v in self._outcomes.items()})
+        n = int(self._outcome_n)  # the iteration's one read of the counts
+        if n:
+            stats["outcome_rate/episodes"] = float(n)
+            stats.update({f"outcome_rate/{k[len('outcome/'):]}": float(v) / n for k, v in self._outcomes.items()})
         stats["charts/sps"] = self.batch_size / (t2 - t0)
         stats["time/rollout_s"] = t1 - t0
         stats["time/update_s"] = t2 - t1

@@ -356,6 +356,13 @@ class BatchedCombat:
     dynamics' ``[2N, 3]`` layout every small op pays for strided, broadcast inner dimensions, and
     this layout is ~6× faster for the observation's rotations. Everything is elementwise (no matmul),
     so each env's numbers are bitwise the same whatever the batch size.
+
+    ``reset_every_step`` (default: on for CUDA, off on the CPU): the auto-reset draws fresh episodes
+    for every env at every step and keeps them where an episode ended (``torch.where``), so the step
+    never asks the device whether one did (a host sync that would stall a GPU's queue every step);
+    ``info`` then holds the episode-end keys at every step. Off, only the finished envs are reset,
+    on the steps where some did. The modes play the same episodes until the first reset, then
+    different random ones (the fresh-state draws advance the generator at every step in the first).
     """
 
     def __init__(
@@ -377,6 +384,7 @@ class BatchedCombat:
         self.possible_agents: tuple[str, ...] = AGENTS
         self.agents: tuple[str, ...] = AGENTS  # both always live: an env ends for both at once
         self.observation = config.observation
+        self.reset_every_step = self.device.type == "cuda"  # see the class docstring
         self._obs_is_state = config.observation == "state"
         self.obs_dim = STATE_DIM if self._obs_is_state else OBS_DIM
         self.obs_layout = dict(STATE_LAYOUT if self._obs_is_state else OBS_LAYOUT)
@@ -636,7 +644,10 @@ class BatchedCombat:
         self.term_sums += terms.to(torch.float64)
         info: dict[str, Any] = {}
         done = terminated | truncated
-        if bool(done.any()):
+        if self.reset_every_step:
+            info = self._done_info(obs, done, truncated, intercept, reached, crash[:n], crash[n:], d_end)
+            obs = self._reset_where(done, obs)
+        elif bool(done.any()):
             info = self._done_info(obs, done, truncated, intercept, reached, crash[:n], crash[n:], d_end)
             obs = self._reset_done(done, obs)
         self._obs_buf = obs
@@ -696,6 +707,25 @@ class BatchedCombat:
         self.ep_ret = torch.where(done2, 0.0, self.ep_ret)
         self.term_sums = torch.where(done2, 0.0, self.term_sums)
         return obs.index_copy(0, idx2, self._observe(fresh, target)[0])
+
+    def _reset_where(self, done: Tensor, obs: Tensor) -> Tensor:
+        """Fresh episodes drawn for every env, kept where ``done`` (``reset_every_step``: no host sync)."""
+        n = self.num_envs
+        pos, quat, target = self._fresh(n)
+        s = self.drones
+        done2 = done.repeat(2)
+        keep = done2[:, None]
+        wrench0 = self._wrench0.expand(2 * n, 4)
+        fresh = QuadrotorState(pos, torch.zeros_like(pos), quat, torch.zeros_like(pos), wrench0)
+        self.drones = QuadrotorState(torch.where(keep, pos, s.pos), torch.where(keep, 0.0, s.lin_vel),
+                                     torch.where(keep, quat, s.quat), torch.where(keep, 0.0, s.ang_vel),
+                                     torch.where(keep, wrench0, s.wrench))
+        self.target = torch.where(done[:, None], target, self.target)
+        self.steps = torch.where(done, 0, self.steps)
+        self.ep_len = torch.where(done, 0, self.ep_len)
+        self.ep_ret = torch.where(done2, 0.0, self.ep_ret)
+        self.term_sums = torch.where(done2, 0.0, self.term_sums)
+        return torch.where(keep, self._observe(fresh, target)[0], obs)
 
     def dense_scale(self, env_steps: int | None = None) -> float:
         """The exploration annealing's factor on the dense terms after ``env_steps`` (default: this env's count).

@@ -110,7 +110,16 @@ def hover_controller(obs: Tensor, params: QuadrotorParams = QuadrotorParams(), k
 
 
 class BatchedHover:
-    """N quadrotors flying to their goals, behind the torch VecEnv protocol."""
+    """N quadrotors flying to their goals, behind the torch VecEnv protocol.
+
+    ``reset_every_step`` (default: on for CUDA, off on the CPU): the auto-reset draws fresh episodes
+    for every row at every step and keeps them where an episode ended (``torch.where``), so the step
+    never asks the device whether one did (a host sync that would stall a GPU's queue every step);
+    ``info`` then holds the episode-end keys at every step (``done`` all false on most). Off, the
+    reset runs only on steps where some episode ended, which is cheaper on a CPU. The two modes play
+    the same episodes until the first reset and then different random ones (the fresh-state draws
+    advance the generator at every step in the first).
+    """
 
     def __init__(
         self,
@@ -132,6 +141,7 @@ class BatchedHover:
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (4,), np.float32)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(0)
+        self.reset_every_step = self.device.type == "cuda"  # see the class docstring
         self.state = self.dyn.reset_state(num_envs)
         self.goal = torch.zeros(num_envs, 3, device=self.device, dtype=dtype)
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=self.device)
@@ -194,7 +204,7 @@ class BatchedHover:
         self.term_sums += terms.to(torch.float64)
         info: dict[str, Any] = {}
         done = terminated | truncated
-        if bool(done.any()):
+        if self.reset_every_step or bool(done.any()):
             info = {
                 "final_obs": obs,
                 "done": done,

@@ -1,0 +1,186 @@
+"""Host synchronisations in the step loop, found on the CPU.
+
+On a GPU, Python that branches on a tensor's value (``bool(t)``, ``t.item()``, ``.tolist()``,
+``.cpu()``, ``.nonzero()``, indexing with a boolean mask) waits for the device to finish everything
+queued before it. Inside the step loop that stalls every step; once per rollout it costs little.
+:class:`SyncDetector` (a ``TorchFunctionMode``) records every such call made while one rollout is
+collected, with the innermost reciperl function that made it, so the loop can be checked on a CPU
+(``torch.cuda.set_sync_debug_mode`` needs a GPU). A call inside ``finish_rollout`` or
+``EpisodeStats.flush`` (once per rollout, after the loop) is allowed; any other must be in
+:data:`KNOWN`, the syncs the GPU path still has, each with why. A new one fails the test; so does a
+listed one that is gone (then remove it from the list).
+"""
+
+from __future__ import annotations
+
+import collections
+import traceback
+from typing import Any
+
+import pytest
+import torch
+from torch.overrides import TorchFunctionMode
+
+#: what waits for the device: reading a value on the host, or an output whose size depends on values
+SYNCING = {"item", "__bool__", "tolist", "nonzero", "__float__", "__int__", "__index__", "cpu", "numpy", "masked_select"}
+#: functions that run once per rollout, after its steps
+PER_ROLLOUT = {"finish_rollout", "flush"}
+#: the step loop's remaining syncs on the CPU, (module, function) -> why: each env's auto-reset branch,
+#: which resets only the rows that ended (skipping it when none did saves a reset's work every step).
+#: On CUDA the hover and combat envs reset every step instead (``reset_every_step``, tested below: no
+#: sync); the navigation env's reset (new spike fields for the finished rows) is still gated there.
+KNOWN = {
+    ("reciperl/envs/drones/hover.py", "step"): "if bool(done.any()): the auto-reset of finished rows",
+    ("reciperl/envs/drones/nav.py", "step"): "if bool(done.any()), done.nonzero(): the auto-reset of finished rows",
+    ("reciperl/envs/drones/combat.py", "step"): "if bool(done.any()): the auto-reset of finished rows",
+    ("reciperl/envs/drones/combat.py", "_reset_done"): "done.nonzero(): the rows to reset",
+}
+
+
+def _bool_index(idx: Any) -> bool:
+    return any(isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in (idx if isinstance(idx, tuple) else (idx,)))
+
+
+class SyncDetector(TorchFunctionMode):
+    """Records ``(module, function, op)`` of every syncing call (the innermost reciperl frame) and how often."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.in_loop: collections.Counter = collections.Counter()
+        self.per_rollout: collections.Counter = collections.Counter()
+
+    def __torch_function__(self, func, types, args=(), kwargs=None):  # noqa: ANN001, ANN204 - the mode protocol
+        name = getattr(func, "__name__", "")
+        if name in SYNCING or (name in ("__getitem__", "__setitem__") and len(args) > 1 and _bool_index(args[1])):
+            frames = [f for f in traceback.extract_stack() if "/reciperl/" in f.filename and "/tests/" not in f.filename]
+            if frames:
+                where = frames[-1]
+                module = "reciperl/" + where.filename.split("/reciperl/")[-1]
+                counter = self.per_rollout if any(f.name in PER_ROLLOUT for f in frames) else self.in_loop
+                counter[(module, where.name, name)] += 1
+        return func(*args, **(kwargs or {}))
+
+
+def _collect_syncs(run: Any) -> SyncDetector:
+    """The syncs of the second of two rollouts (the first does the lazy set-up); no update in between."""
+    collect = (lambda: run.collect(run.opponents.active(tuple(run.learners)))) if run.multi else run.collect
+    collect()
+    d = SyncDetector()
+    with torch.no_grad(), d:
+        collect()
+    return d
+
+
+def _hover() -> Any:
+    from reciperl.learn.runner import Trainer
+    from reciperl.recipe.registry import load_recipe
+
+    return Trainer(load_recipe("isaaclab-quadcopter-ppo", ["rollout.num_envs=64", "rollout.steps_per_env=24"]),
+                   "reciperl/QuadcopterHover-v0", seed=0)
+
+
+def _nav() -> Any:
+    from reciperl.learn.runner import Trainer
+    from reciperl.recipe.registry import load_recipe
+
+    return Trainer(load_recipe("nav-lidar-ppo", ["rollout.num_envs=16", "rollout.steps_per_env=24", "env.episode_length_s=0.4"]),
+                   "reciperl/NavSpikesLidar-v0", seed=0)
+
+
+def _combat() -> Any:
+    from reciperl.recipe.registry import load_recipe
+    from reciperl.selfplay.runner import SelfPlayRunner
+
+    return SelfPlayRunner(load_recipe("ippo-engage", ["rollout.num_envs=64", "multiagent.eval_episodes=0"]), seed=0)
+
+
+CASES = {"hover": _hover, "nav": _nav, "combat-selfplay": _combat}
+
+
+@pytest.fixture(scope="module")
+def syncs() -> dict[str, SyncDetector]:
+    torch.set_num_threads(1)
+    return {name: _collect_syncs(make()) for name, make in CASES.items()}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_the_step_loop_syncs_only_where_listed(syncs, case) -> None:
+    d = syncs[case]
+    new = sorted({(m, f) for m, f, _ in d.in_loop} - set(KNOWN))
+    assert not new, f"new host syncs in the step loop: {[(k, n) for k, n in d.in_loop.items() if k[:2] in set(new)]}"
+    assert sum(d.per_rollout.values()) > 0  # the detector sees the once-per-rollout reads (it is not blind)
+
+
+def test_every_listed_sync_is_still_there(syncs) -> None:
+    seen = {(m, f) for d in syncs.values() for m, f, _ in d.in_loop}
+    assert set(KNOWN) <= seen, f"gone from the step loop (remove them from KNOWN): {sorted(set(KNOWN) - seen)}"
+
+
+def test_the_detector_attributes_a_sync_to_its_function() -> None:
+    def branchy(x: torch.Tensor) -> int:
+        return int(x.sum()) if bool(x.any()) else 0
+
+    d = SyncDetector()
+    with d:
+        branchy(torch.ones(3))
+    # called from this test file, so no reciperl frame: nothing recorded; a reciperl function is
+    from reciperl.learn.monitors import EpisodeStats
+
+    assert not d.in_loop
+    stats = EpisodeStats()
+    with d:
+        stats.record({"done": torch.tensor([True, False]), "episode_return": torch.tensor([1.0, 2.0]),
+                      "episode_length": torch.tensor([3, 4])})
+    assert ("reciperl/learn/monitors.py", "record", "cpu") in d.in_loop
+    assert stats.returns == collections.deque([1.0], maxlen=100)
+
+
+# ---------------------------------------------------------------- the auto-reset without a sync (the GPU default)
+def _envs(kind: str, every_step: bool) -> Any:
+    if kind == "hover":
+        from reciperl.envs.drones.hover import BatchedHover, HoverConfig
+
+        env = BatchedHover(32, config=HoverConfig(episode_length_s=0.5))
+    else:
+        from reciperl.envs.drones.combat import BatchedCombat, CombatConfig
+
+        env = BatchedCombat(32, config=CombatConfig(episode_length_s=0.5))
+    env.reset_every_step = every_step
+    env.reset(seed=3)
+    return env
+
+
+def _act(env: Any, g: torch.Generator) -> Any:
+    if hasattr(env, "possible_agents"):
+        return {a: torch.rand(env.num_envs, 4, generator=g) * 2 - 1 for a in env.possible_agents}
+    return torch.rand(env.num_envs, 4, generator=g) * 2 - 1
+
+
+@pytest.mark.parametrize("kind", ["hover", "combat"])
+def test_reset_every_step_has_no_sync_and_plays_the_same_first_episodes(kind) -> None:
+    from reciperl.envs.drones import combat, hover
+
+    module = {"hover": hover, "combat": combat}[kind].__file__.split("/reciperl/")[-1]
+    firsts: dict[bool, Any] = {}
+    for every in (False, True):
+        env, g = _envs(kind, every), torch.Generator().manual_seed(0)
+        ended = torch.zeros(env.num_envs, dtype=torch.bool)
+        first_return = torch.full((env.num_envs,), float("nan"), dtype=torch.float64)
+        d = SyncDetector()
+        for _ in range(60):  # episodes of 25 steps (0.5 s at 50 Hz): two resets of every env
+            with d:
+                _, _, term, trunc, info = env.step(_act(env, g))
+            if info:
+                done = info["done"]
+                ret = info["episode_return"]["attacker"] if isinstance(info["episode_return"], dict) else info["episode_return"]
+                new = done & ~ended
+                first_return[new] = ret[new]
+                ended |= done
+            if every:
+                assert "final_obs" in info  # the episode-end keys at every step
+        syncs = {(m, f) for m, f, _ in d.in_loop if m.endswith(module)}
+        assert bool(syncs) != every, syncs  # the gated reset asks whether some episode ended; the other never does
+        assert bool(ended.all())
+        firsts[every] = first_return
+    # until the first reset the two modes are the same episodes: the same return at each env's first end
+    torch.testing.assert_close(firsts[True], firsts[False], rtol=0, atol=0)
