@@ -115,9 +115,10 @@ def train(
         r = apply_overrides(r, {"train.total_steps": steps})
     kind = r.train.learner
     ctx = distributed.context(r.train.device)  # under torchrun: this process's rank (the process group starts here)
-    if ctx.active and (kind != "policy_gradient" or (isinstance(env, str) and env in MULTIAGENT_ENVS)):
-        what = "self-play" if isinstance(env, str) and env in MULTIAGENT_ENVS else f"train.learner={kind}"
-        raise distributed.DistributedError(f"{what} does not run data-parallel yet; train it in one process (without torchrun)")
+    selfplay_env = isinstance(env, str) and env in MULTIAGENT_ENVS
+    if ctx.active and kind != "policy_gradient" and not (selfplay_env and kind == "warm_start"):
+        raise distributed.DistributedError(f"train.learner={kind} does not run data-parallel yet; train it in one process "
+                                           "(without torchrun)")
     if isinstance(env, str) and env in MULTIAGENT_ENVS:
         if kind == "imitation" or expert is not None or dataset is not None:
             raise ValueError(f"{env} is a multi-agent env: it trains self-play recipes from rewards (ippo, mappo, s-ippo), "

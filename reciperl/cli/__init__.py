@@ -88,10 +88,10 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         # torchrun sets WORLD_SIZE; read here without importing torch (``--help`` and ``recipe list`` stay light)
-        if int(os.environ.get("WORLD_SIZE", "1") or 1) > 1 and getattr(args.func, "__name__", "") not in ("cmd_train", "cmd_resume"):
+        if int(os.environ.get("WORLD_SIZE", "1") or 1) > 1 and getattr(args.func, "__name__", "") not in ("cmd_train", "cmd_resume", "cmd_selfplay"):
             from reciperl.learn import distributed
 
-            raise distributed.DistributedError("only reciperl train and reciperl resume run data-parallel under torchrun; "
+            raise distributed.DistributedError("only reciperl train, selfplay and resume run data-parallel under torchrun; "
                                                "run this command in one process (without torchrun)")
         return args.func(args)
     except Exception as e:  # noqa: BLE001 - sorted below, anything unanticipated is raised again

@@ -37,8 +37,16 @@ def cmd_selfplay(a: argparse.Namespace) -> int:
                                           eval_episodes=a.eval_episodes))
     if isinstance(res, int):
         return res
-    print_selfplay(res, "self-play finished")
+    if _reports(res):
+        print_selfplay(res, "self-play finished")
     return 0
+
+
+def _reports(res) -> bool:  # noqa: ANN001 - a SelfPlayResult
+    """Whether this process prints the summary: always, except a data-parallel rank other than 0."""
+    from reciperl.learn import distributed
+
+    return res.run_dir is not None or not distributed.launched() or distributed.context().is_main
 
 
 def resume_selfplay(run_dir: Path, a: argparse.Namespace) -> int:
@@ -61,11 +69,12 @@ def resume_selfplay(run_dir: Path, a: argparse.Namespace) -> int:
         raise ValueError(f"--steps {steps} is below the {runner.global_step} steps already done")
     if steps is not None and steps != runner.total_steps:
         changes["steps"] = {"from": runner.total_steps, "to": steps}
-    announce_changes(record, runner, changes)
+    announce_changes(record, runner, changes, say=runner.parallel.is_main)
     res = _interruptible(lambda: finish_selfplay(runner, getattr(a, "eval_episodes", None), steps=steps))
     if isinstance(res, int):
         return res
-    print_selfplay(res, "resumed self-play finished")
+    if _reports(res):
+        print_selfplay(res, "resumed self-play finished")
     return 0
 
 

@@ -42,9 +42,9 @@ def cmd_resume(a: argparse.Namespace) -> int:
 
     sd = load_checkpoint(checkpoint_path(run_dir))
     overrides = getattr(a, "set", None) or []
-    if distributed.launched() and ("imitation" in sd or "agents" in sd or "selfplay" in sd):
-        raise distributed.DistributedError(f"{run_dir} is an {'imitation' if 'imitation' in sd else 'self-play'} run, which "
-                                           "does not run data-parallel yet; resume it in one process (without torchrun)")
+    if distributed.launched() and "imitation" in sd:
+        raise distributed.DistributedError(f"{run_dir} is an imitation run, which does not run data-parallel yet; resume it "
+                                           "in one process (without torchrun)")
     if "imitation" in sd:  # an imitation run continues its rounds
         from reciperl.cli.imitate import resume_imitation
 

@@ -109,6 +109,21 @@ class DistContext:
         std = torch.sqrt(var * (n / (n - 1))).to(x.dtype).reshape(())
         return ((x - mean.to(x.dtype).reshape(())) if with_mean else x) / (std + eps)
 
+    def sum_(self, t: Tensor) -> Tensor:
+        """Sum ``t`` over the ranks, in place (counts: games, outcomes)."""
+        torch.distributed.all_reduce(t)
+        return t
+
+    def barrier(self) -> None:
+        """Wait until every rank is here (rank 0 has written what the others read next)."""
+        torch.distributed.barrier()
+
+    def all_gather_object(self, obj: Any) -> list[Any]:
+        """Every rank's ``obj`` (picklable), in rank order, on every rank."""
+        out: list[Any] = [None] * self.world_size
+        torch.distributed.all_gather_object(out, obj)
+        return out
+
     def any(self, flag: bool) -> bool:
         """Whether ``flag`` is true on some rank (a stop asked for on one rank stops them all)."""
         t = torch.tensor([1.0 if flag else 0.0], device=self.device)

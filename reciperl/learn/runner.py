@@ -235,7 +235,7 @@ class Runner(SignalGuard):
         self.run_dir = Path(run_dir) if run_dir is not None else None
         first = next(iter(self.learners.values()))
         # a data-parallel run (its learner's context, reciperl.learn.distributed); None: one process
-        self._dist = getattr(first, "parallel", None) if not self.multi else None
+        self._dist = getattr(first, "parallel", None)
         self._sync = False  # every rank's own state is gathered into rank 0's checkpoints (set by learn)
         self._rank_states: list[dict[str, Any]] | None = None
         self.total_steps = total_steps if total_steps is not None else first.recipe.train.total_steps
@@ -285,7 +285,8 @@ class Runner(SignalGuard):
         """Env steps per iteration (every env row steps once per rollout step), of all ranks together."""
         if not self.multi:
             return self.learner.batch_size * getattr(self.learner, "world_size", 1)
-        return self.env.num_envs * next(iter(self.learners.values())).steps_per_env
+        world = self._dist.world_size if self._dist is not None else 1
+        return self.env.num_envs * next(iter(self.learners.values())).steps_per_env * world
 
     @property
     def num_iterations(self) -> int:
@@ -440,6 +441,8 @@ class Runner(SignalGuard):
         upd = {s: self.learners[s].update(self.callbacks) for s in active}
         t2 = time.perf_counter()
         self.iteration += 1
+        if self._sync:
+            self._gather_rank_states()
         self.wall_time += t2 - t0
         stats: dict[str, float] = {}
         for s in self.learners:
@@ -447,7 +450,7 @@ class Runner(SignalGuard):
                 stats[f"{s}/charts/paused"] = 1.0
                 continue
             lr = self.learners[s]
-            self.agent_steps[s] += lr.num_envs * lr.steps_per_env
+            self.agent_steps[s] += lr.collected  # of every rank
             side = dict(upd[s])
             side["charts/learning_rate"] = lrs[s]
             side["charts/paused"] = 0.0
@@ -456,6 +459,8 @@ class Runner(SignalGuard):
                 side["charts/action_std"] = float(lr.model.log_std.detach().exp().mean())
             self.agent_stats[s].on_iteration_end(self, side)
             stats.update({f"{s}/{k}": v for k, v in side.items()})
+        if self._dist is not None:  # the outcomes of every rank's games
+            self._merge_rank_outcomes()
         n = int(self._outcome_n)  # the iteration's one read of the counts
         if n:
             stats["outcome_rate/episodes"] = float(n)
@@ -464,6 +469,17 @@ class Runner(SignalGuard):
         stats["time/rollout_s"] = t1 - t0
         stats["time/update_s"] = t2 - t1
         return stats
+
+    def _merge_rank_outcomes(self) -> None:
+        """The iteration's outcome counts summed over the ranks (each rank's keys: the outcomes its games reported)."""
+        mine = {k: float(v) for k, v in self._outcomes.items()}
+        parts = self._dist.all_gather_object((float(self._outcome_n), mine))
+        self._outcome_n = sum(n for n, _ in parts)
+        merged: dict[str, float] = {}
+        for _, counts in parts:
+            for k, v in counts.items():
+                merged[k] = merged.get(k, 0.0) + v
+        self._outcomes = merged  # type: ignore[assignment]
 
     # ------------------------------------------------------------------ evaluation
     def evaluate(self, episodes: int | None = None, seed: int | None = None) -> dict[str, Any]:
@@ -597,6 +613,13 @@ class Runner(SignalGuard):
     # ------------------------------------------------------------------ a data-parallel run's per-rank state
     def _rank_state(self) -> dict[str, Any]:
         """What differs between ranks: the envs and their observations, episode statistics, RNG streams."""
+        if self.multi:
+            return {"rng": global_rng_state(), "env": self.env.state_dict(),
+                    "obs": {a: o.detach().cpu().clone() for a, o in self.obs.items()},
+                    "episode_stats": {a: e.state_dict() for a, e in self.agent_stats.items()},
+                    "generators": {a: lr.generator.get_state() for a, lr in self.learners.items()},
+                    "reward_scalers": {a: lr.reward_scaler.state_dict() if lr.reward_scaler is not None else None
+                                       for a, lr in self.learners.items()}}
         lr = self.learner
         return {"rng": global_rng_state(), "env": self.env.state_dict(), "obs": self.obs.cpu(),
                 "episode_stats": self.episode_stats.state_dict(), "generator": lr.generator.get_state(),
@@ -615,13 +638,17 @@ class Runner(SignalGuard):
         if world == 1:
             return sd
         part = sd["distributed"]["ranks"][self._dist.rank]
+        if self.multi:
+            agents = {a: {**v, "learner": {**v["learner"], "generator": part["generators"][a],
+                                           "reward_scaler": part["reward_scalers"][a]}} for a, v in sd["agents"].items()}
+            runner = {**sd["runner"], **{k: part[k] for k in ("rng", "env", "obs", "episode_stats")}}
+            return {**sd, "agents": agents, "runner": runner}
         learner = {**sd["learner"], "generator": part["generator"], "reward_scaler": part["reward_scaler"]}
         runner = {**sd["runner"], **{k: part[k] for k in ("rng", "env", "obs", "episode_stats")}}
         return {**sd, "learner": learner, "runner": runner}
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
-        if not self.multi:
-            sd = self._for_this_rank(sd)
+        sd = self._for_this_rank(sd)
         rs = sd["runner"]
         c = rs["counters"]
         if self.multi:

@@ -33,6 +33,7 @@ import torch
 from reciperl.io.checkpoint import CheckpointError, save_checkpoint, write_atomic
 from reciperl.io.rundir import checkpoint_path
 from reciperl.learn.callbacks import Callback
+from reciperl.learn.distributed import DistContext
 from reciperl.selfplay.opponents import SelfPlayOpponents
 from reciperl.selfplay.population import POPULATION_FILE, Population
 
@@ -95,7 +96,14 @@ class ChunkSchedule(Callback):
             for s in run.sides:
                 entry["members"][s] = run.populations[s].add_checkpoint(run.policy_state(s), run.global_step).name
                 save_checkpoint(run.policy_state(s), checkpoint_path(run.side_dir(s)))
-        if run.recipe.multiagent.eval_episodes > 0:
+        dist, root = _parallel(run), _population_root(run)
+        if dist.active and root is not None:  # rank 0 wrote the members: every rank reads them
+            dist.barrier()
+            if run.run_dir is None:
+                for s in run.sides:
+                    run.populations[s] = Population.load(root / s / "population")
+                    entry["members"][s] = run.populations[s].members[-1].name
+        if run.recipe.multiagent.eval_episodes > 0 and dist.is_main:  # the yardstick: rank 0's (it trains nothing)
             entry["yardstick"] = {}
             for s in run.sides:
                 ev = run.yardstick(s)
@@ -113,7 +121,7 @@ class ChunkSchedule(Callback):
         ma = run.recipe.multiagent
         side = draw_pool_side(opp.generator, ma.pool_prob, ma.pool_sides, run.sides)
         opp.pooled_side = opp.pooled_member = None
-        if side is not None and run.run_dir is not None:
+        if side is not None and root is not None:
             other = opp.opponent[side]
             pool = opp.pool(other, exclude=entry["members"].get(other))  # the whole population by default
             if pool:
@@ -137,13 +145,30 @@ class ChunkSchedule(Callback):
         self.opponents.load_state_dict(sd)
         self.chunk, self.chunk_iteration, self.chunk_start_step = sd["chunk"], sd["chunk_iteration"], sd["chunk_start_step"]
         self.chunks = list(sd["chunks"])
+        dist, root = _parallel(run), _population_root(run)
         if run.run_dir is not None:
             for s in run.sides:  # members written after the checkpoint (a kill during a chunk end) are dropped
                 run.populations[s] = open_population(run.side_dir(s) / "population", s, run.env_id,
                                                      int(sd["population_sizes"][s]))
             self.write_log()
+        if dist.active and root is not None:  # rank 0 has cut the populations back: the others read them
+            dist.barrier()
+            if run.run_dir is None:
+                for s in run.sides:
+                    run.populations[s] = open_population(root / s / "population", s, run.env_id,
+                                                         int(sd["population_sizes"][s]))
         self.opponents.reset_cache()
         self.opponents.rebuild()
+
+
+def _parallel(run: Any) -> DistContext:
+    """The run's data-parallel context (one process when it has none)."""
+    return getattr(run, "parallel", None) or DistContext()
+
+
+def _population_root(run: Any) -> Path | None:
+    """Where the run's populations live: its run directory, or rank 0's under torchrun (None: no populations)."""
+    return getattr(run, "population_root", run.run_dir)
 
 
 def open_population(directory: Path, side: str, env_id: str, keep: int) -> Population:

@@ -123,12 +123,22 @@ class SelfPlayRunner(Runner):
 
     def __init__(self, recipe: Recipe, env_id: str = COMBAT_ID, seed: int = 0, run_dir: str | Path | None = None,
                  progress: bool = False, callbacks: Iterable[Callback] = ()) -> None:
+        from reciperl.learn import distributed
+
         r = recipe
         ma = r.multiagent
         torch.set_num_threads(r.train.torch_threads)
         seed_everything(seed)
         device = torch.device(r.train.device)
-        env: Any = make_multiagent_env(env_id, r.rollout.num_envs, device=device, options=env_options(r))
+        # under torchrun: this rank's share of the envs; rank 0 alone writes run_dir, every rank reads the
+        # populations there (a directory all ranks see: one machine, or a shared filesystem across nodes)
+        ctx = self.parallel = distributed.context(r.train.device)
+        self.population_root = Path(run_dir) if run_dir is not None else None
+        if not ctx.is_main:
+            run_dir, progress = None, False
+        N_all = r.rollout.num_envs
+        N_env = ctx.shard(N_all) if ctx.active else N_all
+        env: Any = make_multiagent_env(env_id, N_env, device=device, options=env_options(r))
         sides: tuple[str, ...] = tuple(env.possible_agents)
         if len(sides) != 2:
             raise ValueError(f"{env_id} has agents {', '.join(sides)}; self-play needs a two-player env")
@@ -136,7 +146,7 @@ class SelfPlayRunner(Runner):
         self.use_state = uses_state(r.network.actor_obs, r.network.critic_obs)
         if self.use_state:
             env = MultiAgentWithState(env)
-        N, T = r.rollout.num_envs, r.rollout.steps_per_env
+        N, T = N_env, r.rollout.steps_per_env
         streams = np.random.SeedSequence(seed).generate_state(len(sides) + 1)
         pool_generator = torch.Generator()
         pool_generator.manual_seed(int(streams[-1]))
@@ -148,15 +158,16 @@ class SelfPlayRunner(Runner):
         learners: dict[str, Learner] = {}
         for i, s in enumerate(sides):  # built in order from the seeded global RNG: distinct initial weights
             g = torch.Generator(device=device)
-            g.manual_seed(int(streams[i]))
+            g.manual_seed(ctx.rank_seed(int(streams[i])))  # rank 0 (and one process): the stream itself
             layout = env.obs_layouts[s] if self.use_state else dict(getattr(env, "obs_layout", {}) or {})
             learners[s] = Learner(r, env.observation_space(s), env.action_space(s), opponents.num_live[s], device=device,
-                                  generator=g, layout=layout, name=f"{env_id} ({s})")
+                                  generator=g, layout=layout, name=f"{env_id} ({s})", parallel=ctx)
         self.sides = sides
-        self.populations = {s: Population(run_dir and Path(run_dir) / s / "population" or Path("."), s, env_id)
+        root = self.population_root
+        self.populations = {s: Population(root / s / "population" if root is not None else Path("."), s, env_id)
                             for s in sides}
         opponents.bind(learners, self.populations)
-        self.chunk_schedule = ChunkSchedule(self, opponents, max(1, math.ceil(ma.chunk_steps / (N * T))))
+        self.chunk_schedule = ChunkSchedule(self, opponents, max(1, math.ceil(ma.chunk_steps / (N_all * T))))
         own: list[Callback] = [self.chunk_schedule]
         self.metric_logging = AgentMetricLogging(run_dir, sides) if run_dir is not None else None
         if self.metric_logging is not None:
@@ -167,6 +178,17 @@ class SelfPlayRunner(Runner):
         self._eval_envs: dict[str, Any] = {}
         super().__init__(env, learners, opponents=opponents, callbacks=callbacks, total_steps=r.train.total_steps,
                          seed=seed, run_dir=run_dir, env_id=env_id, own_callbacks=own)
+
+    def adopt_main_rank_learners(self) -> None:
+        """Under torchrun: every rank's learners take rank 0's state (weights, normalisers, optimisers), each
+        keeping its own sampling generator; for a phase that ran on each rank's envs alone (the warm start's
+        critic pre-fit). One process: nothing to do."""
+        if not self.parallel.active:
+            return
+        for s, lr in self.learners.items():
+            sd = self.parallel.broadcast_object(lr.state_dict())
+            sd["generator"] = lr.generator.get_state()
+            lr.load_state_dict(sd)
 
     # ------------------------------------------------------------------ views of the parts
     @property
@@ -338,6 +360,10 @@ def finish_selfplay(runner: SelfPlayRunner, eval_episodes: int | None = None, st
     out = runner.learn(steps)
     episodes = runner.recipe.multiagent.eval_episodes if eval_episodes is None else eval_episodes
     ev: dict[str, dict[str, float]] = {}
+    if not runner.parallel.is_main:  # under torchrun rank 0 evaluates and writes; the others get its results
+        ev = runner.parallel.broadcast_object(None)
+        runner.close()
+        return SelfPlayResult(runner, None, ev, out["global_step"], out["wall_time"])
     last = runner.chunks[-1] if runner.chunks else None
     for s in runner.sides:
         if last is not None and last["end_step"] == runner.global_step and s in last.get("yardstick", {}) \
@@ -347,6 +373,8 @@ def finish_selfplay(runner: SelfPlayRunner, eval_episodes: int | None = None, st
             y = runner.yardstick(s, episodes)
             if y is not None:
                 ev[s] = y
+    if runner.parallel.active:
+        runner.parallel.broadcast_object(ev)
     if runner.run_dir is not None:
         write_eval(runner.run_dir, ev)
         from reciperl.evaluate.plots import plot_curve
@@ -384,20 +412,27 @@ def selfplay(recipe: str | Recipe = "ippo", env: str = COMBAT_ID, steps: int | N
         from reciperl.selfplay.warm_start import check_warm_start
 
         check_warm_start(r, env, sides)  # a missing expert fails before the run dir exists
+    from reciperl.learn import distributed
+
+    ctx = distributed.context(r.train.device)  # under torchrun: rank 0 creates the run directory, every rank reads it
     run_dir = None
     if runs_dir is not None:
-        run_dir = create_run_dir(name or default_name(r.name, env, seed), runs_dir)
-        save_yaml(r, run_dir / "recipe.yaml")
+        if ctx.is_main:
+            run_dir = create_run_dir(name or default_name(r.name, env, seed), runs_dir)
+            save_yaml(r, run_dir / "recipe.yaml")
+        if ctx.active:
+            run_dir = Path(ctx.broadcast_object(None if run_dir is None else str(run_dir)))
+    own_dir = run_dir if ctx.is_main else None
     try:
         imitated = None
-        if r.train.learner == "warm_start":  # phase 1 of the warm start: each side imitates its expert
+        if r.train.learner == "warm_start":  # phase 1 of the warm start: each side imitates its expert (every rank alike)
             from reciperl.selfplay.warm_start import imitate_sides
 
-            imitated = imitate_sides(r, env, sides, seed, run_dir, progress=progress)
+            imitated = imitate_sides(r, env, sides, seed, own_dir, progress=progress and ctx.is_main)
         runner = SelfPlayRunner(r, env, seed=seed, run_dir=run_dir, progress=progress, callbacks=callbacks)
     except Exception:
-        if run_dir is not None:  # refused before anything was learned: leave no empty run behind
-            shutil.rmtree(run_dir, ignore_errors=True)
+        if own_dir is not None:  # refused before anything was learned: leave no empty run behind
+            shutil.rmtree(own_dir, ignore_errors=True)
         raise
     if imitated is not None:  # phase 2: the imitated weights, the critics' pre-fit; then self-play trains on
         from reciperl.selfplay.warm_start import warm_start_selfplay

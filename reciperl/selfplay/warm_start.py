@@ -137,7 +137,7 @@ def prefit_critics(runner: "SelfPlayRunner", rollouts: int) -> dict[str, list[fl
             for s in sides:
                 lr = runner.learners[s]
                 losses[s].append(fit_critic(lr, runner.recipe, opts[s]))
-                runner.agent_steps[s] += lr.num_envs * lr.steps_per_env
+                runner.agent_steps[s] += lr.collected  # of every rank
             runner.iteration += 1
     finally:
         runner.callbacks = saved
@@ -149,6 +149,7 @@ def warm_start_selfplay(runner: "SelfPlayRunner", imitated: dict[str, tuple[torc
     for side, (model, _) in imitated.items():
         copy_imitated(runner.learners[side].model, model, side)
     prefit = prefit_critics(runner, runner.recipe.imitation.value_prefit) if runner.recipe.imitation.value_prefit else {}
+    runner.adopt_main_rank_learners()  # under torchrun: every rank from rank 0's pre-fitted critics (its own pre-fit saw its envs)
     summary = {side: dict(info, prefit_loss=prefit.get(side, [])) for side, (_, info) in imitated.items()}
     if runner.run_dir is not None:
         import json

@@ -29,6 +29,13 @@ RUN_OVERRIDES = ["network.hidden=[16,16]", "rollout.num_envs=4", "rollout.steps_
                  "code_level.reward_scale=true", "lr.lr=3e-3", "trust_region.kind=early_stop", "trust_region.target_kl=1e-4"]
 
 
+#: the self-play run: IPPO on the combat game, 8 envs in all (4 per rank) x 8 steps, a chunk per
+#: iteration, S-IPPO's pool drawn at half the chunk ends (pooled chunks pause one side on every rank alike)
+SELFPLAY_OVERRIDES = ["network.hidden=[16,16]", "rollout.num_envs=8", "rollout.steps_per_env=8", "multiagent.chunk_steps=64",
+                      "multiagent.pool_prob=0.5", "multiagent.eval_episodes=2", "update.epochs=2", "update.minibatches=2",
+                      "train.total_steps=512"]
+
+
 def flat_weights(learner) -> torch.Tensor:
     return torch.cat([learner.state.policy_flat.data, learner.state.value_flat.data]).clone()
 
@@ -118,8 +125,47 @@ def main(out: Path) -> None:
     res["resumed"] = flat_weights(resumed.learner)
     res["resumed_generator"] = resumed.learner.generator.get_state()
     res["resumed_steps"] = resumed.global_step
+    res.update(selfplay_runs(ctx, out))
     torch.save(res, out / f"rank{ctx.rank}.pt")
     distributed.shutdown()
+
+
+def selfplay_runs(ctx, out: Path) -> dict:
+    """A self-play run on two ranks (weights of both sides after every iteration), then the same run
+    interrupted after three iterations and resumed from rank 0's checkpoint."""
+    from reciperl.io.rundir import create_run_dir
+    from reciperl.learn.callbacks import Callback
+    from reciperl.recipe.registry import load_recipe
+    from reciperl.selfplay.runner import SelfPlayRunner, selfplay
+
+    class Sides(Callback):
+        def __init__(self) -> None:
+            self.after: list[dict[str, torch.Tensor]] = []
+
+        def on_iteration_end(self, runner, stats) -> bool:
+            self.after.append({s: flat_weights(lr) for s, lr in runner.learners.items()})
+            return True
+
+    rec = Sides()
+    res = selfplay("ippo", seed=5, overrides=SELFPLAY_OVERRIDES, runs_dir=out / "runs", name="sp", callbacks=[rec])
+    out_sp = {"sp_after": rec.after, "sp_run_dir": None if res.run_dir is None else str(res.run_dir), "sp_eval": res.eval,
+              "sp_steps": res.steps}
+    r = load_recipe("ippo", SELFPLAY_OVERRIDES)
+    b = out / "runs" / "spb"
+    if ctx.is_main:
+        create_run_dir("spb", out / "runs")
+    torch.distributed.barrier()
+    first = SelfPlayRunner(r, seed=5, run_dir=b)
+    first.learn(stop_after_iterations=3)
+    first.close()
+    torch.distributed.barrier()  # rank 0's checkpoint is on disk
+    resumed = SelfPlayRunner.from_checkpoint(b)
+    resumed.learn()
+    out_sp["sp_resumed"] = {s: flat_weights(lr) for s, lr in resumed.learners.items()}
+    out_sp["sp_resumed_generators"] = {s: lr.generator.get_state() for s, lr in resumed.learners.items()}
+    out_sp["sp_generators"] = {s: lr.generator.get_state() for s, lr in res.runner.learners.items()}
+    resumed.close()
+    return out_sp
 
 
 def spawned(rank: int, world: int, port: int, out: str) -> None:

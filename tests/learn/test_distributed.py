@@ -7,6 +7,7 @@ Gloo here, only the backend differs.
 
 from __future__ import annotations
 
+import json
 import socket
 import sys
 from pathlib import Path
@@ -109,7 +110,7 @@ def test_two_ranks_match_one_process_on_the_same_batch(ranks, worker) -> None:
 def test_rank0_alone_writes_and_records_world_size(ranks) -> None:
     out, (r0, r1) = ranks
     assert r1["run_dir"] is None and Path(r0["run_dir"]).name == "a"
-    assert sorted(p.name for p in (out / "runs").iterdir()) == ["a", "b"]  # no run of rank 1 ("a-1")
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["a", "b", "sp", "spb"]  # no run of rank 1 ("a-1")
     assert r0["eval"] == r1["eval"]  # rank 0 evaluated; rank 1 received its result
     sd = load_checkpoint(out / "runs" / "a" / "checkpoints" / "last.pt")
     assert sd["world_size"] == 2 and len(sd["distributed"]["ranks"]) == 2
@@ -133,6 +134,32 @@ def test_a_two_rank_checkpoint_is_refused_in_one_process(ranks) -> None:
 
 
 # ---------------------------------------------------------------- refusals (no process group started)
+def test_selfplay_ranks_hold_identical_weights_of_both_sides(ranks) -> None:
+    out, (r0, r1) = ranks
+    assert len(r0["sp_after"]) == len(r1["sp_after"]) == 8  # 512 steps / (8 envs x 8 steps), counted over both ranks
+    for a, b in zip(r0["sp_after"], r1["sp_after"]):
+        for side in ("attacker", "defender"):
+            assert torch.equal(a[side], b[side])
+    for side in ("attacker", "defender"):
+        assert not torch.equal(r0["sp_after"][0][side], r0["sp_after"][-1][side])  # both sides learned
+    chunks = json.loads((out / "runs" / "sp" / "chunks.json").read_text())
+    assert len(chunks) == 8 and any(c["pooled_side"] for c in chunks)  # pooled chunks: drawn alike on both ranks
+    assert r0["sp_eval"] == r1["sp_eval"] and r0["sp_steps"] == r1["sp_steps"] == 512
+
+
+def test_selfplay_rank0_alone_writes_and_resume_is_bit_exact(ranks) -> None:
+    out, (r0, r1) = ranks
+    assert r1["sp_run_dir"] is None and Path(r0["sp_run_dir"]).name == "sp"
+    assert sorted(p.name for p in (out / "runs").iterdir()) == ["a", "b", "sp", "spb"]
+    sd = load_checkpoint(out / "runs" / "spb" / "checkpoints" / "last.pt")
+    assert sd["world_size"] == 2 and len(sd["distributed"]["ranks"]) == 2
+    for r in (r0, r1):  # interrupted after 3 of 8 iterations, resumed: the uninterrupted run's weights and RNG
+        for side in ("attacker", "defender"):
+            assert torch.equal(r["sp_resumed"][side], r["sp_after"][-1][side])
+            assert torch.equal(r["sp_resumed_generators"][side], r["sp_generators"][side])
+    assert not torch.equal(r0["sp_generators"]["attacker"], r1["sp_generators"]["attacker"])  # each rank samples its own
+
+
 def test_world_size_without_torchrun_is_refused_in_one_line(monkeypatch) -> None:
     import reciperl
 
@@ -148,12 +175,13 @@ def test_commands_other_than_train_and_resume_are_refused_under_torchrun(monkeyp
 
     monkeypatch.setenv("WORLD_SIZE", "2")
     assert main(["recipe", "list"]) == 2
-    assert "only reciperl train and reciperl resume run data-parallel" in capsys.readouterr().err
+    assert "only reciperl train, selfplay and resume run data-parallel" in capsys.readouterr().err
 
 
 @pytest.mark.slow  # torchrun itself, twice: two launches of two ranks each (the spawned ranks above test the same code)
 def test_torchrun_cli_train_and_resume(tmp_path) -> None:
-    """The real launcher: ``torchrun -m reciperl train`` then ``resume``, rank 0 printing the summary once."""
+    """The real launcher: ``torchrun -m reciperl train`` then ``resume``, and ``selfplay`` then ``selfplay --resume``,
+    rank 0 printing each summary once."""
     import os
     import subprocess
 
@@ -171,3 +199,16 @@ def test_torchrun_cli_train_and_resume(tmp_path) -> None:
     assert out.stdout.count("resumed run finished") == 1
     sd = load_checkpoint(tmp_path / "t" / "checkpoints" / "last.pt")
     assert sd["world_size"] == 2 and sd["runner"]["counters"]["global_step"] == 1024
+    sp = ["--set", "rollout.num_envs=8", "--set", "rollout.steps_per_env=8", "--set", "multiagent.chunk_steps=64",
+          "--set", "multiagent.eval_episodes=2"]
+    out = subprocess.run(base + ["selfplay", "ippo", "--steps", "256", "--name", "s", *common, *sp], env=env,
+                         capture_output=True, text=True, timeout=600, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.count("self-play finished") == 1
+    out = subprocess.run(base + ["selfplay", "--resume", "s", "--steps", "512", *common], env=env, capture_output=True,
+                         text=True, timeout=600, check=False)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.count("resumed self-play finished") == 1
+    sd = load_checkpoint(tmp_path / "s" / "checkpoints" / "last.pt")
+    assert sd["world_size"] == 2 and sd["runner"]["counters"]["global_step"] == 512
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s", "t"]
