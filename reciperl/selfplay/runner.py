@@ -115,7 +115,9 @@ class SelfPlayRunner(Runner):
         env_id: a multi-agent env id (``reciperl/Combat-v0``); the recipe's ``env:`` section gives its options.
         seed: seeds the global RNGs (the networks' initialisation), each learner's generator, the
             pool generator and the env's resets.
-        run_dir: where the run writes (see the module docstring); None writes nothing.
+        run_dir: where the run writes (see the module docstring); None writes nothing. Under ``torchrun``
+            every rank passes the same directory: rank 0 writes it, the others read its populations
+            (:mod:`reciperl.learn.distributed`; each rank steps ``rollout.num_envs / world_size`` games).
         progress: a progress bar on a terminal, a line every few seconds elsewhere.
         callbacks: :class:`~reciperl.learn.callbacks.Callback` objects; every moment fires, the
             per-learner ones once per side with ``agent`` set to the side.
