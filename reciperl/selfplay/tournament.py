@@ -565,11 +565,56 @@ def pair_members(pair: torch.Tensor, n_att: int, n_def: int) -> tuple[torch.Tens
     return a, (pair // n_att + a) % n_def
 
 
+#: steps between the sync-free game loop's reads of the recorded-game count
+SYNC_EVERY = 16
+
+
+def _play_sync_free(env: Any, stacks: dict[str, Any], need_state: bool, obs: dict[str, torch.Tensor], a_idx: torch.Tensor,
+                    d_idx: torch.Tensor, counts: torch.Tensor, n_env: int, n_a: int, n_d: int, total: int,
+                    progress: Callable[[dict[str, Any]], None] | None, t0: float) -> tuple[int, int]:
+    """:func:`play_tournament`'s game loop without a host sync between reads (see ``sync_free`` there);
+    updates ``a_idx``, ``d_idx`` and ``counts`` in place; returns the env steps and game steps played."""
+    dev, pairs, n_out = counts.device, n_a * n_d, len(OUTCOMES)
+    next_game = torch.full((), n_env, dtype=torch.long, device=dev)
+    recorded = torch.zeros((), dtype=torch.long, device=dev)
+    game_steps = torch.zeros((), dtype=torch.long, device=dev)
+    env_steps, last = 0, time.perf_counter()
+    while True:
+        for _ in range(SYNC_EVERY):
+            state = env.state() if need_state else None
+            actions = {"attacker": stacks["attacker"](obs["attacker"], a_idx, state),
+                       "defender": stacks["defender"](obs["defender"], d_idx, state)}
+            obs, _, _, _, info = env.step(actions)
+            env_steps += n_env
+            if not info:  # an env that resets only when some game ended says so without a tensor (no sync)
+                continue
+            done = info["done"] & (a_idx >= 0)  # idle envs (a_idx = d_idx = -1) record nothing
+            d = done.long()
+            cell = (a_idx.clamp_min(0) * n_d + d_idx.clamp_min(0)) * n_out + info["outcome"].clamp_min(0)
+            counts.index_add_(0, cell, d)  # +0 for the envs whose game goes on
+            game_steps += (info["episode_length"] * d).sum()
+            new = next_game + d.cumsum(0) - 1  # the k-th finished env (in env order) gets game next_game + k
+            k = d.sum()
+            recorded += k
+            next_game += k
+            na, nd = pair_members(new % pairs, n_a, n_d)
+            live = new < total
+            a_idx.copy_(torch.where(done, torch.where(live, na, -1), a_idx))
+            d_idx.copy_(torch.where(done, torch.where(live, nd, -1), d_idx))
+        got = int(recorded)  # the loop's one read of the device per SYNC_EVERY steps
+        if progress is not None and time.perf_counter() - last > 5.0:
+            last = time.perf_counter()
+            progress({"games": got, "total": total, "elapsed": last - t0})
+        if got >= total:
+            return env_steps, int(game_steps)
+
+
 def play_tournament(attackers: Any, defenders: Any, matches: int = 5, env_id: str = COMBAT_ID, seed: int = 0,
                     num_envs: int | None = None, device: str | torch.device = "cpu",
                     env_options: dict[str, Any] | None = None, every: int = 1, precision: str = "float32",
                     runs_dir: str | Path = "runs",
-                    progress: Callable[[dict[str, Any]], None] | None = None) -> TournamentResults:
+                    progress: Callable[[dict[str, Any]], None] | None = None,
+                    sync_free: bool | None = None) -> TournamentResults:
     """Play every (attacker, defender) pair ``matches`` times, all pairs batched in one vectorised env.
 
     ``attackers`` / ``defenders``: anything :func:`resolve_players` takes (a :class:`Population`, a
@@ -579,6 +624,13 @@ def play_tournament(attackers: Any, defenders: Any, matches: int = 5, env_id: st
     ``every`` subsamples each population (:func:`subsample`); ``precision`` the stacked forwards'
     (``float32``, or the faster approximate ``bfloat16``). ``progress`` is called every ~5 s with
     ``{"games", "total", "elapsed"}``. Returns :class:`TournamentResults` (module docstring).
+
+    ``sync_free`` (default: on for a GPU): the game loop never waits for the device within
+    :data:`SYNC_EVERY` steps: finished games are counted and replaced by masked, full-width
+    operations (a running count gives each finished env its next game, in env order, as the indexed
+    path does), and the host reads the number of recorded games once per :data:`SYNC_EVERY` steps.
+    The same env gives the same counts either way; the sync-free loop steps its idle envs a few
+    steps longer at the end.
     """
     from reciperl.envs.multiagent import make_multiagent_env
     from reciperl.selfplay.stacked import StackedPolicies
@@ -623,6 +675,11 @@ def play_tournament(attackers: Any, defenders: Any, matches: int = 5, env_id: st
     game_steps = 0
     obs = env.reset(seed=seed)
     t1 = last = time.perf_counter()
+    if sync_free if sync_free is not None else dev.type != "cpu":
+        with torch.no_grad():
+            env_steps, game_steps = _play_sync_free(env, stacks, need_state, obs, a_idx, d_idx, counts, n_env, n_a, n_d,
+                                                    total, progress, t0)
+        recorded = total
     with torch.no_grad():
         while recorded < total:
             state = env.state() if need_state else None

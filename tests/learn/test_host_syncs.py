@@ -156,6 +156,29 @@ def _act(env: Any, g: torch.Generator) -> Any:
     return torch.rand(env.num_envs, 4, generator=g) * 2 - 1
 
 
+def test_the_tournament_loop_syncs_only_where_listed(monkeypatch) -> None:
+    # the GPU's game loop (sync_free) on the GPU's env reset (every step), both forced on the CPU
+    from reciperl.envs.drones.combat import BatchedCombat
+    from reciperl.selfplay.tournament import SYNC_EVERY, play_tournament
+
+    init = BatchedCombat.__init__
+
+    def every_step(self, *a, **k) -> None:
+        init(self, *a, **k)
+        self.reset_every_step = True
+
+    monkeypatch.setattr(BatchedCombat, "__init__", every_step)
+    d = SyncDetector()
+    with d:
+        res = play_tournament("builtin:combat-attacker", "builtin:combat-defender", matches=24, num_envs=8, sync_free=True)
+    loop = {k: n for k, n in d.in_loop.items() if k[1] != "play_tournament"}  # set-up and the final read: once each
+    reads = loop.pop(("reciperl/selfplay/tournament.py", "_play_sync_free", "__int__"))
+    assert reads <= res.meta["env_steps"] // (8 * SYNC_EVERY) + 2  # one read of the count per SYNC_EVERY steps
+    # what is left: StackedPolicies routes every env to its member's group, whose sizes depend on the
+    # members playing (a sort and the largest block; scripted members are one group each)
+    assert {k[:2] for k in loop} == {("reciperl/selfplay/stacked.py", "_routes")}, loop
+
+
 @pytest.mark.parametrize("kind", ["hover", "combat"])
 def test_reset_every_step_has_no_sync_and_plays_the_same_first_episodes(kind) -> None:
     from reciperl.envs.drones import combat, hover

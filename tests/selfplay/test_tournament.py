@@ -66,6 +66,30 @@ def test_every_pair_plays_exactly_its_matches(tmp_path):
     assert np.array_equal(again.outcomes, res.outcomes) and again.tournament_id == res.tournament_id
 
 
+@pytest.mark.parametrize("every_step", [False, True])
+def test_the_sync_free_game_loop_counts_the_same_games(tmp_path, monkeypatch, every_step):
+    # the GPU's loop (masked, full-width bookkeeping) against the indexed one, on the same env: the
+    # same games in the same envs, so the same outcomes and game steps; the env resets only when some
+    # game ended (the CPU's) or at every step (the GPU's) in both loops alike
+    from reciperl.envs.drones.combat import BatchedCombat
+
+    init = BatchedCombat.__init__
+
+    def init_with_mode(self, *a, **k) -> None:
+        init(self, *a, **k)
+        self.reset_every_step = every_step
+
+    monkeypatch.setattr(BatchedCombat, "__init__", init_with_mode)
+    att = _population(tmp_path / "run", "attacker", 3)
+    dfn = _population(tmp_path / "run", "defender", 2)
+    args = dict(matches=7, num_envs=5, seed=2)  # 42 games over 5 envs, several SYNC_EVERY windows
+    indexed = play_tournament(str(att), str(dfn), sync_free=False, **args)
+    free = play_tournament(str(att), str(dfn), sync_free=True, **args)
+    assert np.array_equal(free.outcomes, indexed.outcomes) and (free.game_counts == 7).all()
+    assert free.meta["game_steps"] == indexed.meta["game_steps"]
+    assert free.meta["env_steps"] >= indexed.meta["env_steps"]  # idle envs step on to the window's end
+
+
 def test_scripted_defender_intercepts_scripted_and_beats_random_attackers(tmp_path):
     res = play_tournament("builtin:combat-attacker", "builtin:combat-defender", matches=6, num_envs=6)
     assert res.outcome_totals() == {**{k: 0 for k in OUTCOMES}, "interception": 6}
