@@ -87,9 +87,13 @@ def _interruptible(fn):  # noqa: ANN001, ANN202
     except KeyboardInterrupt as e:
         what = str(e) or "interrupted"
         run = getattr(e, "run_dir", None)
+        restart = getattr(e, "restart", None)
         if run is not None:
             print(f"\n{what}: the last completed iteration was saved; continue with `reciperl selfplay --resume {run}`",
                   file=sys.stderr)
+        elif restart is not None:
+            print(f"\n{what} during the warm start's imitation, before self-play began: there is no self-play checkpoint "
+                  f"to resume; run the same command again (the imitation restarts; {restart} can be deleted)", file=sys.stderr)
         else:
             print(f"\n{what}", file=sys.stderr)
         signum = getattr(e, "signum", None)

@@ -430,7 +430,12 @@ def selfplay(recipe: str | Recipe = "ippo", env: str = COMBAT_ID, steps: int | N
         if r.train.learner == "warm_start":  # phase 1 of the warm start: each side imitates its expert (every rank alike)
             from reciperl.selfplay.warm_start import imitate_sides
 
-            imitated = imitate_sides(r, env, sides, seed, own_dir, progress=progress and ctx.is_main)
+            try:
+                imitated = imitate_sides(r, env, sides, seed, own_dir, progress=progress and ctx.is_main)
+            except KeyboardInterrupt as e:  # before self-play began: no self-play checkpoint to resume from
+                e.run_dir = None  # type: ignore[attr-defined]  # (the imitation sub-run's is not a self-play run)
+                e.restart = own_dir  # type: ignore[attr-defined]
+                raise
         runner = SelfPlayRunner(r, env, seed=seed, run_dir=run_dir, progress=progress, callbacks=callbacks)
     except Exception:
         if own_dir is not None:  # refused before anything was learned: leave no empty run behind

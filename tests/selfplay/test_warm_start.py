@@ -86,3 +86,21 @@ def test_a_wrong_warm_start_is_one_line_and_leaves_no_run(tmp_path, over, match)
 def test_an_expert_argument_names_the_per_side_key(tmp_path):
     with pytest.raises(ValueError, match="multiagent.experts"):
         reciperl.train("ippo-engage-warm", env=COMBAT, expert="builtin:combat-attacker", runs_dir=tmp_path)
+
+
+def test_ctrl_c_during_the_imitation_says_to_run_the_command_again(tmp_path, monkeypatch, capsys):
+    # no self-play checkpoint exists yet, so the hint is not `selfplay --resume` of the imitation sub-run
+    import reciperl.selfplay.warm_start as ws
+    from reciperl.cli import main
+
+    def interrupted(*a, **k):
+        e = KeyboardInterrupt("interrupted")
+        e.run_dir = tmp_path / "w" / "attacker" / "imitation"  # what the imitation's runner attaches
+        raise e
+
+    monkeypatch.setattr(ws, "imitate_sides", interrupted)
+    code = main(["selfplay", "ippo-engage-warm", "--steps", "512", "--name", "w", "--runs-dir", str(tmp_path), "--no-progress",
+                 *sum((["--set", s] for s in SMALL), [])])
+    err = capsys.readouterr().err
+    assert code == 130
+    assert "before self-play began" in err and "run the same command again" in err and "--resume" not in err
