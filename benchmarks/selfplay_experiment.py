@@ -122,15 +122,10 @@ def discover(sweep: Path) -> list[Run]:
         row = rows.get(info["run_id"], {})
         r = Run(info["run_id"], d, METHODS[pool > 0], int(info["seed"]), pool, chunks, row.get("wall_time"),
                 row.get("started_at"), row.get("finished_at"), row.get("status", "?"))
-        r.metrics = _metrics(d / "metrics.csv")
-        sps = [m["charts/sps"] for m in r.metrics if "charts/sps" in m]
-        r.sps = float(np.mean(sps)) if sps else float("nan")
         if not all((d / s / "population" / POPULATION_FILE).is_file() for s in SIDES):
             print(f"skipping {r.tag} ({d}): no checkpoints yet", file=sys.stderr)
             continue
-        for s in SIDES:
-            r.populations[s] = Population.load(d / s / "population")
-        runs.append(r)
+        runs.append(_read_run(r))
     if not runs:
         raise SystemExit(f"{sweep}: no runs (expected {sweep}/runs/<id>/run.json from `reciperl sweep run`)")
     return sorted(runs, key=lambda r: (METHODS.index(r.method), r.seed))
@@ -156,13 +151,18 @@ def discover_dirs(paths: Sequence[Path]) -> list[Run]:
                  if log.is_file() for line in log.read_text().splitlines() if line.startswith("| wall time")]
         r = Run(d.name, d, METHODS[pool > 0], seed, pool, json.loads((d / "chunks.json").read_text()),
                 sum(walls) if walls else None, status="done" if (d / "eval.json").is_file() else "running")
-        r.metrics = _metrics(d / "metrics.csv")
-        sps = [m["charts/sps"] for m in r.metrics if "charts/sps" in m]
-        r.sps = float(np.mean(sps)) if sps else float("nan")
-        for side in SIDES:
-            r.populations[side] = Population.load(d / side / "population")
-        runs.append(r)
+        runs.append(_read_run(r))
     return sorted(runs, key=lambda r: (METHODS.index(r.method), r.seed))
+
+
+def _read_run(r: Run) -> Run:
+    """``r`` with its metrics, mean training env steps/s and both populations read from its directory."""
+    r.metrics = _metrics(r.path / "metrics.csv")
+    sps = [m["charts/sps"] for m in r.metrics if "charts/sps" in m]
+    r.sps = float(np.mean(sps)) if sps else float("nan")
+    for side in SIDES:
+        r.populations[side] = Population.load(r.path / side / "population")
+    return r
 
 
 def _metrics(csv: Path) -> list[dict[str, float]]:

@@ -58,3 +58,11 @@ def require_at_least(option: str, value: int | float | None, minimum: int | floa
     """
     if value is not None and value < minimum:
         raise ValueError(f"{option} must be >= {minimum} (got {value}){'; ' + fix if fix else ''}")
+
+
+def reports(res: Any) -> bool:
+    """Whether this process prints a run's summary: always, except a data-parallel rank other than 0
+    (which has no run directory of its own)."""
+    from reciperl.learn import distributed
+
+    return res.run_dir is not None or not distributed.launched() or distributed.context().is_main

@@ -11,7 +11,7 @@ import argparse
 import math
 from pathlib import Path
 
-from reciperl.cli.common import progress, require_at_least, summary
+from reciperl.cli.common import progress, reports, require_at_least, summary
 
 COMBAT_ID = "reciperl/Combat-v0"  # the default --env (kept here: start-up imports only the standard library)
 
@@ -37,16 +37,9 @@ def cmd_selfplay(a: argparse.Namespace) -> int:
                                           eval_episodes=a.eval_episodes))
     if isinstance(res, int):
         return res
-    if _reports(res):
+    if reports(res):
         print_selfplay(res, "self-play finished")
     return 0
-
-
-def _reports(res) -> bool:  # noqa: ANN001 - a SelfPlayResult
-    """Whether this process prints the summary: always, except a data-parallel rank other than 0."""
-    from reciperl.learn import distributed
-
-    return res.run_dir is not None or not distributed.launched() or distributed.context().is_main
 
 
 def resume_selfplay(run_dir: Path, a: argparse.Namespace) -> int:
@@ -73,7 +66,7 @@ def resume_selfplay(run_dir: Path, a: argparse.Namespace) -> int:
     res = _interruptible(lambda: finish_selfplay(runner, getattr(a, "eval_episodes", None), steps=steps))
     if isinstance(res, int):
         return res
-    if _reports(res):
+    if reports(res):
         print_selfplay(res, "resumed self-play finished")
     return 0
 

@@ -7,16 +7,15 @@ import json
 import sys
 from typing import Any
 
-from reciperl.cli.common import print_result, progress
+from reciperl.cli.common import print_result, progress, reports
 
 
 def cmd_train(a: argparse.Namespace) -> int:
     from reciperl.api import train
-    from reciperl.learn import distributed
 
     res = train(a.recipe, env=a.env, steps=a.steps, seed=a.seed, name=a.name, overrides=a.set,
                 runs_dir=a.runs_dir, progress=progress(a), eval_episodes=a.eval_episodes, expert=a.expert)
-    if res.run_dir is None and distributed.launched() and not distributed.context().is_main:
+    if not reports(res):
         return 0  # a data-parallel run: rank 0 reports
     if res.kind == "selfplay":  # a multi-agent env: the self-play summary, one yardstick per side
         from reciperl.cli.selfplay import print_selfplay

@@ -109,11 +109,6 @@ class DistContext:
         std = torch.sqrt(var * (n / (n - 1))).to(x.dtype).reshape(())
         return ((x - mean.to(x.dtype).reshape(())) if with_mean else x) / (std + eps)
 
-    def sum_(self, t: Tensor) -> Tensor:
-        """Sum ``t`` over the ranks, in place (counts: games, outcomes)."""
-        torch.distributed.all_reduce(t)
-        return t
-
     def barrier(self) -> None:
         """Wait until every rank is here (rank 0 has written what the others read next)."""
         torch.distributed.barrier()

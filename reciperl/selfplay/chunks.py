@@ -98,11 +98,8 @@ class ChunkSchedule(Callback):
                 save_checkpoint(run.policy_state(s), checkpoint_path(run.side_dir(s)))
         dist, root = _parallel(run), _population_root(run)
         if dist.active and root is not None:  # rank 0 wrote the members: every rank reads them
-            dist.barrier()
-            if run.run_dir is None:
-                for s in run.sides:
-                    run.populations[s] = Population.load(root / s / "population")
-                    entry["members"][s] = run.populations[s].members[-1].name
+            _read_main_rank_populations(run, root, {s: len(p) + 1 for s, p in run.populations.items()})
+            entry["members"] = {s: p.members[-1].name for s, p in run.populations.items()}
         if run.recipe.multiagent.eval_episodes > 0 and dist.is_main:  # the yardstick: rank 0's (it trains nothing)
             entry["yardstick"] = {}
             for s in run.sides:
@@ -152,11 +149,7 @@ class ChunkSchedule(Callback):
                                                      int(sd["population_sizes"][s]))
             self.write_log()
         if dist.active and root is not None:  # rank 0 has cut the populations back: the others read them
-            dist.barrier()
-            if run.run_dir is None:
-                for s in run.sides:
-                    run.populations[s] = open_population(root / s / "population", s, run.env_id,
-                                                         int(sd["population_sizes"][s]))
+            _read_main_rank_populations(run, root, {s: int(n) for s, n in sd["population_sizes"].items()})
         self.opponents.reset_cache()
         self.opponents.rebuild()
 
@@ -169,6 +162,15 @@ def _parallel(run: Any) -> DistContext:
 def _population_root(run: Any) -> Path | None:
     """Where the run's populations live: its run directory, or rank 0's under torchrun (None: no populations)."""
     return getattr(run, "population_root", run.run_dir)
+
+
+def _read_main_rank_populations(run: Any, root: Path, sizes: dict[str, int]) -> None:
+    """Under torchrun, after rank 0 has written its populations: wait for it, then every other rank reads
+    them (``sizes`` members each; rank 0 keeps its own)."""
+    _parallel(run).barrier()
+    if run.run_dir is None:
+        for s in run.sides:
+            run.populations[s] = open_population(root / s / "population", s, run.env_id, sizes[s])
 
 
 def open_population(directory: Path, side: str, env_id: str, keep: int) -> Population:

@@ -644,12 +644,9 @@ class BatchedCombat:
         self.term_sums += terms.to(torch.float64)
         info: dict[str, Any] = {}
         done = terminated | truncated
-        if self.reset_every_step:
+        if self.reset_every_step or bool(done.any()):
             info = self._done_info(obs, done, truncated, intercept, reached, crash[:n], crash[n:], d_end)
-            obs = self._reset_where(done, obs)
-        elif bool(done.any()):
-            info = self._done_info(obs, done, truncated, intercept, reached, crash[:n], crash[n:], d_end)
-            obs = self._reset_done(done, obs)
+            obs = self._reset_where(done, obs) if self.reset_every_step else self._reset_done(done, obs)
         self._obs_buf = obs
         return self._agent_obs(obs), self._split(reward), terminated, truncated, info
 
@@ -701,12 +698,16 @@ class BatchedCombat:
                                      s.quat.index_copy(0, idx2, quat), s.ang_vel.index_fill(0, idx2, 0.0),
                                      s.wrench.index_copy(0, idx2, fresh.wrench))
         self.target = self.target.index_copy(0, idx, target)
+        self._clear_counters(done)
+        return obs.index_copy(0, idx2, self._observe(fresh, target)[0])
+
+    def _clear_counters(self, done: Tensor) -> None:
+        """Zero the finished envs' step and episode counters (out of place: ``_done_info``'s views stay intact)."""
         self.steps = torch.where(done, 0, self.steps)
         self.ep_len = torch.where(done, 0, self.ep_len)
         done2 = done.repeat(2)
         self.ep_ret = torch.where(done2, 0.0, self.ep_ret)
         self.term_sums = torch.where(done2, 0.0, self.term_sums)
-        return obs.index_copy(0, idx2, self._observe(fresh, target)[0])
 
     def _reset_where(self, done: Tensor, obs: Tensor) -> Tensor:
         """Fresh episodes drawn for every env, kept where ``done`` (``reset_every_step``: no host sync)."""
@@ -721,10 +722,7 @@ class BatchedCombat:
                                      torch.where(keep, quat, s.quat), torch.where(keep, 0.0, s.ang_vel),
                                      torch.where(keep, wrench0, s.wrench))
         self.target = torch.where(done[:, None], target, self.target)
-        self.steps = torch.where(done, 0, self.steps)
-        self.ep_len = torch.where(done, 0, self.ep_len)
-        self.ep_ret = torch.where(done2, 0.0, self.ep_ret)
-        self.term_sums = torch.where(done2, 0.0, self.term_sums)
+        self._clear_counters(done)
         return torch.where(keep, self._observe(fresh, target)[0], obs)
 
     def dense_scale(self, env_steps: int | None = None) -> float:
