@@ -267,6 +267,7 @@ class MultiAgentConfig:
     pool_size: int = _f(0, "frozen pool (S-IPPO draws and per-env mixing, beyond the thesis): only the M newest members of the opponent's population (oldest out); 0 = every member so far (the thesis)")
     pool_exclude_latest: bool = _f(False, "frozen pool (beyond the thesis): leave out the opponent's member added at this chunk end (the live opponent's own copy); false = it can be drawn (the thesis)")
     eval_episodes: int = _f(32, "deterministic episodes of each side against the scripted opponent at every chunk end (an absolute yardstick; 0 = none)")
+    side_overrides: tuple[str, ...] = _f((), "one side's learner settings (beyond the thesis): side:key=value items of the learner sections (objective, trust_region, advantage, value, update, code_level, noise, lr, optimizer), e.g. attacker:noise.std_init=0.05; the other keys stay shared")
     experts: tuple[str, ...] = _f((), "warm start of a self-play run (train.learner=warm_start): one side=expert pair per side, e.g. attacker=builtin:combat-attacker,defender=builtin:combat-defender-balanced; each side imitates its expert against the other side's")
 
 

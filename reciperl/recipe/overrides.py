@@ -546,4 +546,9 @@ def validate(r: Recipe, check_device_available: bool = True) -> Recipe:
             "trust_region.kind=none, or use objective.kind=iwpg for several steps",
         )
     check_device(r.train.device, available=check_device_available)
+    if r.multiagent.side_overrides:  # each side's learner recipe is a recipe too (validated without overrides: no recursion)
+        from reciperl.recipe.side_overrides import parse_side_overrides, side_learner_recipe
+
+        for side in parse_side_overrides(r.multiagent.side_overrides):
+            side_learner_recipe(r, side, check_device_available)
     return r

@@ -89,6 +89,7 @@ from reciperl.learn.rng import seed_everything
 from reciperl.learn.runner import Runner, library_version
 from reciperl.recipe.config import Recipe, env_options
 from reciperl.recipe.overrides import RecipeError, from_dict, from_saved_dict, to_dict
+from reciperl.recipe.side_overrides import check_side_names, side_learner_recipe
 from reciperl.selfplay.chunks import CHUNKS_FILE, ChunkSchedule, draw_member, draw_pool_side
 from reciperl.selfplay.opponents import SelfPlayOpponents
 from reciperl.selfplay.population import Population
@@ -153,16 +154,19 @@ class SelfPlayRunner(Runner):
         pool_generator = torch.Generator()
         pool_generator.manual_seed(int(streams[-1]))
         opponents = SelfPlayOpponents(sides, N, ma, pool_generator, env_id)  # type: ignore[arg-type]
+        check_side_names(r, sides, env_id)
+        side_recipes = {s: side_learner_recipe(r, s) for s in sides}  # multiagent.side_overrides: one side's learner settings
         for s in sides:
-            if r.update.minibatches > opponents.num_live[s] * T:
-                raise ValueError(f"update.minibatches={r.update.minibatches} exceeds the {s}'s batch of "
+            mb = side_recipes[s].update.minibatches
+            if mb > opponents.num_live[s] * T:
+                raise ValueError(f"update.minibatches={mb} exceeds the {s}'s batch of "
                                  f"{opponents.num_live[s] * T} samples; lower it")
         learners: dict[str, Learner] = {}
         for i, s in enumerate(sides):  # built in order from the seeded global RNG: distinct initial weights
             g = torch.Generator(device=device)
             g.manual_seed(ctx.rank_seed(int(streams[i])))  # rank 0 (and one process): the stream itself
             layout = env.obs_layouts[s] if self.use_state else dict(getattr(env, "obs_layout", {}) or {})
-            learners[s] = Learner(r, env.observation_space(s), env.action_space(s), opponents.num_live[s], device=device,
+            learners[s] = Learner(side_recipes[s], env.observation_space(s), env.action_space(s), opponents.num_live[s], device=device,
                                   generator=g, layout=layout, name=f"{env_id} ({s})", parallel=ctx)
         self.sides = sides
         root = self.population_root
@@ -178,6 +182,7 @@ class SelfPlayRunner(Runner):
         if progress:
             own.append(Progress())
         self._eval_envs: dict[str, Any] = {}
+        self._recipe = r  # the run's recipe; a side's learner holds its own (side overrides applied)
         super().__init__(env, learners, opponents=opponents, callbacks=callbacks, total_steps=r.train.total_steps,
                          seed=seed, run_dir=run_dir, env_id=env_id, own_callbacks=own)
 
@@ -193,6 +198,11 @@ class SelfPlayRunner(Runner):
             lr.load_state_dict(sd)
 
     # ------------------------------------------------------------------ views of the parts
+    @property
+    def recipe(self) -> Recipe:
+        """The run's recipe (``multiagent.side_overrides`` included); ``learners[side].recipe`` is the side's own."""
+        return self._recipe
+
     @property
     def pool_generator(self) -> torch.Generator:
         return self.opponents.generator
@@ -226,7 +236,7 @@ class SelfPlayRunner(Runner):
         from reciperl.policies import policy_spec
 
         lr = self.learners[side]
-        return {"recipe": to_dict(self.recipe), "env_id": self.env_id, "seed": self.seed,
+        return {"recipe": to_dict(lr.recipe), "env_id": self.env_id, "seed": self.seed,
                 "policy": policy_spec(lr.observation_space, lr.action_space, None, lr.layout),
                 "learner": {"model": lr.model.state_dict()}, "side": side, "step": self.global_step,
                 "version": library_version()}

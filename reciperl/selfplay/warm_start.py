@@ -74,12 +74,14 @@ def check_warm_start(recipe: Recipe, env_id: str, sides: tuple[str, ...]) -> dic
 
 
 def side_recipe(recipe: Recipe, side: str, experts: dict[str, str]) -> Recipe:
-    """The imitation-phase recipe of ``side``: the recipe's network and imitation section, the env's options,
-    and the other side's expert as the fixed opponent of the single-agent view."""
+    """The imitation-phase recipe of ``side``: the side's learner recipe (``multiagent.side_overrides``
+    applied: its initial action std is the one self-play starts from), the env's options, and the other
+    side's expert as the fixed opponent of the single-agent view."""
     from reciperl.imitation.warm_start import imitation_phase_recipe
+    from reciperl.recipe.side_overrides import side_learner_recipe
 
     (other,) = [s for s in experts if s != side]
-    r = apply_overrides(recipe, {"env.opponent": experts[other]})
+    r = apply_overrides(side_learner_recipe(recipe, side), {"env.opponent": experts[other]})
     return imitation_phase_recipe(r)
 
 
@@ -129,14 +131,14 @@ def prefit_critics(runner: "SelfPlayRunner", rollouts: int) -> dict[str, list[fl
 
     sides = tuple(runner.learners)
     losses: dict[str, list[float]] = {s: [] for s in sides}
-    opts = {s: critic_optimizer(runner.learners[s], runner.recipe) for s in sides}
+    opts = {s: critic_optimizer(runner.learners[s], runner.learners[s].recipe) for s in sides}
     saved, runner.callbacks = runner.callbacks, CallbackList()
     try:
         for _ in range(rollouts):
             runner.collect(sides)
             for s in sides:
                 lr = runner.learners[s]
-                losses[s].append(fit_critic(lr, runner.recipe, opts[s]))
+                losses[s].append(fit_critic(lr, lr.recipe, opts[s]))
                 runner.agent_steps[s] += lr.collected  # of every rank
             runner.iteration += 1
     finally:
