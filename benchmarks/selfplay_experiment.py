@@ -25,6 +25,8 @@ Stages (each tournament's results file is kept under ``--out`` and reused when t
 4. **Outcome breakdown** per method, the last quarter's targets (decided games between a run's own
    sides, its defenders against the straight-line script, its attackers against the scripted defenders), the per-chunk yardstick (each side against the scripted opponent),
    the S-IPPO pool draws, samples per second and wall time.
+   ``--targets-only`` stops here, with one row per run directory named by it, so that variants of one
+   method and seed (pilots, ablations) compare side by side.
 5. **Best responses** (``--best-response-steps N``): a fresh attacker (``--br-recipe``, default ``ippo``)
    trained for N env steps against each run's final defender frozen (``env.opponent``), then played
    against that defender (``--br-matches`` games): how exploitable each method's defender is.
@@ -98,10 +100,16 @@ class Run:
     sps: float = float("nan")
     populations: dict[str, Population] = field(default_factory=dict)
     metrics: list[dict[str, float]] = field(default_factory=list)
+    label: str = ""  # --targets-only: the run directory's name, so that variants of one method and seed coexist
 
     @property
     def tag(self) -> str:
-        return f"{self.method}-s{self.seed}"
+        return self.label or f"{self.method}-s{self.seed}"
+
+    @property
+    def shown(self) -> str:
+        """The method column of the tables: the method, and the run's name when runs are compared as variants."""
+        return f"{self.method} `{self.label}`" if self.label else self.method
 
 
 def discover(sweep: Path) -> list[Run]:
@@ -504,7 +512,7 @@ def training_log(runs: list[Run], img: Path, report: list[str]) -> dict[str, Any
                 break
             dist[1] = chunk_mean(r, "attacker/episode/final_distance_to_target", -k)
         out[r.tag].update({"draw_first_last": draw, "attacker_distance_first_last": dist})
-        report.append(f"| {r.method} | {r.seed} | {len(r.chunks)} | {steps:,} | {100 * np.mean(ya[-5:]):.1f} % | "
+        report.append(f"| {r.shown} | {r.seed} | {len(r.chunks)} | {steps:,} | {100 * np.mean(ya[-5:]):.1f} % | "
                       f"{100 * np.mean(yd[-5:]):.1f} % | {pooled} | {100 * draw[0]:.0f} → {100 * draw[1]:.0f} % | "
                       f"{dist[0]:.2f} → {dist[1]:.2f} | {r.sps:,.0f} | {wt} |")
     starts = [r.started_at for r in runs if r.started_at]
@@ -514,6 +522,8 @@ def training_log(runs: list[Run], img: Path, report: list[str]) -> dict[str, Any
     report += ["", f"All {len(runs)} runs: {total_steps:,} env steps; first start to last finish {span / 3600:.2f} h "
                    f"(two runs side by side); {total_steps / span:,.0f} env steps/s end to end over the experiment "
                    "(training, chunk-end checkpoints and yardsticks)." if np.isfinite(span) else ""]
+    if any(r.label for r in runs):  # variants side by side: a per-method band would mix them
+        return {"runs": out, "span_s": span, "total_steps": total_steps, "figures": {}}
     # yardstick curves per method
     import matplotlib
 
@@ -644,12 +654,12 @@ def last_quarter(runs: list[Run], out: Path, matches: int, seed: int, report: li
                "|---|---|---|---|---|---|" + "---|" * len(names)]
     for r in runs:
         o = rows[r.tag]
-        report.append(f"| {r.method} | {r.seed} | {100 * o['decided_training']:.1f} % | {100 * o['crashes_training']:.1f} % | "
+        report.append(f"| {r.shown} | {r.seed} | {100 * o['decided_training']:.1f} % | {100 * o['crashes_training']:.1f} % | "
                       f"{100 * o['decided_own']:.1f} % | {100 * o['defender_intercepts_script']:.1f} % | "
                       + " | ".join(f"{100 * o[f'attacker_beats_{n}']:.1f} % ({100 * o[f'attacker_hits_{n}']:.1f} %)"
                                    for n in names) + " |")
     for m in METHODS:
-        ts = [r.tag for r in runs if r.method == m]
+        ts = [r.tag for r in runs if r.method == m and not r.label]  # variants are not seeds of one method
         if ts:
             report.append(f"| **{m}, mean ± std** | {len(ts)} seeds | {pct([rows[t]['decided_training'] for t in ts])} | "
                           f"{pct([rows[t]['crashes_training'] for t in ts])} | {pct([rows[t]['decided_own'] for t in ts])} | "
@@ -736,6 +746,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--prefix", default="selfplay", help="figure file names start with this")
     p.add_argument("--scripted-defenders", nargs="+", default=[SCRIPTED["defender"]],
                    help="scripted defenders in the joint pool and the cross-play (e.g. combat-defender combat-defender-balanced)")
+    p.add_argument("--targets-only", action="store_true",
+                   help="only the training log and the last quarter's targets, one row per run directory named by it: "
+                        "variants of one method and seed side by side (pilots, ablations)")
     a = p.parse_args(argv)
     global PREFIX
     PREFIX = a.prefix
@@ -748,6 +761,9 @@ def main(argv: list[str] | None = None) -> int:
     runs = [r for src in a.sources if (src / "runs").is_dir() for r in discover(src)]
     runs += discover_dirs([src for src in a.sources if not (src / "runs").is_dir()])
     runs.sort(key=lambda r: (METHODS.index(r.method), r.seed))
+    if a.targets_only:
+        for r in runs:
+            r.label = r.path.name
     if len({r.tag for r in runs}) < len(runs):
         raise SystemExit("two runs share a method and seed: " + ", ".join(sorted(r.tag for r in runs)))
     unfinished = [r.tag for r in runs if r.status != "done"]
@@ -758,6 +774,10 @@ def main(argv: list[str] | None = None) -> int:
         report.append(f"\n**Not finished:** {', '.join(unfinished)} (their populations so far are used).")
     summary: dict[str, Any] = {"runs": {r.tag: {"run_id": r.run_id, "path": str(r.path), "status": r.status} for r in runs}}
     summary["training"] = training_log(runs, img, report)
+    if a.targets_only:
+        summary["last_quarter"] = last_quarter(runs, a.out, a.cross_matches, a.seed, report)
+        report.append(f"\nAnalysis wall time: {time.perf_counter() - t0:.0f} s.")
+        return _write(a.out, report, summary)
     summary["within"] = within_runs(runs, a.out, img, a.matches, a.seed, window, a.permutations, report)
     summary["joint"] = joint_pool(runs, a.out, img, a.every, a.matches, a.seed, a.permutations, a.bootstrap, report)
     summary["cross"] = cross_play(runs, a.out, a.cross_matches, a.seed, report)
@@ -767,9 +787,13 @@ def main(argv: list[str] | None = None) -> int:
         summary["best_response"] = best_responses(runs, a.out, a.best_response_steps, a.br_envs, a.br_matches, a.seed,
                                                   a.workers, report, a.br_recipe)
     report.append(f"\nAnalysis wall time: {time.perf_counter() - t0:.0f} s.")
+    return _write(a.out, report, summary)
+
+
+def _write(out: Path, report: list[str], summary: dict[str, Any]) -> int:
     text = "\n".join(report) + "\n"
-    (a.out / "report.md").write_text(text)
-    (a.out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
+    (out / "report.md").write_text(text)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1, default=float))
     print(text)
     return 0
 
