@@ -51,7 +51,28 @@ def main() -> None:
         res[name] = {"mean_final_distance_m": round(ev["metrics"]["episode/final_distance_to_goal"], 4),
                      "mean_length": ev["mean_length"], "no_crash": ev["mean_length"] == run.env.max_episode_length - 1,
                      "mean_return": round(ev["mean_return"], 2)}
+    res["at_hover"] = at_hover(run.model, builtin_expert("hover-pd"))
     print(json.dumps(res, indent=2))
+
+
+def at_hover(student, expert, h: float = 0.01) -> dict[str, float]:
+    """The student against the expert at the exact hover state (level, at rest, on the goal): the action
+    difference (thrust, roll, pitch, yaw) and the pitch action's slope in the body-frame goal offset
+    e_x, by central differences of ``h`` m. A memoryless policy with a pitch bias b and slope k settles
+    about b / k off the goal, so these two numbers say how far behind the expert's 0.0001 m a student
+    must end."""
+    import torch
+
+    obs = torch.zeros(3, 12)
+    obs[:, 8] = -1.0  # gravity along −z of a level body
+    obs[1, 9], obs[2, 9] = h, -h  # the goal h m ahead / behind along body x
+    with torch.no_grad():
+        a_s, a_e = student.act_deterministic(obs), expert(obs)
+    slope_s, slope_e = (((a[1, 2] - a[2, 2]) / (2 * h)).item() for a in (a_s, a_e))
+    diff = (a_s[0] - a_e[0]).tolist()
+    return {"action_difference": [round(x, 6) for x in diff], "pitch_slope_student": round(slope_s, 5),
+            "pitch_slope_expert": round(slope_e, 5),
+            "settling_offset_m": round(abs(diff[2]) / max(abs(slope_s), 1e-9), 5)}
 
 
 if __name__ == "__main__":
