@@ -290,7 +290,8 @@ class SelfPlayRunner(Runner):
                         env_id: str | None = None, recipe: Recipe | None = None) -> "SelfPlayRunner":
         """Continue the self-play run in ``run_dir`` from its ``checkpoints/last.pt``, bit for bit on CPU.
 
-        ``recipe`` replaces the saved one (``reciperl resume --set``, every side gets it); it may differ
+        ``recipe`` replaces the saved one (``reciperl resume --set``, every side gets it, except where the
+        side's ``multiagent.side_overrides`` set the key: those still win); it may differ
         only in :data:`reciperl.io.history.SELFPLAY_RESUMABLE_KEYS`, else a ValueError names the keys.
         ``env_id`` continues on another multi-agent env id, whose spaces must be the run's.
         """
