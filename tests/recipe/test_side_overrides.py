@@ -98,3 +98,14 @@ def test_the_warm_starts_imitation_starts_from_the_sides_noise():
     experts = side_experts(r, ("attacker", "defender"))
     assert side_recipe(r, "attacker", experts).noise.std_init == 0.05
     assert side_recipe(r, "defender", experts).noise.std_init == 0.01
+
+
+def test_a_resumed_key_reaches_every_side_but_a_sides_override_still_wins(tmp_path):
+    from reciperl.recipe.overrides import apply_overrides
+
+    r = load_recipe("ippo", TINY + [WIDER, "train.total_steps=64"])
+    SelfPlayRunner(r, seed=0, run_dir=tmp_path / "run").learn()
+    again = SelfPlayRunner.from_checkpoint(tmp_path / "run", recipe=apply_overrides(r, ["lr.lr=5e-4"]))
+    att, dfd = again.learners["attacker"], again.learners["defender"]
+    assert att.recipe.lr.lr == 1e-3 and att.state.optimizer.param_groups[0]["lr"] == 1e-3
+    assert dfd.recipe.lr.lr == 5e-4 and dfd.state.optimizer.param_groups[0]["lr"] == 5e-4
