@@ -51,6 +51,9 @@ def main() -> None:
         res[name] = {"mean_final_distance_m": round(ev["metrics"]["episode/final_distance_to_goal"], 4),
                      "mean_length": ev["mean_length"], "no_crash": ev["mean_length"] == run.env.max_episode_length - 1,
                      "mean_return": round(ev["mean_return"], 2)}
+    fit = getattr(run.learner, "last_fit", None)  # the last round's fit: its epochs and the kept epoch
+    if fit is not None:
+        res["fit"] = {"epochs": fit.epochs, "best_epoch": fit.best_epoch, "val_loss": fit.val_loss}
     res["at_hover"] = at_hover(run.model, builtin_expert("hover-pd"))
     print(json.dumps(res, indent=2))
 
