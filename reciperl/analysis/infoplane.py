@@ -172,7 +172,7 @@ def finish_infoplane(trainer: Any, out: dict[str, Any], wall: float, env: str, r
                 from reciperl.analysis.figures import make_figures
 
                 res.figures = make_figures(run_dir, title=f"{r.name}, {env}, seed {seed}, {res.steps:,} steps, "
-                                                          f"estimator {estimator_label(estimator, zscore)}")
+                                                          f"estimator {estimator_label(rec.estimator, rec.zscore)}")
         else:
             write_atomic(run_dir / "infoplane.json", json.dumps(info, indent=2).encode(), what="Information Plane metadata")
     return res

@@ -44,6 +44,18 @@ def test_infoplane_writes_the_run_directory(tmp_path, capsys):
         assert z["returns"].shape == (3, 100) and z["seeds"][99] == "573147844013817084101"
 
 
+def test_the_command_draws_its_figures_with_the_estimator_in_their_title(tmp_path, monkeypatch):
+    # every other test here passes --no-figures; this one runs the command's own figure step
+    import reciperl.analysis.figures as figures
+
+    titles = []
+    real = figures.make_figures
+    monkeypatch.setattr(figures, "make_figures", lambda run_dir, title="": titles.append(title) or real(run_dir, title=title))
+    assert _cli(["infoplane", "--runs-dir", str(tmp_path), "--name", "f", "--no-test-stage", "--compare", "mixed-z"] + FAST) == 0
+    assert titles and titles[0].endswith("estimator ksg")
+    assert sorted(p.name for p in (tmp_path / "f" / "figures").glob("*.png"))
+
+
 def test_options_reach_the_recorder(tmp_path):
     assert _cli(["infoplane", "--runs-dir", str(tmp_path), "--name", "b", "--estimator", "binning", "--no-test-stage",
                  "--no-figures", "--probe", "0"] + FAST[:-3] + ["--no-progress"]) == 0
