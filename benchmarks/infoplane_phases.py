@@ -15,6 +15,11 @@ on no weight, only on which states the minibatches hold) and the width of the pa
 null interval (mean over the run of its 5–95 % width). *Compression*: I(X;h) falls; *expansion*: it
 rises; *fitting*: I(h;Ŷ) or I(h;Y) rises (for the h1–h2 panel: I(h1;h2) up or down). Prints one
 markdown table per estimator setting, a row per (panel, seed), and the paper's reading beside it.
+
+``--probe`` reads the fixed probe set's columns (``probe_mi_*``, measured once per update) instead of
+the minibatches'. The probe has no shuffle null of its own: its thresholds take the same pair's
+minibatch null width (N = 64, wider than the probe's N = 512 would give: conservative), and its
+control is the probe's own I(X;Y).
 """
 
 from __future__ import annotations
@@ -54,20 +59,20 @@ def _null_width(t: dict[str, np.ndarray], cp: str, pair: str) -> float:
     return float(np.nanmean(w)) if np.isfinite(w).any() else 0.0
 
 
-def spans(t: dict[str, np.ndarray], cp: str, pair: str) -> tuple[float, float]:
-    """ΔI over span 1 and span 2 of one pair's column (bits)."""
-    col = t[f"{cp}mi_{pair}"]
+def spans(t: dict[str, np.ndarray], cp: str, pair: str, src: str = "") -> tuple[float, float]:
+    """ΔI over span 1 and span 2 of one pair's column (bits); ``src="probe_"``: the probe set's."""
+    col = t[f"{cp}{src}mi_{pair}"]
     ep = t["global_epoch"]
     last = int(np.nanmax(ep)) + 1
     a, b, c = _window(col, ep, *START), _window(col, ep, *MID), _window(col, ep, last - END, last)
     return b - a, c - b
 
 
-def classify(t: dict[str, np.ndarray], cp: str, layer: str, other: str) -> dict[str, object]:
+def classify(t: dict[str, np.ndarray], cp: str, layer: str, other: str, src: str = "") -> dict[str, object]:
     """The moves of one panel: x = I(X; layer) (I(X; h1) for the h1–h2 panel), y = I(layer; other)."""
     x_pair, y_pair = f"X_{layer}", f"{layer}_{other}"
-    control = spans(t, cp, "X_Y") if f"{cp}mi_X_Y" in t else (0.0, 0.0)
-    dx, dy = spans(t, cp, x_pair), spans(t, cp, y_pair)
+    control = spans(t, cp, "X_Y", src) if f"{cp}{src}mi_X_Y" in t else (0.0, 0.0)
+    dx, dy = spans(t, cp, x_pair, src), spans(t, cp, y_pair, src)
     wx, wy = _null_width(t, cp, x_pair), _null_width(t, cp, y_pair)
     words = []
     for s in range(2):
@@ -93,19 +98,21 @@ def main(argv: list[str] | None = None) -> int:
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("runs", nargs="+", help="run directories of reciperl infoplane")
+    p.add_argument("--probe", action="store_true", help="the fixed probe set's columns instead of the minibatches'")
     a = p.parse_args(argv)
+    src = "probe_" if a.probe else ""
     tables = {Path(r).name: read_table(Path(r) / "infoplane.csv") for r in a.runs}
     first = next(iter(tables.values()))
     for cp in [""] + compared_prefixes(first):
-        print(f"\n### estimator `{estimator_name(first, cp)}`\n")
+        print(f"\n### estimator `{estimator_name(first, cp)}`{', probe set' if a.probe else ', minibatches'}\n")
         print("| panel | run | ΔI(X;h) span 1 / 2 | Δy span 1 / 2 | ΔI(X;Y) span 1 / 2 | null width x / y | "
               "order (span 1 → span 2) | the paper |")
         print("|---|---|---|---|---|---|---|---|")
         for (layer, other), paper in PAPER.items():
             for name, t in tables.items():
-                if f"{cp}mi_{layer}_{other}" not in t:
+                if f"{cp}{src}mi_{layer}_{other}" not in t:
                     continue
-                c = classify(t, cp, layer, other)
+                c = classify(t, cp, layer, other, src)
                 ylab = {"Yhat": f"I({layer};Ŷ)", "Y": f"I({layer};Y)", "h2": "I(h1;h2)"}[other]
                 print(f"| I(X;{layer})–{ylab} | {name} | {c['dx'][0]:+.3f} / {c['dx'][1]:+.3f} | "
                       f"{c['dy'][0]:+.3f} / {c['dy'][1]:+.3f} | {c['control'][0]:+.3f} / {c['control'][1]:+.3f} | "
