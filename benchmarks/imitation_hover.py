@@ -29,6 +29,7 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--episodes", type=int, default=256)
     a = p.parse_args()
+    import numpy as np
     import torch
 
     from reciperl.envs.registry import make_vec_env
@@ -51,11 +52,39 @@ def main() -> None:
         res[name] = {"mean_final_distance_m": round(ev["metrics"]["episode/final_distance_to_goal"], 4),
                      "mean_length": ev["mean_length"], "no_crash": ev["mean_length"] == run.env.max_episode_length - 1,
                      "mean_return": round(ev["mean_return"], 2)}
+    # the mean over episodes hides how they are spread: a few students drift in a few episodes only
+    dist = {name: final_distances(pol, env_id, a.episodes) for name, pol in (("student", run.model), ("expert", builtin_expert("hover-pd")))}
+    twice = 2 * float(np.median(dist["expert"]))
+    for name, d in dist.items():
+        res[name].update({"median_final_distance_m": round(float(np.median(d)), 5),
+                          "p90_final_distance_m": round(float(np.quantile(d, 0.9)), 5),
+                          "within_2x_expert_median": round(float(np.mean(d <= twice)), 4)})
     fit = getattr(run.learner, "last_fit", None)  # the last round's fit: its epochs and the kept epoch
     if fit is not None:
         res["fit"] = {"epochs": fit.epochs, "best_epoch": fit.best_epoch, "val_loss": fit.val_loss}
     res["at_hover"] = at_hover(run.model, builtin_expert("hover-pd"))
     print(json.dumps(res, indent=2))
+
+
+def final_distances(policy, env_id: str, episodes: int, seed: int = 2_000_003) -> "np.ndarray":
+    """Each episode's distance to the goal at its end: ``episodes`` envs reset together from ``seed``, the
+    deterministic policy flying each one episode (the first end of every env is kept)."""
+    import torch
+
+    from reciperl.envs.registry import make_vec_env
+
+    env = make_vec_env(env_id, episodes)
+    env.evaluation = True  # whole episodes: no training-time random episode starts
+    obs, out = env.reset(seed=seed), torch.full((episodes,), float("nan"))
+    act = policy.act_deterministic if hasattr(policy, "act_deterministic") else policy
+    with torch.no_grad():
+        while bool(out.isnan().any()):
+            obs, _, _, _, info = env.step(act(obs))
+            if "done" in info:
+                first = info["done"] & out.isnan()
+                out[first] = info["episode_metrics"]["episode/final_distance_to_goal"][first].float()
+    env.close()
+    return out.numpy()
 
 
 def at_hover(student, expert, h: float = 0.01) -> dict[str, float]:
