@@ -48,12 +48,11 @@ def test_the_command_draws_its_figures_with_the_estimator_in_their_title(tmp_pat
     # every other test here passes --no-figures; this one runs the command's own figure step
     import reciperl.analysis.figures as figures
 
+    # (the drawing itself is tests/analysis/test_figures.py's: here only the call and its title)
     titles = []
-    real = figures.make_figures
-    monkeypatch.setattr(figures, "make_figures", lambda run_dir, title="": titles.append(title) or real(run_dir, title=title))
+    monkeypatch.setattr(figures, "make_figures", lambda run_dir, title="": titles.append((run_dir, title)) or [])
     assert _cli(["infoplane", "--runs-dir", str(tmp_path), "--name", "f", "--no-test-stage", "--compare", "mixed-z"] + FAST) == 0
-    assert titles and titles[0].endswith("estimator ksg")
-    assert sorted(p.name for p in (tmp_path / "f" / "figures").glob("*.png"))
+    assert titles == [(tmp_path / "f", "infoplane-ppo, CartPole-v1, seed 0, 256 steps, estimator ksg")]
 
 
 def test_options_reach_the_recorder(tmp_path):
