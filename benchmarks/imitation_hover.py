@@ -52,7 +52,7 @@ def main() -> None:
         res[name] = {"mean_final_distance_m": round(ev["metrics"]["episode/final_distance_to_goal"], 4),
                      "mean_length": ev["mean_length"], "no_crash": ev["mean_length"] == run.env.max_episode_length - 1,
                      "mean_return": round(ev["mean_return"], 2)}
-    # the mean over episodes hides how they are spread: a few students drift in a few episodes only
+    # the mean over episodes does not say whether one episode drifts or every episode ends off the goal
     dist = {name: final_distances(pol, env_id, a.episodes) for name, pol in (("student", run.model), ("expert", builtin_expert("hover-pd")))}
     twice = 2 * float(np.median(dist["expert"]))
     for name, d in dist.items():
@@ -91,8 +91,7 @@ def at_hover(student, expert, h: float = 0.01) -> dict[str, float]:
     """The student against the expert at the exact hover state (level, at rest, on the goal): the action
     difference (thrust, roll, pitch, yaw) and the pitch action's slope in the body-frame goal offset
     e_x, by central differences of ``h`` m. A memoryless policy with a pitch bias b and slope k settles
-    about b / k off the goal, so these two numbers say how far behind the expert's 0.0001 m a student
-    must end."""
+    about b / k off the goal, so these two numbers bound how close to the goal it can come to rest."""
     import torch
 
     obs = torch.zeros(3, 12)
