@@ -15,15 +15,10 @@ from __future__ import annotations
 import dataclasses
 
 from reciperl.recipe.config import Recipe
+from reciperl.recipe.overrides import RecipeError, from_dict, parse_overrides
 
 #: the recipe sections a side's learner may set on its own
 SIDE_SECTIONS = ("objective", "trust_region", "advantage", "value", "update", "code_level", "noise", "lr", "optimizer")
-
-
-def _error(msg: str) -> Exception:
-    from reciperl.recipe.overrides import RecipeError
-
-    return RecipeError(msg)
 
 
 def parse_side_overrides(items: tuple[str, ...] | list[str]) -> dict[str, dict[str, str]]:
@@ -39,14 +34,14 @@ def parse_side_overrides(items: tuple[str, ...] | list[str]) -> dict[str, dict[s
         key, eq, value = kv.partition("=")
         side, key = side.strip(), key.strip()
         if not sep or not eq or not side or not key:
-            raise _error(f"multiagent.side_overrides entry {item!r} is not side:key=value; {example}")
+            raise RecipeError(f"multiagent.side_overrides entry {item!r} is not side:key=value; {example}")
         section = key.split(".", 1)[0]
         if section not in SIDE_SECTIONS or "." not in key:
-            raise _error(f"multiagent.side_overrides entry {item!r} sets {key}, which both sides share; a side may set keys "
+            raise RecipeError(f"multiagent.side_overrides entry {item!r} sets {key}, which both sides share; a side may set keys "
                          f"of {', '.join(SIDE_SECTIONS)} only ({example})")
         keys = out.setdefault(side, {})
         if key in keys:
-            raise _error(f"multiagent.side_overrides sets {key} of the {side} twice")
+            raise RecipeError(f"multiagent.side_overrides sets {key} of the {side} twice")
         keys[key] = value.strip()
     return out
 
@@ -58,8 +53,6 @@ def side_learner_recipe(recipe: Recipe, side: str, check_device_available: bool 
     do not name gets the base recipe (with the overrides cleared). A RecipeError names a bad key or value
     (``check_device_available`` as in :func:`reciperl.recipe.overrides.validate`).
     """
-    from reciperl.recipe.overrides import RecipeError, from_dict, parse_overrides
-
     ma = recipe.multiagent
     mine = parse_side_overrides(ma.side_overrides).get(side, {})
     base = dataclasses.replace(recipe, multiagent=dataclasses.replace(ma, side_overrides=()))
@@ -76,7 +69,7 @@ def check_side_names(recipe: Recipe, sides: tuple[str, ...], env_id: str) -> Non
     """A RecipeError when ``multiagent.side_overrides`` names a side the game ``env_id`` does not have."""
     unknown = [s for s in parse_side_overrides(recipe.multiagent.side_overrides) if s not in sides]
     if unknown:
-        raise _error(f"multiagent.side_overrides names the side {unknown[0]!r}; the sides of {env_id} are {', '.join(sides)}")
+        raise RecipeError(f"multiagent.side_overrides names the side {unknown[0]!r}; the sides of {env_id} are {', '.join(sides)}")
 
 
 __all__ = ["SIDE_SECTIONS", "check_side_names", "parse_side_overrides", "side_learner_recipe"]
