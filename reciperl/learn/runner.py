@@ -159,6 +159,11 @@ class Opponents:
         """Actions of ``agent`` on ``obs`` (its rows that no learner plays)."""
         raise ValueError(f"no learner and no opponent policy plays {agent!r}")
 
+    def episodes_ended(self, done: Tensor, metrics: Mapping[str, Tensor]) -> None:
+        """After every env step of a rollout: the rows whose episode ended (``done``, their next observation
+        starts a new one) and the env's ``info["episode_metrics"]`` (e.g. to draw a new opponent per episode).
+        Called only where a subclass overrides it."""
+
 
 class FixedOpponents(Opponents):
     """Agents without a learner played everywhere by fixed policies (``{agent: obs -> actions}``)."""
@@ -346,12 +351,15 @@ class Runner(SignalGuard):
         """One rollout of a multi-agent env: each active learner on its rows, the opponents on the rest."""
         env, cbs, rows = self.env, self.callbacks, self.rows
         on_step = cbs.has("on_step")
+        ends = type(self.opponents).episodes_ended is not Opponents.episodes_ended
         obs = self.obs
         for e in self.agent_stats.values():
             e.finished.clear()  # this rollout's episodes only
         for t in range(self.recipe.rollout.steps_per_env):
             actions = self._actions(obs, active)
             nobs, rew, term, trunc, info = env.step(actions)
+            if ends:
+                self.opponents.episodes_ended(term | trunc, info.get("episode_metrics", {}))
             final = info.get("final_obs")
             for s in active:
                 sl = rows[s]

@@ -254,6 +254,7 @@ class ImitationConfig:
 
 #: which sides train against frozen pools of their opponent's checkpoints
 POOL_SIDES = ("defender", "attacker", "both")
+POOL_WEIGHTINGS = ("uniform", "pfsp")
 
 
 @dataclass(frozen=True)
@@ -263,9 +264,11 @@ class MultiAgentConfig:
     chunk_steps: int = _f(10_000_000, "env steps per chunk (the thesis: 1e7), rounded up to whole iterations of num_envs x steps_per_env; every side's policy joins its population at each chunk end")
     pool_prob: float = _f(0.0, "S-IPPO: at each chunk end, with this probability a pooled side plays the next chunk against an opponent drawn uniformly from the frozen population (the thesis: 0.2); 0 = IPPO")
     pool_sides: str = _f("defender", "sides that train against frozen pools: defender (the thesis), attacker, or both (symmetric; one side per pooled chunk)", choices=POOL_SIDES)
-    pool_envs_fraction: float = _f(0.0, "per-env opponent mixing (beyond the thesis): this fraction of the envs of every rollout plays frozen opponents, one batched forward; 0 = off")
+    pool_envs_fraction: float = _f(0.0, "per-env opponent mixing (beyond the thesis): this fraction of the envs plays frozen opponents, a member drawn per env at each episode start, one batched forward; 0 = off")
     pool_size: int = _f(0, "frozen pool (S-IPPO draws and per-env mixing, beyond the thesis): only the M newest members of the opponent's population (oldest out); 0 = every member so far (the thesis)")
     pool_exclude_latest: bool = _f(False, "frozen pool (beyond the thesis): leave out the opponent's member added at this chunk end (the live opponent's own copy); false = it can be drawn (the thesis)")
+    pool_weighting: str = _f("uniform", "per-env mixing's draw of a frozen member at each episode start (beyond the thesis): uniform over the pool, or pfsp (prioritised fictitious self-play: member i with weight (1 - p_i)^pool_pfsp_power, p_i the learner's score against it so far)", choices=POOL_WEIGHTINGS)
+    pool_pfsp_power: float = _f(2.0, "pool_weighting=pfsp: the exponent p of the weight (1 - p_i)^p (AlphaStar's f_hard); larger concentrates the draws on the members the learner loses to")
     eval_episodes: int = _f(32, "deterministic episodes of each side against the scripted opponent at every chunk end (an absolute yardstick; 0 = none)")
     side_overrides: tuple[str, ...] = _f((), "one side's learner settings (beyond the thesis): side:key=value items of the learner sections (objective, trust_region, advantage, value, update, code_level, noise, lr, optimizer), e.g. attacker:noise.std_init=0.05; the other keys stay shared")
     experts: tuple[str, ...] = _f((), "warm start of a self-play run (train.learner=warm_start): one side=expert pair per side, e.g. attacker=builtin:combat-attacker,defender=builtin:combat-defender-balanced; each side imitates its expert against the other side's")

@@ -14,7 +14,8 @@ Training runs in chunks of ``multiagent.chunk_steps`` env steps (rounded up to w
    default, or its ``pool_size`` newest members and/or all but the one added at this chunk end with
    ``pool_exclude_latest``, :func:`~reciperl.selfplay.opponents.pool_members`; an empty pool, the
    first chunk end with ``pool_exclude_latest``, leaves the next chunk live against live) and the
-   per-env mixing stacks are rebuilt.
+   per-env mixing stacks are rebuilt (each env keeps its member while it stays in the pool; the
+   chunk's mixing scores are logged and the run's halved).
 
 All of it happens before the runner's iteration-end snapshot, so an interruption keeps the chunk
 end whole; its state (counters, the chunk log, population sizes, the opponents' pool state) is
@@ -92,6 +93,7 @@ class ChunkSchedule(Callback):
         }
         if any(opp.mix.values()):
             entry["mixed_opponents"] = {s: dict(c) for s, c in opp.mixed_counts.items() if c}
+            entry["mixed_scores"] = opp.end_chunk_scores()  # {frozen side: {member: [games, the learner's score]}}
         if run.run_dir is not None:
             for s in run.sides:
                 entry["members"][s] = run.populations[s].add_checkpoint(run.policy_state(s), run.global_step).name

@@ -7,10 +7,22 @@ Each side's learner plays a fixed block of env rows (``learner_rows``); the rest
   the opponent's population (``pooled_member``), drawn at the chunk end; the live opponent is paused
   (neither acts nor learns) for the chunk.
 - **per-env mixing** (``multiagent.pool_envs_fraction`` f): a block of ``round(f · num_envs)`` envs
-  has the pooled side live against frozen members, one member drawn uniformly per env per rollout
-  (:meth:`SelfPlayOpponents.begin_rollout`), all members in one batched forward
-  (:class:`~reciperl.selfplay.stacked.StackedPolicies`). Until the opponent's population has its
+  has the pooled side live against frozen members, all members in one batched forward
+  (:class:`~reciperl.selfplay.stacked.StackedPolicies`). Each env keeps its member for a whole
+  episode: a new one is drawn when the env's episode ends (:meth:`SelfPlayOpponents.episodes_ended`),
+  so every game is played against one opponent. A chunk end keeps each env's member while it stays in
+  the pool; the members that join enter at episode ends. Until the opponent's population has its
   first member, those envs' opponent is the live opponent's deterministic policy.
+
+  The draw is uniform over the pool (``multiagent.pool_weighting=uniform``), or **prioritised
+  fictitious self-play** (``pfsp``; Vinyals et al., *Grandmaster level in StarCraft II using
+  multi-agent reinforcement learning*, 2019): member i with weight (1 − p_i)^p, where p_i is the
+  learner's score against it (win 1, draw ½, loss 0) with a Beta(1, 1) prior,
+  p_i = (score_i + 1) / (games_i + 2), over the mixing games it played, and p =
+  ``multiagent.pool_pfsp_power`` (AlphaStar's f_hard). The members the learner loses to are drawn
+  most, so it keeps training against what it has forgotten. The counts are halved at every chunk end
+  (recent chunks weigh most) and kept per member for the whole run; ``chunks.json`` records each
+  chunk's counts (``mixed_scores``).
 
 :class:`SelfPlayOpponents` is the :class:`~reciperl.learn.runner.Opponents` of
 :class:`~reciperl.selfplay.runner.SelfPlayRunner`; its draws come from its own generator (saved in
@@ -35,6 +47,10 @@ from reciperl.learn.runner import Opponents
 from reciperl.recipe.config import MultiAgentConfig
 from reciperl.selfplay.population import Member, Population
 from reciperl.selfplay.stacked import StackedPolicies
+
+#: the outcome flags of a side's win and of a draw in ``info["episode_metrics"]`` (the combat task's)
+WIN_FLAG = "outcome/{side}_win"
+DRAW_FLAG = "outcome/draw"
 
 
 def pool_members(members: Sequence[Member], size: int = 0, exclude: str | None = None) -> list[Member]:
@@ -83,6 +99,10 @@ class SelfPlayOpponents(Opponents):
         if k[a] + k[d] > N or any(N - k[s] < 1 for s in sides):
             raise ValueError(f"multiagent.pool_envs_fraction={cfg.pool_envs_fraction:g} leaves a side no env to learn in "
                              f"(rollout.num_envs={N}); lower it")
+        if cfg.pool_weighting == "pfsp" and cfg.pool_envs_fraction == 0:
+            raise ValueError("multiagent.pool_weighting=pfsp weights the per-env mixing draws; set multiagent.pool_envs_fraction > 0 "
+                             "(S-IPPO's chunk draws stay uniform)")
+        self.weighting, self.pfsp_power = cfg.pool_weighting, float(cfg.pool_pfsp_power)
         self.pooled_sides = pooled
         self.mix = k
         self.live_rows = {a: slice(k[d], N), d: slice(0, N - k[a])}  # the opponent's block is where a side is frozen
@@ -97,6 +117,13 @@ class SelfPlayOpponents(Opponents):
         self._frozen: dict[str, Any] = {}  # "side:member" -> its policy (loaded once)
         self._stacked: dict[str, StackedPolicies | None] = {}  # side -> its frozen members stacked (mixing)
         self._stacked_names: dict[str, list[str]] = {}  # side -> the names of those members (its pool)
+        self._assigned: dict[str, Tensor] = {}  # side -> the member index of each env of its mixing block
+        self._acc: dict[str, Tensor] = {}  # side -> [members, 2] games and learner's score since the last flush
+        self._weights: dict[str, Tensor] = {}  # side -> the draw weights of its pool (pfsp)
+        #: side -> {member: [games, the learner's score]} of the mixing games against it (halved at chunk ends)
+        self.mixed_scores: dict[str, dict[str, list[float]]] = {s: {} for s in sides}
+        self.chunk_scores: dict[str, dict[str, list[float]]] = {s: {} for s in sides}  # this chunk's, unhalved
+        self._pending: dict[str, list[str]] | None = None  # a checkpoint's assignments, by member name
 
     def bind(self, learners: dict[str, Learner], populations: dict[str, Population]) -> None:
         """The run's learners (the live policies) and populations (the frozen members)."""
@@ -115,21 +142,88 @@ class SelfPlayOpponents(Opponents):
         return self.frozen_rows[agent]
 
     def begin_rollout(self) -> None:
-        """Per rollout (per-env mixing only): a uniformly drawn frozen member for every env of each mixing block."""
+        """Per rollout (per-env mixing only): the pfsp weights from the scores so far, and the count of
+        env-rollouts each member plays (``mixed_counts``)."""
         if self.pooled_side is not None:
             return
         for s in self.sides:
-            k = self.mix[self.opponent[s]]
-            st = self._stacked.get(s)
-            if k == 0 or st is None:
+            if s not in self._assigned:
                 continue
-            idx = torch.randint(len(st), (k,), generator=self.generator)
-            st.assign(idx)
             names = self._stacked_names[s]
+            if self.weighting == "pfsp":
+                self._weights[s] = self._pfsp_weights(s)
             counts = self.mixed_counts[s]
-            for i, c in enumerate(torch.bincount(idx, minlength=len(st)).tolist()):
+            for i, c in enumerate(torch.bincount(self._assigned[s], minlength=len(names)).tolist()):
                 if c:
                     counts[names[i]] = counts.get(names[i], 0) + int(c)
+
+    def episodes_ended(self, done: Tensor, metrics: dict[str, Tensor]) -> None:
+        """After every env step: score the games that ended in a mixing block against their members, and draw
+        each of those envs a new member for its next episode."""
+        if self.pooled_side is not None:
+            return
+        for s in self.sides:
+            idx = self._assigned.get(s)
+            if idx is None:
+                continue
+            rows = self.frozen_rows[s]
+            d = done[rows]
+            if not bool(d.any()):
+                continue
+            win = metrics.get(WIN_FLAG.format(side=self.opponent[s]))
+            if win is None:
+                raise ValueError(f"per-env mixing scores the learner's games, but the env reports no {WIN_FLAG.format(side=self.opponent[s])} "
+                                 "in info['episode_metrics']; use a two-player env that reports wins and draws")
+            draw = metrics.get(DRAW_FLAG)
+            score = win[rows].to(torch.float64) + (0.5 * draw[rows].to(torch.float64) if draw is not None else 0.0)
+            acc = self._acc[s]
+            acc[:, 0].index_add_(0, idx, d.to(torch.float64))
+            acc[:, 1].index_add_(0, idx, torch.where(d, score, 0.0))
+            idx = torch.where(d, self._draw(s, idx.shape[0]), idx)
+            self._assigned[s] = idx
+            self._stacked[s].assign(idx)  # type: ignore[union-attr]
+
+    def _draw(self, s: str, k: int) -> Tensor:
+        """``k`` members of ``s``'s stacked pool: uniform, or by the pfsp weights."""
+        n = len(self._stacked_names[s])
+        if self.weighting == "pfsp":
+            w = self._weights.get(s)
+            if w is None or w.shape[0] != n:
+                w = self._weights[s] = self._pfsp_weights(s)
+            return torch.multinomial(w, k, replacement=True, generator=self.generator)
+        return torch.randint(n, (k,), generator=self.generator)
+
+    def _pfsp_weights(self, s: str) -> Tensor:
+        """(1 − p_i)^p with p_i = (score_i + 1) / (games_i + 2), the learner's score against member i."""
+        names = self._stacked_names[s]
+        kept = torch.tensor([self.mixed_scores[s].get(m, [0.0, 0.0]) for m in names], dtype=torch.float64)
+        games, score = (kept + self._acc[s]).unbind(1)
+        p = (score + 1.0) / (games + 2.0)
+        return (1.0 - p).pow(self.pfsp_power)
+
+    def flush_scores(self) -> None:
+        """Move the scores counted as tensors into ``mixed_scores`` and ``chunk_scores`` (one read)."""
+        for s, acc in self._acc.items():
+            if not bool(acc[:, 0].any()):
+                continue
+            for name, (g, x) in zip(self._stacked_names[s], acc.tolist()):
+                if g:
+                    for book in (self.mixed_scores[s], self.chunk_scores[s]):
+                        kept = book.setdefault(name, [0.0, 0.0])
+                        kept[0] += g
+                        kept[1] += x
+            acc.zero_()
+
+    def end_chunk_scores(self) -> dict[str, dict[str, list[float]]]:
+        """At a chunk end: this chunk's scores (for the chunk log); the run's counts are halved."""
+        self.flush_scores()
+        out = {s: {m: list(v) for m, v in c.items()} for s, c in self.chunk_scores.items() if c}
+        self.chunk_scores = {s: {} for s in self.sides}
+        for book in self.mixed_scores.values():
+            for v in book.values():
+                v[0] *= 0.5
+                v[1] *= 0.5
+        return out
 
     def act(self, agent: str, obs: Tensor) -> Tensor:
         """``agent`` played by frozen policies on ``obs`` (its frozen rows, or all rows in a chunk it is paused)."""
@@ -154,18 +248,41 @@ class SelfPlayOpponents(Opponents):
         return self._frozen[key]
 
     def rebuild(self) -> None:
-        """Stack each mixed-against side's frozen pool (after a chunk end or a resume): every member by default."""
+        """Stack each mixed-against side's frozen pool (after a chunk end or a resume): every member by default.
+
+        Each env keeps its member while that member stays in the pool; the others (and every env, the first
+        time) draw one. After a resume the checkpoint's assignments are restored instead."""
+        self.flush_scores()
+        pending, self._pending = self._pending, None
         for s in self.sides:
-            if self.mix[self.opponent[s]] == 0:
+            k = self.mix[self.opponent[s]]
+            if k == 0:
                 continue
             pool = self.pool(s)
             names = [m.name for m in pool]
+            old_names, old_idx = self._stacked_names.get(s, []), self._assigned.pop(s, None)
             self._stacked_names[s] = names
             # legacy_numerics: baddbmm and F.elu, as the runner's former StackedActors (runs stay bit-identical)
             self._stacked[s] = (StackedPolicies([self.frozen_policy(s, m.name) for m in pool], s,
                                                 names=names, device=self.device, obs_dim=self.learners[s].obs_shape[0],
                                                 one_architecture=True, legacy_numerics=True)
                                 if pool else None)
+            if not pool:
+                continue
+            self._acc[s] = torch.zeros(len(names), 2, dtype=torch.float64)
+            self._weights.pop(s, None)
+            where = {m: i for i, m in enumerate(names)}
+            if pending is not None and s in pending:
+                if any(m not in where for m in pending[s]) or len(pending[s]) != k:
+                    raise CheckpointError(f"the checkpoint's {s} mixing members {sorted(set(pending[s]))} are not the "
+                                          f"{k} envs' members of the pool {names}; resume from an unaltered run directory")
+                idx = torch.tensor([where[m] for m in pending[s]], dtype=torch.long)
+            else:
+                kept = (torch.tensor([where.get(old_names[i], -1) for i in old_idx.tolist()], dtype=torch.long)
+                        if old_idx is not None else torch.full((k,), -1, dtype=torch.long))
+                idx = torch.where(kept >= 0, kept, self._draw(s, k)) if bool((kept < 0).any()) else kept
+            self._assigned[s] = idx
+            self._stacked[s].assign(idx)  # type: ignore[union-attr]
 
     def pool(self, side: str, exclude: str | None = None) -> list[Member]:
         """``side``'s frozen pool now (:func:`pool_members` under the recipe's ``pool_size`` /
@@ -177,17 +294,26 @@ class SelfPlayOpponents(Opponents):
 
     def reset_cache(self) -> None:
         """Forget loaded members (a resume cut the populations back)."""
-        self._frozen, self._stacked, self._stacked_names = {}, {}, {}
+        self._frozen, self._stacked, self._stacked_names, self._assigned, self._acc, self._weights = {}, {}, {}, {}, {}, {}
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
+        self.flush_scores()
         return {"pool_generator": self.generator.get_state(), "pooled_side": self.pooled_side,
-                "pooled_member": self.pooled_member, "mixed_counts": {s: dict(c) for s, c in self.mixed_counts.items()}}
+                "pooled_member": self.pooled_member, "mixed_counts": {s: dict(c) for s, c in self.mixed_counts.items()},
+                "mixed_members": {s: [self._stacked_names[s][i] for i in idx.tolist()] for s, idx in self._assigned.items()},
+                "mixed_scores": {s: {m: list(v) for m, v in c.items()} for s, c in self.mixed_scores.items()},
+                "chunk_scores": {s: {m: list(v) for m, v in c.items()} for s, c in self.chunk_scores.items()}}
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
+        """A checkpoint's pool state (then :meth:`rebuild` restores the envs' members). A checkpoint written before
+        members were kept per episode has none: its envs draw theirs afresh."""
         self.generator.set_state(sd["pool_generator"])
         self.pooled_side, self.pooled_member = sd["pooled_side"], sd["pooled_member"]
         self.mixed_counts = {s: dict(c) for s, c in sd["mixed_counts"].items()}
+        self._pending = {s: list(v) for s, v in sd["mixed_members"].items()} if "mixed_members" in sd else None
+        self.mixed_scores = {s: {m: list(v) for m, v in sd.get("mixed_scores", {}).get(s, {}).items()} for s in self.sides}
+        self.chunk_scores = {s: {m: list(v) for m, v in sd.get("chunk_scores", {}).get(s, {}).items()} for s in self.sides}
 
 
-__all__ = ["SelfPlayOpponents", "pool_members"]
+__all__ = ["DRAW_FLAG", "SelfPlayOpponents", "WIN_FLAG", "pool_members"]

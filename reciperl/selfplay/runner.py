@@ -91,14 +91,11 @@ from reciperl.recipe.config import Recipe, env_options
 from reciperl.recipe.overrides import RecipeError, from_dict, from_saved_dict, to_dict
 from reciperl.recipe.side_overrides import check_side_names, side_learner_recipe
 from reciperl.selfplay.chunks import CHUNKS_FILE, ChunkSchedule, draw_member, draw_pool_side
-from reciperl.selfplay.opponents import SelfPlayOpponents
+from reciperl.selfplay.opponents import DRAW_FLAG, WIN_FLAG, SelfPlayOpponents
 from reciperl.selfplay.population import Population
 
 #: the scripted opponent each side is measured against at chunk ends (built-in experts)
 SCRIPTED_OPPONENT = {"attacker": "combat-defender", "defender": "combat-attacker"}
-#: the outcome flag of a side's win in ``info["episode_metrics"]`` (the combat task's)
-WIN_FLAG = "outcome/{side}_win"
-DRAW_FLAG = "outcome/draw"
 
 
 # ---------------------------------------------------------------------- the runner

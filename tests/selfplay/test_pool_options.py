@@ -147,3 +147,76 @@ def test_pool_keys_are_recipe_keys_with_ranges():
     with pytest.raises(RecipeError, match="multiagent.pool_size") as e:
         apply_overrides(preset("s-ippo"), ["multiagent.pool_size=-1"])
     assert "\n" not in str(e.value)
+
+
+# ---------------------------------------------------------------------- per-episode members, pfsp
+def _ended(opp: SelfPlayOpponents, done: list[bool], win: list[float], draw: list[float], n: int = 8) -> None:
+    """One env step's ends in the mixing block (rows 0..k-1 of the ``n`` envs; the rest never end)."""
+    k = len(done)
+    pad = [False] * (n - k)
+    opp.episodes_ended(torch.tensor(done + pad), {"outcome/defender_win": torch.tensor(win + [0.0] * (n - k)),
+                                                  "outcome/draw": torch.tensor(draw + [0.0] * (n - k))})
+
+
+def test_mixing_keeps_each_envs_member_for_its_episode(tmp_path: Path):
+    run, opp, sched = _schedule(tmp_path, seed=4, num_envs=8, pool_envs_fraction=0.5)
+    _chunk_ends(run, sched, 3)  # attacker@256, @512, @768 in the pool; the defender's block: rows 0-3
+    first = opp._assigned["attacker"].clone()
+    for _ in range(5):
+        _ended(opp, [False] * 4, [0.0] * 4, [0.0] * 4)
+        opp.begin_rollout()
+    assert torch.equal(opp._assigned["attacker"], first)  # no episode ended: the same members, rollout after rollout
+    g = torch.Generator().set_state(opp.generator.get_state())
+    _ended(opp, [True, False, True, False], [1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0])
+    fresh = torch.randint(3, (4,), generator=g)  # uniform: a draw for every row, kept where the episode ended
+    want = torch.where(torch.tensor([True, False, True, False]), fresh, first)
+    assert torch.equal(opp._assigned["attacker"], want)
+    opp.flush_scores()
+    names = opp._stacked_names["attacker"]
+    won, drew = names[int(first[0])], names[int(first[2])]
+    book = opp.chunk_scores["attacker"]
+    if won == drew:
+        assert book == {won: [2.0, 1.5]}
+    else:
+        assert book == {won: [1.0, 1.0], drew: [1.0, 0.5]}  # [games, the defender's score: win 1, draw 1/2]
+    # a chunk end keeps every member still in the pool, logs the chunk's scores and halves the run's
+    kept = opp._assigned["attacker"].clone()
+    _chunk_ends(run, sched, 1)
+    assert sched.chunks[-1]["mixed_scores"] == {"attacker": book}
+    assert opp.mixed_scores["attacker"] == {m: [v[0] / 2, v[1] / 2] for m, v in book.items()}
+    assert torch.equal(opp._assigned["attacker"], kept) and len(opp._stacked_names["attacker"]) == 4
+
+
+def test_pfsp_weights_and_draws_by_hand(tmp_path: Path):
+    run, opp, sched = _schedule(tmp_path, seed=9, num_envs=8, pool_envs_fraction=0.5, pool_weighting="pfsp",
+                                pool_pfsp_power=2.0)
+    _chunk_ends(run, sched, 3)
+    names = opp._stacked_names["attacker"]
+    opp.mixed_scores["attacker"] = {names[0]: [8.0, 8.0], names[1]: [8.0, 0.0]}  # always won / always lost; names[2]: none
+    opp.begin_rollout()
+    p = torch.tensor([9 / 10, 1 / 10, 1 / 2], dtype=torch.float64)  # (score + 1) / (games + 2)
+    assert torch.allclose(opp._weights["attacker"], (1 - p) ** 2)
+    g = torch.Generator().set_state(opp.generator.get_state())
+    _ended(opp, [True] * 4, [0.0] * 4, [0.0] * 4)
+    assert torch.equal(opp._assigned["attacker"], torch.multinomial((1 - p) ** 2, 4, replacement=True, generator=g))
+    # the member beaten every time is drawn least: over many draws its share is 0.01 / (0.01 + 0.81 + 0.25)
+    draws = torch.cat([opp._draw("attacker", 4) for _ in range(2000)])
+    share = torch.bincount(draws, minlength=3).double() / draws.numel()
+    assert torch.allclose(share, (1 - p) ** 2 / ((1 - p) ** 2).sum(), atol=0.02)
+
+
+def test_pfsp_needs_mixing_and_a_score():
+    with pytest.raises(ValueError, match="pool_weighting=pfsp weights the per-env mixing draws"):
+        SelfPlayOpponents(SIDES, 8, replace(MultiAgentConfig(), pool_weighting="pfsp"), torch.Generator())
+    r = preset("ippo")
+    with pytest.raises(RecipeError, match="pool_weighting"):
+        apply_overrides(r, ["multiagent.pool_weighting=elo"])
+    with pytest.raises(RecipeError, match="pool_pfsp_power"):
+        apply_overrides(r, ["multiagent.pool_pfsp_power=-1"])
+
+
+def test_mixing_without_a_win_flag_is_one_clear_error(tmp_path: Path):
+    run, opp, sched = _schedule(tmp_path, seed=1, num_envs=8, pool_envs_fraction=0.5)
+    _chunk_ends(run, sched, 1)
+    with pytest.raises(ValueError, match="reports no outcome/defender_win"):
+        opp.episodes_ended(torch.ones(8, dtype=torch.bool), {})

@@ -199,6 +199,7 @@ def _same(a, b):
 @pytest.mark.parametrize("extra", [
     ("multiagent.pool_prob=0.5", "multiagent.pool_sides=both"),
     ("multiagent.pool_envs_fraction=0.25", "multiagent.pool_sides=both"),
+    ("multiagent.pool_envs_fraction=0.25", "multiagent.pool_weighting=pfsp"),
 ])
 def test_resume_after_an_interruption_is_bit_exact(tmp_path, extra):
     r = tiny("s-ippo" if "pool_prob" in extra[0] else "ippo", "train.total_steps=256", *extra)
@@ -218,6 +219,10 @@ def test_resume_after_an_interruption_is_bit_exact(tmp_path, extra):
     assert [c["members"] for c in ref.chunks] == [c["members"] for c in again.chunks]
     assert [c.get("opponent") for c in ref.chunks] == [c.get("opponent") for c in again.chunks]
     assert [c.get("mixed_opponents") for c in ref.chunks] == [c.get("mixed_opponents") for c in again.chunks]
+    assert [c.get("mixed_scores") for c in ref.chunks] == [c.get("mixed_scores") for c in again.chunks]
+    if "pool_envs_fraction" in extra[0]:  # games against frozen members ended and were scored
+        assert any(c.get("mixed_scores") for c in ref.chunks)
+        assert ref.opponents.mixed_scores == again.opponents.mixed_scores
     for s in ref.sides:
         assert Population.load(tmp_path / "cut" / s / "population").names == ref.populations[s].names
     ref_rows = (tmp_path / "ref" / "metrics.csv").read_text().splitlines()
@@ -265,6 +270,7 @@ def test_yardstick_against_the_scripted_opponent_is_reproducible():
     (("multiagent.pool_prob=0.6", "multiagent.pool_sides=both"), "pool_prob must be <= 0.5"),
     (("multiagent.pool_envs_fraction=0.1",), "is no env"),
     (("multiagent.pool_envs_fraction=0.9",), "leaves a side no env"),
+    (("multiagent.pool_weighting=pfsp",), "pool_envs_fraction > 0"),
 ])
 def test_impossible_pool_settings_are_one_line_errors(extra, match):
     with pytest.raises(ValueError, match=match):
