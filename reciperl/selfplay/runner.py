@@ -41,13 +41,15 @@ each chunk was played against is logged in ``<run>/chunks.json`` (and ``chunk/po
 
 **Per-env opponent mixing** (``multiagent.pool_envs_fraction`` f > 0, beyond the thesis; an alternative
 to chunk pooling, not combined with it): in every rollout a fixed block of ``round(f · num_envs)`` envs
-has the pooled side live against frozen opponents, one member drawn uniformly per env per rollout,
-all frozen members in one batched forward (their stacked weights,
-:class:`~reciperl.selfplay.stacked.StackedPolicies`, assigned once per rollout). The live
+has the pooled side live against frozen opponents, one member per env for a whole episode (drawn
+when the env's episode ends, uniformly or by ``multiagent.pool_weighting=pfsp``), all frozen members
+in one batched forward (their stacked weights, :class:`~reciperl.selfplay.stacked.StackedPolicies`,
+re-assigned on the steps where an episode of the block ends). The live
 opponent learns from the other envs only (its learner holds ``num_envs − k`` envs). Until the opponent's
 population has its first member (the end of chunk 0) those envs' opponent is the live opponent's
 deterministic policy (it acts there but does not learn from them). The chunk log counts which members
-played: ``mixed_opponents: {frozen side: {member: envs x rollouts}}``.
+played: ``mixed_opponents: {frozen side: {member: envs x rollouts}}``, and the learner's score against
+them: ``mixed_scores: {frozen side: {member: [games, score]}}``.
 
 **Run directory.** ``<run>/recipe.yaml``; ``<run>/metrics.csv`` (one row per iteration, keys
 ``<side>/charts/...``, ``<side>/losses/...``, ``<side>/eval/...`` (chunk ends), ``outcome_rate/<flag>``

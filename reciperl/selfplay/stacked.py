@@ -21,8 +21,8 @@ policy that plays it) without a Python loop over members:
 - **Single groups.** Scripted controllers (the built-in combat experts) and any other policy
   (another network type, a plain callable) run as their own group: one call on that member's envs.
 - **Fixed assignments.** :meth:`StackedPolicies.assign` fixes which member plays each row for the
-  calls that follow (the self-play runner's per-env opponent mixing: one draw per rollout, then one
-  call per env step): the sort is done once, and a stack that only some of its members play gathers
+  calls that follow (the self-play runner's per-env opponent mixing: a new assignment on the steps
+  where an env's episode ends, one call per env step): the sort is done once, and a stack that only some of its members play gathers
   those members' weights once and pads only their blocks.
 
 Observation adapters: every policy is given the observation layout it was trained on. On the combat
