@@ -36,7 +36,7 @@ own copy). With both, the latest member is left out first, then the M newest of 
 
 from __future__ import annotations
 
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import torch
 from torch import Tensor
@@ -157,7 +157,7 @@ class SelfPlayOpponents(Opponents):
                 if c:
                     counts[names[i]] = counts.get(names[i], 0) + int(c)
 
-    def episodes_ended(self, done: Tensor, metrics: dict[str, Tensor]) -> None:
+    def episodes_ended(self, done: Tensor, metrics: Mapping[str, Tensor]) -> None:
         """After every env step: score the games that ended in a mixing block against their members, and draw
         each of those envs a new member for its next episode."""
         if self.pooled_side is not None:
@@ -190,14 +190,14 @@ class SelfPlayOpponents(Opponents):
             w = self._weights.get(s)
             if w is None or w.shape[0] != n:
                 w = self._weights[s] = self._pfsp_weights(s)
-            return torch.multinomial(w, k, replacement=True, generator=self.generator)
-        return torch.randint(n, (k,), generator=self.generator)
+            return torch.multinomial(w, k, replacement=True, generator=self.generator).to(self.device)
+        return torch.randint(n, (k,), generator=self.generator).to(self.device)  # the pool generator is a CPU one
 
     def _pfsp_weights(self, s: str) -> Tensor:
         """(1 − p_i)^p with p_i = (score_i + 1) / (games_i + 2), the learner's score against member i."""
         names = self._stacked_names[s]
         kept = torch.tensor([self.mixed_scores[s].get(m, [0.0, 0.0]) for m in names], dtype=torch.float64)
-        games, score = (kept + self._acc[s]).unbind(1)
+        games, score = (kept + self._acc[s].cpu()).unbind(1)
         p = (score + 1.0) / (games + 2.0)
         return (1.0 - p).pow(self.pfsp_power)
 
@@ -269,17 +269,17 @@ class SelfPlayOpponents(Opponents):
                                 if pool else None)
             if not pool:
                 continue
-            self._acc[s] = torch.zeros(len(names), 2, dtype=torch.float64)
+            self._acc[s] = torch.zeros(len(names), 2, dtype=torch.float64, device=self.device)
             self._weights.pop(s, None)
             where = {m: i for i, m in enumerate(names)}
             if pending is not None and s in pending:
                 if any(m not in where for m in pending[s]) or len(pending[s]) != k:
                     raise CheckpointError(f"the checkpoint's {s} mixing members {sorted(set(pending[s]))} are not the "
                                           f"{k} envs' members of the pool {names}; resume from an unaltered run directory")
-                idx = torch.tensor([where[m] for m in pending[s]], dtype=torch.long)
+                idx = torch.tensor([where[m] for m in pending[s]], dtype=torch.long, device=self.device)
             else:
-                kept = (torch.tensor([where.get(old_names[i], -1) for i in old_idx.tolist()], dtype=torch.long)
-                        if old_idx is not None else torch.full((k,), -1, dtype=torch.long))
+                kept = (torch.tensor([where.get(old_names[i], -1) for i in old_idx.tolist()], dtype=torch.long, device=self.device)
+                        if old_idx is not None else torch.full((k,), -1, dtype=torch.long, device=self.device))
                 idx = torch.where(kept >= 0, kept, self._draw(s, k)) if bool((kept < 0).any()) else kept
             self._assigned[s] = idx
             self._stacked[s].assign(idx)  # type: ignore[union-attr]
