@@ -42,6 +42,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-warmup", dest="warmup", action="store_false", help="skip the untimed warm-up runs")
     p.add_argument("--abba", action="store_true", help="reverse the library order on odd seeds")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/out)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a recipe override for the reciperl side, e.g. update.backend=numpy (repeatable)")
     return p
 
 
@@ -50,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     C.require_sb3()
     threads = C.set_threads(args.threads)
     runs, parity = C.compare(ENV_ID, RECIPE, SB3_KWARGS, args.steps, args.seeds, args.threads,
-                             args.eval_episodes, warmup=args.warmup, abba=args.abba)
+                             args.eval_episodes, warmup=args.warmup, abba=args.abba, extra=args.set)
     rows = C.paired_rows(runs, args.seeds)
     cols = ["seed", "steps", "reciperl train s", "SB3 train s", "time ratio reciperl/SB3", "reciperl eval", "SB3 eval"]
     notes = [
@@ -62,6 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         f"torch threads {threads['torch_num_threads']} for both; libraries alternate per seed"
         + (" (ABBA order)" if args.abba else " (reciperl first)") + "; time ratio < 1 means reciperl is faster.",
     ]
+    if args.set:
+        notes.append("reciperl recipe overrides: " + " ".join(f"`--set {x}`" for x in args.set))
     C.write_results("cartpole_sb3", f"CartPole-v1: reciperl {RECIPE} vs SB3 PPO (same hyperparameters)", rows, cols,
                     C.meta(args, DEFAULTS), notes, args.out, extra={"runs": runs, "parity": parity, "threads": threads})
     return 0

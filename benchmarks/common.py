@@ -332,9 +332,10 @@ def write_results(name: str, title: str, rows: Sequence[dict[str, Any]], columns
 
 
 # ---------------------------------------------------------------------------------- one run each
-def run_reciperl(recipe: str, env_id: str, steps: int, seed: int, threads: int, eval_episodes: int) -> dict[str, Any]:
-    """Train (timed: ``Trainer.learn`` only) then evaluate (untimed) one reciperl run."""
-    tr = reciperl_trainer(recipe, env_id, steps, seed, threads)
+def run_reciperl(recipe: str, env_id: str, steps: int, seed: int, threads: int, eval_episodes: int,
+                 extra: Sequence[str] = ()) -> dict[str, Any]:
+    """Train (timed: ``Trainer.learn`` only) then evaluate (untimed) one reciperl run (``extra``: recipe overrides)."""
+    tr = reciperl_trainer(recipe, env_id, steps, seed, threads, extra)
     with stopwatch() as t:
         out = tr.learn()
     ev = tr.evaluate(eval_episodes, seed=EVAL_SEED_OFFSET + seed) if eval_episodes > 0 else None
@@ -365,7 +366,8 @@ def run_sb3(env_id: str, steps: int, seed: int, eval_episodes: int, ppo_kwargs: 
 
 
 def compare(env_id: str, recipe: str, ppo_kwargs: dict[str, Any], steps: int, seeds: Sequence[int], threads: int,
-            eval_episodes: int, warmup: bool = True, abba: bool = False) -> tuple[list[dict[str, Any]], dict[str, Any]]:
+            eval_episodes: int, warmup: bool = True, abba: bool = False,
+            extra: Sequence[str] = ()) -> tuple[list[dict[str, Any]], dict[str, Any]]:
     """Both libraries per seed, alternating (reciperl s0, sb3 s0, reciperl s1, ...; ``abba`` flips odd seeds).
 
     A short untimed warm-up run of each library first pays one-off costs (lazy torch init, imports,
@@ -375,7 +377,7 @@ def compare(env_id: str, recipe: str, ppo_kwargs: dict[str, Any], steps: int, se
     parity: dict[str, Any] = {}
     if warmup:
         print("[warm-up] one 2048-step iteration of each library (untimed, discarded)", flush=True)
-        w = run_reciperl(recipe, env_id, 2048, 10_000, threads, 0)
+        w = run_reciperl(recipe, env_id, 2048, 10_000, threads, 0, extra)
         parity["reciperl_recipe"] = recipe_summary(w["_trainer"])
         w = run_sb3(env_id, 2048, 10_000, 0, ppo_kwargs)
         parity["sb3_hyperparameters"] = sb3_hyperparameters(w["_model"])
@@ -386,7 +388,7 @@ def compare(env_id: str, recipe: str, ppo_kwargs: dict[str, Any], steps: int, se
         for lib in order:
             print(f"[run] {lib} {env_id} seed {seed}, {steps} steps ...", flush=True)
             if lib == "reciperl":
-                r = run_reciperl(recipe, env_id, steps, seed, threads, eval_episodes)
+                r = run_reciperl(recipe, env_id, steps, seed, threads, eval_episodes, extra)
                 parity["reciperl_recipe"] = recipe_summary(r["_trainer"])
             else:
                 r = run_sb3(env_id, steps, seed, eval_episodes, ppo_kwargs)

@@ -34,6 +34,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-warmup", dest="warmup", action="store_false", help="skip the untimed warm-up runs")
     p.add_argument("--abba", action="store_true", help="reverse the library order on odd seeds")
     p.add_argument("--out", default=None, help="output folder (default benchmarks/out)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a recipe override for the reciperl side, e.g. update.backend=numpy (repeatable)")
     return p
 
 
@@ -42,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     C.require_sb3()
     threads = C.set_threads(args.threads)
     runs, parity = C.compare(ENV_ID, RECIPE, SB3_KWARGS, args.steps, args.seeds, args.threads,
-                             args.eval_episodes, warmup=args.warmup, abba=args.abba)
+                             args.eval_episodes, warmup=args.warmup, abba=args.abba, extra=args.set)
     rows = C.paired_rows(runs, args.seeds)
     cols = ["seed", "steps", "reciperl steps/s", "SB3 steps/s", "SPS ratio reciperl/SB3", "reciperl eval", "SB3 eval"]
     notes = [
@@ -54,6 +56,8 @@ def main(argv: list[str] | None = None) -> int:
         + (" (ABBA order)" if args.abba else " (reciperl first)") + "; SPS ratio > 1 means reciperl is faster.",
         "1e5 steps is a speed budget: returns at this budget are early-training numbers, not final performance.",
     ]
+    if args.set:
+        notes.append("reciperl recipe overrides: " + " ".join(f"`--set {x}`" for x in args.set))
     C.write_results("hopper_sb3", f"Hopper-v5: reciperl {RECIPE} vs SB3 PPO defaults", rows, cols,
                     C.meta(args, DEFAULTS), notes, args.out, extra={"runs": runs, "parity": parity, "threads": threads})
     return 0

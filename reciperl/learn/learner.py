@@ -32,6 +32,7 @@ from reciperl.estimators import estimate
 from reciperl.estimators.truncation import apply_truncation
 from reciperl.learn.callbacks import Callback, CallbackList, as_callback_list
 from reciperl.learn.distributed import DistContext, DistributedError
+from reciperl.learn.small_mlp import NumpyStep, use_numpy
 from reciperl.learn.storage import Batch, Rollout
 from reciperl.learn.updater import DivergenceError, UpdateState, update
 from reciperl.nn.actor_critic import ActorCritic
@@ -138,6 +139,8 @@ class Learner:
         self.generator = generator
         # optimisers, adaptive beta, KL-adaptive rate and early stop, each from its axis's registry entry
         self.state = UpdateState.for_recipe(r, policy_flat, value_flat, generator)
+        if use_numpy(self.model, r):  # update.backend: the minibatch gradient in NumPy (its views of the flat buffers)
+            self.state.numpy_step = NumpyStep(self.model, r)
         if r.code_level.bounds_loss_coef > 0:  # the soft action box the bounds penalty measures against
             self.state.bounds = ActionBounds(action_space, r.code_level.bounds_loss_margin, self.device)
         self.reward_scaler = RewardScaler(num_envs, r.rollout.gamma, r.code_level.reward_clip).to(self.device) if r.code_level.reward_scale else None

@@ -16,12 +16,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
 import torch
 from torch import Tensor
 
 from reciperl.learn.callbacks import CallbackList, OptimizerStep
 from reciperl.learn.distributed import DistContext
 from reciperl.learn.kl_hooks import KLHooks
+from reciperl.learn.small_mlp import NumpyClipAdam
 from reciperl.learn.storage import Batch
 from reciperl.nn.actor_critic import ActorCritic
 from reciperl.nn.flat import FlatParameters
@@ -55,6 +57,7 @@ class UpdateState:
     value_flat: FlatParameters | None = None  # contiguous value parameters / gradients
     bounds: ActionBounds | None = None  # the action box of code_level.bounds_loss_coef (set by the Learner)
     parallel: DistContext | None = None  # a data-parallel run's context (global statistics and gradients); None: one process
+    numpy_step: Any = None  # update.backend's NumPy gradient (reciperl.learn.small_mlp.NumpyStep), set by the Learner; None: autograd
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
@@ -200,6 +203,10 @@ class _MinibatchLoop:
         # the minibatch size, and the layout every optimiser-step event carries
         self.size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
         self.steps_per_epoch, self.epochs = math.ceil(n / self.size), r.update.epochs
+        self.fast = st.numpy_step
+        # ... and its clip + Adam step where they are torch's global clip and plain Adam
+        self.fast_opt = (NumpyClipAdam(st.optimizer, [f.param for f in self.flats])
+                         if self.fast is not None and NumpyClipAdam.supported(st.optimizer, r.code_level.grad_clip_scope) else None)
 
     def step(self, mb: Batch, epoch: int) -> bool:
         """One minibatch: forward, pre-step KL hook, objective, backward, clip, step, post-step hook; True = stop."""
@@ -207,6 +214,8 @@ class _MinibatchLoop:
         a = mb.advantages
         if code.adv_norm == "minibatch":
             a = standardize(a, code.adv_norm_mean) if st.parallel is None else st.parallel.standardize(a, code.adv_norm_mean)
+        if self.fast is not None:
+            return self.numpy_step(mb, a, epoch)
         params, v = m(mb.obs) if self.joint else (m.dist_params(mb.obs), None)
         if code.entropy_coef > 0:
             logp, entropy = m.dist.log_prob_entropy(params, mb.actions)
@@ -230,12 +239,37 @@ class _MinibatchLoop:
             loss = loss + r.value.coef * vl
         st.zero_grad("joint")
         loss.backward()
+        return self.finish(mb, epoch, pg, vl, entropy, approx_kl, clipfrac)
+
+    def numpy_step(self, mb: Batch, a: Tensor, epoch: int) -> bool:
+        """:meth:`step` with the gradient from ``update.backend``'s NumPy forward and backward
+        (:mod:`reciperl.learn.small_mlp`); the hooks, clip, optimiser step and callbacks are :meth:`finish`'s."""
+        fast = self.fast
+        params, _, logp = fast.forward(mb.obs, mb.actions, mb.logp)
+        logp_old = mb.logp.numpy()
+        ratio_log = logp.numpy() - logp_old
+        approx_kl = torch.tensor(float((np.expm1(ratio_log) - ratio_log).mean()))  # k3, as the autograd path logs
+        if self.hooks.has_before and self.hooks.before_step(mb, params, approx_kl):
+            return True
+        pg, vl, entropy, clipfrac = fast.backward(a.numpy(), logp_old, mb.values.numpy(), mb.returns.numpy(),
+                                                  self.r.code_level.entropy_coef > 0)
+        return self.finish(mb, epoch, torch.tensor(pg), torch.tensor(vl), torch.tensor(entropy), approx_kl, torch.tensor(clipfrac))
+
+    def finish(self, mb: Batch, epoch: int, pg: Tensor, vl: Tensor | None, entropy: Tensor, approx_kl: Tensor,
+               clipfrac: Tensor | None) -> bool:
+        """After the gradient: data-parallel mean, the callbacks' pre-clip gradients, clip, optimiser step, statistics,
+        ``on_optimizer_step`` and the post-step KL hook; True = stop."""
+        m, st, code = self.model, self.st, self.r.code_level
         if st.parallel is not None:  # the global minibatch's gradient (equal shares: the mean of the ranks' means), before clipping
             for f in self.flats:
                 st.parallel.mean_(f.grad)
         grads = _gradients(st, *self.step_params) if self.cbs is not None and self.cbs.wants_gradients else None  # before clipping
-        gn = clip_gradients(code.grad_clip_scope, code.grad_clip, self.clip_policy, self.clip_value, self.clip_modules)
-        st.optimizer.step()
+        if self.fast_opt is not None:
+            gn = self.fast_opt.clip(code.grad_clip)
+            self.fast_opt.step()
+        else:
+            gn = clip_gradients(code.grad_clip_scope, code.grad_clip, self.clip_policy, self.clip_value, self.clip_modules)
+            st.optimizer.step()
         self.record(pg, vl, entropy, approx_kl, clipfrac, gn)
         if self.cbs is not None:
             self.cbs.on_optimizer_step(OptimizerStep(self.learner, m, mb, "policy", epoch, self.steps, self.last(clipfrac), grads,

@@ -121,6 +121,7 @@ class UpdateConfig:
     minibatches: int = _f(4, "minibatches per epoch (0 = use minibatch_size)")
     minibatch_size: int = _f(0, "samples per minibatch when minibatches=0")
     shuffle: str = _f("each_epoch", "minibatch permutation", choices=("each_epoch", "once"))
+    backend: str = _f("autograd", "how a first-order minibatch's gradient is computed: autograd (torch), numpy (hand-derived forward and backward of small MLPs on the CPU, several times faster on classic-control networks; refused where it cannot run), auto (numpy where it can run)", choices=("autograd", "numpy", "auto"))
 
 
 @dataclass(frozen=True)
