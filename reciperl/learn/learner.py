@@ -139,7 +139,7 @@ class Learner:
         self.generator = generator
         # optimisers, adaptive beta, KL-adaptive rate and early stop, each from its axis's registry entry
         self.state = UpdateState.for_recipe(r, policy_flat, value_flat, generator)
-        if use_numpy(self.model, r):  # update.backend: the minibatch gradient in NumPy (its views of the flat buffers)
+        if use_numpy(self.model, r):  # network.backend: the minibatch gradient in NumPy (its views of the flat buffers)
             self.state.numpy_step = NumpyStep(self.model, r)
         if r.code_level.bounds_loss_coef > 0:  # the soft action box the bounds penalty measures against
             self.state.bounds = ActionBounds(action_space, r.code_level.bounds_loss_margin, self.device)
@@ -202,7 +202,8 @@ class Learner:
             raise RuntimeError(f"Learner.act: the rollout already holds {self.steps_per_env} steps; call finish_rollout first")
         m = self.model
         if self._sample is None:  # the first step of a rollout: hoist what is constant over it
-            self._sample = m.rollout_sampler(self.generator)
+            fast = self.state.numpy_step  # network.backend=numpy: the actor's forward in NumPy
+            self._sample = fast.rollout_sampler(self.generator) if fast is not None else m.rollout_sampler(self.generator)
         if m.obs_norm is not None:
             m.update_normalizer(obs)
         a = self._sample(obs)

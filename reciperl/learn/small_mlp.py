@@ -1,4 +1,4 @@
-"""A small-network backend for the first-order update: the minibatch's forward and backward in NumPy.
+"""A small-network backend: the rollout's actor forward and the update's minibatch step in NumPy.
 
 On a CPU, the networks of classic-control PPO (e.g. two 32-32 tanh MLPs on 64-sample minibatches,
 *Analysis of the Information Plane for Deep Reinforcement Learning Using Proximal Policy
@@ -7,15 +7,17 @@ overhead of eager torch and of autograd's graph (several µs per op, some 60 ops
 calls cost about a microsecond each on arrays this small, so writing the forward pass and its
 hand-derived backward pass here makes a minibatch's gradient several times cheaper.
 
-Only the gradient computation moves (``update.backend=numpy``): the gradients are written into the
-learner's flat gradient buffers (:class:`~reciperl.nn.flat.FlatParameters`, zero-copy NumPy views),
-and everything after them is the autograd path's own code: the callbacks' pre-clip gradients,
-data-parallel averaging, the gradient clip, the optimiser step and its state, the KL hooks and
-every statistic and callback moment. Results equal the autograd path's to float32 rounding
+With ``network.backend=numpy`` the rollout's per-step actor forward (:meth:`NumpyStep.rollout_sampler`:
+the same noise from the same generator) and the update's minibatch gradient move here, and the
+update's global-norm clip and Adam step (:class:`NumpyClipAdam`, on views of torch's optimiser
+state). The gradients are written into the learner's flat gradient buffers
+(:class:`~reciperl.nn.flat.FlatParameters`, zero-copy NumPy views), and everything around them is the autograd path's own code: the callbacks' pre-clip gradients,
+data-parallel averaging, the KL hooks, the learning-rate schedules, checkpoints, and every statistic
+and callback moment. Results equal the autograd path's to float32 rounding
 (``tests/learn/test_small_mlp.py``).
 
 What it covers (anything else is refused in one line naming the setting, or left to autograd by
-``update.backend=auto``): flat MLP actor and critic (separate trunks, activations tanh or relu, no
+``network.backend=auto``): flat MLP actor and critic (separate trunks, activations tanh or relu, no
 observation groups), a categorical or diagonal-Gaussian head (learned, fixed or annealed std), the
 clipped surrogate (Schulman et al., *Proximal Policy Optimization Algorithms*, eq. 7) with an
 optional entropy bonus, the ``mse`` or ``clipped`` value loss in the joint optimiser, on the CPU in
@@ -86,16 +88,16 @@ def unsupported(model: Any, r: Any) -> str | None:
 
 
 def use_numpy(model: Any, r: Any) -> bool:
-    """Whether the update runs the NumPy backend: ``update.backend`` numpy (refused in one line where it
+    """Whether the update runs the NumPy backend: ``network.backend`` numpy (refused in one line where it
     cannot run), auto (where it can), autograd (never)."""
-    backend = r.update.backend
+    backend = r.network.backend
     if backend == "autograd":
         return False
     why = unsupported(model, r)
     if why is None:
         return True
     if backend == "numpy":
-        raise ValueError(f"update.backend=numpy cannot run this recipe: {why} (or set update.backend=auto / autograd)")
+        raise ValueError(f"network.backend=numpy cannot run this recipe: {why} (or set network.backend=auto / autograd)")
     return False
 
 
@@ -117,7 +119,7 @@ def _layers(trunk: nn.Sequential, head: nn.Linear) -> list[_Layer]:
         nxt = mods[i + 1] if i + 1 < len(mods) else None
         act = ACTIVATIONS[type(nxt)] if nxt is not None and type(nxt) is not nn.Linear else None
         if m.weight.grad is None or m.bias is None or m.bias.grad is None:
-            raise ValueError("update.backend=numpy needs the learner's flat gradient buffers and biased linear layers")
+            raise ValueError("network.backend=numpy needs the learner's flat gradient buffers and biased linear layers")
         out.append(_Layer(m.weight.detach().numpy(), m.bias.detach().numpy(), m.weight.grad.numpy(), m.bias.grad.numpy(), act))
     return out
 
@@ -134,6 +136,19 @@ def _forward(layers: list[_Layer], x: np.ndarray) -> list[np.ndarray]:
             np.maximum(y, 0.0, out=y)
         hs.append(y)
     return hs
+
+
+def _output(layers: list[_Layer], x: np.ndarray) -> np.ndarray:
+    """The network's output alone (the rollout's per-step forward)."""
+    for la in layers:
+        y = x @ la.w.T
+        y += la.b
+        if la.act == "tanh":
+            np.tanh(y, out=y)
+        elif la.act == "relu":
+            np.maximum(y, 0.0, out=y)
+        x = y
+    return x
 
 
 def _backward(layers: list[_Layer], hs: list[np.ndarray], dy: np.ndarray) -> None:
@@ -165,6 +180,26 @@ class NumpyStep:
         if self.learned_std:
             self.log_std, self.g_log_std = model.log_std.detach().numpy(), model.log_std.grad.numpy()
         self._cache: dict[str, Any] = {}
+
+    def rollout_sampler(self, generator: torch.Generator | None = None):  # noqa: ANN201 - a closure
+        """:meth:`ActorCritic.rollout_sampler <reciperl.nn.actor_critic.ActorCritic.rollout_sampler>` with the
+        actor's forward in NumPy: the same noise from the same generator (a Gaussian's std hoisted as there,
+        the categorical's Gumbel-max sample on the NumPy logits)."""
+        m, layers = self.model, self.actor
+        if self.gauss:
+            std = m.log_std.detach().clamp(m.log_std_min, m.log_std_max).exp()
+
+            def sample(obs: Tensor) -> Tensor:
+                mean = torch.from_numpy(_output(layers, m.normalize(obs).numpy()))
+                return mean + std * torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+
+            return sample
+        dist = m.dist
+
+        def sample_discrete(obs: Tensor) -> Tensor:
+            return dist.sample(torch.from_numpy(_output(layers, m.normalize(obs).numpy())), generator)
+
+        return sample_discrete
 
     def forward(self, obs: Tensor, actions: Tensor, logp_old: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``(distribution parameters, value, log π(a))`` as tensors (views of this step's arrays); the

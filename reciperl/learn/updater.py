@@ -57,7 +57,7 @@ class UpdateState:
     value_flat: FlatParameters | None = None  # contiguous value parameters / gradients
     bounds: ActionBounds | None = None  # the action box of code_level.bounds_loss_coef (set by the Learner)
     parallel: DistContext | None = None  # a data-parallel run's context (global statistics and gradients); None: one process
-    numpy_step: Any = None  # update.backend's NumPy gradient (reciperl.learn.small_mlp.NumpyStep), set by the Learner; None: autograd
+    numpy_step: Any = None  # network.backend's NumPy gradient (reciperl.learn.small_mlp.NumpyStep), set by the Learner; None: autograd
     extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
@@ -242,7 +242,7 @@ class _MinibatchLoop:
         return self.finish(mb, epoch, pg, vl, entropy, approx_kl, clipfrac)
 
     def numpy_step(self, mb: Batch, a: Tensor, epoch: int) -> bool:
-        """:meth:`step` with the gradient from ``update.backend``'s NumPy forward and backward
+        """:meth:`step` with the gradient from ``network.backend``'s NumPy forward and backward
         (:mod:`reciperl.learn.small_mlp`); the hooks, clip, optimiser step and callbacks are :meth:`finish`'s."""
         fast = self.fast
         params, _, logp = fast.forward(mb.obs, mb.actions, mb.logp)

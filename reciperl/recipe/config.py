@@ -121,7 +121,6 @@ class UpdateConfig:
     minibatches: int = _f(4, "minibatches per epoch (0 = use minibatch_size)")
     minibatch_size: int = _f(0, "samples per minibatch when minibatches=0")
     shuffle: str = _f("each_epoch", "minibatch permutation", choices=("each_epoch", "once"))
-    backend: str = _f("autograd", "how a first-order minibatch's gradient is computed: autograd (torch), numpy (hand-derived forward and backward of small MLPs on the CPU, several times faster on classic-control networks; refused where it cannot run), auto (numpy where it can run)", choices=("autograd", "numpy", "auto"))
 
 
 @dataclass(frozen=True)
@@ -184,6 +183,7 @@ class NetworkConfig:
 
     hidden: tuple[int, ...] = _f((64, 64), "hidden layer sizes (actor and critic alike)")
     activation: str = _f("tanh", "hidden activation", choices=tuple(ACTIVATIONS))
+    backend: str = _f("autograd", "what runs the actor-critic's small MLPs on the CPU, in the rollout's per-step actor forward and the update's minibatch step: autograd (torch), numpy (hand-derived forward and backward, clip and Adam on views of the same buffers, several times faster on classic-control networks; refused where it cannot run), auto (numpy where it can run)", choices=("autograd", "numpy", "auto"))
     init: str = _f("orthogonal", "weight init", choices=INITS)
     hidden_gain: float = _f(1.4142135623730951, "orthogonal / Glorot gain of hidden layers")
     policy_head_gain: float = _f(0.01, "gain of the policy output layer")

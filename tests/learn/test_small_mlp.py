@@ -1,4 +1,4 @@
-"""The NumPy backend of the first-order update (``update.backend=numpy``) against autograd.
+"""The NumPy backend of the first-order update (``network.backend=numpy``) against autograd.
 
 The same seeded learner, the same batch: every gradient of the first minibatch (the callbacks'
 pre-clip gradients) and the weights after whole updates agree with the autograd path to float32
@@ -45,7 +45,7 @@ OBS = gym.spaces.Box(-np.inf, np.inf, (5,), np.float32)
 
 
 def _learner(action_space, extra, backend: str) -> Learner:
-    r = load_recipe("infoplane-ppo", [f"update.backend={backend}", "update.epochs=3", "update.minibatch_size=16"] + list(extra))
+    r = load_recipe("infoplane-ppo", [f"network.backend={backend}", "update.epochs=3", "update.minibatch_size=16"] + list(extra))
     torch.manual_seed(0)
     return Learner(r, OBS, action_space, num_envs=1, seed=0)
 
@@ -140,7 +140,7 @@ def test_a_numpy_run_learns_like_autograd_and_every_moment_fires():
     seen = {}
     finals = {}
     for backend in ("autograd", "numpy"):
-        r = load_recipe("infoplane-ppo", ["rollout.steps_per_env=256", "train.total_steps=2048", f"update.backend={backend}"])
+        r = load_recipe("infoplane-ppo", ["rollout.steps_per_env=256", "train.total_steps=2048", f"network.backend={backend}"])
         cb = Moments()
         t = Trainer(r, "CartPole-v1", seed=0, callbacks=[cb])
         t.learn()
@@ -159,7 +159,7 @@ def test_a_numpy_run_learns_like_autograd_and_every_moment_fires():
 def test_numpy_backend_refuses_what_it_cannot_run_in_one_line(extra, match):
     with pytest.raises(ValueError, match=match) as e:
         _learner(DISCRETE, extra, "numpy")
-    assert "\n" not in str(e.value) and "update.backend=auto" in str(e.value)
+    assert "\n" not in str(e.value) and "network.backend=auto" in str(e.value)
     assert _learner(DISCRETE, extra, "auto").state.numpy_step is None  # auto: autograd there
     assert _learner(DISCRETE, [], "auto").state.numpy_step is not None  # ... and NumPy where it can run
 
@@ -167,8 +167,8 @@ def test_numpy_backend_refuses_what_it_cannot_run_in_one_line(extra, match):
 def test_backend_is_a_recipe_key_with_choices():
     from reciperl.recipe import RecipeError
 
-    with pytest.raises(RecipeError, match="update.backend"):
-        load_recipe("ppo", ["update.backend=jax"])
+    with pytest.raises(RecipeError, match="network.backend"):
+        load_recipe("ppo", ["network.backend=jax"])
 
 
 def test_numpy_adam_continues_torchs_state_after_a_resume():
