@@ -140,15 +140,7 @@ def _forward(layers: list[_Layer], x: np.ndarray) -> list[np.ndarray]:
 
 def _output(layers: list[_Layer], x: np.ndarray) -> np.ndarray:
     """The network's output alone (the rollout's per-step forward)."""
-    for la in layers:
-        y = x @ la.w.T
-        y += la.b
-        if la.act == "tanh":
-            np.tanh(y, out=y)
-        elif la.act == "relu":
-            np.maximum(y, 0.0, out=y)
-        x = y
-    return x
+    return _forward(layers, x)[-1]
 
 
 def _backward(layers: list[_Layer], hs: list[np.ndarray], dy: np.ndarray) -> None:
