@@ -125,8 +125,8 @@ def _layers(trunk: nn.Sequential, head: nn.Linear) -> list[_Layer]:
 
 
 def _forward(layers: list[_Layer], x: np.ndarray) -> list[np.ndarray]:
-    """The inputs of every layer and the output: ``[x, h1, ..., out]``."""
-    hs = [x]
+    """The inputs of every layer and the output: ``[x, h1, ..., out]`` (float32, as the weights)."""
+    hs = [x if x.dtype == np.float32 else x.astype(np.float32)]
     for la in layers:
         y = hs[-1] @ la.w.T
         y += la.b
