@@ -170,7 +170,7 @@ class NumpyStep:
         self.gauss = isinstance(model.dist, DiagGaussian)
         self.learned_std = self.gauss and isinstance(model.log_std, nn.Parameter)
         if self.learned_std:
-            self.log_std, self.g_log_std = model.log_std.detach().numpy(), model.log_std.grad.numpy()
+            self.g_log_std = model.log_std.grad.numpy()
         self._cache: dict[str, Any] = {}
 
     def rollout_sampler(self, generator: torch.Generator | None = None):  # noqa: ANN201 - a closure
@@ -193,7 +193,7 @@ class NumpyStep:
 
         return sample_discrete
 
-    def forward(self, obs: Tensor, actions: Tensor, logp_old: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    def forward(self, obs: Tensor, actions: Tensor) -> tuple[Tensor, Tensor, Tensor]:
         """``(distribution parameters, value, log π(a))`` as tensors (views of this step's arrays); the
         activations stay cached for :meth:`backward`."""
         m = self.model

@@ -245,7 +245,7 @@ class _MinibatchLoop:
         """:meth:`step` with the gradient from ``network.backend``'s NumPy forward and backward
         (:mod:`reciperl.learn.small_mlp`); the hooks, clip, optimiser step and callbacks are :meth:`finish`'s."""
         fast = self.fast
-        params, _, logp = fast.forward(mb.obs, mb.actions, mb.logp)
+        params, _, logp = fast.forward(mb.obs, mb.actions)
         logp_old = mb.logp.numpy()
         ratio_log = logp.numpy() - logp_old
         approx_kl = torch.tensor(float((np.expm1(ratio_log) - ratio_log).mean()))  # k3, as the autograd path logs
