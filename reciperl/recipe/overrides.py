@@ -403,6 +403,7 @@ RANGES: dict[str, tuple[str, str]] = {
     "multiagent.pool_envs_fraction": ("in [0, 1)", "at 1 the side whose opponents are all frozen leaves its opponent no env to learn in"),
     "multiagent.pool_size": (">= 0", "0 = every member so far; M > 0 = the M newest members"),
     "multiagent.pool_pfsp_power": (">= 0", "0 = uniform draws; larger concentrates them on the members the learner loses to"),
+    "multiagent.pool_anchor_prob": ("in [0, 1]", "the probability that a mixing episode is played against an anchor"),
     "multiagent.eval_episodes": (">= 0", "0 = no scripted-opponent yardstick"),
 }
 # numeric leaves checked only together with another key (finite, and the rule in ``validate``)

@@ -28,6 +28,15 @@ Each side's learner plays a fixed block of env rows (``learner_rows``); the rest
 :class:`~reciperl.selfplay.runner.SelfPlayRunner`; its draws come from its own generator (saved in
 checkpoints by the chunk callback, :class:`~reciperl.selfplay.chunks.ChunkSchedule`).
 
+**Anchors** (``multiagent.pool_anchors``, per-env mixing only, beyond the thesis): scripted controllers
+that are permanent members of a side's pool, e.g. ``attacker=builtin:combat-attacker`` keeps the
+straight-line attack among the attackers the defender mixes against, so that the defender does not
+forget a strategy its co-evolving opponent has stopped playing (the exploiters and fixed opponents of
+a league, Vinyals et al. 2019). They are drawn like the other members (uniform or pfsp, scored the
+same way, named ``builtin:NAME`` in ``mixed_scores``), or with ``multiagent.pool_anchor_prob`` q > 0 a
+new episode plays an anchor with probability q and a frozen member otherwise. Before the opponent's
+population has a member the anchors play every mixing env.
+
 Both kinds draw from the opponent's **pool** (:func:`pool_members`): every member so far (the
 thesis), or, beyond it, only the ``multiagent.pool_size`` M newest ones (oldest out) and/or all but
 the member added at the latest chunk end (``multiagent.pool_exclude_latest``: the live opponent's
@@ -51,6 +60,42 @@ from reciperl.selfplay.stacked import StackedPolicies
 #: the outcome flags of a side's win and of a draw in ``info["episode_metrics"]`` (the combat task's)
 WIN_FLAG = "outcome/{side}_win"
 DRAW_FLAG = "outcome/draw"
+
+
+def parse_anchors(items: Sequence[str], sides: tuple[str, str], pooled: set[str], mixing: bool) -> dict[str, list[tuple[str, Any]]]:
+    """``multiagent.pool_anchors`` as ``{side: [(name, controller), ...]}``: each ``side=builtin:NAME`` item
+    is a controller that plays ``side``, kept in ``side``'s pool for the opponent's per-env mixing. A bad
+    item is one ``ValueError`` line naming the fix."""
+    from reciperl.experts import BUILTIN_PREFIX
+    from reciperl.experts.base import ExpertError
+    from reciperl.experts.combat import builtin_names, combat_builtin
+
+    out: dict[str, list[tuple[str, Any]]] = {}
+    if items and not mixing:
+        raise ValueError("multiagent.pool_anchors are members of the per-env mixing pool; set multiagent.pool_envs_fraction > 0")
+    for item in items:
+        side, sep, spec = str(item).partition("=")
+        side, spec = side.strip(), spec.strip()
+        example = f"multiagent.pool_anchors={sides[0]}={BUILTIN_PREFIX}combat-{sides[0]}"
+        if not sep or not spec:
+            raise ValueError(f"multiagent.pool_anchors entry {item!r} is not side=builtin:NAME; e.g. {example}")
+        if side not in sides:
+            raise ValueError(f"multiagent.pool_anchors names the side {side!r}; the sides of this game are {', '.join(sides)}")
+        opp = sides[1] if side == sides[0] else sides[0]
+        if opp not in pooled:
+            raise ValueError(f"multiagent.pool_anchors puts {spec} in the {side}'s pool, which only the {opp} mixes against; "
+                             f"set multiagent.pool_sides={opp} or both")
+        if not spec.startswith(BUILTIN_PREFIX):
+            raise ValueError(f"multiagent.pool_anchors entry {item!r}: an anchor is a built-in controller, {BUILTIN_PREFIX}NAME; "
+                             f"the built-in controllers: {builtin_names(side)}")
+        if any(n == spec for n, _ in out.get(side, [])):
+            raise ValueError(f"multiagent.pool_anchors names {side}={spec} twice")
+        try:
+            ctrl = combat_builtin(spec[len(BUILTIN_PREFIX):], side)
+        except ExpertError as e:
+            raise ValueError(f"multiagent.pool_anchors entry {item!r}: {e}") from None
+        out.setdefault(side, []).append((spec, ctrl))
+    return out
 
 
 def pool_members(members: Sequence[Member], size: int = 0, exclude: str | None = None) -> list[Member]:
@@ -103,6 +148,12 @@ class SelfPlayOpponents(Opponents):
             raise ValueError("multiagent.pool_weighting=pfsp weights the per-env mixing draws; set multiagent.pool_envs_fraction > 0 "
                              "(S-IPPO's chunk draws stay uniform)")
         self.weighting, self.pfsp_power = cfg.pool_weighting, float(cfg.pool_pfsp_power)
+        #: side -> its anchors (name, scripted controller): permanent members of its pool, after the frozen ones
+        self.anchors = parse_anchors(cfg.pool_anchors, sides, pooled, cfg.pool_envs_fraction > 0)
+        self.anchor_prob = float(cfg.pool_anchor_prob)
+        if self.anchor_prob > 0 and not self.anchors:
+            raise ValueError(f"multiagent.pool_anchor_prob={self.anchor_prob:g} is the probability of drawing an anchor, "
+                             "and multiagent.pool_anchors names none; add one (e.g. attacker=builtin:combat-attacker) or set it to 0")
         self.pooled_sides = pooled
         self.mix = k
         self.live_rows = {a: slice(k[d], N), d: slice(0, N - k[a])}  # the opponent's block is where a side is frozen
@@ -116,7 +167,8 @@ class SelfPlayOpponents(Opponents):
         self.device = torch.device("cpu")
         self._frozen: dict[str, Any] = {}  # "side:member" -> its policy (loaded once)
         self._stacked: dict[str, StackedPolicies | None] = {}  # side -> its frozen members stacked (mixing)
-        self._stacked_names: dict[str, list[str]] = {}  # side -> the names of those members (its pool)
+        self._stacked_names: dict[str, list[str]] = {}  # side -> the names of those members (its pool, then its anchors)
+        self._num_frozen: dict[str, int] = {}  # side -> how many of them are frozen members (the rest are anchors)
         self._assigned: dict[str, Tensor] = {}  # side -> the member index of each env of its mixing block
         self._acc: dict[str, Tensor] = {}  # side -> [members, 2] games and learner's score since the last flush
         self._weights: dict[str, Tensor] = {}  # side -> the draw weights of its pool (pfsp)
@@ -184,14 +236,25 @@ class SelfPlayOpponents(Opponents):
             self._stacked[s].assign(idx)  # type: ignore[union-attr]
 
     def _draw(self, s: str, k: int) -> Tensor:
-        """``k`` members of ``s``'s stacked pool: uniform, or by the pfsp weights."""
+        """``k`` members of ``s``'s stacked pool: uniform, or by the pfsp weights; with ``pool_anchor_prob`` q > 0,
+        an anchor (uniform among them) with probability q and a frozen member otherwise."""
         n = len(self._stacked_names[s])
+        f = self._num_frozen.get(s, n)
+        q = self.anchor_prob if f < n else 0.0  # a side without anchors draws its frozen members only
+        if q > 0 and f == 0:  # no frozen member yet: the anchors alone
+            return (f + torch.randint(n - f, (k,), generator=self.generator)).to(self.device)
+        m = f if q > 0 else n  # the members the weighting draws from
         if self.weighting == "pfsp":
             w = self._weights.get(s)
             if w is None or w.shape[0] != n:
                 w = self._weights[s] = self._pfsp_weights(s)
-            return torch.multinomial(w, k, replacement=True, generator=self.generator).to(self.device)
-        return torch.randint(n, (k,), generator=self.generator).to(self.device)  # the pool generator is a CPU one
+            idx = torch.multinomial(w[:m], k, replacement=True, generator=self.generator)
+        else:
+            idx = torch.randint(m, (k,), generator=self.generator)  # the pool generator is a CPU one
+        if q > 0:
+            anchor = torch.rand(k, generator=self.generator) < q
+            idx = torch.where(anchor, f + torch.randint(n - f, (k,), generator=self.generator), idx)
+        return idx.to(self.device)
 
     def _pfsp_weights(self, s: str) -> Tensor:
         """(1 − p_i)^p with p_i = (score_i + 1) / (games_i + 2), the learner's score against member i."""
@@ -258,16 +321,17 @@ class SelfPlayOpponents(Opponents):
             k = self.mix[self.opponent[s]]
             if k == 0:
                 continue
-            pool = self.pool(s)
-            names = [m.name for m in pool]
+            pool, anchors = self.pool(s), self.anchors.get(s, [])
+            names = [m.name for m in pool] + [name for name, _ in anchors]
             old_names, old_idx = self._stacked_names.get(s, []), self._assigned.pop(s, None)
-            self._stacked_names[s] = names
+            self._stacked_names[s], self._num_frozen[s] = names, len(pool)
+            policies = [self.frozen_policy(s, m.name) for m in pool] + [ctrl for _, ctrl in anchors]
             # legacy_numerics: baddbmm and F.elu, as the runner's former StackedActors (runs stay bit-identical)
-            self._stacked[s] = (StackedPolicies([self.frozen_policy(s, m.name) for m in pool], s,
-                                                names=names, device=self.device, obs_dim=self.learners[s].obs_shape[0],
-                                                one_architecture=True, legacy_numerics=True)
-                                if pool else None)
-            if not pool:
+            self._stacked[s] = (StackedPolicies(policies, s, names=names, device=self.device,
+                                                obs_dim=self.learners[s].obs_shape[0], one_architecture=True,
+                                                legacy_numerics=True)
+                                if policies else None)
+            if not policies:
                 continue
             self._acc[s] = torch.zeros(len(names), 2, dtype=torch.float64, device=self.device)
             self._weights.pop(s, None)
@@ -295,6 +359,7 @@ class SelfPlayOpponents(Opponents):
     def reset_cache(self) -> None:
         """Forget loaded members (a resume cut the populations back)."""
         self._frozen, self._stacked, self._stacked_names, self._assigned, self._acc, self._weights = {}, {}, {}, {}, {}, {}
+        self._num_frozen = {}
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -316,4 +381,4 @@ class SelfPlayOpponents(Opponents):
         self.chunk_scores = {s: {m: list(v) for m, v in sd.get("chunk_scores", {}).get(s, {}).items()} for s in self.sides}
 
 
-__all__ = ["DRAW_FLAG", "SelfPlayOpponents", "WIN_FLAG", "pool_members"]
+__all__ = ["DRAW_FLAG", "SelfPlayOpponents", "WIN_FLAG", "parse_anchors", "pool_members"]

@@ -322,7 +322,7 @@ class StackedPolicies:
     it) and ``env_observation`` what the env provides (``state`` or ``egocentric``). ``obs_dim``: feed
     every policy the observation as given (``obs_dim`` values, any env; ``env_observation`` is then
     unused); a policy that does not take ``obs_dim`` values is refused. ``one_architecture``: refuse
-    policies that do not all stack into one group. ``legacy_numerics``: ``baddbmm`` and ``F.elu`` (the
+    trained policies that do not all stack into one group (scripted controllers stay groups of their own). ``legacy_numerics``: ``baddbmm`` and ``F.elu`` (the
     self-play runner's bit-exact numerics; module docstring).
     """
 
@@ -363,8 +363,9 @@ class StackedPolicies:
                 singles.append(k)
             else:
                 buckets.setdefault(sig, []).append(k)
-        if one_architecture and singles:
-            k = singles[0]
+        trained_singles = [k for k in singles if hasattr(policies[k], "model")]  # scripted controllers stay singles
+        if one_architecture and trained_singles:
+            k = trained_singles[0]
             raise ValueError(f"{self.names[k]} ({type(policies[k]).__name__}) cannot be stacked: only MLP actor-critics "
                              "(network.encoder=flat, a Gaussian or categorical head) stack")
         if one_architecture and len(buckets) > 1:

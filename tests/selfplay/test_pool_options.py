@@ -220,3 +220,103 @@ def test_mixing_without_a_win_flag_is_one_clear_error(tmp_path: Path):
     _chunk_ends(run, sched, 1)
     with pytest.raises(ValueError, match="reports no outcome/defender_win"):
         opp.episodes_ended(torch.ones(8, dtype=torch.bool), {})
+
+
+# ---------------------------------------------------------------------- anchors
+ANCHOR = "builtin:combat-attacker"
+
+
+def test_anchors_play_before_the_first_member_and_stay_in_the_pool(tmp_path: Path):
+    from reciperl.envs.drones.combat import attacker_controller
+
+    run, opp, sched = _schedule(tmp_path, seed=5, num_envs=8, pool_envs_fraction=0.5, pool_exclude_latest=True,
+                                pool_anchors=(f"attacker={ANCHOR}",))
+    _chunk_ends(run, sched, 1)  # the pool is empty (the only member is the latest, excluded): the anchor alone
+    assert opp._stacked_names["attacker"] == [ANCHOR] and opp._num_frozen["attacker"] == 0
+    obs = torch.randn(4, 35)
+    assert torch.equal(opp.act("attacker", obs), attacker_controller(obs))  # the script, not the live policy
+    _chunk_ends(run, sched, 2)
+    assert opp._stacked_names["attacker"] == ["attacker@256", "attacker@512", ANCHOR]  # after the frozen members
+    g = torch.Generator().set_state(opp.generator.get_state())
+    _ended(opp, [True] * 4, [0.0] * 4, [1.0] * 4)
+    assert torch.equal(opp._assigned["attacker"], torch.randint(3, (4,), generator=g))  # uniform over members + anchor
+    # the rows whose member is the anchor get the script's action; the others a frozen member's
+    opp._assigned["attacker"] = torch.tensor([2, 0, 2, 1])
+    opp._stacked["attacker"].assign(opp._assigned["attacker"])
+    out = opp.act("attacker", obs)
+    assert torch.equal(out[[0, 2]], attacker_controller(obs[[0, 2]]))
+    frozen = opp.frozen_policy("attacker", "attacker@256")
+    assert torch.allclose(out[1], frozen(obs[1:2])[0], atol=1e-6)
+    # scored like a member, under its builtin name
+    opp.flush_scores()
+    opp.chunk_scores["attacker"] = {}
+    opp._assigned["attacker"] = torch.tensor([2, 2, 2, 2])
+    _ended(opp, [True, True, False, False], [1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0])
+    opp.flush_scores()
+    assert opp.chunk_scores["attacker"] == {ANCHOR: [2.0, 1.5]}  # [games, the defender's score: a win and a draw]
+
+
+def test_anchor_prob_draws_by_hand(tmp_path: Path):
+    run, opp, sched = _schedule(tmp_path, seed=6, num_envs=8, pool_envs_fraction=0.5, pool_weighting="pfsp",
+                                pool_anchors=(f"attacker={ANCHOR}",), pool_anchor_prob=0.25)
+    _chunk_ends(run, sched, 3)
+    names = opp._stacked_names["attacker"]
+    assert names[-1] == ANCHOR and opp._num_frozen["attacker"] == 3
+    opp.mixed_scores["attacker"] = {names[0]: [8.0, 8.0], ANCHOR: [8.0, 0.0]}
+    opp.begin_rollout()
+    w = opp._weights["attacker"]
+    g = torch.Generator().set_state(opp.generator.get_state())
+    got = opp._draw("attacker", 6)
+    idx = torch.multinomial(w[:3], 6, replacement=True, generator=g)  # pfsp over the frozen members only
+    anchor = torch.rand(6, generator=g) < 0.25  # then the anchor with probability q
+    want = torch.where(anchor, 3 + torch.randint(1, (6,), generator=g), idx)
+    assert torch.equal(got, want)
+    draws = torch.cat([opp._draw("attacker", 8) for _ in range(1000)])
+    assert abs(float((draws == 3).double().mean()) - 0.25) < 0.02  # q, whatever the anchor's pfsp weight
+    # the defender's pool has no anchor: q does not apply to it (a symmetric run with one side anchored)
+    run2, opp2, sched2 = _schedule(tmp_path / "both", seed=6, num_envs=8, pool_envs_fraction=0.25, pool_sides="both",
+                                   pool_anchors=(f"attacker={ANCHOR}",), pool_anchor_prob=0.5)
+    _chunk_ends(run2, sched2, 2)
+    assert opp2._stacked_names["defender"] == ["defender@256", "defender@512"]
+    assert int(opp2._draw("defender", 64).max()) <= 1
+
+
+def test_anchors_resume_with_their_envs(tmp_path: Path):
+    run, opp, sched = _schedule(tmp_path, seed=7, num_envs=8, pool_envs_fraction=0.5,
+                                pool_anchors=(f"attacker={ANCHOR}",), pool_anchor_prob=0.5)
+    _chunk_ends(run, sched, 2)
+    _ended(opp, [True] * 4, [0.0] * 4, [0.0] * 4)
+    sd = opp.state_dict()
+    assert set(sd["mixed_members"]["attacker"]) <= {"attacker@256", "attacker@512", ANCHOR}
+    cfg = replace(MultiAgentConfig(), eval_episodes=0, pool_envs_fraction=0.5, pool_anchors=(f"attacker={ANCHOR}",),
+                  pool_anchor_prob=0.5)
+    again = SelfPlayOpponents(SIDES, 8, cfg, torch.Generator())
+    again.bind(opp.learners, run.populations)
+    again.load_state_dict(sd)
+    again.rebuild()
+    assert torch.equal(again._assigned["attacker"], opp._assigned["attacker"])
+    assert torch.equal(again.generator.get_state(), opp.generator.get_state())
+
+
+@pytest.mark.parametrize("ma, match", [
+    (dict(pool_anchors=(f"attacker={ANCHOR}",)), "pool_envs_fraction > 0"),
+    (dict(pool_envs_fraction=0.5, pool_anchors=(ANCHOR,)), "is not side=builtin:NAME"),
+    (dict(pool_envs_fraction=0.5, pool_anchors=(f"pilot={ANCHOR}",)), "the sides of this game are attacker, defender"),
+    (dict(pool_envs_fraction=0.5, pool_anchors=("defender=builtin:combat-defender",)), "set multiagent.pool_sides=attacker or both"),
+    (dict(pool_envs_fraction=0.5, pool_anchors=("attacker=runs/x",)), "an anchor is a built-in controller"),
+    (dict(pool_envs_fraction=0.5, pool_anchors=("attacker=builtin:combat-defender",)), "plays the defender, not the attacker"),
+    (dict(pool_envs_fraction=0.5, pool_anchors=("attacker=builtin:nope",)), "unknown combat controller"),
+    (dict(pool_envs_fraction=0.5, pool_anchors=(f"attacker={ANCHOR}",) * 2), "twice"),
+    (dict(pool_envs_fraction=0.5, pool_anchor_prob=0.3), "names none"),
+])
+def test_bad_anchors_are_one_line_errors(ma: dict, match: str):
+    with pytest.raises(ValueError, match=match) as e:
+        SelfPlayOpponents(SIDES, 8, replace(MultiAgentConfig(), **ma), torch.Generator())
+    assert "\n" not in str(e.value)
+
+
+def test_anchor_keys_are_recipe_keys_with_ranges():
+    r = apply_overrides(preset("ippo"), [f"multiagent.pool_anchors=attacker={ANCHOR}", "multiagent.pool_anchor_prob=0.5"])
+    assert r.multiagent.pool_anchors == (f"attacker={ANCHOR}",) and r.multiagent.pool_anchor_prob == 0.5
+    with pytest.raises(RecipeError, match="pool_anchor_prob"):
+        apply_overrides(preset("ippo"), ["multiagent.pool_anchor_prob=1.5"])

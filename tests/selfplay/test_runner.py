@@ -200,6 +200,8 @@ def _same(a, b):
     ("multiagent.pool_prob=0.5", "multiagent.pool_sides=both"),
     ("multiagent.pool_envs_fraction=0.25", "multiagent.pool_sides=both"),
     ("multiagent.pool_envs_fraction=0.25", "multiagent.pool_weighting=pfsp"),
+    ("multiagent.pool_envs_fraction=0.25", "multiagent.pool_anchors=attacker=builtin:combat-attacker",
+     "multiagent.pool_anchor_prob=0.5"),
 ])
 def test_resume_after_an_interruption_is_bit_exact(tmp_path, extra):
     r = tiny("s-ippo" if "pool_prob" in extra[0] else "ippo", "train.total_steps=256", *extra)
@@ -271,6 +273,8 @@ def test_yardstick_against_the_scripted_opponent_is_reproducible():
     (("multiagent.pool_envs_fraction=0.1",), "is no env"),
     (("multiagent.pool_envs_fraction=0.9",), "leaves a side no env"),
     (("multiagent.pool_weighting=pfsp",), "pool_envs_fraction > 0"),
+    (("multiagent.pool_anchors=attacker=builtin:combat-attacker",), "pool_envs_fraction > 0"),
+    (("multiagent.pool_envs_fraction=0.25", "multiagent.pool_anchor_prob=0.5"), "names none"),
 ])
 def test_impossible_pool_settings_are_one_line_errors(extra, match):
     with pytest.raises(ValueError, match=match):

@@ -142,7 +142,19 @@ def test_assigned_rows_obs_dim_and_one_architecture():
     torch.testing.assert_close(st21(x, m), _reference(ego, x, m), atol=1e-6, rtol=1e-6)
     with pytest.raises(ValueError, match="b takes 21-value observations, not the 35-value"):
         StackedPolicies([pols[0], ego[0]], "defender", obs_dim=35, names=["a", "b"])
+    # one architecture among the trained policies; a scripted controller stays a group of its own (an anchor)
+    mixed = StackedPolicies(pols[:1] + pols[-1:], "defender", one_architecture=True)
+    m2 = torch.arange(17) % 2
+    torch.testing.assert_close(mixed(obs, m2), _reference(pols[:1] + pols[-1:], obs, m2), atol=1e-6, rtol=1e-6)
+
+    class Opaque:  # a trained policy whose network does not stack
+        model = torch.nn.Linear(35, 4)
+        accepted_dims = (35,)
+
+        def __call__(self, x: torch.Tensor) -> torch.Tensor:
+            return self.model(x)
+
     with pytest.raises(ValueError, match="cannot be stacked"):
-        StackedPolicies(pols[:1] + pols[-1:], "defender", one_architecture=True)
+        StackedPolicies(pols[:1] + [Opaque()], "defender", one_architecture=True)
     with pytest.raises(ValueError, match="different architectures"):
         StackedPolicies(pols[:1] + pols[5:6], "defender", one_architecture=True)
