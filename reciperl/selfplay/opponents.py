@@ -181,6 +181,8 @@ class SelfPlayOpponents(Opponents):
         """The run's learners (the live policies) and populations (the frozen members)."""
         self.learners, self.populations = learners, populations
         self.device = next(iter(learners.values())).device
+        if self.anchors:  # the anchors play from the first step (before the first chunk end's rebuild)
+            self.rebuild()
 
     # ------------------------------------------------------------------ the Opponents protocol
     def active(self, learners: tuple[str, ...]) -> tuple[str, ...]:

@@ -231,6 +231,8 @@ def test_anchors_play_before_the_first_member_and_stay_in_the_pool(tmp_path: Pat
 
     run, opp, sched = _schedule(tmp_path, seed=5, num_envs=8, pool_envs_fraction=0.5, pool_exclude_latest=True,
                                 pool_anchors=(f"attacker={ANCHOR}",))
+    assert opp._stacked_names["attacker"] == [ANCHOR]  # from the first step, before any chunk end
+    assert torch.equal(opp._assigned["attacker"], torch.zeros(4, dtype=torch.long))
     _chunk_ends(run, sched, 1)  # the pool is empty (the only member is the latest, excluded): the anchor alone
     assert opp._stacked_names["attacker"] == [ANCHOR] and opp._num_frozen["attacker"] == 0
     obs = torch.randn(4, 35)
