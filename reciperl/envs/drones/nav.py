@@ -98,7 +98,9 @@ the scales open — "c_1 depends on the size of the environment", penalties "fro
 Task 0's scales are reused): ``[15 (1 − tanh(d / c1)) − 0.05 ‖v_b‖² − 0.01 ‖ω_b‖²] · dt`` with
 ``d = ‖goal − p‖`` and **c1 = 5.0 m**, plus a second, sharp distance term ``15 (1 − tanh(d / 0.8)) · dt``
 (``distance_near``, Task 0's scale), ``crash_penalty`` (−10 default, 0 for parity) on the step of a
-crash and ``success_bonus`` (0 default) on the step the goal is first reached. Why two scales
+crash, ``success_bonus`` (0 default) on the step the goal is first reached, and (ours, off by
+default) ``progress_reward_scale`` w: ``w (d(t−1) − d(t))``, the distance closed in the step
+(``progress``). Why two scales
 (BENCHMARKS.md, LiDAR navigation): the drone starts 8 m from the goal; with Task 0's 0.8 m (or 3 m)
 alone the distance term there is < 1 % of its maximum and PPO settles on hovering at the start
 (measured: mean final distance 7.7 m after 2 M steps with 3 m); with 5 m alone it flies across but
@@ -106,7 +108,7 @@ stops ≈ 0.5 m short (5 % success: 1 − tanh(d/5) is nearly flat near the goal
 success over three seeds at 1e7 steps (all measured with the compact observation, separate actor and
 critic and the previous LiDAR: ceiling, target, nearest-12 culling). Each term's episode sum is in
 ``info["episode_metrics"]["reward_terms/<term>"]`` (terms ``lin_vel``, ``ang_vel``,
-``distance_to_goal``, ``distance_near``, ``crash``, ``success``), with ``episode/success``,
+``distance_to_goal``, ``distance_near``, ``crash``, ``success``, ``progress``), with ``episode/success``,
 ``episode/crash`` (0/1) and ``episode/final_distance_to_goal``.
 
 Terminations: z < 0.1, z > 2.0, spike collision ``‖p_xy − c_xy‖ < r + 0.06``,
@@ -215,6 +217,10 @@ class NavConfig:
     near_distance_scale: float = 0.8  # m, the sharp distance term's length scale (Task 0's)
     crash_penalty: float = -10.0  # once, on the crash step (0 for parity)
     success_bonus: float = 0.0  # once, on the step the goal is first reached
+    # [ours] reward per metre closed to the goal in the step, w·(d(t−1) − d(t)) (the progress reward of drone
+    # racing: Kaufmann et al. 2023, "Champion-level drone racing using deep reinforcement learning"): it pays
+    # the approach at the start, 8 m out, as much as in the last metre; 0 = off (the thesis)
+    progress_reward_scale: float = 0.0
     observation: str = "thesis"  # base observation: "thesis" (eq. 4.2, 19 values) or "compact" (body frame, 15)
     terrain: str = "per_episode"  # spike fields: "per_episode" (drawn at every reset) or "fixed" (one per env, kept)
     terrain_seed: int = 0  # terrain="fixed": env i's field is drawn from (terrain_seed, i); another seed = unseen fields
@@ -255,7 +261,7 @@ class NavConfig:
         check_ranges(self, {
             "episode_length_s": "> 0", "num_spikes": ">= 0", "spike_clearance": ">= 0", "spike_tries": ">= 1",
             "drone_radius": "> 0", "success_radius": ">= 0", "distance_scale": "> 0", "near_distance_scale": "> 0",
-            "obs_spikes": ">= 0", "lidar_azimuths": ">= 1", "lidar_range": "> 0", "lidar_cull_k": ">= 1",
+            "obs_spikes": ">= 0", "progress_reward_scale": ">= 0", "lidar_azimuths": ">= 1", "lidar_range": "> 0", "lidar_cull_k": ">= 1",
             "camera_width": ">= 1", "camera_height": ">= 1", "camera_hfov": "in (0, 180)", "camera_cull_k": ">= 1",
             "camera_fog_distance": "> 0", "camera_ambient": "in [0, 1]", "camera_checker": "> 0",
         }, intervals=("arena_x", "arena_y", "spike_x", "spike_y", "start_goal_y", "start_goal_z"),
@@ -266,7 +272,7 @@ class NavConfig:
 
 OBS_IDS = {"privileged": "reciperl/NavSpikes-v0", "lidar": "reciperl/NavSpikesLidar-v0",
            "camera": "reciperl/NavSpikesCamera-v0", "privileged_lidar": "reciperl/NavSpikesDistill-v0"}  # obs mode → env id
-TERMS = ("lin_vel", "ang_vel", "distance_to_goal", "distance_near", "crash", "success")
+TERMS = ("lin_vel", "ang_vel", "distance_to_goal", "distance_near", "crash", "success", "progress")
 #: the base observation's blocks (name, size) in order, per ``NavConfig.observation``
 BASE_LAYOUTS: dict[str, tuple[tuple[str, int], ...]] = {
     "thesis": (("position", 3), ("quaternion", 4), ("target", 3), ("lin_vel_w", 3), ("ang_vel_w", 3),
@@ -629,6 +635,14 @@ class BatchedNav:
         ), -1)
         terms = torch.where(finite[:, None], terms, self._nonfinite_terms)  # a NaN state: only the crash penalty
         reward = terms.sum(-1)
+        # the progress term apart, so that with it off the reward is the six-term sum to the bit
+        if c.progress_reward_scale:
+            progress = (torch.linalg.vector_norm(goal - pos, dim=-1) - dist) * c.progress_reward_scale
+            progress = torch.where(finite, progress, 0.0)
+            reward = reward + progress
+        else:
+            progress = torch.zeros_like(reward)
+        terms = torch.cat((terms, progress[:, None]), -1)
         return s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, obs, terms, reward, dist, crash, arrived, terminated
 
     def step(self, actions: Tensor) -> tuple[Tensor, Tensor, Tensor, Tensor, dict[str, Any]]:
@@ -696,6 +710,8 @@ class BatchedNav:
     def load_state_dict(self, sd: dict[str, Any]) -> bool:
         self.state = QuadrotorState.from_tensor(sd["state"].to(self.device))
         sd = {"reached": torch.zeros_like(sd["steps"], dtype=torch.bool), **sd}  # saved before success was sticky
+        if sd["term_sums"].shape[-1] < len(TERMS):  # saved before the progress term: its sums start at 0
+            sd = {**sd, "term_sums": torch.nn.functional.pad(sd["term_sums"], (0, len(TERMS) - sd["term_sums"].shape[-1]))}
         for k in ("goal", "spike_xy", "spike_r", "steps", "ep_len", "ep_ret", "term_sums", "reached"):
             setattr(self, k, sd[k].to(self.device).clone())
         if self.cfg.terrain == "fixed" and "terrain_xy" in sd:

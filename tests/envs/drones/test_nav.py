@@ -477,3 +477,25 @@ def test_compiled_step_matches_eager():
         ex = torch._dynamo.explain(eager._step_core)(s.pos, s.lin_vel, s.quat, s.ang_vel, s.wrench, eager.goal,
                                                     eager.spike_xy, eager.spike_r, eager.reached, a)
         assert ex.graph_count == 1 and ex.graph_break_count == 0, obs
+
+
+def test_progress_term_pays_the_distance_closed_by_hand():
+    """``progress_reward_scale`` w: w (d(t−1) − d(t)) on the step, its own episode sum; off (the default) the
+    reward is the six other terms' sum to the bit."""
+    w = 10.0
+    on, off = BatchedNav(2, config=replace(FIXED, progress_reward_scale=w)), BatchedNav(2, config=FIXED)
+    for env in (on, off):
+        env.reset(seed=0)
+        _no_spikes(env)
+        _place(env, (0.0, 0.0, 1.0), vel=(2.0, 0.0, 0.0))  # flying at 2 m/s along +x
+        env.goal = torch.tensor([[3.0, 0.0, 1.0], [-3.0, 0.0, 1.0]])  # towards env 0's goal, away from env 1's
+    before = torch.linalg.vector_norm(on.goal - on.state.pos, dim=-1)
+    _, r_on, _, _, _ = on.step(_hover(2))
+    _, r_off, _, _, _ = off.step(_hover(2))
+    closed = before - torch.linalg.vector_norm(on.goal - on.state.pos, dim=-1)
+    assert closed[0] > 0.03 and closed[1] < -0.03  # ≈ 2 m/s · 0.02 s
+    torch.testing.assert_close(r_on - r_off, w * closed, atol=1e-5, rtol=1e-4)
+    assert torch.equal(on.term_sums[:, TERMS.index("progress")], (w * closed).double())
+    assert (off.term_sums[:, TERMS.index("progress")] == 0).all()
+    with pytest.raises(ValueError, match="progress_reward_scale"):
+        NavConfig(progress_reward_scale=-1.0)
