@@ -499,3 +499,15 @@ def test_progress_term_pays_the_distance_closed_by_hand():
     assert (off.term_sums[:, TERMS.index("progress")] == 0).all()
     with pytest.raises(ValueError, match="progress_reward_scale"):
         NavConfig(progress_reward_scale=-1.0)
+
+
+def test_env_state_saved_before_the_progress_term_loads():
+    env = BatchedNav(2, config=FIXED)
+    env.reset(seed=0)
+    env.step(_hover(2))
+    sd = env.state_dict()
+    old = {**sd, "term_sums": sd["term_sums"][:, :6].clone()}  # a checkpoint of the six-term env
+    again = BatchedNav(2, config=FIXED)
+    again.load_state_dict(old)
+    assert again.term_sums.shape == (2, len(TERMS))
+    assert torch.equal(again.term_sums[:, :6], sd["term_sums"][:, :6]) and (again.term_sums[:, 6] == 0).all()
