@@ -46,6 +46,23 @@ def parse_side_overrides(items: tuple[str, ...] | list[str]) -> dict[str, dict[s
     return out
 
 
+def side_items(key: str, items: tuple[str, ...] | list[str], sides: tuple[str, ...], form: str,
+               example: str) -> list[tuple[str, str]]:
+    """``side=value`` items of the recipe list ``key`` (``multiagent.experts``, ``multiagent.pool_anchors``) as
+    ``(side, value)`` pairs, in order. A RecipeError names an item that is not ``form`` (with ``example``) or
+    a side the game lacks; which repetitions are allowed is the caller's rule."""
+    out = []
+    for item in items:
+        side, sep, value = str(item).partition("=")
+        side, value = side.strip(), value.strip()
+        if not sep or not value:
+            raise RecipeError(f"{key} entry {item!r} is not {form}; e.g. {example}")
+        if side not in sides:
+            raise RecipeError(f"{key} names the side {side!r}; the sides of this game are {', '.join(sides)}")
+        out.append((side, value))
+    return out
+
+
 def side_learner_recipe(recipe: Recipe, side: str, check_device_available: bool = True) -> Recipe:
     """The recipe of ``side``'s learner: ``recipe`` with its ``multiagent.side_overrides`` for ``side`` applied.
 
@@ -72,4 +89,4 @@ def check_side_names(recipe: Recipe, sides: tuple[str, ...], env_id: str) -> Non
         raise RecipeError(f"multiagent.side_overrides names the side {unknown[0]!r}; the sides of {env_id} are {', '.join(sides)}")
 
 
-__all__ = ["SIDE_SECTIONS", "check_side_names", "parse_side_overrides", "side_learner_recipe"]
+__all__ = ["SIDE_SECTIONS", "check_side_names", "parse_side_overrides", "side_items", "side_learner_recipe"]

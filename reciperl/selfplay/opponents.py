@@ -54,6 +54,7 @@ from reciperl.io.checkpoint import CheckpointError
 from reciperl.learn.learner import Learner
 from reciperl.learn.runner import Opponents
 from reciperl.recipe.config import MultiAgentConfig
+from reciperl.recipe.side_overrides import side_items
 from reciperl.selfplay.population import Member, Population
 from reciperl.selfplay.stacked import StackedPolicies
 
@@ -73,14 +74,9 @@ def parse_anchors(items: Sequence[str], sides: tuple[str, str], pooled: set[str]
     out: dict[str, list[tuple[str, Any]]] = {}
     if items and not mixing:
         raise ValueError("multiagent.pool_anchors are members of the per-env mixing pool; set multiagent.pool_envs_fraction > 0")
-    for item in items:
-        side, sep, spec = str(item).partition("=")
-        side, spec = side.strip(), spec.strip()
-        example = f"multiagent.pool_anchors={sides[0]}={BUILTIN_PREFIX}combat-{sides[0]}"
-        if not sep or not spec:
-            raise ValueError(f"multiagent.pool_anchors entry {item!r} is not side=builtin:NAME; e.g. {example}")
-        if side not in sides:
-            raise ValueError(f"multiagent.pool_anchors names the side {side!r}; the sides of this game are {', '.join(sides)}")
+    example = f"multiagent.pool_anchors={sides[0]}={BUILTIN_PREFIX}combat-{sides[0]}"
+    for side, spec in side_items("multiagent.pool_anchors", items, sides, "side=builtin:NAME", example):
+        item = f"{side}={spec}"
         opp = sides[1] if side == sides[0] else sides[0]
         if opp not in pooled:
             raise ValueError(f"multiagent.pool_anchors puts {spec} in the {side}'s pool, which only the {opp} mixes against; "

@@ -33,6 +33,7 @@ import torch
 
 from reciperl.recipe.config import Recipe
 from reciperl.recipe.overrides import RecipeError, apply_overrides
+from reciperl.recipe.side_overrides import side_items
 from reciperl.selfplay.tournament import SIDE_ENV_IDS  # the single-agent view of each side
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -44,13 +45,8 @@ def side_experts(recipe: Recipe, sides: tuple[str, ...]) -> dict[str, str]:
     """``multiagent.experts`` as ``{side: expert}``; a RecipeError names what is missing or wrong."""
     example = ",".join(f"{s}=builtin:combat-{s}" for s in sides)
     out: dict[str, str] = {}
-    for item in recipe.multiagent.experts:
-        side, sep, spec = str(item).partition("=")
-        side, spec = side.strip(), spec.strip()
-        if not sep or not spec:
-            raise RecipeError(f"multiagent.experts entry {item!r} is not side=expert; e.g. multiagent.experts={example}")
-        if side not in sides:
-            raise RecipeError(f"multiagent.experts names the side {side!r}; the sides of this game are {', '.join(sides)}")
+    for side, spec in side_items("multiagent.experts", recipe.multiagent.experts, sides, "side=expert",
+                                 f"multiagent.experts={example}"):
         if side in out:
             raise RecipeError(f"multiagent.experts names the {side} twice")
         out[side] = spec
