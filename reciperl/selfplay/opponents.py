@@ -172,12 +172,33 @@ class SelfPlayOpponents(Opponents):
         self.mixed_scores: dict[str, dict[str, list[float]]] = {s: {} for s in sides}
         self.chunk_scores: dict[str, dict[str, list[float]]] = {s: {} for s in sides}  # this chunk's, unhalved
         self._pending: dict[str, list[str]] | None = None  # a checkpoint's assignments, by member name
+        #: sync-free per-step draws (on CUDA): on the device, from their own generator (see use_sync_free)
+        self.sync_free = False
+        self._step_generator: torch.Generator | None = None
+        self._weights_dev: dict[str, Tensor] = {}  # side -> the pfsp weights on the device (per rollout)
 
     def bind(self, learners: dict[str, Learner], populations: dict[str, Population]) -> None:
         """The run's learners (the live policies) and populations (the frozen members)."""
         self.learners, self.populations = learners, populations
         self.device = next(iter(learners.values())).device
+        if self.device.type == "cuda":
+            self.use_sync_free()
         if self.anchors:  # the anchors play from the first step (before the first chunk end's rebuild)
+            self.rebuild()
+
+    def use_sync_free(self) -> None:
+        """Score and redraw the mixing envs' members without a host sync (the default on CUDA).
+
+        Per step, the gated path asks the device whether a mixing env's episode ended and draws on the CPU
+        pool generator (the CPU's default: a CPU run's draws stay those of earlier versions). Sync-free,
+        every step scores and draws for every mixing env on the device (kept where an episode ended), from
+        a generator on the device seeded once from the pool generator and saved with it; the stacked
+        members route rows with fixed shapes (``StackedPolicies(sync_free=True)``). Same distributions,
+        other random numbers."""
+        self.sync_free = True
+        self._step_generator = torch.Generator(device=self.device)
+        self._step_generator.manual_seed(int(torch.randint(2**62, (1,), generator=self.generator)))
+        if self._stacked:
             self.rebuild()
 
     # ------------------------------------------------------------------ the Opponents protocol
@@ -202,6 +223,8 @@ class SelfPlayOpponents(Opponents):
             names = self._stacked_names[s]
             if self.weighting == "pfsp":
                 self._weights[s] = self._pfsp_weights(s)
+                if self.sync_free:
+                    self._weights_dev[s] = self._weights[s].to(self.device)
             counts = self.mixed_counts[s]
             for i, c in enumerate(torch.bincount(self._assigned[s], minlength=len(names)).tolist()):
                 if c:
@@ -210,7 +233,7 @@ class SelfPlayOpponents(Opponents):
     def episodes_ended(self, done: Tensor, metrics: Mapping[str, Tensor]) -> None:
         """After every env step: score the games that ended in a mixing block against their members, and draw
         each of those envs a new member for its next episode."""
-        if self.pooled_side is not None:
+        if self.pooled_side is not None or (self.sync_free and not metrics):  # (no metrics: no episode ended)
             return
         for s in self.sides:
             idx = self._assigned.get(s)
@@ -218,7 +241,7 @@ class SelfPlayOpponents(Opponents):
                 continue
             rows = self.frozen_rows[s]
             d = done[rows]
-            if not bool(d.any()):
+            if not self.sync_free and not bool(d.any()):
                 continue
             win = metrics.get(WIN_FLAG.format(side=self.opponent[s]))
             if win is None:
@@ -229,7 +252,7 @@ class SelfPlayOpponents(Opponents):
             acc = self._acc[s]
             acc[:, 0].index_add_(0, idx, d.to(torch.float64))
             acc[:, 1].index_add_(0, idx, torch.where(d, score, 0.0))
-            idx = torch.where(d, self._draw(s, idx.shape[0]), idx)
+            idx = torch.where(d, (self._draw_on_device if self.sync_free else self._draw)(s, idx.shape[0]), idx)
             self._assigned[s] = idx
             self._stacked[s].assign(idx)  # type: ignore[union-attr]
 
@@ -253,6 +276,29 @@ class SelfPlayOpponents(Opponents):
             anchor = torch.rand(k, generator=self.generator) < q
             idx = torch.where(anchor, f + torch.randint(n - f, (k,), generator=self.generator), idx)
         return idx.to(self.device)
+
+    def _draw_on_device(self, s: str, k: int) -> Tensor:
+        """:meth:`_draw`'s distribution drawn on the device (sync-free): pfsp by inverse-CDF sampling."""
+        g, dev = self._step_generator, self.device
+        n = len(self._stacked_names[s])
+        f = self._num_frozen.get(s, n)
+        q = self.anchor_prob if f < n else 0.0
+        if q > 0 and f == 0:
+            return f + torch.randint(n - f, (k,), generator=g, device=dev)
+        m = f if q > 0 else n
+        if self.weighting == "pfsp":
+            w = self._weights_dev.get(s)
+            if w is None or w.shape[0] != n:  # first draw after a rebuild (not a step of the loop's steady state)
+                w = self._weights_dev[s] = self._pfsp_weights(s).to(dev)
+            cdf = w[:m].cumsum(0)
+            u = torch.rand(k, generator=g, device=dev, dtype=cdf.dtype) * cdf[-1]
+            idx = torch.searchsorted(cdf, u, right=True).clamp_(max=m - 1)
+        else:
+            idx = torch.randint(m, (k,), generator=g, device=dev)
+        if q > 0:
+            anchor = torch.rand(k, generator=g, device=dev) < q
+            idx = torch.where(anchor, f + torch.randint(n - f, (k,), generator=g, device=dev), idx)
+        return idx
 
     def _pfsp_weights(self, s: str) -> Tensor:
         """(1 − p_i)^p with p_i = (score_i + 1) / (games_i + 2), the learner's score against member i."""
@@ -327,12 +373,13 @@ class SelfPlayOpponents(Opponents):
             # legacy_numerics: baddbmm and F.elu, as the runner's former StackedActors (runs stay bit-identical)
             self._stacked[s] = (StackedPolicies(policies, s, names=names, device=self.device,
                                                 obs_dim=self.learners[s].obs_shape[0], one_architecture=True,
-                                                legacy_numerics=True)
+                                                legacy_numerics=True, sync_free=self.sync_free)
                                 if policies else None)
             if not policies:
                 continue
             self._acc[s] = torch.zeros(len(names), 2, dtype=torch.float64, device=self.device)
             self._weights.pop(s, None)
+            self._weights_dev.pop(s, None)
             where = {m: i for i, m in enumerate(names)}
             if pending is not None and s in pending:
                 if any(m not in where for m in pending[s]) or len(pending[s]) != k:
@@ -357,7 +404,7 @@ class SelfPlayOpponents(Opponents):
     def reset_cache(self) -> None:
         """Forget loaded members (a resume cut the populations back)."""
         self._frozen, self._stacked, self._stacked_names, self._assigned, self._acc, self._weights = {}, {}, {}, {}, {}, {}
-        self._num_frozen = {}
+        self._num_frozen, self._weights_dev = {}, {}
 
     # ------------------------------------------------------------------ state
     def state_dict(self) -> dict[str, Any]:
@@ -366,7 +413,8 @@ class SelfPlayOpponents(Opponents):
                 "pooled_member": self.pooled_member, "mixed_counts": {s: dict(c) for s, c in self.mixed_counts.items()},
                 "mixed_members": {s: [self._stacked_names[s][i] for i in idx.tolist()] for s, idx in self._assigned.items()},
                 "mixed_scores": {s: {m: list(v) for m, v in c.items()} for s, c in self.mixed_scores.items()},
-                "chunk_scores": {s: {m: list(v) for m, v in c.items()} for s, c in self.chunk_scores.items()}}
+                "chunk_scores": {s: {m: list(v) for m, v in c.items()} for s, c in self.chunk_scores.items()},
+                **({"step_generator": self._step_generator.get_state()} if self._step_generator is not None else {})}
 
     def load_state_dict(self, sd: dict[str, Any]) -> None:
         """A checkpoint's pool state (then :meth:`rebuild` restores the envs' members). A checkpoint written before
@@ -377,6 +425,8 @@ class SelfPlayOpponents(Opponents):
         self._pending = {s: list(v) for s, v in sd["mixed_members"].items()} if "mixed_members" in sd else None
         self.mixed_scores = {s: {m: list(v) for m, v in sd.get("mixed_scores", {}).get(s, {}).items()} for s in self.sides}
         self.chunk_scores = {s: {m: list(v) for m, v in sd.get("chunk_scores", {}).get(s, {}).items()} for s in self.sides}
+        if self._step_generator is not None and "step_generator" in sd:  # (a CPU checkpoint resumed on CUDA: a fresh seed)
+            self._step_generator.set_state(sd["step_generator"])
 
 
 __all__ = ["DRAW_FLAG", "SelfPlayOpponents", "WIN_FLAG", "parse_anchors", "pool_members"]

@@ -25,6 +25,13 @@ policy that plays it) without a Python loop over members:
   where an env's episode ends, one call per env step): the sort is done once, and a stack that only some of its members play gathers
   those members' weights once and pads only their blocks.
 
+- **Sync-free routing** (``sync_free=True``, the self-play runner's choice on CUDA). The sort above
+  sizes its padded block by the largest member's share of the rows, a value the host must read from the
+  device (a sync that stalls a GPU's queue at every assignment). Sync-free, every member of a stack
+  acts on every row (``[M, E, D]``, one ``bmm`` per layer: M times the arithmetic, fixed shapes) and
+  each row takes its member's output by a gather; a single group acts on every row and is kept where
+  it plays (``torch.where``). ``assign`` then checks no member index (that check reads values too).
+
 Observation adapters: every policy is given the observation layout it was trained on. On the combat
 task (:mod:`reciperl.envs.drones.combat`) the env provides either the 35-value global state
 (``observation=state``, the thesis "Autonomous Drone Control: A Reinforcement Learning Approach"
@@ -126,6 +133,8 @@ class _Group(Protocol):
 
     def act(self, x: Tensor, local: Tensor | None, plan: Any = None) -> Tensor: ...  # x [n, D_in], local [n] -> [n, ...]
 
+    def act_all(self, x: Tensor, local: Tensor) -> Tensor: ...  # every row, fixed shapes (sync-free routing)
+
 
 class _Single(_Group):
     """One policy called on its own envs (a scripted controller, or any non-stackable policy)."""
@@ -137,6 +146,10 @@ class _Single(_Group):
         return None
 
     def act(self, x: Tensor, local: Tensor | None, plan: Any = None) -> Tensor:
+        return self.policy(x)
+
+    def act_all(self, x: Tensor, local: Tensor) -> Tensor:
+        """Every row's action as if this group played it (sync-free routing)."""
         return self.policy(x)
 
 
@@ -247,6 +260,16 @@ class _StackedMLP(_Group):
         std = self.std[used] if self.normalize else None
         return _Plan(order, slot, e_max, blocks, used, layers, mean, std)
 
+    def act_all(self, x: Tensor, local: Tensor) -> Tensor:
+        """Every row ``e`` acted on by member ``local[e]`` with fixed shapes (sync-free routing): all members
+        on all rows, then a gather."""
+        m = len(self.members)
+        y = self.forward_padded(x[None].expand(m, -1, -1))  # [M, E, out] (or [M, E])
+        local = local.clamp(max=m - 1)  # rows of other groups hold their own groups' indices: any in range
+        if y.dim() == 2:
+            return y.gather(0, local[None])[0]
+        return y.gather(0, local[None, :, None].expand(1, -1, y.shape[-1]))[0]
+
     def act(self, x: Tensor, local: Tensor | None, plan: _Plan | None = None) -> Tensor:
         if len(self.members) == 1:
             return self.forward_padded(x[None])[0]
@@ -323,12 +346,14 @@ class StackedPolicies:
     every policy the observation as given (``obs_dim`` values, any env; ``env_observation`` is then
     unused); a policy that does not take ``obs_dim`` values is refused. ``one_architecture``: refuse
     trained policies that do not all stack into one group (scripted controllers stay groups of their own). ``legacy_numerics``: ``baddbmm`` and ``F.elu`` (the
-    self-play runner's bit-exact numerics; module docstring).
+    self-play runner's bit-exact numerics; module docstring). ``sync_free``: route rows with fixed shapes
+    (every member on every row; module docstring), no value read on the host.
     """
 
     def __init__(self, policies: Sequence[Any], side: str, env_observation: str = "state", action_dim: int = 4,
                  names: Sequence[str] | None = None, precision: str = "float32", device: str | torch.device = "cpu",
-                 obs_dim: int | None = None, one_architecture: bool = False, legacy_numerics: bool = False) -> None:
+                 obs_dim: int | None = None, one_architecture: bool = False, legacy_numerics: bool = False,
+                 sync_free: bool = False) -> None:
         if not policies:
             raise ValueError("StackedPolicies needs at least one policy")
         if obs_dim is None and env_observation not in ("state", "egocentric"):
@@ -336,6 +361,7 @@ class StackedPolicies:
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {', '.join(PRECISIONS)}, not {precision!r}")
         self.side, self.env_observation, self.action_dim = side, env_observation, int(action_dim)
+        self.sync_free = sync_free
         self.device = torch.device(device)
         self.names = list(names) if names is not None else [f"{side}#{k}" for k in range(len(policies))]
         self.adapters: list[str] = []
@@ -409,9 +435,28 @@ class StackedPolicies:
                 routes.append((g, sel, self._local_of[m[sel]]))
         return routes
 
+    def _dense(self, member: Tensor) -> tuple[Tensor, Tensor]:
+        """Each row's group (``-1``: none) and local member index, sync-free."""
+        m = torch.where(member < 0, self._n, member)
+        return self._group_of[m], self._local_of[m]
+
+    def _call_dense(self, obs: Tensor, gid: Tensor, loc: Tensor, state: Tensor | None) -> Tensor:
+        out: Tensor | None = None
+        for g, grp in enumerate(self.groups):
+            a = grp.act_all(adapt_input(grp.adapter, obs.to(torch.float32), state, self.side, self.env_observation), loc)
+            if out is None:
+                out = torch.zeros_like(a)
+            here = gid == g
+            out = torch.where(here.view(-1, *([1] * (a.dim() - 1))), a.to(out.dtype), out)
+        assert out is not None
+        return out
+
     def assign(self, member: Tensor) -> None:
         """Row ``i`` of the calls that follow without ``member`` is played by member ``member[i]`` (``-1``: none)."""
         member = member.to(self._group_of.device).long()
+        if self.sync_free:
+            self._assigned = (member.shape[0], self._dense(member))  # type: ignore[assignment]
+            return
         if member.numel() and (int(member.min()) < -1 or int(member.max()) >= self._n):
             raise ValueError(f"StackedPolicies.assign: member indices must lie in [-1, {self._n})")
         self._assigned = (member.shape[0], [(g, sel, loc, self.groups[g].plan(loc)) for g, sel, loc in self._routes(member)])
@@ -419,6 +464,16 @@ class StackedPolicies:
     @torch.no_grad()
     def __call__(self, obs: Tensor, member: Tensor | None = None, state: Tensor | None = None) -> Tensor:
         e = obs.shape[0]
+        if self.sync_free:
+            if member is not None:
+                gid, loc = self._dense(member.to(self._group_of.device).long())
+            elif self._assigned is None:
+                raise RuntimeError("StackedPolicies: pass member, or call assign(member) first")
+            else:
+                rows, (gid, loc) = self._assigned  # type: ignore[misc]
+                if rows != e:
+                    raise ValueError(f"StackedPolicies: {e} observation rows, but assign() was given {rows} members")
+            return self._call_dense(obs, gid, loc, state)
         if member is not None:
             routes = [(g, sel, loc, None) for g, sel, loc in self._routes(member)]
         elif self._assigned is None:

@@ -27,8 +27,8 @@ SYNCING = {"item", "__bool__", "tolist", "nonzero", "__float__", "__int__", "__i
 PER_ROLLOUT = {"finish_rollout", "flush"}
 #: the step loop's remaining syncs on the CPU, (module, function) -> why: each env's auto-reset branch,
 #: which resets only the rows that ended (skipping it when none did saves a reset's work every step).
-#: On CUDA the hover and combat envs reset every step instead (``reset_every_step``, tested below: no
-#: sync); the navigation env's reset (new spike fields for the finished rows) is still gated there.
+#: On CUDA the hover, navigation and combat envs reset every step instead (``reset_every_step``, tested
+#: below: no sync).
 KNOWN = {
     ("reciperl/envs/drones/hover.py", "step"): "if bool(done.any()): the auto-reset of finished rows",
     ("reciperl/envs/drones/nav.py", "step"): "if bool(done.any()), done.nonzero(): the auto-reset of finished rows",
@@ -94,13 +94,34 @@ def _combat() -> Any:
     return SelfPlayRunner(load_recipe("ippo-engage", ["rollout.num_envs=64", "multiagent.eval_episodes=0"]), seed=0)
 
 
-CASES = {"hover": _hover, "nav": _nav, "combat-selfplay": _combat}
+def _combat_mixing_gpu_path(root: Any) -> Any:
+    """Self-play with per-env mixing (pfsp, anchors) on the GPU's sync-free paths, forced on the CPU."""
+    from reciperl.recipe.registry import load_recipe
+    from reciperl.selfplay.runner import SelfPlayRunner
+
+    run = SelfPlayRunner(load_recipe("ippo-engage", [
+        "rollout.num_envs=64", "multiagent.eval_episodes=0", "multiagent.pool_envs_fraction=0.25",
+        "multiagent.pool_sides=both", "multiagent.pool_weighting=pfsp", "multiagent.pool_anchor_prob=0.5",
+        "multiagent.pool_anchors=attacker=builtin:combat-attacker,defender=builtin:combat-defender-balanced"]),
+        seed=0, run_dir=root)
+    run.env.reset_every_step = True
+    for step in (256, 512):  # two frozen members per side (a stack of two) beside each side's anchor
+        for side in run.learners:
+            run.populations[side].add_checkpoint(run.policy_state(side), step)
+    run.opponents.use_sync_free()  # rebuilds the stacks sync-free
+    run.opponents.begin_rollout()  # (once per rollout: the pfsp weights)
+    assert [len(g.members) for g in run.opponents._stacked["attacker"].groups] == [2, 1]
+    return run
+
+
+CASES = {"hover": _hover, "nav": _nav, "combat-selfplay": _combat, "combat-mixing-gpu-path": _combat_mixing_gpu_path}
 
 
 @pytest.fixture(scope="module")
-def syncs() -> dict[str, SyncDetector]:
+def syncs(tmp_path_factory) -> dict[str, SyncDetector]:
     torch.set_num_threads(1)
-    return {name: _collect_syncs(make()) for name, make in CASES.items()}
+    root = tmp_path_factory.mktemp("runs")
+    return {name: _collect_syncs(make(root / name) if name.endswith("gpu-path") else make()) for name, make in CASES.items()}
 
 
 @pytest.mark.parametrize("case", list(CASES))
@@ -108,6 +129,8 @@ def test_the_step_loop_syncs_only_where_listed(syncs, case) -> None:
     d = syncs[case]
     new = sorted({(m, f) for m, f, _ in d.in_loop} - set(KNOWN))
     assert not new, f"new host syncs in the step loop: {[(k, n) for k, n in d.in_loop.items() if k[:2] in set(new)]}"
+    if case.endswith("gpu-path"):  # the GPU's paths have none at all
+        assert not d.in_loop, dict(d.in_loop)
     assert sum(d.per_rollout.values()) > 0  # the detector sees the once-per-rollout reads (it is not blind)
 
 
@@ -136,15 +159,20 @@ def test_the_detector_attributes_a_sync_to_its_function() -> None:
 
 
 # ---------------------------------------------------------------- the auto-reset without a sync (the GPU default)
-def _envs(kind: str, every_step: bool) -> Any:
+def _envs(kind: str, every_step: bool, device: str = "cpu") -> Any:
     if kind == "hover":
         from reciperl.envs.drones.hover import BatchedHover, HoverConfig
 
-        env = BatchedHover(32, config=HoverConfig(episode_length_s=0.5))
+        env = BatchedHover(32, device=device, config=HoverConfig(episode_length_s=0.5))
+    elif kind.startswith("nav"):
+        from reciperl.envs.drones.nav import BatchedNav, NavConfig
+
+        obs = kind.split("-")[1]
+        env = BatchedNav(32, obs=obs, device=device, config=NavConfig(episode_length_s=0.5, camera_width=16, camera_height=12))
     else:
         from reciperl.envs.drones.combat import BatchedCombat, CombatConfig
 
-        env = BatchedCombat(32, config=CombatConfig(episode_length_s=0.5))
+        env = BatchedCombat(32, device=device, config=CombatConfig(episode_length_s=0.5))
     env.reset_every_step = every_step
     env.reset(seed=3)
     return env
@@ -179,11 +207,11 @@ def test_the_tournament_loop_syncs_only_where_listed(monkeypatch) -> None:
     assert {k[:2] for k in loop} == {("reciperl/selfplay/stacked.py", "_routes")}, loop
 
 
-@pytest.mark.parametrize("kind", ["hover", "combat"])
+@pytest.mark.parametrize("kind", ["hover", "combat", "nav-lidar", "nav-camera"])
 def test_reset_every_step_has_no_sync_and_plays_the_same_first_episodes(kind) -> None:
-    from reciperl.envs.drones import combat, hover
+    from reciperl.envs.drones import combat, hover, nav
 
-    module = {"hover": hover, "combat": combat}[kind].__file__.split("/reciperl/")[-1]
+    module = {"hover": hover, "combat": combat, "nav": nav}[kind.split("-")[0]].__file__.split("/reciperl/")[-1]
     firsts: dict[bool, Any] = {}
     for every in (False, True):
         env, g = _envs(kind, every), torch.Generator().manual_seed(0)
@@ -207,3 +235,24 @@ def test_reset_every_step_has_no_sync_and_plays_the_same_first_episodes(kind) ->
         firsts[every] = first_return
     # until the first reset the two modes are the same episodes: the same return at each env's first end
     torch.testing.assert_close(firsts[True], firsts[False], rtol=0, atol=0)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+@pytest.mark.parametrize("kind", ["hover", "combat", "nav-lidar"])
+def test_env_steps_on_cuda_without_a_host_sync(kind) -> None:
+    # the device's own check: any sync in the step (a read, or a pageable host-to-device copy) raises
+    env = _envs(kind, every_step=True, device="cuda")
+    g = torch.Generator(device="cuda").manual_seed(0)
+
+    def act() -> Any:
+        u = lambda: torch.rand(env.num_envs, 4, generator=g, device="cuda") * 2 - 1  # noqa: E731
+        return {a: u() for a in env.possible_agents} if hasattr(env, "possible_agents") else u()
+
+    for _ in range(2):  # warm-up: lazily built constants may copy to the device once
+        env.step(act())
+    torch.cuda.set_sync_debug_mode("error")
+    try:
+        for _ in range(40):  # episodes of 25 steps: every env resets at least once
+            env.step(act())
+    finally:
+        torch.cuda.set_sync_debug_mode("default")

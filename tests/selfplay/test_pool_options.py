@@ -322,3 +322,39 @@ def test_anchor_keys_are_recipe_keys_with_ranges():
     assert r.multiagent.pool_anchors == (f"attacker={ANCHOR}",) and r.multiagent.pool_anchor_prob == 0.5
     with pytest.raises(RecipeError, match="pool_anchor_prob"):
         apply_overrides(preset("ippo"), ["multiagent.pool_anchor_prob=1.5"])
+
+
+def test_sync_free_draws_keep_the_distribution_and_resume(tmp_path: Path):
+    # the GPU's per-step draws (on the device, pfsp by inverse CDF) against the weights and q they stand for
+    run, opp, sched = _schedule(tmp_path, seed=6, num_envs=8, pool_envs_fraction=0.5, pool_weighting="pfsp",
+                                pool_anchors=(f"attacker={ANCHOR}",), pool_anchor_prob=0.25)
+    _chunk_ends(run, sched, 3)
+    names = opp._stacked_names["attacker"]
+    opp.mixed_scores["attacker"] = {names[0]: [8.0, 8.0], names[1]: [8.0, 2.0]}
+    opp.use_sync_free()
+    assert opp.sync_free and opp._stacked["attacker"].sync_free  # the stacks were rebuilt sync-free
+    opp.begin_rollout()
+    w = opp._weights["attacker"][:3]
+    draws = torch.cat([opp._draw_on_device("attacker", 64) for _ in range(800)])
+    freq = torch.bincount(draws, minlength=4).double() / draws.numel()
+    assert abs(float(freq[3]) - 0.25) < 0.01  # the anchor's share q
+    torch.testing.assert_close(freq[:3] / freq[:3].sum(), w / w.sum(), atol=0.01, rtol=0)
+    assert float(w[0]) < float(w[2]) < float(w[1])  # (drawn most: the member the defender scores least against)
+    # scored and redrawn where an episode ended, without asking whether one did
+    before = opp._assigned["attacker"].clone()
+    _ended(opp, [False] * 4, [0.0] * 4, [0.0] * 4)
+    assert torch.equal(opp._assigned["attacker"], before)
+    opp.episodes_ended(torch.zeros(8, dtype=torch.bool), {})  # a gated env's step without an episode end
+    assert torch.equal(opp._assigned["attacker"], before)
+    # the device generator is saved with the pool generator: a resume draws the same numbers
+    sd = opp.state_dict()
+    cfg = replace(MultiAgentConfig(), eval_episodes=0, pool_envs_fraction=0.5, pool_weighting="pfsp",
+                  pool_anchors=(f"attacker={ANCHOR}",), pool_anchor_prob=0.25)
+    again = SelfPlayOpponents(SIDES, 8, cfg, torch.Generator())
+    again.bind(opp.learners, run.populations)
+    again.use_sync_free()
+    again.load_state_dict(sd)
+    again.rebuild()
+    again.begin_rollout()
+    opp.begin_rollout()
+    assert torch.equal(again._draw_on_device("attacker", 32), opp._draw_on_device("attacker", 32))

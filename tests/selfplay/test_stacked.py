@@ -158,3 +158,30 @@ def test_assigned_rows_obs_dim_and_one_architecture():
         StackedPolicies(pols[:1] + [Opaque()], "defender", one_architecture=True)
     with pytest.raises(ValueError, match="different architectures"):
         StackedPolicies(pols[:1] + pols[5:6], "defender", one_architecture=True)
+
+
+def test_sync_free_routing_equals_the_sorted_routing():
+    # every member on every row, then a gather (the GPU's fixed-shape path) against the sort-and-pad path
+    pols = [_policy(s) for s in range(4)] + [_policy(9, hidden=(12,), activation="tanh"), builtin_expert("combat-defender")]
+    sorted_, free = StackedPolicies(pols, "defender"), StackedPolicies(pols, "defender", sync_free=True)
+    obs = _states(53)
+    member = torch.randint(-1, len(pols), (53,), generator=torch.Generator().manual_seed(1))
+    got = free(obs, member)
+    torch.testing.assert_close(got, sorted_(obs, member), atol=1e-6, rtol=1e-6)
+    assert (got[member < 0] == 0).all()
+    free.assign(member)
+    torch.testing.assert_close(free(obs), got, atol=0, rtol=0)
+    with pytest.raises(ValueError, match="53 members"):
+        free(obs[:7])
+    disc = [_policy(s, action=gym.spaces.Discrete(3)) for s in range(3)]
+    m3 = torch.arange(12) % 3
+    assert torch.equal(StackedPolicies(disc, "attacker", sync_free=True)(obs[:12], m3),
+                       StackedPolicies(disc, "attacker")(obs[:12], m3))
+    env = BatchedCombat(6, config=CombatConfig(observation="egocentric"))  # the state adapter on every row
+    env.evaluation = True
+    ego = env.reset(seed=3)["defender"]
+    two = [_policy(1), _policy(2, obs_dim=21)]
+    m2 = torch.tensor([0, 1, 0, 1, 1, 0])
+    torch.testing.assert_close(StackedPolicies(two, "defender", env_observation="egocentric", sync_free=True)(ego, m2, env.state()),
+                               StackedPolicies(two, "defender", env_observation="egocentric")(ego, m2, env.state()),
+                               atol=1e-6, rtol=1e-6)

@@ -126,7 +126,15 @@ episodes drawn for them alone (``_fresh(done indices)`` then ``index_copy``), no
 with ``torch.where`` as in Task 0: the spike field's rejection sampling (``num_spikes × spike_tries``
 candidates per env) would otherwise dominate the step at 1024 envs (``terrain="fixed"`` draws no spikes at
 a reset: the envs' own fields are copied back, undoing any change made to ``spike_xy`` meanwhile).
-``bool(done.any())`` has already synchronised, so the data-dependent size costs nothing more on CUDA.
+``bool(done.any())`` has already synchronised, so the data-dependent size costs nothing more there.
+
+``reset_every_step`` (default: on for CUDA, off on the CPU): the auto-reset draws fresh episodes (spike
+fields included) for every env at every step, observes them, and keeps them where an episode ended
+(``torch.where``), so the step never asks the device whether one did (a host sync that would stall a
+GPU's queue every step); ``info`` then holds the episode-end keys at every step. The price is a second
+observation (LiDAR cast or camera image) and a spike-field draw of the whole batch per step, work a GPU
+does in parallel where the CPU would do it serially. The modes play the same episodes until the first
+reset, then different random ones (the draws advance the generator at every step in the first).
 
 Speed: the pure per-step computation (dynamics, collision checks, observation incl. the LiDAR cast,
 rewards, terminations) is one function of tensors, ``BatchedNav._step_core``, used by both paths;
@@ -312,6 +320,7 @@ class BatchedNav:
         self.max_episode_length = int(np.ceil(config.episode_length_s / self.step_dt))
         self.env_id = OBS_IDS[obs]
         self.evaluation = False
+        self.reset_every_step = self.device.type == "cuda"  # see the class docstring
         c = config
         self.lidar_shape = (1, c.lidar_azimuths, len(c.lidar_elevations))
         n_lidar = c.lidar_azimuths * len(c.lidar_elevations)
@@ -661,7 +670,7 @@ class BatchedNav:
         self.term_sums += terms.to(torch.float64)
         info: dict[str, Any] = {}
         done = terminated | truncated
-        if bool(done.any()):
+        if self.reset_every_step or bool(done.any()):
             sums = self.term_sums.t().contiguous()  # one copy; its rows are the per-term episode sums
             info = {
                 "final_obs": obs,
@@ -675,6 +684,8 @@ class BatchedNav:
                     "episode/final_distance_to_goal": torch.nan_to_num(dist, nan=0.0, posinf=0.0),
                 },
             }
+            if self.reset_every_step:
+                return self._reset_where(done, obs), reward, terminated, truncated, info
             # fresh episodes drawn for the done envs only (the spike field's rejection sampling is the
             # costly part of a reset; ``done.any()`` above has synchronised already)
             idx = done.nonzero().squeeze(-1)
@@ -695,6 +706,24 @@ class BatchedNav:
                 else self._observe(fresh, goal, sxy, sr)
             obs = obs.index_copy(0, idx, new)
         return obs, reward, terminated, truncated, info
+
+    def _reset_where(self, done: Tensor, obs: Tensor) -> Tensor:
+        """Fresh episodes drawn and observed for every env, kept where ``done`` (``reset_every_step``: no host sync)."""
+        fresh, goal, sxy, sr = self._fresh()
+        s, keep = self.state, done[:, None]
+        self.state = QuadrotorState(*(torch.where(keep, getattr(fresh, f.name), getattr(s, f.name)) for f in fields(s)))
+        self.goal = torch.where(keep, goal, self.goal)
+        self.spike_xy = torch.where(done[:, None, None], sxy, self.spike_xy)
+        self.spike_r = torch.where(keep, sr, self.spike_r)
+        self.steps = torch.where(done, 0, self.steps)
+        self.ep_len = torch.where(done, 0, self.ep_len)
+        self.ep_ret = torch.where(done, 0.0, self.ep_ret)
+        self.term_sums = torch.where(keep, 0.0, self.term_sums)
+        self.reached = self.reached & ~done
+        new = self._observe(fresh, goal, sxy, sr)
+        if self.obs_mode == "camera":  # the camera renders from the env's tensors: the fresh ones where done
+            new = self._with_camera(new)
+        return torch.where(keep, new, obs)
 
     # ------------------------------------------------------------------ protocol rest
     def state_dict(self) -> dict[str, Any]:

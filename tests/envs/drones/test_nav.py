@@ -173,15 +173,22 @@ def test_spikes_keep_clear_of_start_and_goal():
         assert parked.float().mean() < 0.01
 
 
-def test_spikes_resampled_only_where_an_episode_ends():
+@pytest.mark.parametrize("every_step", [False, True])
+def test_spikes_resampled_only_where_an_episode_ends(every_step):
     env = BatchedNav(4, config=FIXED)
+    env.reset_every_step = every_step  # True: the GPU's sync-free reset (a whole-batch draw kept where done)
     env.reset(seed=0)
     before = env.spike_xy.clone()
     env.state.pos[0, 2] = 0.05  # env 0 crashes into the ground on this step
-    _, _, te, _, info = env.step(_hover(4))
+    obs, _, te, _, info = env.step(_hover(4))
     assert te.tolist() == [True, False, False, False]
     assert not torch.equal(env.spike_xy[0], before[0])
     assert torch.equal(env.spike_xy[1:], before[1:])
+    # env 0 is a fresh episode at the start line, observed as such; the others fly on
+    assert env.steps.tolist()[0] == 0 and env.state.pos[0, 0].item() == FIXED.start_x
+    assert torch.equal(env.state.lin_vel[0], torch.zeros(3))
+    torch.testing.assert_close(obs, env._obs(), rtol=0, atol=1e-6)
+    assert bool(info["done"][0]) and torch.equal(info["final_obs"][1:], obs[1:])
     # another reset of the same env draws other spikes again
     sp = env.spike_xy[0].clone()
     env.state.pos[0, 2] = 0.05
