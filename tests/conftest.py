@@ -6,11 +6,14 @@ import pytest
 import torch
 
 
-@pytest.fixture
+@pytest.fixture(autouse=True)
 def one_torch_thread() -> Iterator[None]:
-    """One intra-op thread for the test, as the training runs use (train.torch_threads = 1): on a shared
-    2-core machine multi-threaded small ops stall on busy cores. Packages of small-batch tests turn it on
-    for every test in their conftest."""
+    """Every test runs with one intra-op thread, as the training runs do (``train.torch_threads = 1``).
+
+    ``make test`` runs one pytest worker per core, so a second intra-op thread per worker only
+    oversubscribes the cores: measured on a 2-core machine with two other processes busy, a combat
+    env test took 7.8 s with two threads against 1.2 s with one. A test about threads sets its own
+    count (and this fixture puts the previous one back afterwards)."""
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     yield

@@ -196,7 +196,6 @@ def _page_params() -> Iterator[Any]:
 
 @pytest.mark.parametrize(("page", "blocks"), list(_page_params()))
 def test_page_blocks_run_in_order(page: str, blocks: list[Block], short_runs: None, restore_registries: None,
-                                  one_torch_thread: None,
                                   tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     namespace: dict[str, Any] = {"__name__": "__docs__"}

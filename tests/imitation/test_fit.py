@@ -72,7 +72,7 @@ def test_supervised_steps_carry_the_fits_layout():
         assert [s[2] for s in c.seen if s[1] == epoch] == list(range(k))
 
 
-def test_bc_on_near_constant_expert_states_fits_and_tolerates_small_deviations(one_torch_thread):
+def test_bc_on_near_constant_expert_states_fits_and_tolerates_small_deviations():
     # an expert whose states barely vary in two of three inputs (a yaw rate that is exactly 0, a
     # gravity component at -1 +- 1e-4) and whose action depends on the third; the bc preset's std
     # floor keeps the student's first small deviation in those inputs (0.05) a small input

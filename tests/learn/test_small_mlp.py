@@ -24,10 +24,6 @@ from reciperl.learn.updater import update
 from reciperl.recipe import load_recipe
 
 
-@pytest.fixture(autouse=True)
-def _one_thread(one_torch_thread: None) -> None:
-    """Small networks: one intra-op thread."""
-
 
 class Grads(Callback):
     wants_gradients = True

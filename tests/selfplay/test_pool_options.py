@@ -22,10 +22,6 @@ ENV = "reciperl/Combat-v0"
 SIDES = ("attacker", "defender")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread(one_torch_thread: None) -> None:
-    """Tiny policies: one intra-op thread."""
-
 
 def _members(k: int) -> list[Member]:
     return [Member(f"attacker@{i}", i) for i in range(k)]

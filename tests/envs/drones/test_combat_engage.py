@@ -37,10 +37,6 @@ DT = QuadrotorParams().policy_dt
 S = STATE_LAYOUT
 
 
-@pytest.fixture(autouse=True)
-def _one_thread(one_torch_thread: None) -> None:
-    """Small batches: one intra-op thread."""
-
 
 def _cfg(**kw) -> CombatConfig:
     return CombatConfig(randomize_episode_start=False, **kw)

@@ -26,10 +26,6 @@ from reciperl.selfplay.population import Population
 ENV = "reciperl/Combat-v0"
 
 
-@pytest.fixture(autouse=True)
-def _one_thread(one_torch_thread: None) -> None:
-    """Tiny batches: one intra-op thread."""
-
 
 def _state(seed: int, obs_dim: int = STATE_DIM, side: str = "defender") -> dict:
     return combat_policy_state(seed, obs_dim, ENV, side)
