@@ -252,53 +252,41 @@ class SelfPlayOpponents(Opponents):
             acc = self._acc[s]
             acc[:, 0].index_add_(0, idx, d.to(torch.float64))
             acc[:, 1].index_add_(0, idx, torch.where(d, score, 0.0))
-            idx = torch.where(d, (self._draw_on_device if self.sync_free else self._draw)(s, idx.shape[0]), idx)
+            idx = torch.where(d, self._draw(s, idx.shape[0], on_device=self.sync_free), idx)
             self._assigned[s] = idx
             self._stacked[s].assign(idx)  # type: ignore[union-attr]
 
-    def _draw(self, s: str, k: int) -> Tensor:
+    def _draw(self, s: str, k: int, on_device: bool = False) -> Tensor:
         """``k`` members of ``s``'s stacked pool: uniform, or by the pfsp weights; with ``pool_anchor_prob`` q > 0,
-        an anchor (uniform among them) with probability q and a frozen member otherwise."""
+        an anchor (uniform among them) with probability q and a frozen member otherwise.
+
+        Drawn on the CPU pool generator (pfsp by ``torch.multinomial``), or with ``on_device`` (sync-free) on
+        the device's step generator (pfsp by inverse-CDF sampling): the same distribution either way."""
+        g, dev = (self._step_generator, self.device) if on_device else (self.generator, torch.device("cpu"))
         n = len(self._stacked_names[s])
         f = self._num_frozen.get(s, n)
         q = self.anchor_prob if f < n else 0.0  # a side without anchors draws its frozen members only
         if q > 0 and f == 0:  # no frozen member yet: the anchors alone
-            return (f + torch.randint(n - f, (k,), generator=self.generator)).to(self.device)
+            return (f + torch.randint(n - f, (k,), generator=g, device=dev)).to(self.device)
         m = f if q > 0 else n  # the members the weighting draws from
-        if self.weighting == "pfsp":
-            w = self._weights.get(s)
-            if w is None or w.shape[0] != n:
-                w = self._weights[s] = self._pfsp_weights(s)
-            idx = torch.multinomial(w[:m], k, replacement=True, generator=self.generator)
-        else:
-            idx = torch.randint(m, (k,), generator=self.generator)  # the pool generator is a CPU one
-        if q > 0:
-            anchor = torch.rand(k, generator=self.generator) < q
-            idx = torch.where(anchor, f + torch.randint(n - f, (k,), generator=self.generator), idx)
-        return idx.to(self.device)
-
-    def _draw_on_device(self, s: str, k: int) -> Tensor:
-        """:meth:`_draw`'s distribution drawn on the device (sync-free): pfsp by inverse-CDF sampling."""
-        g, dev = self._step_generator, self.device
-        n = len(self._stacked_names[s])
-        f = self._num_frozen.get(s, n)
-        q = self.anchor_prob if f < n else 0.0
-        if q > 0 and f == 0:
-            return f + torch.randint(n - f, (k,), generator=g, device=dev)
-        m = f if q > 0 else n
-        if self.weighting == "pfsp":
+        if self.weighting == "pfsp" and on_device:
             w = self._weights_dev.get(s)
             if w is None or w.shape[0] != n:  # first draw after a rebuild (not a step of the loop's steady state)
                 w = self._weights_dev[s] = self._pfsp_weights(s).to(dev)
             cdf = w[:m].cumsum(0)
             u = torch.rand(k, generator=g, device=dev, dtype=cdf.dtype) * cdf[-1]
             idx = torch.searchsorted(cdf, u, right=True).clamp_(max=m - 1)
+        elif self.weighting == "pfsp":
+            w = self._weights.get(s)
+            if w is None or w.shape[0] != n:
+                w = self._weights[s] = self._pfsp_weights(s)
+            idx = torch.multinomial(w[:m], k, replacement=True, generator=g)
         else:
             idx = torch.randint(m, (k,), generator=g, device=dev)
         if q > 0:
             anchor = torch.rand(k, generator=g, device=dev) < q
             idx = torch.where(anchor, f + torch.randint(n - f, (k,), generator=g, device=dev), idx)
-        return idx
+        return idx.to(self.device)
 
     def _pfsp_weights(self, s: str) -> Tensor:
         """(1 − p_i)^p with p_i = (score_i + 1) / (games_i + 2), the learner's score against member i."""

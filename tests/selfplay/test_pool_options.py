@@ -331,7 +331,7 @@ def test_sync_free_draws_keep_the_distribution_and_resume(tmp_path: Path):
     assert opp.sync_free and opp._stacked["attacker"].sync_free  # the stacks were rebuilt sync-free
     opp.begin_rollout()
     w = opp._weights["attacker"][:3]
-    draws = torch.cat([opp._draw_on_device("attacker", 64) for _ in range(800)])
+    draws = torch.cat([opp._draw("attacker", 64, on_device=True) for _ in range(800)])
     freq = torch.bincount(draws, minlength=4).double() / draws.numel()
     assert abs(float(freq[3]) - 0.25) < 0.01  # the anchor's share q
     torch.testing.assert_close(freq[:3] / freq[:3].sum(), w / w.sum(), atol=0.01, rtol=0)
@@ -353,4 +353,4 @@ def test_sync_free_draws_keep_the_distribution_and_resume(tmp_path: Path):
     again.rebuild()
     again.begin_rollout()
     opp.begin_rollout()
-    assert torch.equal(again._draw_on_device("attacker", 32), opp._draw_on_device("attacker", 32))
+    assert torch.equal(again._draw("attacker", 32, on_device=True), opp._draw("attacker", 32, on_device=True))
