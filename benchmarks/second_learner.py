@@ -5,7 +5,10 @@ after the other, each for ``--iterations`` policy iterations after one warm-up i
 
 - **one learner**: the attacker learns on ``reciperl/CombatAttacker-v0`` against the scripted pursuit
   defender (``env.opponent=builtin:combat-defender``);
-- **two learners**: IPPO self-play on ``reciperl/Combat-v0`` (both sides learn).
+- **two learners**: IPPO self-play on ``reciperl/Combat-v0`` (both sides learn), one after the other
+  (``multiagent.fuse_learners=never``, the CPU's default);
+- **two learners, fused**: the same with ``multiagent.fuse_learners=always``: both sides' rollout
+  forwards and minibatch updates as one stacked computation (:mod:`reciperl.nn.fused`).
 
 For each: env steps per second, seconds per iteration spent collecting (env, policy forwards, the
 scripted opponent) and updating. Then the update's arithmetic: the multiply-accumulates of one
@@ -19,8 +22,8 @@ one-thread matmul peak (one 1024 x 1024 product)::
 
 Batching the two learners into one computation (stacked weights, one bmm per layer) removes
 per-operation overhead, not arithmetic; on a CPU whose update is arithmetic-bound this bound is
-what the second learner costs at least. On a GPU, where small updates are launch-bound, fusing is
-what removes that cost. Usage::
+what the second learner costs at least, and the fused row measures how close to it fusing gets. On a
+GPU, where small updates are launch-bound, fusing is what removes that cost. Usage::
 
     python benchmarks/second_learner.py --iterations 20
 """
@@ -100,9 +103,12 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(a.threads)  # the trainer set the recipe's
     one = timed(single, a.iterations)
     learner = single.learner
-    sp = SelfPlayRunner(r_sp, seed=0)
+    sp = SelfPlayRunner(load_recipe(a.recipe, sets + ["multiagent.fuse_learners=never"]), seed=0)
     torch.set_num_threads(a.threads)
     two = timed(sp, a.iterations)
+    sp_fused = SelfPlayRunner(load_recipe(a.recipe, sets + ["multiagent.fuse_learners=always"]), seed=0)
+    torch.set_num_threads(a.threads)
+    fused = timed(sp_fused, a.iterations)
     macs = update_macs(learner)
     rate = macs / one["update_s"]
     best = one["iteration_s"] / (one["iteration_s"] + one["update_s"])
@@ -110,12 +116,14 @@ def main(argv: list[str] | None = None) -> int:
     best_peak = one["iteration_s"] / (one["iteration_s"] + macs / (peak * 1e9))
     out = {"recipe": a.recipe, "envs": a.envs, "threads": a.threads, "iterations": a.iterations,
            "one_learner": one, "two_learners": two, "ratio": two["sps"] / one["sps"],
+           "two_learners_fused": fused, "fused_ratio": fused["sps"] / one["sps"],
            "update_gmac": macs / 1e9, "update_gmac_per_s": rate / 1e9, "best_ratio_at_this_rate": best,
            "peak_gmac_per_s": peak, "best_ratio_at_peak": best_peak}
     print(f"| run | env steps/s | collect s/iter | update s/iter |\n|---|---|---|---|\n"
           f"| one learner vs the scripted defender | {one['sps']:,.0f} | {one['collect_s']:.3f} | {one['update_s']:.3f} |\n"
-          f"| two learners (self-play) | {two['sps']:,.0f} | {two['collect_s']:.3f} | {two['update_s']:.3f} |\n\n"
-          f"two / one = {out['ratio']:.2f}; one update = {macs / 1e9:.2f} GMAC at {rate / 1e9:.1f} GMAC/s; best ratio "
+          f"| two learners (self-play) | {two['sps']:,.0f} | {two['collect_s']:.3f} | {two['update_s']:.3f} |\n"
+          f"| two learners, fused | {fused['sps']:,.0f} | {fused['collect_s']:.3f} | {fused['update_s']:.3f} |\n\n"
+          f"two / one = {out['ratio']:.2f}, fused / one = {out['fused_ratio']:.2f}; one update = {macs / 1e9:.2f} GMAC at {rate / 1e9:.1f} GMAC/s; best ratio "
           f"with the second update at that rate and nothing else = {best:.2f}; this CPU's one-thread matmul peak = "
           f"{peak:.1f} GMAC/s, the best ratio with the second update at that peak = {best_peak:.2f}")
     print(json.dumps(out))

@@ -34,7 +34,7 @@ from reciperl.learn.callbacks import Callback, CallbackList, as_callback_list
 from reciperl.learn.distributed import DistContext, DistributedError
 from reciperl.learn.small_mlp import NumpyStep, use_numpy
 from reciperl.learn.storage import Batch, Rollout
-from reciperl.learn.updater import DivergenceError, UpdateState, update
+from reciperl.learn.updater import DivergenceError, UpdateJob, UpdateState, fusion_blocker, update, update_many
 from reciperl.nn.actor_critic import ActorCritic
 from reciperl.nn.distributions import Bernoulli, Categorical, DiagGaussian, MultiCategorical
 from reciperl.nn.encoders import ImageBlock
@@ -185,6 +185,7 @@ class Learner:
     def _reset_rollout(self) -> None:
         self._t = 0
         self._sample = None
+        self._noise = None  # act_fused's sampler (the fused rollout's half of _sample)
         self._lists: tuple[list[Tensor], ...] = ([], [], [], [], [])  # obs, actions, rewards, terminated, truncated
         self._final_steps: list[int] = []  # the steps whose final_obs were given (some episode ended)
 
@@ -198,8 +199,7 @@ class Learner:
         if torch.is_grad_enabled():  # a caller outside a no_grad block (the runner's loop is inside one)
             with torch.no_grad():
                 return self.act(obs)
-        if self._t >= self.steps_per_env:
-            raise RuntimeError(f"Learner.act: the rollout already holds {self.steps_per_env} steps; call finish_rollout first")
+        self._act_check()
         m = self.model
         if self._sample is None:  # the first step of a rollout: hoist what is constant over it
             fast = self.state.numpy_step  # network.backend=numpy: the actor's forward in NumPy
@@ -210,6 +210,10 @@ class Learner:
         self._lists[0].append(obs)
         self._lists[1].append(a)
         return a
+
+    def _act_check(self) -> None:
+        if self._t >= self.steps_per_env:
+            raise RuntimeError(f"Learner.act: the rollout already holds {self.steps_per_env} steps; call finish_rollout first")
 
     # ------------------------------------------------------------------ the runner's protocol
     def planned_iterations(self, total_steps: int) -> int:
@@ -312,6 +316,11 @@ class Learner:
         self.batch = self.estimate()
         return update(self.model, self.batch, self.recipe, self.state, as_callback_list(callbacks), self)
 
+    def update_job(self, callbacks: CallbackList | Iterable[Callback] | None = None) -> UpdateJob:
+        """:meth:`update`'s work as a job for :func:`~reciperl.learn.updater.update_many` (advantages estimated here)."""
+        self.batch = self.estimate()
+        return UpdateJob(self.model, self.batch, self.recipe, self.state, as_callback_list(callbacks), self)
+
     # ------------------------------------------------------------------ checkpoints
     def state_dict(self) -> dict[str, Any]:
         st = self.state
@@ -341,4 +350,49 @@ class Learner:
         self._reset_rollout()
 
 
-__all__ = ["Learner", "build_model", "make_distribution"]
+# ---------------------------------------------------------------------- several learners as one computation
+def fusion_blocker_of(learners: list[Any]) -> str | None:
+    """Why these learners cannot roll out and update as one batched computation (``None``: they can):
+    :func:`act_fused` and :func:`update_learners` with ``fused=True``."""
+    if len(learners) < 2:
+        return "fewer than two learners"
+    if any(type(lr) is not Learner for lr in learners):
+        return "a learner is not a policy-gradient Learner (e.g. an imitation learner)"
+    if len({lr.num_envs for lr in learners}) > 1:
+        return "the learners collect from different numbers of envs (e.g. per-env opponent mixing, multiagent.pool_envs_fraction)"
+    return fusion_blocker([(lr.model, lr.recipe, lr.state, lr.batch_size) for lr in learners])
+
+
+@torch.no_grad()
+def act_fused(learners: list[Learner], obs: list[Tensor]) -> list[Tensor]:
+    """Every learner's :meth:`Learner.act` on its own observations, the actors' forwards as one stacked
+    computation (:func:`reciperl.nn.fused.fused_actor_means`); each learner's normaliser, noise and
+    generator are its own, so the samples equal separate calls' up to the forward's float rounding."""
+    from reciperl.nn.fused import fused_actor_means
+
+    for lr, o in zip(learners, obs):
+        lr._act_check()
+        if lr._noise is None:  # the first step of a rollout: hoist what is constant over it
+            lr._noise = lr.model.rollout_noise(lr.generator)
+        if lr.model.obs_norm is not None:
+            lr.model.update_normalizer(o)
+    heads = fused_actor_means([lr.model for lr in learners], obs)
+    out = []
+    for lr, o, h in zip(learners, obs, heads):
+        a = lr._noise(h)
+        lr._lists[0].append(o)
+        lr._lists[1].append(a)
+        out.append(a)
+    return out
+
+
+def update_learners(learners: list[Learner], callbacks: CallbackList | Iterable[Callback] | None = None,
+                    fused: bool = False) -> list[dict[str, float]]:
+    """Every learner's :meth:`Learner.update`; ``fused``: as one batched computation
+    (:func:`~reciperl.learn.updater.update_many`; :func:`fusion_blocker_of` says whether they can)."""
+    if not fused or len(learners) < 2:
+        return [lr.update(callbacks) for lr in learners]
+    return update_many([lr.update_job(callbacks) for lr in learners], fused=True)
+
+
+__all__ = ["Learner", "act_fused", "build_model", "fusion_blocker_of", "make_distribution", "update_learners"]

@@ -39,7 +39,7 @@ from reciperl.learn.callbacks import Callback, CallbackList, StepData, callback_
 from reciperl.learn import distributed
 from reciperl.learn.interrupts import SignalGuard, TrainingInterrupted  # noqa: F401  (TrainingInterrupted: importable from here)
 from reciperl.learn.rng import global_rng_state, restore_global_rng_state, seed_everything
-from reciperl.learn.learner import Learner, make_distribution  # noqa: F401  (make_distribution: old import path)
+from reciperl.learn.learner import Learner, act_fused, make_distribution, update_learners  # noqa: F401  (make_distribution: old import path)
 from reciperl.learn.monitors import BestCheckpoint, EpisodeStats, MetricLogging, PeriodicCheckpoint, PeriodicEvaluation, Progress
 from reciperl.learn.storage import Rollout
 from reciperl.nn.encoders import image_block
@@ -229,6 +229,9 @@ class Runner(SignalGuard):
         else:
             self.agents = tuple(self.learners)
         self.rows = {a: self.opponents.learner_rows(a, N) for a in self.learners}
+        # the active learners' rollout forwards and updates as one batched computation (reciperl.nn.fused);
+        # a builder sets it after checking reciperl.learn.learner.fusion_blocker_of (self-play: multiagent.fuse_learners)
+        self.fuse_learners = False
         self.other_rows = {a: self.opponents.other_rows(a, N) for a in self.learners}
         for a, lr in self.learners.items():
             lr.agent = a
@@ -383,11 +386,14 @@ class Runner(SignalGuard):
 
     def _actions(self, obs: dict[str, Tensor], active: tuple[str, ...]) -> dict[str, Tensor]:
         out: dict[str, Tensor] = {}
+        fused = None
+        if self.fuse_learners and len(active) > 1:  # every active learner's actor in one stacked forward
+            fused = dict(zip(active, act_fused([self.learners[s] for s in active], [obs[s][self.rows[s]] for s in active])))
         for s in self.agents:
             if s not in active:
                 out[s] = self.opponents.act(s, obs[s])
                 continue
-            live = self.learners[s].act(obs[s][self.rows[s]])
+            live = fused[s] if fused is not None else self.learners[s].act(obs[s][self.rows[s]])
             fr = self.other_rows[s]
             if fr.stop - fr.start == 0:
                 out[s] = live
@@ -446,7 +452,8 @@ class Runner(SignalGuard):
         self._outcomes, self._outcome_n = {}, 0
         self.collect(active)
         t1 = time.perf_counter()
-        upd = {s: self.learners[s].update(self.callbacks) for s in active}
+        upd = dict(zip(active, update_learners([self.learners[s] for s in active], self.callbacks,
+                                              fused=self.fuse_learners and len(active) > 1)))
         t2 = time.perf_counter()
         self.iteration += 1
         if self._sync:

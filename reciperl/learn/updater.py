@@ -122,6 +122,18 @@ def _bounds(r: Recipe, st: UpdateState) -> ActionBounds | None:
     return st.bounds
 
 
+@dataclass
+class UpdateJob:
+    """One learner's update: its model, batch, recipe and state, with the callbacks and learner its events carry."""
+
+    model: ActorCritic
+    batch: Batch
+    r: Recipe
+    st: UpdateState
+    callbacks: CallbackList | None = None
+    learner: Any = None
+
+
 def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbacks: CallbackList | None = None,
            learner: Any = None) -> dict[str, float]:
     """Optimise policy (and value) on one batch; returns the iteration's loss / KL statistics.
@@ -129,9 +141,74 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
     ``callbacks`` get :meth:`~reciperl.learn.callbacks.Callback.on_optimizer_step` after every
     optimiser step (policy or joint, separate value, natural-gradient), with ``learner`` in the event.
     """
-    cbs = callbacks if callbacks is not None and callbacks.has("on_optimizer_step") else None
-    dist = model.dist
-    code, tr = r.code_level, r.trust_region
+    return update_many([UpdateJob(model, batch, r, st, callbacks, learner)])[0]
+
+
+def fusion_blocker(parts: list[tuple[ActorCritic, Recipe, UpdateState, int]]) -> str | None:
+    """Why these updates cannot run as one batched computation (``None``: they can; :func:`update_many`).
+
+    ``parts``: each learner's ``(model, recipe, update state, batch size)``.
+    """
+    from reciperl.nn.fused import unfusable
+
+    why = unfusable([m for m, _, _, _ in parts])
+    if why is not None:
+        return why
+    for _, r, st, _ in parts:
+        if TRUST_REGIONS[r.trust_region.kind].step is not None:
+            return f"trust_region.kind={r.trust_region.kind} takes full-batch steps"
+        if st.numpy_step is not None:
+            return "network.backend=numpy computes its own gradients"
+    if len({r.value.optimizer == "joint" for _, r, _, _ in parts}) > 1:
+        return "one learner trains its value in the joint loss and another by its own optimiser (value.optimizer)"
+    if len({(n, _minibatch_size(n, r)) for _, r, _, n in parts}) > 1:
+        return "the learners' batches or minibatches differ in size (e.g. per-env opponent mixing holds fewer envs for one side)"
+    return None
+
+
+def update_many(jobs: list[UpdateJob], fused: bool = False) -> list[dict[str, float]]:
+    """Every job's :func:`update`; ``fused``: the first-order minibatch loops of all jobs in lock step, each
+    minibatch's forward and backward one batched computation over the learners (:mod:`reciperl.nn.fused`).
+
+    Each learner keeps its own minibatch order (its generator), optimiser state, gradient clip, KL hooks
+    and learning-rate rule, and every ``on_optimizer_step`` fires per learner with its own minibatch and
+    pre-clip gradients, so the result equals separate updates up to float rounding. A learner whose KL
+    hook stops its loop drops out; the others go on. ``fused`` with jobs that cannot fuse
+    (:func:`fusion_blocker`) raises ``ValueError`` naming why.
+    """
+    if not fused or len(jobs) < 2:
+        return [_update_one(j) for j in jobs]
+    why = fusion_blocker([(j.model, j.r, j.st, len(j.batch)) for j in jobs])
+    if why is not None:
+        raise ValueError(f"the learners cannot update as one batched computation: {why}; set multiagent.fuse_learners=never")
+    return _update_fused(jobs)
+
+
+def _update_one(j: UpdateJob) -> dict[str, float]:
+    batch, adv, ev = _prepare(j)
+    region = TRUST_REGIONS[j.r.trust_region.kind]
+    cbs = _event_callbacks(j)
+    if region.step is not None:
+        stats = _full_batch_step(j.model, batch, adv, j.r, j.st, region.step, cbs, j.learner)
+    else:
+        stats = _gradient_epochs([(j, batch, adv)])[0]
+    return _conclude(j, batch, stats, ev)
+
+
+def _update_fused(jobs: list[UpdateJob]) -> list[dict[str, float]]:
+    prepared = [_prepare(j) for j in jobs]
+    stats = _gradient_epochs([(j, b, a) for j, (b, a, _) in zip(jobs, prepared)], fused=True)
+    return [_conclude(j, b, s, ev) for j, (b, _, ev), s in zip(jobs, prepared, stats)]
+
+
+def _event_callbacks(j: UpdateJob) -> CallbackList | None:
+    return j.callbacks if j.callbacks is not None and j.callbacks.has("on_optimizer_step") else None
+
+
+def _prepare(j: UpdateJob) -> tuple[Batch, Tensor, float]:
+    """Before the policy loop: batch advantage standardisation, explained variance, value-target normalisation."""
+    model, batch, r, st = j.model, j.batch, j.r, j.st
+    code = r.code_level
     adv = batch.advantages
     if code.adv_norm == "batch":
         adv = standardize(adv, code.adv_norm_mean) if st.parallel is None else st.parallel.standardize(adv, code.adv_norm_mean)
@@ -143,21 +220,20 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
         # standardised returns (and value clipping acts in standardised units)
         model.value_norm.update(batch.returns)
         batch = dataclasses.replace(batch, returns=model.value_norm(batch.returns), values=model.value_norm(batch.values))
-    joint = r.value.optimizer == "joint"
+    return batch, adv, explained_variance
+
+
+def _conclude(j: UpdateJob, batch: Batch, policy_stats: dict[str, Any], explained_variance: float) -> dict[str, float]:
+    """After the policy loop: the separate value update, the full-batch KL and its adaptive beta, the finiteness check."""
+    model, r, st = j.model, j.r, j.st
     stats: dict[str, list[float]] = {k: [] for k in ("policy", "value", "entropy", "approx_kl", "clipfrac", "grad_norm")}
-
-    region = TRUST_REGIONS[tr.kind]
-    if region.step is not None:
-        stats.update(_full_batch_step(model, batch, adv, r, st, region.step, cbs, learner))
-    else:
-        stats.update(_gradient_epochs(model, batch, adv, r, st, cbs, learner))
-
-    if not joint:
-        stats["value"] = _value_update(model, batch, r, st, cbs, learner)
+    stats.update(policy_stats)
+    if r.value.optimizer != "joint":
+        stats["value"] = _value_update(model, batch, r, st, _event_callbacks(j), j.learner)
 
     with torch.no_grad():
         params_new = model.dist_params(batch.obs)
-        kl_mean = dist.kl(batch.dist_params, params_new).mean()
+        kl_mean = model.dist.kl(batch.dist_params, params_new).mean()
         full_kl = float(kl_mean if st.parallel is None else st.parallel.mean_(kl_mean))  # every rank's batch is the same size
     if st.kl_beta is not None:  # the adaptive-beta hook (objective.kind=kl_penalty), on the full-batch KL
         st.kl_beta.update(full_kl)
@@ -176,6 +252,10 @@ def update(model: ActorCritic, batch: Batch, r: Recipe, st: UpdateState, callbac
         if k in stats:
             out[f"trust_region/{k}"] = float(stats[k])  # type: ignore[arg-type]
     return out
+
+
+def _minibatch_size(n: int, r: Recipe) -> int:
+    return math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
 
 
 class _MinibatchLoop:
@@ -201,22 +281,37 @@ class _MinibatchLoop:
         self.steps = 0
         n = len(batch)
         # the minibatch size, and the layout every optimiser-step event carries
-        self.size = math.ceil(n / r.update.minibatches) if r.update.minibatches > 0 else r.update.minibatch_size
+        self.size = _minibatch_size(n, r)
         self.steps_per_epoch, self.epochs = math.ceil(n / self.size), r.update.epochs
         self.fast = st.numpy_step
         # ... and its clip + Adam step where they are torch's global clip and plain Adam
         self.fast_opt = (NumpyClipAdam(st.optimizer, [f.param for f in self.flats])
                          if self.fast is not None and NumpyClipAdam.supported(st.optimizer, r.code_level.grad_clip_scope) else None)
 
+    def advantages(self, mb: Batch) -> Tensor:
+        """The minibatch's advantages, standardised here when ``code_level.adv_norm=minibatch``."""
+        a, code = mb.advantages, self.r.code_level
+        if code.adv_norm == "minibatch":
+            a = standardize(a, code.adv_norm_mean) if self.st.parallel is None else self.st.parallel.standardize(a, code.adv_norm_mean)
+        return a
+
     def step(self, mb: Batch, epoch: int) -> bool:
         """One minibatch: forward, pre-step KL hook, objective, backward, clip, step, post-step hook; True = stop."""
-        m, r, st, code = self.model, self.r, self.st, self.r.code_level
-        a = mb.advantages
-        if code.adv_norm == "minibatch":
-            a = standardize(a, code.adv_norm_mean) if st.parallel is None else st.parallel.standardize(a, code.adv_norm_mean)
+        a, m = self.advantages(mb), self.model
         if self.fast is not None:
             return self.numpy_step(mb, a, epoch)
         params, v = m(mb.obs) if self.joint else (m.dist_params(mb.obs), None)
+        loss = self.loss(mb, a, params, v)
+        if loss is None:
+            return True
+        self.st.zero_grad("joint")
+        loss.backward()
+        return self.finish(mb, epoch, *self.pending)
+
+    def loss(self, mb: Batch, a: Tensor, params: Tensor, v: Tensor | None) -> Tensor | None:
+        """The minibatch's loss from the forward's outputs (its statistics kept in ``pending`` for :meth:`finish`);
+        ``None`` when the pre-step KL hook ends the loop instead."""
+        m, r, code = self.model, self.r, self.r.code_level
         if code.entropy_coef > 0:
             logp, entropy = m.dist.log_prob_entropy(params, mb.actions)
             entropy = entropy.mean()
@@ -227,7 +322,7 @@ class _MinibatchLoop:
         with torch.no_grad():
             approx_kl = k3_kl(mb.logp, logp.detach()).mean()  # SB3/CleanRL's approx_kl, for logs
         if self.hooks.has_before and self.hooks.before_step(mb, params.detach(), approx_kl):
-            return True  # e.g. SB3's early stop: this minibatch's step would exceed the KL target
+            return None  # e.g. SB3's early stop: this minibatch's step would exceed the KL target
         kl = lambda: m.dist.kl(mb.dist_params, params).mean()  # noqa: E731  (computed only if the objective asks)
         pg, clipfrac = self.surrogate(SurrogateInputs(logp, mb.logp, a, kl, r.objective.clip_eps, self.beta))
         loss = pg - code.entropy_coef * entropy if code.entropy_coef > 0 else pg
@@ -237,9 +332,8 @@ class _MinibatchLoop:
         if self.joint:
             vl = value_loss(r.value.loss, v, mb.values, mb.returns, r.value.clip_eps, r.value.huber_delta, r.value.half)
             loss = loss + r.value.coef * vl
-        st.zero_grad("joint")
-        loss.backward()
-        return self.finish(mb, epoch, pg, vl, entropy, approx_kl, clipfrac)
+        self.pending = (pg, vl, entropy, approx_kl, clipfrac)
+        return loss
 
     def numpy_step(self, mb: Batch, a: Tensor, epoch: int) -> bool:
         """:meth:`step` with the gradient from ``network.backend``'s NumPy forward and backward
@@ -301,29 +395,76 @@ class _MinibatchLoop:
         return out
 
 
-def _gradient_epochs(model: ActorCritic, batch: Batch, adv: Tensor, r: Recipe, st: UpdateState,
-                     cbs: CallbackList | None = None, learner: Any = None) -> dict[str, Any]:
+def _gradient_epochs(jobs: list[tuple[UpdateJob, Batch, Tensor]], fused: bool = False) -> list[dict[str, Any]]:
     """Epochs over shuffled minibatches of the first-order objectives (REINFORCE, IWPG, PPO, KL-penalty).
 
     The KL-driven ingredients act at their anchors' points (:class:`~reciperl.learn.kl_hooks.KLHooks`):
     before the step of the minibatch that measured the KL, after a step, or at the end of an epoch.
+
+    ``jobs``: one learner's update, or several in lock step (``fused``: each minibatch of every learner
+    still in its loop is one batched forward and one backward, :func:`_fused_step`); each keeps its
+    own shuffles, hooks and statistics.
     """
-    loop = _MinibatchLoop(model, batch, r, st, cbs, learner)
-    n, size = len(batch), loop.size
-    stopped, epochs_done = False, 0
-    perm_once = torch.randperm(n, generator=st.generator) if r.update.shuffle == "once" else None
-    for epoch in range(r.update.epochs):
-        perm = perm_once if perm_once is not None else torch.randperm(n, generator=st.generator)
-        shuffled = batch.index(perm)  # one gather per epoch; minibatches are then contiguous views
-        first = len(loop.rec["approx_kl"])
-        for start in range(0, n, size):
-            if loop.step(shuffled.slice(start, start + size), epoch):
-                stopped = True
-                break
-        epochs_done += 1
-        if stopped or loop.hooks.end_of_epoch(loop.rec["approx_kl"][first:]):
-            stopped = True
+    loops = [_MinibatchLoop(j.model, batch, j.r, j.st, _event_callbacks(j), j.learner) for j, batch, _ in jobs]
+    batches = [batch for _, batch, _ in jobs]
+    L = len(loops)
+    stopped, epochs_done = [False] * L, [0] * L
+    perm_once = [torch.randperm(len(b), generator=lp.st.generator) if lp.r.update.shuffle == "once" else None
+                 for lp, b in zip(loops, batches)]
+    for epoch in range(max(lp.epochs for lp in loops)):
+        live = [i for i in range(L) if not stopped[i] and epoch < loops[i].epochs]
+        if not live:
             break
+        shuffled, first = {}, {}
+        for i in live:
+            perm = perm_once[i] if perm_once[i] is not None else torch.randperm(len(batches[i]), generator=loops[i].st.generator)
+            shuffled[i] = batches[i].index(perm)  # one gather per epoch; minibatches are then contiguous views
+            first[i] = len(loops[i].rec["approx_kl"])
+        for k in range(max(loops[i].steps_per_epoch for i in live)):
+            group = [i for i in live if not stopped[i] and k < loops[i].steps_per_epoch]
+            mbs = [shuffled[i].slice(k * loops[i].size, (k + 1) * loops[i].size) for i in group]
+            if fused and len(group) > 1:
+                stops = _fused_step([loops[i] for i in group], mbs, epoch)
+            else:
+                stops = [loops[i].step(mb, epoch) for i, mb in zip(group, mbs)]
+            for i, stop in zip(group, stops):
+                stopped[i] = stopped[i] or stop
+        for i in live:
+            epochs_done[i] += 1
+            if stopped[i] or loops[i].hooks.end_of_epoch(loops[i].rec["approx_kl"][first[i]:]):
+                stopped[i] = True
+    return [_loop_stats(lp, s, e) for lp, s, e in zip(loops, stopped, epochs_done)]
+
+
+def _fused_step(loops: list[_MinibatchLoop], mbs: list[Batch], epoch: int) -> list[bool]:
+    """One minibatch of every loop: one stacked forward (:func:`reciperl.nn.fused.fused_forward`), each loop's
+    loss and pre-step hook, one backward of their sum (each learner's gradient is its own loss's), then each
+    loop's clip, step, callbacks and post-step hook (:meth:`_MinibatchLoop.finish`); True = that loop stops."""
+    from reciperl.nn.fused import fused_forward
+
+    advs = [lp.advantages(mb) for lp, mb in zip(loops, mbs)]
+    outs = fused_forward([lp.model for lp in loops], [mb.obs for mb in mbs], value=loops[0].joint)
+    stops = [False] * len(loops)
+    losses: list[Tensor] = []
+    stepping: list[int] = []
+    for i, (lp, mb, a, (params, v)) in enumerate(zip(loops, mbs, advs, outs)):
+        loss = lp.loss(mb, a, params, v)
+        if loss is None:
+            stops[i] = True
+        else:
+            losses.append(loss)
+            stepping.append(i)
+    if not losses:
+        return stops
+    for i in stepping:
+        loops[i].st.zero_grad("joint")
+    torch.stack(losses).sum().backward()  # a stopped learner's slice gets a zero gradient, added to a buffer it no longer steps
+    for i in stepping:
+        stops[i] = loops[i].finish(mbs[i], epoch, *loops[i].pending)
+    return stops
+
+
+def _loop_stats(loop: _MinibatchLoop, stopped: bool, epochs_done: int) -> dict[str, Any]:
     rec, gns = loop.rec, loop.rec["grad_norm"]
     # losses are checked once per iteration (a per-minibatch check costs a sync each time); a
     # NaN anywhere poisons the parameters, which update() checks before anything is saved

@@ -183,21 +183,24 @@ class ActorCritic(nn.Module):
         per step; the per-step work is the actor trunk, its head and the noise. Samples are exactly
         those of :meth:`dist.sample` applied to :meth:`dist_params`.
         """
-        trunk, head = self.actor_trunk, self.actor_head
+        trunk, head, noise = self.actor_trunk, self.actor_head, self.rollout_noise(generator)
+
+        def sample(obs: Tensor) -> Tensor:
+            return noise(F.linear(functional_forward(trunk, self._actor_in(self.normalize(obs))), head.weight, head.bias))
+
+        return sample
+
+    def rollout_noise(self, generator: torch.Generator | None = None):  # noqa: ANN201 - a closure
+        """The sampling half of :meth:`rollout_sampler`: the actor head's output (Gaussian mean or logits) -> actions.
+
+        Self-play's fused rollout (:mod:`reciperl.nn.fused`) computes the heads of several models at
+        once and samples each with its own model's noise and generator here.
+        """
         if isinstance(self.dist, DiagGaussian):
             std = self.log_std.detach().clamp(self.log_std_min, self.log_std_max).exp()
-
-            def sample(obs: Tensor) -> Tensor:
-                mean = F.linear(functional_forward(trunk, self._actor_in(self.normalize(obs))), head.weight, head.bias)
-                return mean + std * torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
-
-            return sample
+            return lambda mean: mean + std * torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
         dist = self.dist
-
-        def sample_discrete(obs: Tensor) -> Tensor:
-            return dist.sample(F.linear(functional_forward(trunk, self._actor_in(self.normalize(obs))), head.weight, head.bias), generator)
-
-        return sample_discrete
+        return lambda logits: dist.sample(logits, generator)
 
     # -- activations (analysis): module calls, so forward hooks run; the fast paths above skip them --
     def actor_activations(self, obs: Tensor) -> list[Tensor]:

@@ -256,6 +256,7 @@ class ImitationConfig:
 #: which sides train against frozen pools of their opponent's checkpoints
 POOL_SIDES = ("defender", "attacker", "both")
 POOL_WEIGHTINGS = ("uniform", "pfsp")
+FUSE_MODES = ("auto", "always", "never")
 
 
 @dataclass(frozen=True)
@@ -272,6 +273,7 @@ class MultiAgentConfig:
     pool_pfsp_power: float = _f(2.0, "pool_weighting=pfsp: the exponent p of the weight (1 - p_i)^p (AlphaStar's f_hard); larger concentrates the draws on the members the learner loses to")
     pool_anchors: tuple[str, ...] = _f((), "per-env mixing (beyond the thesis): permanent scripted members of a side's frozen pool, side=builtin:NAME items, e.g. attacker=builtin:combat-attacker keeps the straight-line script among the attackers the defender mixes against (so it is not forgotten)")
     pool_anchor_prob: float = _f(0.0, "pool_anchors: the probability that a mixing env's new episode is played against an anchor (uniform among them) rather than a frozen member; 0 = the anchors are drawn as pool members like the others (uniform or pfsp)")
+    fuse_learners: str = _f("auto", "the sides' rollout forwards and minibatch updates as one batched computation (stacked weights, one batched matmul per layer for both learners; each keeps its own optimiser, clip, KL hooks and callbacks): always, never, or auto (fused where the learners run on CUDA and can fuse; separate on the CPU, where the update's matmuls are arithmetic-bound)", choices=FUSE_MODES)
     eval_episodes: int = _f(32, "deterministic episodes of each side against the scripted opponent at every chunk end (an absolute yardstick; 0 = none)")
     side_overrides: tuple[str, ...] = _f((), "one side's learner settings (beyond the thesis): side:key=value items of the learner sections (objective, trust_region, advantage, value, update, code_level, noise, lr, optimizer), e.g. attacker:noise.std_init=0.05; the other keys stay shared")
     experts: tuple[str, ...] = _f((), "warm start of a self-play run (train.learner=warm_start): one side=expert pair per side, e.g. attacker=builtin:combat-attacker,defender=builtin:combat-defender-balanced; each side imitates its expert against the other side's")

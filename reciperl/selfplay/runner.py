@@ -85,7 +85,7 @@ from reciperl.envs.state_obs import MultiAgentWithState, uses_state
 from reciperl.io.checkpoint import CheckpointError, load_checkpoint, write_atomic
 from reciperl.io.rundir import checkpoint_path, write_eval
 from reciperl.learn.callbacks import Callback
-from reciperl.learn.learner import Learner
+from reciperl.learn.learner import Learner, fusion_blocker_of
 from reciperl.learn.monitors import AgentMetricLogging, PeriodicCheckpoint, Progress
 from reciperl.learn.rng import seed_everything
 from reciperl.learn.runner import Runner, library_version
@@ -98,6 +98,17 @@ from reciperl.selfplay.population import Population
 
 #: the scripted opponent each side is measured against at chunk ends (built-in experts)
 SCRIPTED_OPPONENT = {"attacker": "combat-defender", "defender": "combat-attacker"}
+
+
+def _fuse(mode: str, learners: list[Learner], device: torch.device) -> bool:
+    """``multiagent.fuse_learners``: whether the sides roll out and update as one batched computation."""
+    if mode == "never":
+        return False
+    why = fusion_blocker_of(learners)
+    if mode == "always" and why is not None:
+        raise RecipeError(f"multiagent.fuse_learners=always, but the sides cannot fuse: {why}; "
+                          "set multiagent.fuse_learners=auto (fused where they can) or never")
+    return why is None and (mode == "always" or device.type == "cuda")
 
 
 # ---------------------------------------------------------------------- the runner
@@ -184,6 +195,7 @@ class SelfPlayRunner(Runner):
         self._recipe = r  # the run's recipe; a side's learner holds its own (side overrides applied)
         super().__init__(env, learners, opponents=opponents, callbacks=callbacks, total_steps=r.train.total_steps,
                          seed=seed, run_dir=run_dir, env_id=env_id, own_callbacks=own)
+        self.fuse_learners = _fuse(ma.fuse_learners, list(learners.values()), device)
 
     def adopt_main_rank_learners(self) -> None:
         """Under torchrun: every rank's learners take rank 0's state (weights, normalisers, optimisers), each
