@@ -100,7 +100,9 @@ Task 0's scales are reused): ``[15 (1 − tanh(d / c1)) − 0.05 ‖v_b‖² −
 (``distance_near``, Task 0's scale), ``crash_penalty`` (−10 default, 0 for parity) on the step of a
 crash, ``success_bonus`` (0 default) on the step the goal is first reached, and (ours, off by
 default) ``progress_reward_scale`` w: ``w (d(t−1) − d(t))``, the distance closed in the step
-(``progress``). Why two scales
+(``progress``); (ours, off by default) a curriculum on the crash penalty, linear from ``crash_penalty``
+to ``crash_penalty_final`` over ``crash_penalty_ramp_steps`` env steps from ``crash_penalty_ramp_start``
+(:meth:`BatchedNav.crash_penalty_at`). Why two scales
 (BENCHMARKS.md, LiDAR navigation): the drone starts 8 m from the goal; with Task 0's 0.8 m (or 3 m)
 alone the distance term there is < 1 % of its maximum and PPO settles on hovering at the start
 (measured: mean final distance 7.7 m after 2 M steps with 3 m); with 5 m alone it flies across but
@@ -229,6 +231,13 @@ class NavConfig:
     # racing: Kaufmann et al. 2023, "Champion-level drone racing using deep reinforcement learning"): it pays
     # the approach at the start, 8 m out, as much as in the last metre; 0 = off (the thesis)
     progress_reward_scale: float = 0.0
+    # [ours] a curriculum on the crash penalty: linear from crash_penalty at crash_penalty_ramp_start env steps
+    # to crash_penalty_final crash_penalty_ramp_steps later, then constant (0 steps = off). A small penalty
+    # first lets the policy learn to fly across; a larger one later makes a careful flight worth more
+    # than a fast gamble (benchmarks/nav_gamble.py). The clock is this env's own step count (in state_dict)
+    crash_penalty_final: float = -10.0
+    crash_penalty_ramp_start: int = 0
+    crash_penalty_ramp_steps: int = 0
     observation: str = "thesis"  # base observation: "thesis" (eq. 4.2, 19 values) or "compact" (body frame, 15)
     terrain: str = "per_episode"  # spike fields: "per_episode" (drawn at every reset) or "fixed" (one per env, kept)
     terrain_seed: int = 0  # terrain="fixed": env i's field is drawn from (terrain_seed, i); another seed = unseen fields
@@ -269,7 +278,8 @@ class NavConfig:
         check_ranges(self, {
             "episode_length_s": "> 0", "num_spikes": ">= 0", "spike_clearance": ">= 0", "spike_tries": ">= 1",
             "drone_radius": "> 0", "success_radius": ">= 0", "distance_scale": "> 0", "near_distance_scale": "> 0",
-            "obs_spikes": ">= 0", "progress_reward_scale": ">= 0", "lidar_azimuths": ">= 1", "lidar_range": "> 0", "lidar_cull_k": ">= 1",
+            "obs_spikes": ">= 0", "progress_reward_scale": ">= 0", "crash_penalty_ramp_start": ">= 0",
+            "crash_penalty_ramp_steps": ">= 0", "lidar_azimuths": ">= 1", "lidar_range": "> 0", "lidar_cull_k": ">= 1",
             "camera_width": ">= 1", "camera_height": ">= 1", "camera_hfov": "in (0, 180)", "camera_cull_k": ">= 1",
             "camera_fog_distance": "> 0", "camera_ambient": "in [0, 1]", "camera_checker": "> 0",
         }, intervals=("arena_x", "arena_y", "spike_x", "spike_y", "start_goal_y", "start_goal_z"),
@@ -391,6 +401,8 @@ class BatchedNav:
             self.terrain_xy, self.terrain_r = self._fixed_terrain(num_envs)
             self.spike_xy, self.spike_r = self.terrain_xy.clone(), self.terrain_r.clone()
         self.steps = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        #: env steps stepped so far (each ``step`` adds ``num_envs``): the crash-penalty curriculum's clock, in ``state_dict``
+        self.env_steps = 0
         self.ep_len = torch.zeros(num_envs, dtype=torch.long, device=self.device)
         self.ep_ret = torch.zeros(num_envs, dtype=torch.float64, device=self.device)
         self.term_sums = torch.zeros(num_envs, len(TERMS), dtype=torch.float64, device=self.device)
@@ -661,6 +673,13 @@ class BatchedNav:
             actions.to(self.device, self.dtype))
         self.state = QuadrotorState(*x)
         self.reached |= arrived
+        if self.cfg.crash_penalty_ramp_steps:  # the crash-penalty curriculum, apart from the core (its factor a host float)
+            extra = self.crash_penalty_at() - self.cfg.crash_penalty
+            if extra:
+                adjust = crash.to(self.dtype) * extra
+                reward = reward + adjust
+                terms[:, TERMS.index("crash")] += adjust
+        self.env_steps += self.num_envs
         if self.obs_mode == "camera":
             obs = self._with_camera(obs)
         self.steps += 1
@@ -725,6 +744,16 @@ class BatchedNav:
             new = self._with_camera(new)
         return torch.where(keep, new, obs)
 
+    def crash_penalty_at(self, env_steps: int | None = None) -> float:
+        """The crash penalty after ``env_steps`` (default: this env's count): ``crash_penalty`` until
+        ``crash_penalty_ramp_start``, then linear to ``crash_penalty_final`` over ``crash_penalty_ramp_steps``."""
+        c = self.cfg
+        if c.crash_penalty_ramp_steps <= 0:
+            return c.crash_penalty
+        t = self.env_steps if env_steps is None else env_steps
+        f = min(max(t - c.crash_penalty_ramp_start, 0) / c.crash_penalty_ramp_steps, 1.0)
+        return c.crash_penalty + (c.crash_penalty_final - c.crash_penalty) * f
+
     # ------------------------------------------------------------------ protocol rest
     def state_dict(self) -> dict[str, Any]:
         # clones: on CPU ``.cpu()`` is the same tensor, and ``steps``/``ep_len`` are updated in place
@@ -734,7 +763,7 @@ class BatchedNav:
         if self.cfg.terrain == "fixed":  # the envs' own fields, so that a resume keeps them exactly
             t.update(terrain_xy=self.terrain_xy, terrain_r=self.terrain_r)
         return {"supported": True, **{k: v.detach().cpu().clone() for k, v in t.items()},
-                "generator": self.generator.get_state()}
+                "generator": self.generator.get_state(), "env_steps": self.env_steps}
 
     def load_state_dict(self, sd: dict[str, Any]) -> bool:
         self.state = QuadrotorState.from_tensor(sd["state"].to(self.device))
@@ -746,6 +775,7 @@ class BatchedNav:
         if self.cfg.terrain == "fixed" and "terrain_xy" in sd:
             self.terrain_xy, self.terrain_r = (sd[k].to(self.device).clone() for k in ("terrain_xy", "terrain_r"))
         self.generator.set_state(sd["generator"])
+        self.env_steps = int(sd.get("env_steps", 0))  # saved before the crash-penalty curriculum: its clock starts at 0
         return True
 
     def render(self, index: int = 0) -> np.ndarray:

@@ -508,6 +508,38 @@ def test_progress_term_pays_the_distance_closed_by_hand():
         NavConfig(progress_reward_scale=-1.0)
 
 
+def test_crash_penalty_curriculum_by_hand_and_across_a_resume():
+    """``crash_penalty_final`` over ``crash_penalty_ramp_steps`` from ``crash_penalty_ramp_start``: linear in the env's
+    own step count, applied on the crash step (reward and the crash term's sum), restored from ``state_dict``."""
+    cfg = replace(FIXED, crash_penalty=-10.0, crash_penalty_final=-30.0, crash_penalty_ramp_start=4,
+                  crash_penalty_ramp_steps=8)
+    env = BatchedNav(2, config=cfg)
+    assert [env.crash_penalty_at(t) for t in (0, 4, 8, 12, 100)] == [-10.0, -10.0, -20.0, -30.0, -30.0]
+    env.reset(seed=0)
+    for _ in range(3):  # 2 envs x 3 steps = 6 env steps
+        env.step(_hover(2))
+    assert env.env_steps == 6 and env.crash_penalty_at() == -15.0
+    ref = BatchedNav(2, config=replace(cfg, crash_penalty_ramp_steps=0))  # the constant -10
+    for e in (env, ref):
+        e.reset(seed=0)
+        _no_spikes(e)
+        _place(e, (0.0, 0.0, 0.11), vel=(0.0, 0.0, -2.0))  # falling through z_min: a crash this step
+    _, r, term, _, info = env.step(_hover(2))
+    _, r_ref, term_ref, _, _ = ref.step(_hover(2))
+    assert term.all() and term_ref.all()
+    torch.testing.assert_close(r - r_ref, torch.full((2,), -5.0), atol=1e-5, rtol=0)  # -15 instead of -10
+    assert info["episode_metrics"]["reward_terms/crash"].tolist() == [-15.0, -15.0]  # the episode's crash term
+    sd = env.state_dict()
+    again = BatchedNav(2, config=cfg)
+    again.load_state_dict(sd)
+    assert again.env_steps == 8 and again.crash_penalty_at() == -20.0
+    old = {k: v for k, v in sd.items() if k != "env_steps"}  # a checkpoint from before the curriculum
+    again.load_state_dict(old)
+    assert again.env_steps == 0
+    with pytest.raises(ValueError, match="crash_penalty_ramp_steps"):
+        NavConfig(crash_penalty_ramp_steps=-1)
+
+
 def test_env_state_saved_before_the_progress_term_loads():
     env = BatchedNav(2, config=FIXED)
     env.reset(seed=0)
