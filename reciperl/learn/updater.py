@@ -362,7 +362,8 @@ class _MinibatchLoop:
             gn = self.fast_opt.clip(code.grad_clip)
             self.fast_opt.step()
         else:
-            gn = clip_gradients(code.grad_clip_scope, code.grad_clip, self.clip_policy, self.clip_value, self.clip_modules)
+            gn = clip_gradients(code.grad_clip_scope, code.grad_clip, self.clip_policy, self.clip_value, self.clip_modules,
+                                as_tensor=True)  # read once per iteration, with the other statistics
             st.optimizer.step()
         self.record(pg, vl, entropy, approx_kl, clipfrac, gn)
         if self.cbs is not None:
@@ -372,7 +373,7 @@ class _MinibatchLoop:
         return self.hooks.has_after and self.hooks.after_step()
 
     def record(self, pg: Tensor, vl: Tensor | None, entropy: Tensor, approx_kl: Tensor, clipfrac: Tensor | None,
-               gn: float) -> None:
+               gn: Tensor | float) -> None:
         rec = self.rec
         rec["policy"].append(pg.detach())
         rec["entropy"].append(entropy.detach())
@@ -474,7 +475,7 @@ def _loop_stats(loop: _MinibatchLoop, stopped: bool, epochs_done: int) -> dict[s
     mean = lambda xs: [float(torch.stack(xs).mean())] if xs else []  # noqa: E731
     return {"policy": mean(rec["policy"]), "value": mean(rec["value"]), "entropy": mean(rec["entropy"]),
             "approx_kl": mean(rec["approx_kl"]), "clipfrac": mean(rec["clipfrac"]),
-            "grad_norm": [sum(gns) / len(gns)] if gns else [],
+            "grad_norm": [float(sum(gns) / len(gns))] if gns else [],  # the iteration's one read of the norms
             "early_stopped": [1.0 if stopped else 0.0], "epochs_done": [float(epochs_done)],
             "optimizer_steps": [float(loop.steps)]}
 

@@ -10,7 +10,6 @@
 
 from __future__ import annotations
 
-import math
 from typing import Iterable, Optional
 
 import torch
@@ -35,20 +34,24 @@ def _unique(params: Iterable[Tensor]) -> list[Tensor]:
 
 def grad_norm(params: Iterable[Tensor]) -> float:
     """L2 norm of the gradients of ``params`` taken together (params without grad skipped)."""
+    return float(_grad_norm(list(params)))
+
+
+def _grad_norm(params: list[Tensor]) -> Tensor:
     grads = [p.grad.detach() for p in params if p.grad is not None]
     if not grads:
-        return 0.0
-    return float(torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g, 2.0) for g in grads]), 2.0))
+        return torch.zeros(())
+    return torch.linalg.vector_norm(torch.stack([torch.linalg.vector_norm(g, 2.0) for g in grads]), 2.0)
 
 
-def _clip(params: list[Tensor], max_norm: float) -> float:
+def _clip(params: list[Tensor], max_norm: float) -> Tensor:
     params = [p for p in params if p.grad is not None]
     if not params:
-        return 0.0
+        return torch.zeros(())
     if max_norm <= 0:
-        return grad_norm(params)
+        return _grad_norm(params)
     # one fused pass: clip_grad_norm_ returns the pre-clip total norm it computed
-    return float(torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True))
+    return torch.nn.utils.clip_grad_norm_(params, max_norm, foreach=True)
 
 
 def clip_gradients(
@@ -57,7 +60,8 @@ def clip_gradients(
     policy_params: Optional[Iterable[Tensor]],
     value_params: Optional[Iterable[Tensor]],
     modules: Optional[list[torch.nn.Module]] = None,
-) -> float:
+    as_tensor: bool = False,
+) -> float | Tensor:
     """Clip gradient norms in place according to ``scope`` and return the pre-clip norm.
 
     Args:
@@ -67,6 +71,8 @@ def clip_gradients(
         policy_params, value_params: parameter iterables (``None`` = empty). Used by the
             ``"global"`` and ``"policy"`` scopes.
         modules: the modules to clip separately; required for ``"per_module"``.
+        as_tensor: return the norm as a 0-d tensor on the gradients' device instead of a float
+            (the update loop: a float would make the host wait for a GPU at every minibatch).
 
     Returns:
         The pre-clip L2 norm of the gradients the scope covers: all policy + value
@@ -81,14 +87,13 @@ def clip_gradients(
     value = list(value_params) if value_params is not None else []
 
     if scope == "global":
-        return _clip(_unique(policy + value), max_norm)
-    if scope == "policy":
-        return _clip(_unique(policy), max_norm)
-
-    if not modules:
-        raise ValueError("clip_gradients: scope 'per_module' needs a non-empty list of modules")
-    squared = 0.0
-    for module in modules:
-        n = _clip(_unique(module.parameters()), max_norm)
-        squared += n * n
-    return math.sqrt(squared)
+        norm = _clip(_unique(policy + value), max_norm)
+    elif scope == "policy":
+        norm = _clip(_unique(policy), max_norm)
+    else:
+        if not modules:
+            raise ValueError("clip_gradients: scope 'per_module' needs a non-empty list of modules")
+        norms = [_clip(_unique(module.parameters()), max_norm) for module in modules]
+        dev = next((n.device for n in norms if n.dim() == 0 and n.device.type != "cpu"), torch.device("cpu"))
+        norm = torch.linalg.vector_norm(torch.stack([n.to(dev) for n in norms]), 2.0)
+    return norm if as_tensor else float(norm)

@@ -69,3 +69,16 @@ def test_norm_is_float():
     pol, val = _setup()
     n = clip_gradients("global", 0.5, pol.parameters(), val.parameters())
     assert isinstance(n, float) and math.isfinite(n)
+
+
+@pytest.mark.parametrize("scope", ["global", "policy", "per_module"])
+def test_as_tensor_returns_the_same_norm_without_a_read(scope):
+    """``as_tensor=True`` (the update loop's: no host read per minibatch) gives the float path's norm as a 0-d tensor."""
+    pol, val = _setup()
+    ref_pol, ref_val = _setup()
+    n = clip_gradients(scope, 0.5, pol.parameters(), val.parameters(), [pol, val], as_tensor=True)
+    ref = clip_gradients(scope, 0.5, ref_pol.parameters(), ref_val.parameters(), [ref_pol, ref_val])
+    assert isinstance(n, torch.Tensor) and n.dim() == 0
+    assert float(n) == pytest.approx(ref, rel=1e-6)
+    for a, b in zip(list(pol.parameters()) + list(val.parameters()), list(ref_pol.parameters()) + list(ref_val.parameters())):
+        assert torch.equal(a.grad, b.grad)  # clipped alike
