@@ -43,8 +43,10 @@ class Member:
 class Population:
     """One side's members, in training order (see the module docstring)."""
 
-    def __init__(self, directory: str | Path, side: str, env_id: str, members: list[Member] | None = None) -> None:
-        self.directory = Path(directory)
+    def __init__(self, directory: str | Path | None, side: str, env_id: str, members: list[Member] | None = None) -> None:
+        # None: a population in memory only (a self-play runner without a run directory); it takes scripted
+        # members but refuses checkpoints, which need a directory to live in
+        self.directory = Path(directory) if directory is not None else None
         self.side, self.env_id = side, env_id
         self.members: list[Member] = list(members or [])
 
@@ -52,7 +54,8 @@ class Population:
         return len(self.members)
 
     def __repr__(self) -> str:
-        return f"Population({self.side} of {self.env_id}: {len(self)} members in {self.directory})"
+        where = self.directory if self.directory is not None else "memory"
+        return f"Population({self.side} of {self.env_id}: {len(self)} members in {where})"
 
     @property
     def names(self) -> list[str]:
@@ -63,11 +66,15 @@ class Population:
         if member.name in self.names:
             raise PopulationError(f"population {self.directory} already has a member named {member.name}")
         self.members.append(member)
-        self.save()
+        if self.directory is not None:
+            self.save()
         return member
 
     def add_checkpoint(self, state: dict[str, Any], step: int, name: str | None = None) -> Member:
         """Write a policy checkpoint (``state`` holds recipe, env_id, policy, learner) as a new member."""
+        if self.directory is None:
+            raise PopulationError(f"this {self.side} population is in memory only (a self-play runner without a run "
+                                  "directory); give the runner run_dir= (or Population a directory) to write checkpoints")
         name = name or f"{self.side}@{step}"
         rel = f"chunk_{len(self.members):04d}.pt"
         save_checkpoint({**state, "side": self.side, "step": int(step)}, self.directory / rel)
@@ -93,6 +100,8 @@ class Population:
 
     # ------------------------------------------------------------------ disk
     def save(self) -> Path:
+        if self.directory is None:
+            raise PopulationError(f"this {self.side} population is in memory only; give it a directory to save it")
         self.directory.mkdir(parents=True, exist_ok=True)
         doc = {"format": POPULATION_FORMAT, "side": self.side, "env_id": self.env_id,
                "members": [{k: v for k, v in asdict(m).items() if v is not None} for m in self.members]}

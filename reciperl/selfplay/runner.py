@@ -180,7 +180,7 @@ class SelfPlayRunner(Runner):
                                   generator=g, layout=layout, name=f"{env_id} ({s})", parallel=ctx)
         self.sides = sides
         root = self.population_root
-        self.populations = {s: Population(root / s / "population" if root is not None else Path("."), s, env_id)
+        self.populations = {s: Population(root / s / "population" if root is not None else None, s, env_id)
                             for s in sides}
         opponents.bind(learners, self.populations)
         self.chunk_schedule = ChunkSchedule(self, opponents, max(1, math.ceil(ma.chunk_steps / (N_all * T))))

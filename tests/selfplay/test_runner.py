@@ -116,6 +116,20 @@ def test_populations_get_one_loadable_member_per_chunk(tmp_path):
     assert "losses/policy" in side_head and "charts/learning_rate" in side_head
 
 
+def test_a_runner_without_a_run_dir_keeps_its_populations_in_memory(tmp_path, monkeypatch):
+    from reciperl.selfplay.population import PopulationError
+
+    monkeypatch.chdir(tmp_path)
+    run = SelfPlayRunner(tiny("ippo"), seed=0)
+    run.learn()
+    pop = run.populations["defender"]
+    assert pop.directory is None and len(pop) == 0 and "memory" in repr(pop)
+    with pytest.raises(PopulationError, match="in memory only.*run_dir"):
+        pop.add_checkpoint(run.policy_state("defender"), run.global_step)
+    pop.add_builtin("combat-defender")  # a scripted member needs no directory
+    assert pop.names == ["combat-defender"] and list(tmp_path.iterdir()) == []  # nothing written to the working directory
+
+
 @pytest.mark.parametrize("name", ["ippo", "mappo"])
 def test_mixing_stack_equals_each_members_own_forward(name):
     torch.manual_seed(0)
