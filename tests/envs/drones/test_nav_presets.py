@@ -73,6 +73,20 @@ def test_the_cpu_preset_has_separate_networks_on_the_thesis_observation():
     t.learn()
 
 
+def test_the_curriculum_preset_is_the_cpu_preset_with_the_progress_term_and_the_crash_curriculum():
+    r, base = load_recipe("nav-lidar-curriculum-ppo", TINY), load_recipe("nav-lidar-ppo", TINY)
+    assert r.network == base.network and r.code_level == base.code_level and r.lr == base.lr and r.noise == base.noise
+    assert dict(r.env) == {"observation": "thesis", "progress_reward_scale": 1.0, "crash_penalty_final": -40.0,
+                           "crash_penalty_ramp_start": 8_000_000, "crash_penalty_ramp_steps": 8_000_000}
+    assert load_recipe("nav-lidar-curriculum-ppo").train.total_steps == 30_000_000
+    t = Trainer(r, "reciperl/NavSpikesLidar-v0")
+    env = t.env
+    assert env.cfg.progress_reward_scale == 1.0
+    assert [env.crash_penalty_at(x) for x in (0, 8_000_000, 12_000_000, 16_000_000, 30_000_000)] == [-10.0, -10.0, -25.0, -40.0, -40.0]
+    t.learn()
+    assert env.env_steps == 32  # the curriculum's clock: the training env's own steps
+
+
 def test_the_distillation_teacher_is_the_cpu_preset_on_the_privileged_observation():
     r, base = load_recipe("nav-teacher-ppo", TINY), load_recipe("nav-lidar-ppo", TINY)
     assert r.network == base.network and r.code_level == base.code_level and r.lr == base.lr
