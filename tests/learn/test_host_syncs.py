@@ -114,7 +114,20 @@ def _combat_mixing_gpu_path(root: Any) -> Any:
     return run
 
 
-CASES = {"hover": _hover, "nav": _nav, "combat-selfplay": _combat, "combat-mixing-gpu-path": _combat_mixing_gpu_path}
+def _combat_fused_gpu_path(root: Any) -> Any:
+    """Self-play with the two learners fused (their stacked rollout forward) and the env on its GPU reset path."""
+    from reciperl.recipe.registry import load_recipe
+    from reciperl.selfplay.runner import SelfPlayRunner
+
+    run = SelfPlayRunner(load_recipe("ippo-engage", ["rollout.num_envs=64", "multiagent.eval_episodes=0",
+                                                     "multiagent.fuse_learners=always"]), seed=0, run_dir=root)
+    run.env.reset_every_step = True
+    assert run.fuse_learners
+    return run
+
+
+CASES = {"hover": _hover, "nav": _nav, "combat-selfplay": _combat, "combat-mixing-gpu-path": _combat_mixing_gpu_path,
+         "combat-fused-gpu-path": _combat_fused_gpu_path}
 
 
 @pytest.fixture(scope="module")
