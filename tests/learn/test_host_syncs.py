@@ -269,3 +269,37 @@ def test_env_steps_on_cuda_without_a_host_sync(kind) -> None:
             env.step(act())
     finally:
         torch.cuda.set_sync_debug_mode("default")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA")
+def test_fused_selfplay_steps_on_cuda_without_a_host_sync() -> None:
+    # the step loop of a self-play rollout with both learners fused (multiagent.fuse_learners=auto on CUDA):
+    # the stacked actor forward, each side's sampling, the env step and each learner's observe
+    from reciperl.recipe.registry import load_recipe
+    from reciperl.selfplay.runner import SelfPlayRunner
+
+    run = SelfPlayRunner(load_recipe("ippo-engage", ["rollout.num_envs=64", "rollout.steps_per_env=16",
+                                                     "multiagent.eval_episodes=0", "train.device=cuda"]), seed=0)
+    assert run.fuse_learners  # auto fuses on CUDA
+    active = tuple(run.learners)
+    run.opponents.begin_rollout()
+    obs = run.obs
+
+    def step(obs: Any) -> Any:
+        actions = run._actions(obs, active)
+        nobs, rew, term, trunc, info = run.env.step(actions)
+        final = info.get("final_obs")
+        for s in active:
+            sl = run.rows[s]
+            run.learners[s].observe(rew[s][sl], term[sl], trunc[sl], None if final is None else final[s][sl])
+        return nobs
+
+    with torch.no_grad():
+        for _ in range(2):  # warm-up: lazily built constants may copy to the device once
+            obs = step(obs)
+        torch.cuda.set_sync_debug_mode("error")
+        try:
+            for _ in range(12):
+                obs = step(obs)
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
