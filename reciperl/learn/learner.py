@@ -34,7 +34,7 @@ from reciperl.learn.callbacks import Callback, CallbackList, as_callback_list
 from reciperl.learn.distributed import DistContext, DistributedError
 from reciperl.learn.small_mlp import NumpyStep, use_numpy
 from reciperl.learn.storage import Batch, Rollout
-from reciperl.learn.updater import DivergenceError, UpdateJob, UpdateState, fusion_blocker, update, update_many
+from reciperl.learn.updater import DivergenceError, UpdateJob, UpdateState, fusion_blocker, update_many
 from reciperl.nn.actor_critic import ActorCritic
 from reciperl.nn.distributions import Bernoulli, Categorical, DiagGaussian, MultiCategorical
 from reciperl.nn.encoders import ImageBlock
@@ -313,8 +313,7 @@ class Learner:
 
         ``callbacks`` (a list or a :class:`CallbackList`) get ``on_optimizer_step`` after every optimiser step.
         """
-        self.batch = self.estimate()
-        return update(self.model, self.batch, self.recipe, self.state, as_callback_list(callbacks), self)
+        return update_many([self.update_job(callbacks)])[0]
 
     def update_job(self, callbacks: CallbackList | Iterable[Callback] | None = None) -> UpdateJob:
         """:meth:`update`'s work as a job for :func:`~reciperl.learn.updater.update_many` (advantages estimated here)."""
