@@ -185,7 +185,8 @@ class Learner:
     def _reset_rollout(self) -> None:
         self._t = 0
         self._sample = None
-        self._noise = None  # act_fused's sampler (the fused rollout's half of _sample)
+        self._noise = None  # act_fused's sampler (the fused rollout's half of _sample) ...
+        self._fused_forward = None  # ... and the stacked actors' forward it shares with the other learners
         self._lists: tuple[list[Tensor], ...] = ([], [], [], [], [])  # obs, actions, rewards, terminated, truncated
         self._final_steps: list[int] = []  # the steps whose final_obs were given (some episode ended)
 
@@ -365,17 +366,19 @@ def fusion_blocker_of(learners: list[Any]) -> str | None:
 @torch.no_grad()
 def act_fused(learners: list[Learner], obs: list[Tensor]) -> list[Tensor]:
     """Every learner's :meth:`Learner.act` on its own observations, the actors' forwards as one stacked
-    computation (:func:`reciperl.nn.fused.fused_actor_means`); each learner's normaliser, noise and
+    computation (:func:`reciperl.nn.fused.fused_actor_sampler`, built once per rollout); each learner's normaliser, noise and
     generator are its own, so the samples equal separate calls' up to the forward's float rounding."""
-    from reciperl.nn.fused import fused_actor_means
+    from reciperl.nn.fused import fused_actor_sampler
 
+    if any(lr._noise is None for lr in learners):  # the first step of a rollout: hoist what is constant over it
+        forward = fused_actor_sampler([lr.model for lr in learners])
+        for lr in learners:
+            lr._noise, lr._fused_forward = lr.model.rollout_noise(lr.generator), forward
     for lr, o in zip(learners, obs):
         lr._act_check()
-        if lr._noise is None:  # the first step of a rollout: hoist what is constant over it
-            lr._noise = lr.model.rollout_noise(lr.generator)
         if lr.model.obs_norm is not None:
             lr.model.update_normalizer(o)
-    heads = fused_actor_means([lr.model for lr in learners], obs)
+    heads = learners[0]._fused_forward(obs)
     out = []
     for lr, o, h in zip(learners, obs, heads):
         a = lr._noise(h)

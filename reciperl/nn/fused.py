@@ -2,9 +2,10 @@
 
 Self-play trains one learner per side (IPPO, S-IPPO, MAPPO's actors); when the sides share an
 architecture, their forwards are the same sequence of operations on different weights. Here the
-``L`` models' weights are stacked along a leading learner dimension at every call (``torch.stack`` of
-the parameters themselves, so the graph reaches each model's own parameters and ``backward``
-accumulates into each one's own gradient buffer) and every layer is one ``torch.baddbmm`` over
+``L`` models' weights are stacked along a leading learner dimension (in an update at every minibatch,
+``torch.stack`` of the parameters themselves, so the graph reaches each model's own parameters and
+``backward`` accumulates into each one's own gradient buffer; in a rollout once, since the policies
+are fixed there: :func:`fused_actor_sampler`) and every layer is one ``torch.baddbmm`` over
 ``[L, B, in]`` inputs: one kernel per layer for all learners instead of one per learner. That halves
 the operation count of two learners' updates and rollouts, which is what costs on a GPU, where
 kernels of these sizes leave the device mostly idle. On a CPU the update's matmuls are
@@ -67,34 +68,34 @@ def unfusable(models: Sequence[nn.Module]) -> str | None:
     return None
 
 
-def _trunk(trunks: list[nn.Sequential], x: Tensor) -> Tensor:
-    """The stacked trunks on ``x`` [L, B, in]: one ``baddbmm`` per linear layer, the activation on the whole stack."""
+def _plan(trunks: list[nn.Sequential], heads: list[nn.Linear] | None = None) -> list[object]:
+    """The stacked layers of ``trunks`` (then ``heads``): per linear layer its weights ``[L, in, out]`` and biases
+    ``[L, 1, out]`` stacked from every model's own parameters (in autograd's graph when grad is on), per
+    activation its function. Stacking copies the weights, so a caller whose weights stay fixed (a rollout)
+    builds the plan once."""
+    plan: list[object] = []
     for k, m in enumerate(trunks[0]):
-        if type(m) is nn.Linear:
-            x = _linear([t[k] for t in trunks], x)
-        else:
-            x = FUNCTIONAL_ACTIVATIONS[type(m)](x)
+        plan.append(_stacked([t[k] for t in trunks]) if type(m) is nn.Linear else FUNCTIONAL_ACTIVATIONS[type(m)])
+    if heads is not None:
+        plan.append(_stacked(heads))
+    return plan
+
+
+def _stacked(layers: list[nn.Linear]) -> tuple[Tensor, Tensor]:
+    w = torch.stack([la.weight for la in layers]).transpose(1, 2)  # [L, in, out]
+    b = torch.stack([la.bias for la in layers]).unsqueeze(1)  # [L, 1, out]
+    return w, b
+
+
+def _apply(plan: list[object], x: Tensor) -> Tensor:
+    """A plan on ``x`` [L, B, in]: one ``baddbmm`` per linear layer, each activation on the whole stack."""
+    for step in plan:
+        x = torch.baddbmm(step[1], x, step[0]) if isinstance(step, tuple) else step(x)  # type: ignore[operator, index]
     return x
 
 
-def _linear(layers: list[nn.Linear], x: Tensor) -> Tensor:
-    w = torch.stack([la.weight for la in layers])  # [L, out, in]
-    b = torch.stack([la.bias for la in layers]).unsqueeze(1)  # [L, 1, out]
-    return torch.baddbmm(b, x, w.transpose(1, 2))
-
-
-def _dist_params(models: Sequence[nn.Module], h: Tensor) -> list[Tensor]:
-    """Each model's distribution parameters from the stacked actor features ``h`` [L, B, d]."""
-    from reciperl.nn.distributions import DiagGaussian
-
-    out = _linear([m.actor_head for m in models], h)
-    if not isinstance(models[0].dist, DiagGaussian):
-        return list(out.unbind(0))
-    res = []
-    for m, o in zip(models, out.unbind(0)):
-        log_std = m.log_std.clamp(m.log_std_min, m.log_std_max)
-        res.append(torch.cat([o, log_std.expand_as(o)], -1))
-    return res
+def _actor_in(models: Sequence[nn.Module], xs: Sequence[Tensor]) -> Tensor:
+    return torch.stack([m._actor_in(x) for m, x in zip(models, xs)])
 
 
 def fused_forward(models: Sequence[nn.Module], obs: Sequence[Tensor], value: bool = True
@@ -104,21 +105,32 @@ def fused_forward(models: Sequence[nn.Module], obs: Sequence[Tensor], value: boo
 
     Every ``obs_l`` is ``[B, D]`` with the same ``B``; each model normalises its own with its own statistics.
     """
+    from reciperl.nn.distributions import DiagGaussian
+
     xs = [m.normalize(o) for m, o in zip(models, obs)]
-    h = _trunk([m.actor_trunk for m in models], torch.stack([m._actor_in(x) for m, x in zip(models, xs)]))
-    params = _dist_params(models, h)
+    out = _apply(_plan([m.actor_trunk for m in models], [m.actor_head for m in models]), _actor_in(models, xs))
+    params = list(out.unbind(0))
+    if isinstance(models[0].dist, DiagGaussian):  # the log-std is a parameter of each model, not a head output
+        params = [torch.cat([o, m.log_std.clamp(m.log_std_min, m.log_std_max).expand_as(o)], -1) for m, o in zip(models, params)]
     if not value:
         return [(p, None) for p in params]
-    hv = _trunk([m.critic_trunk for m in models], torch.stack([m._critic_in(x) for m, x in zip(models, xs)]))
-    v = _linear([m.critic_head for m in models], hv).squeeze(-1)  # [L, B]
+    hv = torch.stack([m._critic_in(x) for m, x in zip(models, xs)])
+    v = _apply(_plan([m.critic_trunk for m in models], [m.critic_head for m in models]), hv).squeeze(-1)  # [L, B]
     return list(zip(params, v.unbind(0)))
 
 
-def fused_actor_means(models: Sequence[nn.Module], obs: Sequence[Tensor]) -> list[Tensor]:
-    """The actor heads' outputs (the Gaussian mean, or the logits) of every model, stacked: the rollout's per-step forward."""
-    xs = [m._actor_in(m.normalize(o)) for m, o in zip(models, obs)]
-    h = _trunk([m.actor_trunk for m in models], torch.stack(xs))
-    return list(_linear([m.actor_head for m in models], h).unbind(0))
+def fused_actor_sampler(models: Sequence[nn.Module]):  # noqa: ANN201 - a closure
+    """The rollout's per-step forward of every model: raw observations ``[obs_l]`` -> the actor heads' outputs
+    (Gaussian mean, or logits). The policies are fixed during a rollout, so their stacked weights are built
+    once here (as :meth:`~reciperl.nn.actor_critic.ActorCritic.rollout_sampler` hoists the std); the
+    normalisers are read at every call, since the rollout updates them."""
+    with torch.no_grad():
+        plan = _plan([m.actor_trunk for m in models], [m.actor_head for m in models])
+
+    def heads(obs: Sequence[Tensor]) -> list[Tensor]:
+        return list(_apply(plan, _actor_in(models, [m.normalize(o) for m, o in zip(models, obs)])).unbind(0))
+
+    return heads
 
 
-__all__ = ["fused_actor_means", "fused_forward", "unfusable"]
+__all__ = ["fused_actor_sampler", "fused_forward", "unfusable"]

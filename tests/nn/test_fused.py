@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from reciperl.learn.learner import build_model
-from reciperl.nn.fused import fused_actor_means, fused_forward, unfusable
+from reciperl.nn.fused import fused_actor_sampler, fused_forward, unfusable
 from reciperl.recipe import load_recipe
 import gymnasium as gym
 
@@ -41,7 +41,7 @@ def test_fused_forward_and_gradients_equal_each_models_own(act_space):
         ((p0 ** 2).sum() + v0.sum() * (i + 1)).backward()
         for g, q in zip(fused_grads[i], [q for q in m.parameters() if q.requires_grad]):
             assert torch.allclose(g, q.grad, atol=1e-5), "a learner's gradient leaked into another's or was lost"
-    heads = fused_actor_means(models, obs)
+    heads = fused_actor_sampler(models)(obs)
     for m, o, h in zip(models, obs, heads):
         assert torch.allclose(h, m.dist_params(o)[:, : h.shape[1]], atol=1e-6)
 
