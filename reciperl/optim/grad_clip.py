@@ -93,7 +93,8 @@ def clip_gradients(
     else:
         if not modules:
             raise ValueError("clip_gradients: scope 'per_module' needs a non-empty list of modules")
-        norms = [_clip(_unique(module.parameters()), max_norm) for module in modules]
-        dev = next((n.device for n in norms if n.dim() == 0 and n.device.type != "cpu"), torch.device("cpu"))
-        norm = torch.linalg.vector_norm(torch.stack([n.to(dev) for n in norms]), 2.0)
+        groups = [_unique(module.parameters()) for module in modules]
+        # modules without gradients add nothing to the norm (and have no device to put a zero on)
+        norms = [_clip(ps, max_norm) for ps in groups if any(p.grad is not None for p in ps)]
+        norm = torch.linalg.vector_norm(torch.stack(norms), 2.0) if norms else torch.zeros(())
     return norm if as_tensor else float(norm)
